@@ -1,0 +1,21 @@
+"""Typed parameter sets, presets, TOML load/save and validation."""
+
+from ._base import ParameterError
+from .io import dumps_config, from_dict, load_config, preset, save_config
+from .sets import (
+    ControllerParams,
+    CylinderParams,
+    DacParams,
+    DeviceConfig,
+    MechanicsParams,
+    OperatorParams,
+    PneumaticParams,
+    SensorParams,
+    ValveParams,
+)
+
+__all__ = [
+    "ParameterError", "ControllerParams", "CylinderParams", "DacParams", "DeviceConfig",
+    "MechanicsParams", "OperatorParams", "PneumaticParams", "SensorParams", "ValveParams",
+    "dumps_config", "from_dict", "load_config", "preset", "save_config",
+]

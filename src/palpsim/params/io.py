@@ -1,0 +1,77 @@
+"""TOML load/save of whole configurations; unknown keys are errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from ._base import ParameterError, Params
+from .sets import DeviceConfig
+
+PRESET_DIR = Path(__file__).with_name("presets")
+
+
+def from_dict(cls: type, data: dict[str, Any], where: str = "") -> Any:
+    """Build parameter dataclass ``cls`` from a (nested) mapping, strictly."""
+    if not isinstance(data, dict):
+        raise ParameterError(f"{where or cls.__name__}: expected a table, got {data!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        path = f"{where}.{key}" if where else key
+        if key not in fields:
+            allowed = ", ".join(sorted(fields))
+            raise ParameterError(f"{path}: unknown key (allowed here: {allowed})")
+        f = fields[key]
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING \
+            else f.default
+        if isinstance(default, Params):
+            kwargs[key] = from_dict(type(default), value, path)
+        else:
+            if isinstance(value, (dict, list, str, bool)):
+                raise ParameterError(
+                    f"{path}: expected a number, got {type(value).__name__} {value!r}")
+            kwargs[key] = value
+    try:
+        return cls(**kwargs)
+    except ParameterError as exc:
+        # Field errors are prefixed with the class name; show the TOML path instead.
+        head, _, rest = str(exc).partition(":")
+        name = head.split(".")[-1]
+        prefix = f"{where}." if where else ""
+        raise ParameterError(f"{prefix}{name}:{rest}") from None
+
+
+def load_config(path: str | Path) -> DeviceConfig:
+    """Read a whole configuration from TOML; missing keys take preset defaults."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ParameterError(f"{p}: cannot read configuration ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{p}: not valid TOML ({exc})") from None
+    return from_dict(DeviceConfig, data)
+
+
+def dumps_config(cfg: DeviceConfig) -> str:
+    return tomli_w.dumps(cfg.to_dict())
+
+
+def save_config(cfg: DeviceConfig, path: str | Path) -> None:
+    Path(path).write_text(dumps_config(cfg))
+
+
+def preset(name: str = "takaiwa2014") -> DeviceConfig:
+    """A named preset shipped with palpsim (``takaiwa2014`` is the default device)."""
+    f = PRESET_DIR / f"{name}.toml"
+    if not f.exists():
+        known = ", ".join(sorted(p.stem for p in PRESET_DIR.glob("*.toml")))
+        raise ParameterError(f"preset: unknown preset {name!r} (known: {known})")
+    return load_config(f)

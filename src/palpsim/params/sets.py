@@ -1,0 +1,208 @@
+"""Typed, frozen, SI-unit parameter sets of the simulated and real device.
+
+Every field carries its unit in its name. Defaults are the ``takaiwa2014``
+preset (see docs/parameters.md for the derivation); fields marked
+``assumed=True`` are not given by the paper and should be replaced by values
+identified on a real rig (``palpsim identify``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from ._base import ParameterError, Params, spec
+
+ATM_PA = 101325.0
+
+
+@dataclass(frozen=True, slots=True)
+class CylinderParams(Params):
+    """Low-friction cylinder (Airpel, 9.3 mm bore, 50 mm stroke)."""
+
+    bore_m: float = spec(9.3e-3, gt=0.0, le=0.2)
+    rod_diameter_m: float = spec(3.0e-3, assumed=True, gt=0.0, le=0.2)
+    stroke_m: float = spec(50e-3, gt=0.0, le=2.0)
+    dead_volume_m3: float = spec(0.2e-6, assumed=True, ge=0.0, le=1e-3)
+
+    def validate(self) -> None:
+        if not self.rod_diameter_m < self.bore_m:
+            raise ParameterError(
+                f"CylinderParams.rod_diameter_m: {self.rod_diameter_m!r} must be < bore_m "
+                f"({self.bore_m!r})")
+
+    @property
+    def head_area_m2(self) -> float:
+        return math.pi * self.bore_m**2 / 4.0
+
+    @property
+    def rod_area_m2(self) -> float:
+        return math.pi * self.rod_diameter_m**2 / 4.0
+
+    @property
+    def annulus_area_m2(self) -> float:
+        return self.head_area_m2 - self.rod_area_m2
+
+
+@dataclass(frozen=True, slots=True)
+class PneumaticParams(Params):
+    """Supply, rod-side regulation, tube and gas properties (pressures absolute)."""
+
+    supply_pressure_pa: float = spec(ATM_PA + 400e3, gt=ATM_PA, le=2e6)
+    rod_pressure_pa: float = spec(ATM_PA + 200e3, gt=0.0, le=2e6)
+    atmospheric_pressure_pa: float = spec(ATM_PA, gt=50e3, le=120e3)
+    gas_temperature_k: float = spec(293.15, gt=200.0, le=400.0)
+    gas_constant_j_per_kg_k: float = spec(287.0, gt=0.0)
+    filling_exponent: float = spec(1.4, assumed=True, ge=1.0, le=1.4)
+    venting_exponent: float = spec(1.0, assumed=True, ge=1.0, le=1.4)
+    work_exponent: float = spec(1.2, assumed=True, ge=1.0, le=1.4)
+    tube_volume_m3: float = spec(1.5e-6, assumed=True, ge=0.0, le=1e-3)
+
+    def validate(self) -> None:
+        if not self.rod_pressure_pa <= self.supply_pressure_pa:
+            raise ParameterError(
+                f"PneumaticParams.rod_pressure_pa: {self.rod_pressure_pa!r} must be <= "
+                f"supply_pressure_pa ({self.supply_pressure_pa!r})")
+
+
+@dataclass(frozen=True, slots=True)
+class ValveParams(Params):
+    """Proportional 5/3 flow valve (FESTO MPYE-5-M5 class), ISO 6358 edges."""
+
+    sonic_conductance_m3_per_s_pa: float = spec(3.9e-9, assumed=True, gt=0.0, le=1e-6)
+    critical_pressure_ratio: float = spec(0.3, assumed=True, gt=0.0, lt=0.999)
+    laminar_pressure_ratio: float = spec(0.995, assumed=True, gt=0.0, lt=1.0)
+    underlap: float = spec(0.02, assumed=True, ge=0.0, le=0.5)
+    spool_natural_frequency_hz: float = spec(100.0, assumed=True, gt=0.0, le=2000.0)
+    spool_damping_ratio: float = spec(0.7, assumed=True, gt=0.0, le=5.0)
+    neutral_voltage_v: float = spec(5.0, gt=0.0)
+    full_scale_voltage_v: float = spec(10.0, gt=0.0)
+    reference_density_kg_per_m3: float = spec(1.185, gt=0.0)
+    reference_temperature_k: float = spec(293.15, gt=0.0)
+
+    def validate(self) -> None:
+        if not self.laminar_pressure_ratio > self.critical_pressure_ratio:
+            raise ParameterError(
+                "ValveParams.laminar_pressure_ratio: must be > critical_pressure_ratio, got "
+                f"{self.laminar_pressure_ratio!r} <= {self.critical_pressure_ratio!r}")
+        if not self.neutral_voltage_v < self.full_scale_voltage_v:
+            raise ParameterError(
+                f"ValveParams.neutral_voltage_v: {self.neutral_voltage_v!r} must be < "
+                f"full_scale_voltage_v ({self.full_scale_voltage_v!r})")
+
+
+@dataclass(frozen=True, slots=True)
+class DacParams(Params):
+    """D/A converter driving the valve (12 bit over 0-10 V in the paper)."""
+
+    bits: int = spec(12, integer=True, ge=1, le=24)
+    min_voltage_v: float = spec(0.0)
+    max_voltage_v: float = spec(10.0)
+
+    def validate(self) -> None:
+        if not self.max_voltage_v > self.min_voltage_v:
+            raise ParameterError(
+                f"DacParams.max_voltage_v: {self.max_voltage_v!r} must be > min_voltage_v "
+                f"({self.min_voltage_v!r})")
+
+    @property
+    def lsb_v(self) -> float:
+        return (self.max_voltage_v - self.min_voltage_v) / (2**self.bits - 1)
+
+
+@dataclass(frozen=True, slots=True)
+class SensorParams(Params):
+    """Pressure sensors, wire encoder, accelerometer and optional force sensor."""
+
+    pressure_noise_pa: float = spec(150.0, assumed=True, ge=0.0, le=1e5)
+    pressure_max_pa: float = spec(1.0e6, assumed=True, gt=0.0)
+    encoder_resolution_m: float = spec(10e-6, assumed=True, gt=0.0, le=1e-3)
+    accel_noise_m_per_s2: float = spec(0.05, assumed=True, ge=0.0, le=100.0)
+    accel_bias_m_per_s2: float = spec(0.02, assumed=True, ge=-100.0, le=100.0)
+    accel_lag_s: float = spec(1.0e-3, assumed=True, gt=0.0, le=0.1)
+    force_sensor_noise_n: float = spec(0.01, assumed=True, ge=0.0, le=10.0)
+    seed: int = spec(2014, integer=True, ge=0)
+
+
+@dataclass(frozen=True, slots=True)
+class MechanicsParams(Params):
+    """Piston + platform mechanics of one axis, Eq. (2), with end stops and friction."""
+
+    moving_mass_kg: float = spec(0.12, assumed=True, gt=0.0, le=100.0)
+    viscous_damping_n_s_per_m: float = spec(10.0, assumed=True, ge=0.0, le=1e4)
+    coulomb_friction_n: float = spec(0.05, assumed=True, ge=0.0, le=100.0)
+    stribeck_friction_n: float = spec(0.08, assumed=True, ge=0.0, le=100.0)
+    stribeck_velocity_m_per_s: float = spec(5e-3, assumed=True, gt=0.0)
+    friction_smoothing_velocity_m_per_s: float = spec(1e-3, assumed=True, gt=0.0)
+    end_stop_stiffness_n_per_m: float = spec(2e5, assumed=True, gt=0.0)
+    end_stop_damping_n_s_per_m: float = spec(100.0, assumed=True, ge=0.0)
+
+    def validate(self) -> None:
+        if self.stribeck_friction_n and self.stribeck_friction_n < self.coulomb_friction_n:
+            raise ParameterError(
+                "MechanicsParams.stribeck_friction_n: must be 0 (off) or >= coulomb_friction_n"
+                f" ({self.coulomb_friction_n!r}), got {self.stribeck_friction_n!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class OperatorParams(Params):
+    """Fingertip impedance of the simulated operator (typical values, assumed)."""
+
+    finger_mass_kg: float = spec(0.1, assumed=True, ge=0.0, le=10.0)
+    finger_damping_n_s_per_m: float = spec(5.0, assumed=True, ge=0.0, le=1e4)
+    finger_stiffness_n_per_m: float = spec(300.0, assumed=True, ge=0.0, le=1e6)
+    grip_stiffness_n_per_m: float = spec(3000.0, assumed=True, ge=0.0, le=1e6,
+                                         doc="stiffness of a hand holding the platform")
+    grip_damping_n_s_per_m: float = spec(30.0, assumed=True, ge=0.0, le=1e4)
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerParams(Params):
+    """Discrete controller: DOB force control, compensation, rates, limits."""
+
+    control_period_s: float = spec(5e-3, gt=0.0, le=0.1)
+    plant_step_s: float = spec(1e-4, gt=0.0, le=0.01)
+    nominal_time_constant_s: float = spec(0.02, gt=0.0, le=10.0,
+                                          doc="Tpn: design choice, see docs/parameters.md")
+    nominal_gain_n_per_v: float = spec(28.0, gt=0.0, le=1e5,
+                                       doc="Kpn = Tpn * Kp/Tp of the linearised plant")
+    q_time_constant_s: float = spec(0.010, gt=0.0, le=10.0, doc="Tq of Q(s) = 1/(1+Tq s)")
+    mass_compensation_kg: float = spec(0.12, ge=0.0, le=100.0, doc="m_hat, 0 = off")
+    damping_compensation_n_s_per_m: float = spec(10.0, ge=0.0, le=1e4, doc="b_hat, 0 = off")
+    velocity_filter_hz: float = spec(30.0, gt=0.0, le=1e4)
+    force_limit_n: float = spec(12.0, gt=0.0, le=1e4,
+                                doc="|fd| clamp: the cylinder delivers about -12..15 N")
+    max_stiffness_n_per_m: float = spec(2500.0, gt=0.0, le=1e7,
+                                        doc="stability guard on lump stiffness")
+
+    def validate(self) -> None:
+        ratio = self.control_period_s / self.plant_step_s
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise ParameterError(
+                "ControllerParams.plant_step_s: control_period_s must be an integer multiple of"
+                f" plant_step_s, got {self.control_period_s!r} / {self.plant_step_s!r}")
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.control_period_s / self.plant_step_s))
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceConfig(Params):
+    """A whole configuration: every parameter of the simulated device and controller."""
+
+    n_axes: int = spec(2, integer=True, ge=1, le=3)
+    cylinder: CylinderParams = field(default_factory=CylinderParams)
+    pneumatic: PneumaticParams = field(default_factory=PneumaticParams)
+    valve: ValveParams = field(default_factory=ValveParams)
+    dac: DacParams = field(default_factory=DacParams)
+    sensors: SensorParams = field(default_factory=SensorParams)
+    mechanics: MechanicsParams = field(default_factory=MechanicsParams)
+    operator: OperatorParams = field(default_factory=OperatorParams)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+
+    def validate(self) -> None:
+        if not self.dac.min_voltage_v <= self.valve.neutral_voltage_v <= self.dac.max_voltage_v:
+            raise ParameterError(
+                f"valve.neutral_voltage_v: {self.valve.neutral_voltage_v!r} must lie within "
+                f"the D/A range [{self.dac.min_voltage_v!r}, {self.dac.max_voltage_v!r}]")

@@ -1,0 +1,1 @@
+"""palpsim.simulate."""
