@@ -1,0 +1,438 @@
+"""Lumps, soft regions and the tissue of one case (Takaiwa 2014, Eq. 4-5, Fig. 11).
+
+Plain-Python reference path of the stiffness law. It mirrors the compiled
+path of :mod:`palpsim.tissue.kernel` operation by operation; tests hold the
+two bit-for-bit equal.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from palpsim.params import ParameterError
+
+from . import _checks
+from .geometry import SHAPES, Shape
+from .kernel import (
+    L_KN,
+    L_KT,
+    L_REGION_COUNT,
+    L_REGION_START,
+    NL,
+    NR,
+    R_AX,
+    R_AY,
+    R_AZ,
+    R_COS_HALF_ANGLE,
+    R_KN,
+    R_LUMP,
+)
+
+DEFAULT_HALF_RANGE_M = 0.025
+"""Half of the 50 mm stroke: x = 0 at mid-stroke, the workspace is |x|, |y| <= 25 mm."""
+
+
+def stiffness_law_n(normal: Any, dl_m: Any, normal_stiffness_n_per_m: float,
+                    tangential_stiffness_n_per_m: float) -> np.ndarray:
+    """Reaction force fr = R^T diag(Kn, Kt, Kt) R dl (N), Takaiwa 2014 Eq. (5).
+
+    Parameters
+    ----------
+    normal : array_like, 2 or 3 components
+        Outward unit normal n of the object frame.
+    dl_m : array_like, 2 or 3 components
+        Displacement dl = lr - l (m) from the finger to the frame origin.
+    normal_stiffness_n_per_m, tangential_stiffness_n_per_m : float
+        Kn and Kt (N/m).
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        fr = Kn n (n . dl) + Kt (dl - n (n . dl)) (N).
+    """
+    n = _checks.point(normal)
+    dl = _checks.point(dl_m)
+    dn = n[0] * dl[0] + n[1] * dl[1] + n[2] * dl[2]
+    return (normal_stiffness_n_per_m * n * dn
+            + tangential_stiffness_n_per_m * (dl - n * dn))
+
+
+@dataclass(frozen=True, slots=True)
+class SoftRegion:
+    """A part of a lump surface with its own normal stiffness (the "collapse" feel, Fig. 11b).
+
+    Parameters
+    ----------
+    axis : sequence of 2 or 3 floats
+        Direction of the region's centre as seen from the lump (nonzero; stored
+        as a unit vector).
+    half_angle_rad : float
+        The region holds surface points whose outward normal is within this
+        angle of ``axis``; in (0, pi] (pi: the whole surface).
+    normal_stiffness_n_per_m : float
+        Kn in the region (N/m), >= 0; replaces the lump's Kn there.
+    """
+
+    axis: tuple[float, ...]
+    half_angle_rad: float
+    normal_stiffness_n_per_m: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "axis", _checks.unit("axis", self.axis))
+        h = _checks.number("half_angle_rad", self.half_angle_rad)
+        if not 0.0 < h <= math.pi:
+            raise ParameterError(f"half_angle_rad: must be in (0, pi], got {h!r}")
+        object.__setattr__(self, "half_angle_rad", h)
+        object.__setattr__(self, "normal_stiffness_n_per_m", _checks.number(
+            "normal_stiffness_n_per_m", self.normal_stiffness_n_per_m, ge=0.0))
+
+    @property
+    def cos_half_angle(self) -> float:
+        return math.cos(self.half_angle_rad)
+
+    def contains(self, normal: Any) -> bool:
+        """True if a surface point of outward normal ``normal`` lies in the region."""
+        n = _checks.point(normal)
+        a = _checks.pad3(self.axis)
+        return bool(a[0] * n[0] + a[1] * n[1] + a[2] * n[2] >= self.cos_half_angle)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"axis": list(self.axis), "half_angle_rad": self.half_angle_rad,
+                "normal_stiffness_n_per_m": self.normal_stiffness_n_per_m}
+
+
+@dataclass(frozen=True, slots=True)
+class Lump:
+    """One virtual lump: a shape, its stiffness and optional soft regions.
+
+    Parameters
+    ----------
+    shape : Shape
+        Geometry (:class:`Sphere`, :class:`HalfSpace`, :class:`Capsule`, ...).
+    normal_stiffness_n_per_m : float
+        Kn (N/m), >= 0. The paper's lump: 2000 N/m.
+    tangential_stiffness_n_per_m : float
+        Kt (N/m), >= 0. The paper's lump: 0.
+    soft_regions : sequence of SoftRegion
+        Surface regions with their own Kn; the first matching one wins.
+    name : str
+        Optional label used in messages and files.
+
+    Notes
+    -----
+    With lr the nearest surface point, dl = lr - l is along n, so Kt only
+    acts through rounding; it matters once lr is a proxy that lags the finger
+    (not implemented).
+    """
+
+    shape: Shape
+    normal_stiffness_n_per_m: float
+    tangential_stiffness_n_per_m: float = 0.0
+    soft_regions: tuple[SoftRegion, ...] = ()
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.shape, Shape):
+            raise ParameterError(f"shape: expected a Shape, got {type(self.shape).__name__}")
+        for key in ("normal_stiffness_n_per_m", "tangential_stiffness_n_per_m"):
+            object.__setattr__(self, key, _checks.number(key, getattr(self, key), ge=0.0))
+        regions = tuple(self.soft_regions)
+        for j, r in enumerate(regions):
+            if not isinstance(r, SoftRegion):
+                raise ParameterError(
+                    f"soft_regions[{j}]: expected a SoftRegion, got {type(r).__name__}")
+        object.__setattr__(self, "soft_regions", regions)
+        if not isinstance(self.name, str):
+            raise ParameterError(f"name: expected a string, got {self.name!r}")
+
+    def normal_stiffness_at_n_per_m(self, normal: Any) -> float:
+        """Kn (N/m) at a surface point of outward normal ``normal`` (soft regions applied)."""
+        for r in self.soft_regions:
+            if r.contains(normal):
+                return r.normal_stiffness_n_per_m
+        return self.normal_stiffness_n_per_m
+
+    def force_n(self, p: Any) -> np.ndarray:
+        """Reaction force (N, 3-vector) of this lump on the finger at ``p`` (m); 0 outside."""
+        q = _checks.point(p)
+        sd, lr, n = self.shape.closest(q)
+        if not sd < 0.0:
+            return np.zeros(3)
+        return stiffness_law_n(n, lr - q, self.normal_stiffness_at_n_per_m(n),
+                               self.tangential_stiffness_n_per_m)
+
+    def penetration_depth_m(self, p: Any) -> float:
+        """Depth (m) of ``p`` inside the lump, 0 outside."""
+        return max(0.0, -self.shape.signed_distance_m(p))
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"shape": self.shape.name}
+        if self.name:
+            d["name"] = self.name
+        d.update(self.shape.params())
+        d["normal_stiffness_n_per_m"] = self.normal_stiffness_n_per_m
+        d["tangential_stiffness_n_per_m"] = self.tangential_stiffness_n_per_m
+        if self.soft_regions:
+            d["soft_regions"] = [r.to_dict() for r in self.soft_regions]
+        return d
+
+
+def _label(i: int, lump: Lump) -> str:
+    return f"lumps[{i}]" + (f" ({lump.name!r})" if lump.name else "")
+
+
+@dataclass(frozen=True, slots=True)
+class Tissue:
+    """The virtual tissue of one case: several lumps whose forces add up.
+
+    Parameters
+    ----------
+    lumps : sequence of Lump
+        The lumps; may be empty (no force anywhere).
+    allow_overlap : bool
+        Intersecting lumps are an error unless True (their forces then add
+        in the intersection).
+    description : str
+        Free text kept in case files.
+    """
+
+    lumps: tuple[Lump, ...] = ()
+    allow_overlap: bool = False
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        lumps = tuple(self.lumps)
+        for i, lump in enumerate(lumps):
+            if not isinstance(lump, Lump):
+                raise ParameterError(f"lumps[{i}]: expected a Lump, got {type(lump).__name__}")
+        object.__setattr__(self, "lumps", lumps)
+        if not isinstance(self.allow_overlap, bool):
+            raise ParameterError(f"allow_overlap: expected true or false, got "
+                                 f"{self.allow_overlap!r}")
+        if not isinstance(self.description, str):
+            raise ParameterError(f"description: expected a string, got {self.description!r}")
+        if not self.allow_overlap:
+            for i in range(len(lumps)):
+                for j in range(i + 1, len(lumps)):
+                    if lumps[i].shape.overlaps(lumps[j].shape):
+                        raise ParameterError(
+                            f"{_label(j, lumps[j])}: overlaps {_label(i, lumps[i])}; "
+                            "move it or pass allow_overlap=True")
+
+    # -- the stiffness law, reference path ----------------------------------
+    def force_n(self, p: Any) -> np.ndarray:
+        """Reaction force fr (N, 3-vector) at the finger point ``p`` (m, 2 or 3 components).
+
+        Notes
+        -----
+        Takaiwa 2014, Eq. (4)-(5), summed over lumps. Same result as
+        ``kernel.reaction_force(*self.pack(), x, y, z, out)``.
+        """
+        q = _checks.point(p)
+        f = np.zeros(3)
+        for lump in self.lumps:
+            f += lump.force_n(q)
+        return f
+
+    def penetration_depth_m(self, p: Any) -> float:
+        """Deepest penetration (m) of ``p`` into any lump, 0 outside all of them."""
+        q = _checks.point(p)
+        return max((lump.penetration_depth_m(q) for lump in self.lumps), default=0.0)
+
+    # -- compiled path -------------------------------------------------------
+    def pack(self, min_lumps: int = 0, min_regions: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Tables for :func:`palpsim.tissue.kernel.reaction_force`.
+
+        Parameters
+        ----------
+        min_lumps, min_regions : int
+            Pad the tables with ignored rows (``KIND_NONE``, zeros) to at
+            least this many rows, so variants with different lump counts can
+            share one array shape.
+
+        Returns
+        -------
+        lumps : ndarray, float64, shape (max(n_lumps, min_lumps), NL)
+        regions : ndarray, float64, shape (max(n_regions, min_regions), NR)
+            Column layout: see :mod:`palpsim.tissue.kernel`.
+        """
+        n_regions = sum(len(lump.soft_regions) for lump in self.lumps)
+        L = np.zeros((max(len(self.lumps), min_lumps), NL))
+        R = np.zeros((max(n_regions, min_regions), NR))
+        j = 0
+        for i, lump in enumerate(self.lumps):
+            lump.shape.pack_into(L[i])
+            L[i, L_KN] = lump.normal_stiffness_n_per_m
+            L[i, L_KT] = lump.tangential_stiffness_n_per_m
+            L[i, L_REGION_START] = j
+            L[i, L_REGION_COUNT] = len(lump.soft_regions)
+            for r in lump.soft_regions:
+                R[j, R_AX], R[j, R_AY], R[j, R_AZ] = _checks.pad3(r.axis)
+                R[j, R_COS_HALF_ANGLE] = r.cos_half_angle
+                R[j, R_KN] = r.normal_stiffness_n_per_m
+                R[j, R_LUMP] = i
+                j += 1
+        return L, R
+
+    # -- validation ----------------------------------------------------------
+    def validate_workspace(self, half_range_m: float = DEFAULT_HALF_RANGE_M,
+                           n_axes: int = 2) -> None:
+        """Raise ParameterError unless every lump meets the device workspace.
+
+        Parameters
+        ----------
+        half_range_m : float
+            Half of the stroke (m); x = 0 at mid-stroke. Default 0.025 (50 mm stroke).
+        n_axes : int
+            2: the square |x|, |y| <= half_range_m in the plane z = 0;
+            3: the cube |x|, |y|, |z| <= half_range_m.
+        """
+        h = _checks.number("half_range_m", half_range_m, gt=0.0)
+        if n_axes not in (2, 3):
+            raise ParameterError(f"n_axes: must be 2 or 3, got {n_axes!r}")
+        hz = h if n_axes == 3 else 0.0
+        lo, hi = np.array([-h, -h, -hz]), np.array([h, h, hz])
+        for i, lump in enumerate(self.lumps):
+            if not lump.shape.intersects_box(lo, hi):
+                where = "square" if n_axes == 2 else "cube"
+                raise ParameterError(
+                    f"{_label(i, lump)}: {lump.shape!r} lies outside the workspace "
+                    f"({where} of half range {h:g} m)")
+
+    def check_stiffness(self, max_stiffness_n_per_m: float,
+                        override: bool = False) -> list[str]:
+        """Stability guard: raise ParameterError if any Kn or Kt exceeds the limit.
+
+        Parameters
+        ----------
+        max_stiffness_n_per_m : float
+            Largest stiffness (N/m) the closed loop renders stably
+            (``ControllerParams.max_stiffness_n_per_m``; the paper's rig goes
+            unstable at 3000 N/m).
+        override : bool
+            If True, do not raise; the offending values are still returned.
+
+        Returns
+        -------
+        list of str
+            One line per stiffness above the limit (empty if none).
+        """
+        k_max = _checks.number("max_stiffness_n_per_m", max_stiffness_n_per_m, gt=0.0)
+        problems = []
+        for i, lump in enumerate(self.lumps):
+            values = [("normal_stiffness_n_per_m", lump.normal_stiffness_n_per_m),
+                      ("tangential_stiffness_n_per_m", lump.tangential_stiffness_n_per_m)]
+            values += [(f"soft_regions[{j}].normal_stiffness_n_per_m",
+                        r.normal_stiffness_n_per_m) for j, r in enumerate(lump.soft_regions)]
+            for key, k in values:
+                if k > k_max:
+                    problems.append(f"{_label(i, lump)}.{key}: {k:g} N/m exceeds the "
+                                    f"stability limit {k_max:g} N/m")
+        if problems and not override:
+            raise ParameterError(problems[0] + " (pass override=True to render it anyway)")
+        return problems
+
+    # -- dict / TOML ---------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """A TOML-ready mapping (``from_dict`` gives back an equal tissue)."""
+        d: dict[str, Any] = {}
+        if self.description:
+            d["description"] = self.description
+        if self.allow_overlap:
+            d["allow_overlap"] = True
+        d["lumps"] = [lump.to_dict() for lump in self.lumps]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Tissue:
+        """Build a tissue from a mapping; unknown or missing keys are ParameterErrors."""
+        _table("tissue", d, required=(), optional=("lumps", "allow_overlap", "description"))
+        lumps_d = d.get("lumps", [])
+        if not isinstance(lumps_d, list):
+            raise ParameterError(f"lumps: expected an array of tables, got {lumps_d!r}")
+        lumps = [_lump_from_dict(ld, f"lumps[{i}]") for i, ld in enumerate(lumps_d)]
+        return _prefixed("", cls, lumps=lumps, allow_overlap=d.get("allow_overlap", False),
+                         description=d.get("description", ""))
+
+
+def _table(where: str, d: Any, required: Sequence[str], optional: Sequence[str]) -> None:
+    if not isinstance(d, dict):
+        raise ParameterError(f"{where}: expected a table, got {d!r}")
+    allowed = (*required, *optional)
+    for key in d:
+        if key not in allowed:
+            prefix = "" if where == "tissue" else f"{where}."
+            raise ParameterError(f"{prefix}{key}: unknown key (allowed here: "
+                                 f"{', '.join(allowed)})")
+    for key in required:
+        if key not in d:
+            raise ParameterError(f"{where}.{key}: missing key")
+
+
+def _prefixed(where: str, build, *args, **kwargs):
+    """Call ``build`` and prefix any ParameterError with the table path."""
+    try:
+        return build(*args, **kwargs)
+    except ParameterError as exc:
+        if not where:
+            raise
+        raise ParameterError(f"{where}.{exc}") from None
+
+
+def _lump_from_dict(d: Any, where: str) -> Lump:
+    if not isinstance(d, dict):
+        raise ParameterError(f"{where}: expected a table, got {d!r}")
+    kind = d.get("shape")
+    if kind not in SHAPES:
+        raise ParameterError(f"{where}.shape: unknown or missing shape {kind!r} (known: "
+                             f"{', '.join(SHAPES)})")
+    shape_cls = SHAPES[kind]
+    _table(where, d, required=("shape", *shape_cls.keys, "normal_stiffness_n_per_m"),
+           optional=("tangential_stiffness_n_per_m", "soft_regions", "name"))
+    shape = _prefixed(where, shape_cls.from_params, d, where)
+    regions_d = d.get("soft_regions", [])
+    if not isinstance(regions_d, list):
+        raise ParameterError(f"{where}.soft_regions: expected an array of tables")
+    regions = []
+    for j, rd in enumerate(regions_d):
+        rw = f"{where}.soft_regions[{j}]"
+        _table(rw, rd, required=("axis", "half_angle_rad", "normal_stiffness_n_per_m"),
+               optional=())
+        regions.append(_prefixed(rw, SoftRegion, rd["axis"], rd["half_angle_rad"],
+                                 rd["normal_stiffness_n_per_m"]))
+    return _prefixed(where, Lump, shape, d["normal_stiffness_n_per_m"],
+                     d.get("tangential_stiffness_n_per_m", 0.0), tuple(regions),
+                     d.get("name", ""))
+
+
+def load_tissue(path: str | Path) -> Tissue:
+    """Read a tissue case from a TOML file (strict keys; see ``Tissue.from_dict``)."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ParameterError(f"{p}: cannot read tissue case ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{p}: not valid TOML ({exc})") from None
+    return Tissue.from_dict(data)
+
+
+def dumps_tissue(tissue: Tissue) -> str:
+    """The TOML text of a tissue case."""
+    return tomli_w.dumps(tissue.to_dict())
+
+
+def save_tissue(tissue: Tissue, path: str | Path) -> None:
+    """Write a tissue case as TOML."""
+    Path(path).write_text(dumps_tissue(tissue))
+
