@@ -1,0 +1,326 @@
+"""The fixed-rate loop: absolute deadlines, missed-slot resync, timing statistics.
+
+One tick per slot ``t0 + k * period``. If a wake-up is so late that one or
+more later slots have already passed, those slots are counted as missed and
+the loop re-synchronises to the slot it is in: it never runs a burst of
+catch-up ticks (a burst of stale commands is worse than a skipped one).
+
+Inside ``run`` the garbage collector is frozen and disabled (restored on
+exit) and timing is written into preallocated numpy rings, so a tick
+allocates no numpy arrays and triggers no collection. Optionally the thread
+is switched to SCHED_FIFO and pinned to a CPU; when the OS refuses, the loop
+runs anyway and says so in ``LoopStats.notes``.
+
+Every exit path -- end of run, ``stop()``, SIGINT/SIGTERM, the lateness
+watchdog, a ``LoopFault`` raised by the tick, any other exception -- calls
+the ``safe`` callback before ``run`` returns or re-raises.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import signal
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .clock import NS_PER_S, Clock, MonotonicClock
+
+__all__ = ["FixedRateLoop", "LoopFault", "LoopStats"]
+
+
+class LoopFault(Exception):
+    """Raised by a tick (or the watchdog) to stop the loop in the safe state.
+
+    Parameters
+    ----------
+    cause : str
+        Short machine-readable cause, e.g. ``"late"``, ``"device_error"``.
+    message : str
+        One human-readable line.
+    """
+
+    def __init__(self, cause: str, message: str) -> None:
+        super().__init__(f"{cause}: {message}")
+        self.cause = cause
+        self.message = message
+
+
+@dataclass(slots=True)
+class LoopStats:
+    """Timing statistics of one run (microseconds unless named otherwise).
+
+    ``period_error_us_*`` are of ``|actual period - nominal period|`` between
+    consecutive wake-ups; ``lateness_us_*`` of ``wake-up - deadline`` (before
+    re-synchronisation, so a missed slot shows its full lateness);
+    ``step_us_*`` of whatever the tick reported through ``record_step_ns``
+    (the controller step in a control loop); ``work_us_*`` of the whole tick.
+    Percentiles cover the last ``window`` ticks; maxima and counts the run.
+    """
+
+    period_s: float
+    ticks: int = 0
+    missed_slots: int = 0
+    resyncs: int = 0
+    window: int = 0
+    period_error_us_p50: float = math.nan
+    period_error_us_p99: float = math.nan
+    period_error_us_max: float = math.nan
+    lateness_us_p50: float = math.nan
+    lateness_us_p99: float = math.nan
+    lateness_us_max: float = math.nan
+    step_us_p50: float = math.nan
+    step_us_p99: float = math.nan
+    step_us_max: float = math.nan
+    work_us_p50: float = math.nan
+    work_us_p99: float = math.nan
+    work_us_max: float = math.nan
+    elapsed_s: float = 0.0
+    stop_reason: str = ""
+    fault: str | None = None
+    realtime: bool = False
+    notes: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {name: getattr(self, name) for name in self.__dataclass_fields__}
+
+
+class FixedRateLoop:
+    """Run a tick callback at a fixed rate on absolute deadlines.
+
+    Parameters
+    ----------
+    period_s : float
+        Nominal period (s).
+    clock : Clock, optional
+        ``MonotonicClock()`` by default; tests pass a ``SimClock``.
+    max_lateness_s : float, optional
+        Watchdog: a wake-up later than this (s) after its deadline faults the
+        run (cause ``"late"``) instead of running the tick. ``None`` = off.
+    realtime : bool
+        Try SCHED_FIFO at ``rt_priority`` for the loop thread.
+    cpu : int, optional
+        Try to pin the loop thread to this CPU.
+    handle_signals : bool
+        Turn SIGINT/SIGTERM into a clean stop (main thread only).
+    window : int
+        Number of ticks kept for percentiles (preallocated).
+    """
+
+    def __init__(self, period_s: float, clock: Clock | None = None, *,
+                 max_lateness_s: float | None = None, realtime: bool = False,
+                 rt_priority: int = 50, cpu: int | None = None,
+                 handle_signals: bool = True, window: int = 1 << 17) -> None:
+        if not (period_s > 0.0 and math.isfinite(period_s)):
+            raise ValueError(f"period_s must be > 0, got {period_s!r}")
+        if max_lateness_s is not None and not max_lateness_s > 0.0:
+            raise ValueError(f"max_lateness_s must be > 0 or None, got {max_lateness_s!r}")
+        if window < 1:
+            raise ValueError(f"window must be >= 1, got {window!r}")
+        self.period_s = float(period_s)
+        self.period_ns = int(round(period_s * NS_PER_S))
+        self.clock = clock if clock is not None else MonotonicClock()
+        self.max_lateness_ns = None if max_lateness_s is None \
+            else int(round(max_lateness_s * NS_PER_S))
+        self.realtime = realtime
+        self.rt_priority = rt_priority
+        self.cpu = cpu
+        self.handle_signals = handle_signals
+        self._window = int(window)
+        self._lateness_ns = np.zeros(self._window, dtype=np.int64)
+        self._period_err_ns = np.zeros(self._window, dtype=np.int64)
+        self._step_ns = np.zeros(self._window, dtype=np.int64)
+        self._work_ns = np.zeros(self._window, dtype=np.int64)
+        self._slot = 0
+        self._stop_reason: str | None = None
+        self.stats = LoopStats(period_s=self.period_s)
+
+    # -- called from the tick or other threads ---------------------------------
+    def stop(self, reason: str = "stopped") -> None:
+        """Ask the loop to end after the current tick (thread- and signal-safe)."""
+        if self._stop_reason is None:
+            self._stop_reason = reason
+
+    def record_step_ns(self, ns: int) -> None:
+        """Record the duration of the timed part of the current tick (ns)."""
+        self._step_ns[self._slot] = ns
+
+    # -- the loop ---------------------------------------------------------------
+    def run(self, tick: Callable[[int, float], None], *, duration_s: float | None = None,
+            n_ticks: int | None = None,
+            safe: Callable[[], None] | None = None) -> LoopStats:
+        """Call ``tick(k, t_s)`` once per slot until the run ends; return the statistics.
+
+        Parameters
+        ----------
+        tick : callable
+            ``tick(k, t_s)``: ``k`` the slot index since start (missed slots
+            included), ``t_s`` the slot's deadline relative to the start (s).
+            Raise ``LoopFault`` to stop in the safe state.
+        duration_s : float, optional
+            Stop at the first slot at or after this time (s).
+        n_ticks : int, optional
+            Stop after this many executed ticks.
+        safe : callable, optional
+            Called on every exit path, before returning or re-raising.
+        """
+        if duration_s is None and n_ticks is None:
+            raise ValueError("give duration_s or n_ticks (or both)")
+        end_slot = None if duration_s is None else int(math.ceil(
+            duration_s * NS_PER_S / self.period_ns - 1e-9))
+        max_ticks = -1 if n_ticks is None else int(n_ticks)
+        stats = self.stats = LoopStats(period_s=self.period_s)
+        self._stop_reason = None
+        restore = self._enter(stats)
+        clock = self.clock
+        period = self.period_ns
+        lim = self.max_lateness_ns
+        win = self._window
+        lat_buf, per_buf, work_buf, step_buf = (self._lateness_ns, self._period_err_ns,
+                                                self._work_ns, self._step_ns)
+        step_buf[:] = 0
+        ticks = missed = resyncs = 0
+        lat_max = per_max = work_max = step_max = 0
+        n_per = 0
+        prev_wake = -1
+        t0 = clock.now_ns() + period
+        k = 0
+        reraise: BaseException | None = None
+        try:
+            while True:
+                if self._stop_reason is not None:
+                    break
+                if ticks == max_ticks or (end_slot is not None and k >= end_slot):
+                    self._stop_reason = "completed"
+                    break
+                deadline = t0 + k * period
+                clock.sleep_until_ns(deadline)
+                wake = clock.now_ns()
+                late = wake - deadline
+                if lim is not None and late > lim:
+                    raise LoopFault("late", f"tick {k} woke {late / 1e3:.0f} us after its "
+                                    f"deadline (limit {lim / 1e3:.0f} us)")
+                if late >= period:  # slots passed while we were away: skip, no burst
+                    skip = late // period
+                    missed += skip
+                    resyncs += 1
+                    k += skip
+                    if end_slot is not None and k >= end_slot:
+                        self._stop_reason = "completed"
+                        break
+                slot = ticks % win
+                self._slot = slot
+                step_buf[slot] = 0
+                tick(k, k * period / NS_PER_S)
+                done = clock.now_ns()
+                lat_buf[slot] = late
+                if late > lat_max:
+                    lat_max = late
+                work = done - wake
+                work_buf[slot] = work
+                if work > work_max:
+                    work_max = work
+                s = int(step_buf[slot])
+                if s > step_max:
+                    step_max = s
+                if prev_wake >= 0:
+                    err = abs(wake - prev_wake - period)
+                    per_buf[n_per % win] = err
+                    n_per += 1
+                    if err > per_max:
+                        per_max = err
+                prev_wake = wake
+                ticks += 1
+                k += 1
+        except LoopFault as exc:
+            self._stop_reason = f"fault:{exc.cause}"
+            stats.fault = str(exc)
+        except BaseException as exc:  # noqa: BLE001 - re-raised after the safe state
+            self._stop_reason = f"exception:{type(exc).__name__}"
+            stats.fault = f"exception: {type(exc).__name__}: {exc}"
+            reraise = exc
+        finally:
+            try:
+                if safe is not None:
+                    safe()
+            finally:
+                restore()
+                stats.ticks = ticks
+                stats.missed_slots = int(missed)
+                stats.resyncs = resyncs
+                stats.stop_reason = self._stop_reason or "stopped"
+                stats.elapsed_s = (clock.now_ns() - t0 + period) / NS_PER_S
+                self._fill_stats(stats, ticks, n_per, lat_max, per_max, work_max, step_max)
+        if reraise is not None:
+            raise reraise
+        return stats
+
+    # -- helpers ----------------------------------------------------------------
+    def _fill_stats(self, stats: LoopStats, ticks: int, n_per: int, lat_max: int,
+                    per_max: int, work_max: int, step_max: int) -> None:
+        n = min(ticks, self._window)
+        stats.window = n
+        if n:
+            p = np.percentile(self._lateness_ns[:n], [50, 99]) / 1e3
+            stats.lateness_us_p50, stats.lateness_us_p99 = float(p[0]), float(p[1])
+            stats.lateness_us_max = lat_max / 1e3
+            p = np.percentile(self._work_ns[:n], [50, 99]) / 1e3
+            stats.work_us_p50, stats.work_us_p99 = float(p[0]), float(p[1])
+            stats.work_us_max = work_max / 1e3
+            p = np.percentile(self._step_ns[:n], [50, 99]) / 1e3
+            stats.step_us_p50, stats.step_us_p99 = float(p[0]), float(p[1])
+            stats.step_us_max = step_max / 1e3
+        m = min(n_per, self._window)
+        if m:
+            p = np.percentile(self._period_err_ns[:m], [50, 99]) / 1e3
+            stats.period_error_us_p50, stats.period_error_us_p99 = float(p[0]), float(p[1])
+            stats.period_error_us_max = per_max / 1e3
+
+    def _enter(self, stats: LoopStats) -> Callable[[], None]:
+        """Set up GC, scheduling and signals; return the function that undoes it."""
+        undo: list[Callable[[], None]] = []
+        if self.handle_signals and threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                old = signal.getsignal(signum)
+                signal.signal(signum, self._on_signal)
+                undo.append(lambda s=signum, o=old: signal.signal(s, o))
+        if self.cpu is not None:
+            try:
+                old_aff = os.sched_getaffinity(0)
+                os.sched_setaffinity(0, {self.cpu})
+                undo.append(lambda: os.sched_setaffinity(0, old_aff))
+                stats.notes.append(f"pinned to CPU {self.cpu}")
+            except (OSError, AttributeError, ValueError) as exc:
+                stats.notes.append(f"CPU pinning unavailable ({exc}); not pinned")
+        if self.realtime:
+            try:
+                old_pol = os.sched_getscheduler(0)
+                old_par = os.sched_getparam(0)
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+                undo.append(lambda: os.sched_setscheduler(0, old_pol, old_par))
+                stats.realtime = True
+                stats.notes.append(f"SCHED_FIFO priority {self.rt_priority}")
+            except (OSError, AttributeError) as exc:
+                stats.notes.append(f"SCHED_FIFO unavailable ({exc}); normal scheduling")
+        was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()  # survivors move to the permanent generation: nothing left to scan
+        gc.disable()
+
+        def restore() -> None:
+            gc.unfreeze()
+            if was_enabled:
+                gc.enable()
+            for f in reversed(undo):
+                try:
+                    f()
+                except (OSError, ValueError):  # pragma: no cover - best effort
+                    pass
+        return restore
+
+    def _on_signal(self, signum: int, frame) -> None:  # noqa: ARG002
+        self.stop(signal.Signals(signum).name)

@@ -1,0 +1,180 @@
+"""Fixed-rate loop logic on a SimClock: no sleeping, no wall-clock thresholds."""
+
+import gc
+import os
+import signal
+import tracemalloc
+
+import pytest
+
+from palpsim.runtime.clock import NS_PER_S, MonotonicClock, SimClock
+from palpsim.runtime.loop import FixedRateLoop, LoopFault
+
+PERIOD = 1e-3
+
+
+def make_loop(**kw):
+    clock = SimClock()
+    return clock, FixedRateLoop(PERIOD, clock, handle_signals=False, **kw)
+
+
+def test_on_time_loop_runs_every_slot_on_absolute_deadlines():
+    clock, loop = make_loop()
+    seen = []
+    stats = loop.run(lambda k, t: seen.append((k, t, clock.now_ns())), n_ticks=50)
+    assert [k for k, _, _ in seen] == list(range(50))
+    t0 = seen[0][2]
+    assert all(now - t0 == k * loop.period_ns for k, _, now in seen)
+    assert stats.ticks == 50 and stats.missed_slots == 0 and stats.resyncs == 0
+    assert stats.lateness_us_max == 0.0 and stats.period_error_us_max == 0.0
+    assert stats.stop_reason == "completed"
+
+
+def test_duration_gives_the_number_of_slots():
+    _, loop = make_loop()
+    stats = loop.run(lambda k, t: None, duration_s=0.25)
+    assert stats.ticks == 250
+
+
+def test_overrun_skips_missed_slots_without_a_catch_up_burst():
+    clock, loop = make_loop()
+    ks = []
+
+    def tick(k, t):
+        ks.append(k)
+        if k == 10:
+            clock.advance_s(3.5 * PERIOD)  # the tick for slot 10 takes 3.5 periods
+
+    stats = loop.run(tick, n_ticks=20)
+    # tick 10 ends at 13.5 periods: slots 11 and 12 are gone (skipped, not run late);
+    # the loop runs slot 13, half a period late, then continues on the grid
+    assert ks[:12] == list(range(11)) + [13]
+    assert all(b - a == 1 for a, b in zip(ks[11:], ks[12:]))
+    assert stats.missed_slots == 2 and stats.resyncs == 1
+    assert stats.ticks == 20
+    # lateness is measured against the slot the loop meant to run (11): 2.5 periods
+    assert stats.lateness_us_max == pytest.approx(2500.0)
+    assert stats.period_error_us_max == pytest.approx(2500.0)  # 3.5 P between wakes
+
+
+def test_late_within_one_period_is_not_a_missed_slot():
+    clock, loop = make_loop()
+    stats = loop.run(lambda k, t: clock.advance_s(0.4 * PERIOD) if k == 3 else None,
+                     n_ticks=10)
+    assert stats.missed_slots == 0
+    assert stats.ticks == 10
+
+
+def test_stats_percentiles_and_step_time():
+    clock, loop = make_loop()
+
+    def tick(k, t):
+        clock.advance_s(100e-6)
+        loop.record_step_ns(int(k * 1000))
+
+    stats = loop.run(tick, n_ticks=100)
+    assert stats.work_us_p50 == pytest.approx(100.0)
+    assert stats.step_us_max == pytest.approx(99.0)
+    assert stats.step_us_p50 == pytest.approx(49.5)
+    assert stats.lateness_us_p99 == 0.0
+
+
+def test_lateness_watchdog_faults_and_calls_safe():
+    clock, loop = make_loop(max_lateness_s=2 * PERIOD)
+    safe = []
+    ks = []
+
+    def tick(k, t):
+        ks.append(k)
+        if k == 5:
+            clock.advance_s(4 * PERIOD)
+
+    stats = loop.run(tick, n_ticks=100, safe=lambda: safe.append(1))
+    assert stats.stop_reason == "fault:late" and "late" in stats.fault
+    assert ks == list(range(6)) and safe == [1]
+
+
+def test_fault_from_tick_stops_in_safe_state():
+    _, loop = make_loop()
+    safe = []
+
+    def tick(k, t):
+        if k == 3:
+            raise LoopFault("device_error", "no answer")
+
+    stats = loop.run(tick, n_ticks=10, safe=lambda: safe.append(1))
+    assert stats.stop_reason == "fault:device_error" and safe == [1]
+    assert stats.ticks == 3
+
+
+def test_exception_is_reraised_after_safe_state_and_gc_restored():
+    _, loop = make_loop()
+    safe = []
+    assert gc.isenabled()
+    inside = []
+
+    def tick(k, t):
+        inside.append(gc.isenabled())
+        if k == 2:
+            raise ZeroDivisionError("boom")
+
+    with pytest.raises(ZeroDivisionError):
+        loop.run(tick, n_ticks=10, safe=lambda: safe.append(1))
+    assert safe == [1] and inside == [False] * 3
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    assert loop.stats.stop_reason == "exception:ZeroDivisionError"
+
+
+def test_stop_from_tick():
+    _, loop = make_loop()
+    stats = loop.run(lambda k, t: loop.stop("user") if k == 4 else None, n_ticks=100)
+    assert stats.ticks == 5 and stats.stop_reason == "user"
+
+
+def test_sigterm_stops_cleanly_and_restores_handler():
+    clock = SimClock()
+    loop = FixedRateLoop(PERIOD, clock, handle_signals=True)
+    before = signal.getsignal(signal.SIGTERM)
+    safe = []
+    stats = loop.run(lambda k, t: os.kill(os.getpid(), signal.SIGTERM) if k == 2 else None,
+                     n_ticks=1000, safe=lambda: safe.append(1))
+    assert stats.stop_reason == "SIGTERM" and safe == [1]
+    assert stats.ticks <= 4
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_tick_allocations_do_not_grow_with_run_length():
+    _, loop = make_loop(window=4096)
+    used = {}
+
+    def tick(k, t):
+        if k in (100, 3999):
+            used[k] = tracemalloc.get_traced_memory()[0]
+
+    tracemalloc.start()
+    try:
+        loop.run(tick, n_ticks=4000)
+    finally:
+        tracemalloc.stop()
+    assert used[3999] - used[100] < 2_000  # timing goes into preallocated rings
+
+
+def test_realtime_request_never_fails_the_run():
+    _, loop = make_loop(realtime=True, cpu=0)
+    stats = loop.run(lambda k, t: None, n_ticks=3)
+    assert stats.ticks == 3 and len(stats.notes) == 2
+
+
+def test_monotonic_clock_sleep_until_is_absolute():
+    c = MonotonicClock(spin_s=0.0)
+    t = c.now_ns()
+    c.sleep_until_ns(t - NS_PER_S)  # a past deadline returns at once
+    c.sleep_until_ns(t + 200_000)
+    assert c.now_ns() >= t + 200_000
+
+
+def test_invalid_arguments():
+    with pytest.raises(ValueError):
+        FixedRateLoop(0.0)
+    with pytest.raises(ValueError):
+        FixedRateLoop(1e-3).run(lambda k, t: None)
