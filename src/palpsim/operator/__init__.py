@@ -1,1 +1,14 @@
-"""palpsim.operator."""
+"""Simulated fingers and scripted palpation behaviours."""
+
+from .behaviours import (
+    Behaviour,
+    FollowPath,
+    ForceRamp,
+    Hold,
+    Sinusoid,
+    push_into,
+    trace_circle,
+)
+
+__all__ = ["Behaviour", "FollowPath", "ForceRamp", "Hold", "Sinusoid", "push_into",
+           "trace_circle"]

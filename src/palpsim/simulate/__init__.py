@@ -1,1 +1,1 @@
-"""palpsim.simulate."""
+"""Closed-loop simulation: the compiled kernel, runners and recordings."""

@@ -1,0 +1,134 @@
+"""Discrete-time controller: DOB force control, restriction-force compensation,
+stiffness rendering against the virtual tissue.
+
+One compiled tick function, :func:`controller_tick`, is used both by the
+closed-loop simulation kernel and by :class:`palpsim.control.ForceController`
+(which runs it against any Device), so the simulated and real controller are
+the same code.
+
+Notes
+-----
+Disturbance observer (paper Fig. 3b, Umeno & Hori 1991), ZOH-exact nominal
+model Pn(z): fg[k+1] = a fg[k] + bn (u[k] + d[k]), a = exp(-Ts/Tpn),
+bn = Kpn (1 - a). The raw input-referred disturbance is
+d_raw[k] = (fg[k] - a fg[k-1]) / bn - u_applied[k-1] and Q(z) is the ZOH
+first-order filter q = exp(-Ts/Tq). u_applied is the command *after*
+saturation and D/A quantisation, so the observer never winds up. There is
+no algebraic loop: u[k] = fd[k] / Kpn - d_hat[k] uses u_applied[k-1] only.
+Restriction-force compensation (Fig. 3a): fd = fr + m_hat a + b_hat v.
+Stiffness (Eq. 5): fr from :func:`palpsim.tissue.reaction_force`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .._jit import kernel
+from ..params import DeviceConfig
+from ..plant.hifi import force_range_n
+from ..plant.sensors import dac_output_v
+from ..tissue.kernel import reaction_force
+
+(CC_A1, CC_A2, CC_AR, CC_PATM, CC_A_NOM, CC_BN, CC_Q, CC_KPN, CC_VN, CC_MHAT, CC_BHAT,
+ CC_ALPHA_V, CC_TS, CC_FD_MIN, CC_FD_MAX, CC_LSB, CC_VMIN, CC_VMAX) = range(18)
+N_CONTROL_CONSTS = 18
+
+# controller state per axis
+CS_FG_PREV, CS_U_PREV, CS_DHAT, CS_X_PREV, CS_VF, CS_STARTED = range(6)
+N_CONTROL_STATE = 6
+
+# controller outputs per axis
+CO_VOLT, CO_FG, CO_FD, CO_FR, CO_VEL = range(5)
+N_CONTROL_OUT = 5
+
+# measurement rows (same order as palpsim.device.contract)
+M_P1, M_P2, M_POS, M_ACC, M_FORCE = range(5)
+
+
+def controller_consts(cfg: DeviceConfig) -> np.ndarray:
+    """Fold a configuration into the controller constant vector (``CC_*`` rows)."""
+    ct, cy, pn = cfg.controller, cfg.cylinder, cfg.pneumatic
+    ts = ct.control_period_s
+    a = math.exp(-ts / ct.nominal_time_constant_s)
+    fmin, fmax = force_range_n(cfg)
+    out = np.zeros(N_CONTROL_CONSTS)
+    out[CC_A1] = cy.head_area_m2
+    out[CC_A2] = cy.annulus_area_m2
+    out[CC_AR] = cy.rod_area_m2
+    out[CC_PATM] = pn.atmospheric_pressure_pa
+    out[CC_A_NOM] = a
+    out[CC_BN] = ct.nominal_gain_n_per_v * (1.0 - a)
+    out[CC_Q] = math.exp(-ts / ct.q_time_constant_s)
+    out[CC_KPN] = ct.nominal_gain_n_per_v
+    out[CC_VN] = cfg.valve.neutral_voltage_v
+    out[CC_MHAT] = ct.mass_compensation_kg
+    out[CC_BHAT] = ct.damping_compensation_n_s_per_m
+    out[CC_ALPHA_V] = 1.0 - math.exp(-2.0 * math.pi * ct.velocity_filter_hz * ts)
+    out[CC_TS] = ts
+    # Reference clamping: never ask for more than the cylinder can give (90 % of range).
+    out[CC_FD_MIN] = max(-ct.force_limit_n, 0.9 * fmin)
+    out[CC_FD_MAX] = min(ct.force_limit_n, 0.9 * fmax)
+    out[CC_LSB] = cfg.dac.lsb_v
+    out[CC_VMIN] = cfg.dac.min_voltage_v
+    out[CC_VMAX] = cfg.dac.max_voltage_v
+    return out
+
+
+@kernel
+def controller_tick(cc, cs, j, meas, fr_ext, lumps, regions, tissue_out, out):
+    """One controller period for all axes of variant ``j``.
+
+    Parameters
+    ----------
+    cc : (N_CONTROL_CONSTS, n_var) folded constants
+    cs : (n_axes, N_CONTROL_STATE, n_var) controller state, updated in place
+    meas : (5, n_axes) measurement (Pa, Pa, m, m/s^2, N)
+    fr_ext : (n_axes,) external force reference added to the tissue force (N)
+    lumps, regions : packed tissue (see palpsim.tissue)
+    tissue_out : (3,) scratch
+    out : (N_CONTROL_OUT, n_axes) outputs: valve voltage (V, as put out by the
+        D/A), generation force (N), demand fd (N), reference fr (N), velocity (m/s)
+    """
+    n_axes = meas.shape[1]
+    ts = cc[CC_TS, j]
+    # pass 1: forces and velocities from the sensors
+    for ax in range(n_axes):
+        fg = meas[M_P1, ax] * cc[CC_A1, j] - meas[M_P2, ax] * cc[CC_A2, j] \
+            - cc[CC_PATM, j] * cc[CC_AR, j]
+        x = meas[M_POS, ax]
+        if cs[ax, CS_STARTED, j] == 0.0:
+            cs[ax, CS_X_PREV, j] = x
+            cs[ax, CS_VF, j] = 0.0
+            cs[ax, CS_U_PREV, j] = 0.0
+            cs[ax, CS_FG_PREV, j] = fg
+            # start as if in steady state: fg = Kpn (u + d)
+            cs[ax, CS_DHAT, j] = fg / cc[CC_KPN, j]
+            cs[ax, CS_STARTED, j] = 1.0
+        v_raw = (x - cs[ax, CS_X_PREV, j]) / ts
+        cs[ax, CS_VF, j] += cc[CC_ALPHA_V, j] * (v_raw - cs[ax, CS_VF, j])
+        cs[ax, CS_X_PREV, j] = x
+        d_raw = (fg - cc[CC_A_NOM, j] * cs[ax, CS_FG_PREV, j]) / cc[CC_BN, j] \
+            - cs[ax, CS_U_PREV, j]
+        q = cc[CC_Q, j]
+        cs[ax, CS_DHAT, j] = q * cs[ax, CS_DHAT, j] + (1.0 - q) * d_raw
+        cs[ax, CS_FG_PREV, j] = fg
+        out[CO_FG, ax] = fg
+        out[CO_VEL, ax] = cs[ax, CS_VF, j]
+    # stiffness rendering against the virtual tissue (Eq. 4-5)
+    px = meas[M_POS, 0]
+    py = meas[M_POS, 1] if n_axes > 1 else 0.0
+    pz = meas[M_POS, 2] if n_axes > 2 else 0.0
+    reaction_force(lumps, regions, px, py, pz, tissue_out)
+    # pass 2: demand and command
+    for ax in range(n_axes):
+        fr = tissue_out[ax] + fr_ext[ax]
+        fd = fr + cc[CC_MHAT, j] * meas[M_ACC, ax] + cc[CC_BHAT, j] * cs[ax, CS_VF, j]
+        fd = min(max(fd, cc[CC_FD_MIN, j]), cc[CC_FD_MAX, j])
+        u = fd / cc[CC_KPN, j] - cs[ax, CS_DHAT, j]
+        volt = dac_output_v(cc[CC_VN, j] + u, cc[CC_VMIN, j], cc[CC_VMAX, j], cc[CC_LSB, j])
+        cs[ax, CS_U_PREV, j] = volt - cc[CC_VN, j]
+        out[CO_VOLT, ax] = volt
+        out[CO_FD, ax] = fd
+        out[CO_FR, ax] = fr

@@ -1,0 +1,194 @@
+"""High-fidelity continuous-time model of one pneumatic axis.
+
+Proportional 5/3 valve with second-order spool dynamics and underlap, ISO 6358
+edge flows with a linear (laminar) branch near pressure ratio 1, a polytropic
+head chamber whose volume follows the stroke (Richer & Hurmuzlu 2000), a
+regulated (constant-pressure) rod chamber, and platform + finger mechanics
+with end stops and optional Coulomb/Stribeck friction.
+
+The derivative is written as scalar, branch-light numba code so that the
+closed-loop kernel can inline it inside a loop over variants (SIMD-friendly):
+no ``exp``/``tanh`` in the hot path (smooth sign by ``v/sqrt(v^2+e^2)``,
+Stribeck bump by a rational curve). Constants are packed once per variant by
+:func:`plant_consts` (``PC_*`` rows) so the kernel reads folded numbers.
+
+State per axis (``X_*`` rows): position (m, 0 at mid-stroke), velocity (m/s),
+head pressure p1 (Pa abs), spool position s (-1..1), spool rate (1/s),
+accelerometer-filtered acceleration (m/s^2).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .._jit import inline_kernel
+from ..params import DeviceConfig
+
+# ---- state rows per axis
+X_POS, X_VEL, X_P1, X_SPOOL, X_SPOOL_RATE, X_ACC = range(6)
+N_STATE = 6
+STATE_NAMES = ("position_m", "velocity_m_per_s", "head_pressure_pa", "spool_position",
+               "spool_rate_per_s", "accel_filtered_m_per_s2")
+
+# ---- folded plant constants (rows of the per-variant constant array)
+(PC_A1, PC_A2, PC_AR, PC_HALF_STROKE, PC_V0, PC_RT, PC_PS, PC_P2, PC_PATM, PC_CQ,
+ PC_B, PC_RLAM, PC_LAM_SLOPE, PC_EPS, PC_WN2, PC_2ZWN, PC_A_IN, PC_A_OUT, PC_A_WORK,
+ PC_INV_MASS, PC_DAMP, PC_FC, PC_FS_MINUS_FC, PC_INV_VS2, PC_VEPS2, PC_K_STOP, PC_C_STOP,
+ PC_INV_TAU_ACC, PC_FINGER_MASS, PC_VN, PC_INV_VSPAN, PC_VMIN_DEAD, PC_INV_1MB) = range(33)
+N_PLANT_CONSTS = 33
+
+
+def plant_consts(cfg: DeviceConfig) -> np.ndarray:
+    """Fold a configuration into the plant constant vector (``PC_*`` rows)."""
+    c, pn, v, me, op, s = cfg.cylinder, cfg.pneumatic, cfg.valve, cfg.mechanics, cfg.operator, \
+        cfg.sensors
+    b, rl = v.critical_pressure_ratio, v.laminar_pressure_ratio
+    phi_lam = math.sqrt(1.0 - ((rl - b) / (1.0 - b)) ** 2)
+    wn = 2.0 * math.pi * v.spool_natural_frequency_hz
+    out = np.zeros(N_PLANT_CONSTS)
+    out[PC_A1] = c.head_area_m2
+    out[PC_A2] = c.annulus_area_m2
+    out[PC_AR] = c.rod_area_m2
+    out[PC_HALF_STROKE] = c.stroke_m / 2.0
+    out[PC_V0] = c.dead_volume_m3 + pn.tube_volume_m3
+    out[PC_RT] = pn.gas_constant_j_per_kg_k * pn.gas_temperature_k
+    out[PC_PS] = pn.supply_pressure_pa
+    out[PC_P2] = pn.rod_pressure_pa
+    out[PC_PATM] = pn.atmospheric_pressure_pa
+    # ISO 6358: mdot = C rho0 pu sqrt(T0/Tu) phi(r)
+    out[PC_CQ] = (v.sonic_conductance_m3_per_s_pa * v.reference_density_kg_per_m3
+                  * math.sqrt(v.reference_temperature_k / pn.gas_temperature_k))
+    out[PC_B] = b
+    out[PC_INV_1MB] = 1.0 / (1.0 - b)
+    out[PC_RLAM] = rl
+    out[PC_LAM_SLOPE] = phi_lam / (1.0 - rl)
+    out[PC_EPS] = v.underlap
+    out[PC_WN2] = wn * wn
+    out[PC_2ZWN] = 2.0 * v.spool_damping_ratio * wn
+    out[PC_A_IN] = pn.filling_exponent
+    out[PC_A_OUT] = pn.venting_exponent
+    out[PC_A_WORK] = pn.work_exponent
+    out[PC_INV_MASS] = 1.0 / (me.moving_mass_kg + op.finger_mass_kg)  # stored inverted
+    out[PC_DAMP] = me.viscous_damping_n_s_per_m
+    out[PC_FC] = me.coulomb_friction_n
+    out[PC_FS_MINUS_FC] = max(me.stribeck_friction_n - me.coulomb_friction_n, 0.0)
+    out[PC_INV_VS2] = 1.0 / me.stribeck_velocity_m_per_s**2
+    out[PC_VEPS2] = me.friction_smoothing_velocity_m_per_s**2
+    out[PC_K_STOP] = me.end_stop_stiffness_n_per_m
+    out[PC_C_STOP] = me.end_stop_damping_n_s_per_m
+    out[PC_INV_TAU_ACC] = 1.0 / s.accel_lag_s
+    out[PC_FINGER_MASS] = op.finger_mass_kg
+    out[PC_VN] = v.neutral_voltage_v
+    out[PC_INV_VSPAN] = 1.0 / (v.full_scale_voltage_v - v.neutral_voltage_v)
+    out[PC_VMIN_DEAD] = 0.05 * max(c.dead_volume_m3 + pn.tube_volume_m3, 1e-9)
+    return out
+
+
+@inline_kernel
+def edge_flow_kg_per_s(cq, opening, pu, pd, b, inv_1mb, rl, lam_slope):
+    """Signed mass flow (kg/s) through one metering edge from pu to pd (ISO 6358).
+
+    phi(r) = 1 for r <= b; sqrt(1 - ((r-b)/(1-b))^2) for b < r < r_lam; a linear
+    (laminar) branch to 0 at r = 1 so that the flow is smooth through r = 1.
+    """
+    hi = max(pu, pd)
+    lo = min(pu, pd)
+    r = lo / hi
+    z = (min(max(r, b), rl) - b) * inv_1mb
+    phi_turb = math.sqrt(1.0 - z * z)
+    phi_lam = lam_slope * (1.0 - r)
+    phi = phi_turb if r < rl else phi_lam
+    m = cq * opening * hi * phi
+    return m if pu >= pd else -m
+
+
+@inline_kernel
+def chamber_dp1_dt(pc, j, p1, s, x, v):
+    """dp1/dt (Pa/s) of the head chamber for spool s, position x, velocity v.
+
+    Notes
+    -----
+    Richer & Hurmuzlu energy balance:
+    dp1/dt = RT/V1 (a_in mdot_in - a_out mdot_out) - a p1 A1 v / V1,
+    V1 = V0 + A1 (L/2 + x).
+    """
+    eps = pc[PC_EPS, j]
+    s_c = min(max(s, -1.0), 1.0)
+    open_in = min(max(s_c + eps, 0.0), 1.0)
+    open_out = min(max(-s_c + eps, 0.0), 1.0)
+    b = pc[PC_B, j]
+    rl = pc[PC_RLAM, j]
+    ls = pc[PC_LAM_SLOPE, j]
+    cq = pc[PC_CQ, j]
+    ib = pc[PC_INV_1MB, j]
+    m_in = edge_flow_kg_per_s(cq, open_in, pc[PC_PS, j], p1, b, ib, rl, ls)
+    m_out = edge_flow_kg_per_s(cq, open_out, p1, pc[PC_PATM, j], b, ib, rl, ls)
+    a_in = pc[PC_A_IN, j]
+    a_out = pc[PC_A_OUT, j]
+    # Mass entering the chamber carries supply enthalpy (a_in); leaving, a_out.
+    e_in = (a_in if m_in > 0.0 else a_out) * m_in
+    e_out = (a_out if m_out > 0.0 else a_in) * m_out
+    a1 = pc[PC_A1, j]
+    vol = max(pc[PC_V0, j] + a1 * (pc[PC_HALF_STROKE, j] + x), pc[PC_VMIN_DEAD, j])
+    return (pc[PC_RT, j] * (e_in - e_out) - pc[PC_A_WORK, j] * p1 * a1 * v) / vol
+
+
+@inline_kernel
+def generation_force_n(pc, j, p1):
+    """fg = p1 A1 - p2 A2 - p_atm A_rod (N)."""
+    return p1 * pc[PC_A1, j] - pc[PC_P2, j] * pc[PC_A2, j] - pc[PC_PATM, j] * pc[PC_AR, j]
+
+
+@inline_kernel
+def axis_derivative(pc, j, x, v, p1, s, sd, af, volt, xi, vi, fi, kh, bh):
+    """Time derivative of one axis' state.
+
+    Parameters
+    ----------
+    pc : folded plant constants (``PC_*`` rows, one column per variant ``j``)
+    x, v, p1, s, sd, af : state (m, m/s, Pa, -, 1/s, m/s^2)
+    volt : valve command (V), held over the controller period
+    xi, vi, fi, kh, bh : operator intent: position (m), velocity (m/s), force (N),
+        finger stiffness (N/m) and damping (N s/m)
+
+    Returns
+    -------
+    (dx, dv, dp1, ds, dsd, daf), and the operator force on the platform (N)
+
+    Notes
+    -----
+    Mechanics, Eq. (2) with the finger: (m + m_h) x'' = fg + f_op - b x' + f_fric + f_stop.
+    """
+    fg = generation_force_n(pc, j, p1)
+    f_op = fi + kh * (xi - x) + bh * (vi - v)
+    # smooth Coulomb + Stribeck friction (no exp/tanh: vectorisable)
+    sgn = v / math.sqrt(v * v + pc[PC_VEPS2, j])
+    f_fric = -(pc[PC_FC, j] + pc[PC_FS_MINUS_FC, j] / (1.0 + v * v * pc[PC_INV_VS2, j])) * sgn
+    hs = pc[PC_HALF_STROKE, j]
+    over = max(x - hs, 0.0)
+    under = min(x + hs, 0.0)
+    pen = over + under
+    f_stop = -pc[PC_K_STOP, j] * pen - (pc[PC_C_STOP, j] * v if pen != 0.0 else 0.0)
+    acc = (fg + f_op - pc[PC_DAMP, j] * v + f_fric + f_stop) * pc[PC_INV_MASS, j]
+    s_cmd = min(max((volt - pc[PC_VN, j]) * pc[PC_INV_VSPAN, j], -1.0), 1.0)
+    dsd = pc[PC_WN2, j] * (s_cmd - s) - pc[PC_2ZWN, j] * sd
+    dp1 = chamber_dp1_dt(pc, j, p1, s, x, v)
+    daf = (acc - af) * pc[PC_INV_TAU_ACC, j]
+    return v, acc, dp1, sd, dsd, daf, f_op
+
+
+def equilibrium_head_pressure_pa(cfg: DeviceConfig, force_n: float = 0.0) -> float:
+    """Head pressure that makes the generation force ``force_n``."""
+    c, pn = cfg.cylinder, cfg.pneumatic
+    return (force_n + pn.rod_pressure_pa * c.annulus_area_m2
+            + pn.atmospheric_pressure_pa * c.rod_area_m2) / c.head_area_m2
+
+
+def force_range_n(cfg: DeviceConfig) -> tuple[float, float]:
+    """Generation force with the head chamber at atmosphere and at supply (N)."""
+    c, pn = cfg.cylinder, cfg.pneumatic
+    off = pn.rod_pressure_pa * c.annulus_area_m2 + pn.atmospheric_pressure_pa * c.rod_area_m2
+    return (pn.atmospheric_pressure_pa * c.head_area_m2 - off,
+            pn.supply_pressure_pa * c.head_area_m2 - off)

@@ -1,0 +1,69 @@
+"""Sensors and actuator I/O as the hardware has them.
+
+12-bit D/A with saturation; pressure sensors (noise, clipped to the sensor
+range) from which the controller computes the generation force; a wire
+encoder with finite resolution; an accelerometer with noise, bias and a
+first-order latency (the latency is the plant state ``X_ACC``); an optional
+force sensor between finger and platform. Noise is fed in as seeded standard
+normal numbers (``N_NOISE`` per axis per tick) so runs are reproducible and a
+batch run equals the same single runs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._jit import inline_kernel
+from ..params import DeviceConfig
+
+(SC_P_NOISE, SC_P_MAX, SC_ENC_RES, SC_INV_ENC_RES, SC_ACC_NOISE, SC_ACC_BIAS,
+ SC_F_NOISE) = range(7)
+N_SENSOR_CONSTS = 7
+# noise channels per axis
+NZ_P1, NZ_P2, NZ_ACC, NZ_FORCE = range(4)
+N_NOISE = 4
+
+
+def sensor_consts(cfg: DeviceConfig) -> np.ndarray:
+    s = cfg.sensors
+    out = np.zeros(N_SENSOR_CONSTS)
+    out[SC_P_NOISE] = s.pressure_noise_pa
+    out[SC_P_MAX] = s.pressure_max_pa
+    out[SC_ENC_RES] = s.encoder_resolution_m
+    out[SC_INV_ENC_RES] = 1.0 / s.encoder_resolution_m
+    out[SC_ACC_NOISE] = s.accel_noise_m_per_s2
+    out[SC_ACC_BIAS] = s.accel_bias_m_per_s2
+    out[SC_F_NOISE] = s.force_sensor_noise_n
+    return out
+
+
+@inline_kernel
+def pressure_reading_pa(sc, j, p, z):
+    return min(max(p + sc[SC_P_NOISE, j] * z, 0.0), sc[SC_P_MAX, j])
+
+
+@inline_kernel
+def encoder_reading_m(sc, j, x):
+    return np.floor(x * sc[SC_INV_ENC_RES, j] + 0.5) * sc[SC_ENC_RES, j]
+
+
+@inline_kernel
+def accel_reading_m_per_s2(sc, j, af, z):
+    return af + sc[SC_ACC_BIAS, j] + sc[SC_ACC_NOISE, j] * z
+
+
+@inline_kernel
+def force_reading_n(sc, j, f, z):
+    return f + sc[SC_F_NOISE, j] * z
+
+
+@inline_kernel
+def dac_output_v(volt, vmin, vmax, lsb):
+    """What the D/A puts out for a requested voltage: saturated, then quantised."""
+    v = min(max(volt, vmin), vmax)
+    return vmin + np.floor((v - vmin) / lsb + 0.5) * lsb
+
+
+def noise_block(rng: np.random.Generator, n_ticks: int, n_axes: int, n_var: int) -> np.ndarray:
+    """Standard normal sensor noise, shape (n_ticks, n_axes * N_NOISE, n_var)."""
+    return rng.standard_normal((n_ticks, n_axes * N_NOISE, n_var))
