@@ -1,0 +1,209 @@
+"""Serial backend end to end against the fake firmware (RigServer) on a pty."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from palpsim.device import protocol as p
+from palpsim.device.contract import Command, Device, DeviceError
+from palpsim.device.serial_backend import SerialDevice
+from palpsim.device.virtual_rig import RigServer, serve_pty, serve_tcp
+from palpsim.params import preset
+from palpsim.runtime._fallback import FallbackDevice, FallbackController
+from palpsim.runtime.control_loop import ControlLoop
+
+
+@pytest.fixture
+def cfg():
+    return preset()
+
+
+class Rig:
+    """Fake firmware on a pty in a thread; ``server.outgoing`` injects faults."""
+
+    def __init__(self, cfg, tcp=False, **kw):
+        self.device = FallbackDevice(cfg)
+        self.server = RigServer(self.device, cfg, **kw)
+        self.stop = threading.Event()
+        ready = threading.Event()
+        self.port = None
+
+        def on_ready(x):
+            self.port = x if not tcp else f"socket://127.0.0.1:{x}"
+            ready.set()
+
+        target = serve_tcp if tcp else serve_pty
+        self.thread = threading.Thread(target=target, args=(self.server, self.stop),
+                                       kwargs={"on_ready": on_ready}, daemon=True)
+        self.thread.start()
+        assert ready.wait(5.0)
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(5.0)
+
+
+@pytest.fixture
+def rig(cfg):
+    r = Rig(cfg)
+    yield r
+    r.close()
+
+
+def open_dev(rig, cfg, **kw):
+    dev = SerialDevice(rig.port, cfg, timeout_s=kw.pop("timeout_s", 0.2), **kw)
+    dev.open()
+    return dev
+
+
+def test_contract_and_round_trip(rig, cfg):
+    dev = open_dev(rig, cfg)
+    try:
+        assert isinstance(dev, Device)
+        assert dev.version.n_axes == 2 and dev.version.dac_bits == 12
+        m = dev.read()
+        np.testing.assert_allclose(m.rod_pressure_pa, cfg.pneumatic.rod_pressure_pa, atol=1)
+        dev.write(Command(np.array([6.0, 4.0])))
+        m2 = dev.read()  # a round trip: the command before it has been applied
+        # the firmware applied exactly the D/A counts of those voltages
+        assert rig.server.last_counts == tuple(p.volts_to_counts([6.0, 4.0], 12, 0.0, 10.0))
+        assert m2.time_s > 0.0
+        assert m2.position_m[0] > 0.0 > m2.position_m[1]  # the plant moved each way
+        assert dev.counters["frames_ok"] == 3 and dev.counters["crc_errors"] == 0
+    finally:
+        dev.close()
+    assert rig.server.last_counts is not None
+
+
+def test_tcp_transport(cfg):
+    r = Rig(cfg, tcp=True)
+    try:
+        dev = open_dev(r, cfg)
+        dev.read()
+        dev.write(Command.safe(2))
+        dev.close()
+        assert r.server.commands == 1
+    finally:
+        r.close()
+
+
+def corrupt_measurement(after=1):
+    state = {"n": 0}
+
+    def out(raw, msg_type):
+        if msg_type == p.MEASUREMENT:
+            state["n"] += 1
+            if state["n"] > after:
+                b = bytearray(raw)
+                b[12] ^= 0x40  # one bit in the payload
+                return bytes(b)
+        return raw
+    return out
+
+
+def test_corrupted_frame_is_counted_and_raises(rig, cfg):
+    dev = open_dev(rig, cfg)
+    rig.server.outgoing = corrupt_measurement(after=1)
+    dev.read()
+    with pytest.raises(DeviceError, match="corrupted"):
+        dev.read()
+    assert dev.counters["crc_errors"] == 1
+    dev.close()
+
+
+def test_short_frame_is_counted_and_raises(rig, cfg):
+    dev = open_dev(rig, cfg, timeout_s=0.05)
+    rig.server.outgoing = lambda raw, t: raw[:-5] if t == p.MEASUREMENT else raw
+    with pytest.raises(DeviceError, match="short frame"):
+        dev.read()
+    assert dev.counters["short_frames"] == 1
+    dev.close()
+
+
+def test_late_frame_is_counted_and_raises(rig, cfg):
+    dev = open_dev(rig, cfg)
+
+    def echo_old_request(raw, t):
+        if t != p.MEASUREMENT:
+            return raw
+        f = next(iter(_decode(raw)))
+        req, t_us, fl, wire = p.decode_measurement(f.payload)
+        return p.encode_frame(t, f.seq, p.encode_measurement(req - 1, t_us, wire, fl))
+
+    rig.server.outgoing = echo_old_request
+    with pytest.raises(DeviceError, match="late frame"):
+        dev.read()
+    assert dev.counters["late_frames"] == 1
+    dev.close()
+
+
+def test_no_answer_times_out(rig, cfg):
+    dev = open_dev(rig, cfg, timeout_s=0.05)
+    rig.server.outgoing = lambda raw, t: None if t == p.MEASUREMENT else raw
+    with pytest.raises(DeviceError, match="no answer"):
+        dev.read()
+    assert dev.counters["timeouts"] == 1
+    dev.close()
+
+
+def test_bad_command_is_never_sent(rig, cfg):
+    dev = open_dev(rig, cfg)
+    dev.write(Command(np.array([6.0, 6.0])))
+    dev.read()  # round trip: the firmware has processed everything before it
+    before = rig.server.commands
+    with pytest.raises(DeviceError, match="refused"):
+        dev.write(Command(np.array([np.nan, 5.0])))
+    with pytest.raises(DeviceError, match="refused"):
+        dev.write(Command(np.array([5.0, 5.0, 5.0])))
+    dev.read()
+    assert rig.server.commands == before  # no COMMAND frame reached the firmware
+    assert dev.counters["refused_commands"] == 2
+    dev.close()
+
+
+def test_firmware_watchdog_fault_reaches_host(cfg):
+    r = Rig(cfg, watchdog_s=0.05)
+    try:
+        dev = open_dev(r, cfg)
+        dev.read()
+        dev.write(Command(np.array([7.0, 7.0])))
+        deadline = time.monotonic() + 5.0
+        while r.server.faults_sent == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        with pytest.raises(DeviceError, match="firmware fault 1"):
+            dev.read()
+        assert dev.counters["faults"] == 1
+        dev.close()
+    finally:
+        r.close()
+
+
+def test_wrong_axis_count_refused_at_open(rig, cfg):
+    dev = SerialDevice(rig.port, cfg.replace(n_axes=1), timeout_s=0.2)
+    with pytest.raises(DeviceError, match="axes"):
+        dev.open()
+
+
+def test_control_loop_over_serial_faults_to_safe_state_on_corruption(rig, cfg):
+    dev = open_dev(rig, cfg)
+    ctl = FallbackController(cfg)
+    loop = ControlLoop(dev, ctl, period_s=cfg.controller.control_period_s,
+                       reference=lambda t, out: out.fill(2.0), handle_signals=False,
+                       max_lateness_s=None)
+    rig.server.outgoing = corrupt_measurement(after=20)
+    stats = loop.run(duration_s=2.0)
+    assert stats.stop_reason == "fault:device_error" and stats.ticks == 20
+    # the safe command was the last thing written after the fault
+    rig.server.outgoing = None
+    dev.read()
+    assert rig.server.last_counts == tuple(dev._safe_counts)
+    assert loop.safe_writes == 1
+    dev.close()
+
+
+def _decode(raw):
+    d = p.FrameDecoder()
+    d.feed(raw)
+    return list(d.frames())
