@@ -1,0 +1,152 @@
+"""Recorder (HDF5, crash-safe), replay, and the state bus."""
+
+import subprocess
+import sys
+import textwrap
+import threading
+
+import numpy as np
+import pytest
+
+from palpsim.params import preset
+from palpsim.runtime.bus import StateBus
+from palpsim.runtime.recorder import Recorder, read_recording, replay
+
+
+def test_round_trip_with_units_and_config(tmp_path):
+    cfg = preset()
+    path = tmp_path / "r.h5"
+    rec = Recorder(path, {"position_m": ((2,), "m"), "count": ((), "1")},
+                   sample_period_s=1e-3, flush_interval_s=0.01, config=cfg,
+                   attrs={"backend": "test"})
+    assert rec.chunk_rows == 10
+    for i in range(25):
+        r = rec.begin_row()
+        rec.buffer("time_s")[r] = i * 1e-3
+        rec.buffer("position_m")[r] = (i, -i)
+        rec.buffer("count")[r] = i
+        rec.end_row()
+    rec.close(final_attrs={"ticks": 25, "notes": ["a", "b"]})
+    d = read_recording(path)
+    np.testing.assert_array_equal(d["count"], np.arange(25))
+    np.testing.assert_array_equal(d["position_m"][:, 1], -np.arange(25))
+    assert d["units"]["position_m"] == "m" and d["units"]["time_s"] == "s"
+    assert d["attrs"]["backend"] == "test" and d["attrs"]["ticks"] == 25
+    assert "control_period_s" in d["attrs"]["config_toml"]
+    assert d["attrs"]["palpsim_version"]
+
+
+WRITER = textwrap.dedent("""
+    import sys
+    from palpsim.runtime.recorder import Recorder
+    rec = Recorder(sys.argv[1], {"x": ((2,), "m")}, sample_period_s=1e-3,
+                   flush_interval_s=0.05)
+    i = 0
+    while True:
+        r = rec.begin_row()
+        rec.buffer("time_s")[r] = i * 1e-3
+        rec.buffer("x")[r] = (i, 2 * i)
+        rec.end_row()
+        i += 1
+        if rec.rows_written and rec._row == 0:
+            print(rec.rows_written, flush=True)  # a flush has completed
+""")
+
+
+def test_kill_9_leaves_everything_up_to_the_last_flush_readable(tmp_path):
+    path = tmp_path / "killed.h5"
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        flushed = [int(proc.stdout.readline()) for _ in range(40)]
+    finally:
+        proc.kill()  # SIGKILL: no cleanup at all
+        proc.wait(10)
+    d = read_recording(path)
+    n = len(d["time_s"])
+    assert n >= flushed[-1]  # nothing flushed is lost
+    np.testing.assert_array_equal(d["x"][:, 0], np.arange(n))
+    np.testing.assert_array_equal(d["x"][:, 1], 2 * np.arange(n))
+    assert not np.isnan(d["time_s"]).any()
+
+
+def test_replay_writes_a_png(tmp_path):
+    path = tmp_path / "r.h5"
+    with Recorder(path, {"position_m": ((2,), "m"), "force_n": ((2,), "N")},
+                  sample_period_s=1e-3) as rec:
+        for i in range(50):
+            rec.append(time_s=i * 1e-3, position_m=(i, i), force_n=(1, 2))
+    out = replay(path, tmp_path / "r.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_read_missing_file():
+    with pytest.raises(FileNotFoundError):
+        read_recording("/nonexistent/x.h5")
+
+
+def test_bus_latest_value_and_history():
+    bus = StateBus({"t": (), "pos": (2,)}, history=4, history_decimation=2)
+    assert bus.read() is None
+    for i in range(10):
+        bus.field("t")[...] = i
+        bus.field("pos")[:] = (i, -i)
+        bus.publish()
+    snap = bus.read()
+    assert snap["t"] == 9 and list(snap["pos"]) == [9, -9]
+    h = bus.history()
+    assert list(h["t"]) == [2, 4, 6, 8]  # every 2nd publish, oldest first
+    snap["pos"][0] = 100  # a copy: the bus is unaffected
+    assert bus.read()["pos"][0] == 9
+
+
+def test_bus_readers_always_see_consistent_snapshots():
+    bus = StateBus({"a": (8,), "b": (8,)}, history=16)
+    stop = threading.Event()
+    bad = []
+
+    def writer():
+        i = 0
+        while not stop.is_set():
+            bus.field("a")[:] = i
+            bus.field("b")[:] = -i
+            bus.publish()
+            i += 1
+
+    def reader():
+        while not stop.is_set():
+            s = bus.read()
+            if s is not None and not (np.all(s["a"] == s["a"][0])
+                                      and np.all(s["b"] == -s["a"][0])):
+                bad.append(s)
+
+    import sys as _sys
+    old = _sys.getswitchinterval()
+    _sys.setswitchinterval(1e-6)  # interleave as much as CPython allows
+    try:
+        ts = [threading.Thread(target=writer), threading.Thread(target=reader)]
+        for t in ts:
+            t.start()
+        threading.Event().wait(0.3)
+        stop.set()
+        for t in ts:
+            t.join()
+    finally:
+        _sys.setswitchinterval(old)
+    assert not bad and bus.publishes > 0
+
+
+def test_bus_over_shared_memory():
+    from multiprocessing import shared_memory
+    layout = {"x": (3,)}
+    shm = shared_memory.SharedMemory(create=True, size=StateBus.nbytes(layout))
+    try:
+        w = StateBus(layout, buffer=shm.buf)
+        r = StateBus(layout, buffer=shm.buf)
+        w.field("x")[:] = (1, 2, 3)
+        w.publish()
+        assert list(r.read()["x"]) == [1, 2, 3]
+        del w, r
+    finally:
+        shm.close()
+        shm.unlink()
