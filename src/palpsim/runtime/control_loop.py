@@ -1,0 +1,230 @@
+"""The haptic loop: device.read -> controller.step -> device.write, at a fixed rate.
+
+Knows only the Device contract and the controller contract
+(``step(meas, force_reference_n) -> Command``). A safety supervisor, if
+given, *is* the device the loop talks to (it wraps the raw one) and is asked
+``check_watchdog(now_s)`` every tick; once it reports ``faulted`` the loop
+stops. Every exit writes ``Command.safe`` straight to the raw device and
+flushes the recording.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ..device.contract import CHANNEL_NAMES, Command, Device, DeviceError
+from .bus import StateBus
+from .clock import NS_PER_S, Clock
+from .loop import FixedRateLoop, LoopFault, LoopStats
+from .recorder import Recorder
+
+__all__ = ["ControlLoop", "make_controller", "make_device", "make_supervisor",
+           "bus_layout", "recorder_channels"]
+
+_UNITS = {"head_pressure_pa": "Pa", "rod_pressure_pa": "Pa", "position_m": "m",
+          "acceleration_m_per_s2": "m/s^2", "force_sensor_n": "N"}
+_CONTROLLER_ARRAYS = (("force_n", "N"), ("force_demand_n", "N"), ("reference_force_n", "N"))
+
+
+def make_device(config, tissue=None, operator=None) -> Device:
+    """``palpsim.device.sim.SimDevice`` if it exists, else the runtime's stand-in."""
+    try:
+        sim = importlib.import_module("palpsim.device.sim")
+    except ImportError:
+        from ._fallback import FallbackDevice
+        return FallbackDevice(config)
+    return sim.SimDevice(config, tissue=tissue, operator=operator)
+
+
+def make_controller(config, tissue=None):
+    """``palpsim.control.ForceController`` if it exists, else the runtime's stand-in."""
+    try:
+        ctl = importlib.import_module("palpsim.control")
+        cls = ctl.ForceController
+    except (ImportError, AttributeError):
+        from ._fallback import FallbackController
+        return FallbackController(config, tissue=tissue)
+    return cls(config, tissue=tissue)
+
+
+def make_supervisor(device: Device, config):
+    """Wrap ``device`` in ``palpsim.device.safety.SafetySupervisor`` if available, else None."""
+    try:
+        safety = importlib.import_module("palpsim.device.safety")
+    except ImportError:
+        return None
+    return safety.SafetySupervisor(device, safety.SafetyLimits.from_config(config))
+
+
+def recorder_channels(n_axes: int, controller: Any = None) -> dict[str, tuple[tuple, str]]:
+    ch: dict[str, tuple[tuple, str]] = {"lateness_s": ((), "s")}
+    ch["device_time_s"] = ((), "s")
+    for name in CHANNEL_NAMES:
+        ch[name] = ((n_axes,), _UNITS[name])
+    ch["valve_voltage_v"] = ((n_axes,), "V")
+    for name, unit in _CONTROLLER_ARRAYS:
+        if controller is not None and hasattr(controller, name):
+            ch[name] = ((n_axes,), unit)
+    return ch
+
+
+def bus_layout(n_axes: int) -> dict[str, tuple]:
+    return {"time_s": (), "tick": (), "faulted": (),
+            "position_m": (n_axes,), "force_n": (n_axes,), "reference_force_n": (n_axes,),
+            "force_sensor_n": (n_axes,), "head_pressure_pa": (n_axes,),
+            "rod_pressure_pa": (n_axes,), "valve_voltage_v": (n_axes,)}
+
+
+class ControlLoop:
+    """Run a controller against a device at a fixed rate, fail-safe.
+
+    Parameters
+    ----------
+    device : Device
+        The raw device (the safe command is always written to it directly).
+    controller : object
+        ``step(meas, force_reference_n) -> Command``.
+    period_s : float
+        Control period (s).
+    clock : Clock, optional
+        Real clock by default; ``SimClock`` in tests.
+    supervisor : object, optional
+        A Device wrapping ``device`` with ``faulted``, ``fault`` and
+        ``check_watchdog(now_s)``; the loop reads and writes through it.
+    recorder : Recorder, optional
+        Receives one row per tick (channels from ``recorder_channels``).
+    bus : StateBus, optional
+        Receives one snapshot per tick (layout ``bus_layout``).
+    reference : callable, optional
+        ``reference(t_s, out)`` fills the force reference (N) for time ``t_s``.
+    max_lateness_s : float, optional
+        Lateness watchdog (s), default 5 periods; ``None`` = off.
+    **loop_kw
+        ``realtime``, ``cpu``, ``handle_signals``, ``window`` for ``FixedRateLoop``.
+    """
+
+    def __init__(self, device: Device, controller: Any, *, period_s: float,
+                 clock: Clock | None = None, supervisor: Any = None,
+                 recorder: Recorder | None = None, bus: StateBus | None = None,
+                 reference: Callable[[float, np.ndarray], None] | None = None,
+                 max_lateness_s: float | None | str = "default", **loop_kw: Any) -> None:
+        self.device = device
+        self.io = supervisor if supervisor is not None else device
+        self.supervisor = supervisor
+        self.controller = controller
+        self.recorder = recorder
+        self.bus = bus
+        self.reference = reference
+        if max_lateness_s == "default":
+            max_lateness_s = 5.0 * period_s
+        self.loop = FixedRateLoop(period_s, clock, max_lateness_s=max_lateness_s, **loop_kw)
+        self.n_axes = int(device.n_axes)
+        self.safe_command = Command.safe(self.n_axes, device.neutral_voltage_v)
+        self._ref = np.zeros(self.n_axes)
+        self.safe_writes = 0
+        self.safe_error: str | None = None
+
+    def run(self, *, duration_s: float | None = None,
+            n_ticks: int | None = None) -> LoopStats:
+        """Run until the duration, a fault, a signal or ``stop()``; device left safe."""
+        io, ctl, rec, bus, sup = (self.io, self.controller, self.recorder, self.bus,
+                                  self.supervisor)
+        loop = self.loop
+        clock = loop.clock
+        ref = self._ref
+        reference = self.reference
+        ref_arg = ref if reference is not None else None
+        perf = time.perf_counter_ns
+        arrays = [getattr(ctl, n, None) for n, _ in _CONTROLLER_ARRAYS]
+        if rec is not None:
+            rb_lat, rb_dev_t = rec.buffer("lateness_s"), rec.buffer("device_time_s")
+            rb_t = rec.buffer("time_s")
+            rb_meas = [rec.buffer(n) for n in CHANNEL_NAMES]
+            rb_u = rec.buffer("valve_voltage_v")
+            rb_ctl = [(rec.buffer(n), a) for (n, _), a in zip(_CONTROLLER_ARRAYS, arrays)
+                      if a is not None and n in rec.channels]
+        if bus is not None:
+            bf = {k: bus.field(k) for k in bus.layout}
+        t_start_ns = clock.now_ns()
+
+        def tick(k: int, t_s: float) -> None:
+            try:
+                meas = io.read()
+                if sup is not None:
+                    sup.check_watchdog((clock.now_ns() - t_start_ns) / NS_PER_S)
+                    if sup.faulted:
+                        raise LoopFault("supervisor", _fault_text(sup))
+                if reference is not None:
+                    reference(t_s, ref)
+                t0 = perf()
+                cmd = ctl.step(meas, ref_arg)
+                loop.record_step_ns(perf() - t0)
+                io.write(cmd)
+            except DeviceError as exc:
+                raise LoopFault("device_error", str(exc)) from exc
+            if sup is not None and sup.faulted:
+                raise LoopFault("supervisor", _fault_text(sup))
+            if rec is not None:
+                r = rec.begin_row()
+                rb_t[r] = t_s
+                rb_lat[r] = (clock.now_ns() - t_start_ns) / NS_PER_S - t_s
+                rb_dev_t[r] = meas.time_s
+                for buf, row in zip(rb_meas, meas.data):
+                    buf[r] = row
+                rb_u[r] = cmd.valve_voltage_v
+                for buf, a in rb_ctl:
+                    buf[r] = a
+                rec.end_row()
+            if bus is not None:
+                bf["time_s"][...] = t_s
+                bf["tick"][...] = k
+                bf["position_m"][:] = meas.position_m
+                bf["force_sensor_n"][:] = meas.force_sensor_n
+                bf["head_pressure_pa"][:] = meas.head_pressure_pa
+                bf["rod_pressure_pa"][:] = meas.rod_pressure_pa
+                bf["valve_voltage_v"][:] = cmd.valve_voltage_v
+                if arrays[0] is not None:
+                    bf["force_n"][:] = arrays[0]
+                bf["reference_force_n"][:] = ref if arrays[2] is None else arrays[2]
+                bus.publish()
+
+        stats = loop.run(tick, duration_s=duration_s, n_ticks=n_ticks, safe=self._safe)
+        if sup is not None and getattr(sup, "faulted", False) and stats.fault is None:
+            stats.fault = f"supervisor: {_fault_text(sup)}"
+        if self.safe_error:
+            stats.notes.append(f"safe command write failed: {self.safe_error}")
+        return stats
+
+    def stop(self, reason: str = "stopped") -> None:
+        self.loop.stop(reason)
+
+    def _safe(self) -> None:
+        """Valves to neutral (straight to the raw device), then flush the recording."""
+        try:
+            self.device.write(self.safe_command)
+            self.safe_writes += 1
+        except Exception as exc:  # noqa: BLE001 - the device may be gone; still flush
+            self.safe_error = f"{type(exc).__name__}: {exc}"
+        finally:
+            if self.bus is not None:
+                self.bus.field("faulted")[...] = 1.0 if self.loop._stop_reason and \
+                    self.loop._stop_reason.startswith(("fault", "exception")) else 0.0
+                self.bus.field("valve_voltage_v")[:] = self.safe_command.valve_voltage_v
+                self.bus.publish()
+            if self.recorder is not None:
+                self.recorder.flush()
+
+
+def _fault_text(sup: Any) -> str:
+    f = getattr(sup, "fault", None)
+    if f is None:
+        return "faulted"
+    if isinstance(f, tuple):
+        return ": ".join(str(x) for x in f)
+    cause, msg = getattr(f, "cause", None), getattr(f, "message", None)
+    return f"{cause}: {msg}" if cause is not None else str(f)

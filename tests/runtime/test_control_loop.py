@@ -1,0 +1,180 @@
+"""Every fault path of the control loop ends with Command.safe written and the recording flushed."""
+
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from palpsim.device.contract import Command, DeviceError
+from palpsim.params import preset
+from palpsim.runtime._fallback import FallbackController, FallbackDevice
+from palpsim.runtime.bus import StateBus
+from palpsim.runtime.clock import SimClock
+from palpsim.runtime.control_loop import ControlLoop, bus_layout, recorder_channels
+from palpsim.runtime.recorder import Recorder, read_recording
+
+CFG = preset()
+PERIOD = CFG.controller.control_period_s
+
+
+class SpyDevice(FallbackDevice):
+    """Records every command; can fail on a chosen read."""
+
+    def __init__(self, cfg, fail_read_at=None, clock=None, slow_at=None):
+        super().__init__(cfg)
+        self.written = []
+        self.reads = 0
+        self.fail_read_at = fail_read_at
+        self.clock, self.slow_at = clock, slow_at
+
+    def read(self):
+        self.reads += 1
+        if self.reads == self.fail_read_at:
+            raise DeviceError("no answer within 5 ms")
+        if self.slow_at is not None and self.reads == self.slow_at:
+            self.clock.advance_s(20 * PERIOD)  # the device hung for 20 periods
+        return super().read()
+
+    def write(self, command):
+        self.written.append(np.array(command.valve_voltage_v))
+        super().write(command)
+
+
+class FakeSupervisor:
+    """Same protocol as palpsim.device.safety.SafetySupervisor."""
+
+    def __init__(self, dev, trip_at):
+        self.dev, self.trip_at = dev, trip_at
+        self.n_axes, self.neutral_voltage_v = dev.n_axes, dev.neutral_voltage_v
+        self.faulted, self.fault, self.n = False, None, 0
+
+    def read(self):
+        return self.dev.read()
+
+    def write(self, cmd):
+        self.dev.write(cmd)
+
+    def check_watchdog(self, now_s):
+        self.n += 1
+        if self.n == self.trip_at:
+            self.faulted, self.fault = True, ("position_limit", "x beyond 24 mm")
+
+
+def setup(tmp_path, **dev_kw):
+    clock = SimClock()
+    dev = SpyDevice(CFG, clock=clock, **dev_kw)
+    ctl = FallbackController(CFG)
+    rec = Recorder(tmp_path / "run.h5", recorder_channels(2, ctl), sample_period_s=PERIOD,
+                   flush_interval_s=1.0, config=CFG)
+    bus = StateBus(bus_layout(2), history=8)
+    return clock, dev, ctl, rec, bus
+
+
+def assert_safe(dev, rec_path, n_rows):
+    np.testing.assert_array_equal(dev.written[-1], Command.safe(2, 5.0).valve_voltage_v)
+    d = read_recording(rec_path)
+    assert len(d["time_s"]) == n_rows  # flushed although the chunk was not full
+    return d
+
+
+def test_normal_run_records_and_publishes(tmp_path):
+    clock, dev, ctl, rec, bus = setup(tmp_path)
+    loop = ControlLoop(dev, ctl, period_s=PERIOD, clock=clock, recorder=rec, bus=bus,
+                       reference=lambda t, out: out.fill(1.0), handle_signals=False)
+    stats = loop.run(duration_s=0.5)
+    rec.close()
+    assert stats.ticks == 100 and stats.stop_reason == "completed" and stats.fault is None
+    d = assert_safe(dev, rec.path, 100)
+    np.testing.assert_allclose(np.diff(d["time_s"]), PERIOD)
+    np.testing.assert_array_equal(d["reference_force_n"][-1], [1.0, 1.0])
+    assert d["units"]["head_pressure_pa"] == "Pa"
+    snap = bus.read()
+    assert snap["tick"] == 99 and snap["faulted"] == 0.0
+    np.testing.assert_array_equal(snap["valve_voltage_v"], [5.0, 5.0])  # safe at the end
+    assert len(dev.written) == 101  # 100 control commands + the safe one
+
+
+def test_device_error_reaches_safe_state(tmp_path):
+    clock, dev, ctl, rec, bus = setup(tmp_path, fail_read_at=31)
+    loop = ControlLoop(dev, ctl, period_s=PERIOD, clock=clock, recorder=rec, bus=bus,
+                       handle_signals=False)
+    stats = loop.run(duration_s=1.0)
+    assert stats.stop_reason == "fault:device_error" and "no answer" in stats.fault
+    assert_safe(dev, rec.path, 30)
+    assert bus.read()["faulted"] == 1.0
+    rec.close()
+
+
+def test_late_tick_watchdog_reaches_safe_state(tmp_path):
+    clock, dev, ctl, rec, bus = setup(tmp_path, slow_at=11)
+    loop = ControlLoop(dev, ctl, period_s=PERIOD, clock=clock, recorder=rec,
+                       max_lateness_s=3 * PERIOD, handle_signals=False)
+    stats = loop.run(duration_s=1.0)
+    assert stats.stop_reason == "fault:late"
+    assert_safe(dev, rec.path, 11)
+    rec.close()
+
+
+def test_supervisor_fault_reaches_safe_state(tmp_path):
+    clock, dev, ctl, rec, bus = setup(tmp_path)
+    sup = FakeSupervisor(dev, trip_at=7)
+    loop = ControlLoop(dev, ctl, period_s=PERIOD, clock=clock, recorder=rec,
+                       supervisor=sup, handle_signals=False)
+    stats = loop.run(duration_s=1.0)
+    assert stats.stop_reason == "fault:supervisor" and "position_limit" in stats.fault
+    assert_safe(dev, rec.path, 6)
+    rec.close()
+
+
+def test_controller_exception_reaches_safe_state_and_propagates(tmp_path):
+    clock, dev, ctl, rec, bus = setup(tmp_path)
+    calls = {"n": 0}
+    step = ctl.step
+
+    def broken(meas, ref=None):
+        calls["n"] += 1
+        if calls["n"] == 15:
+            raise FloatingPointError("controller diverged")
+        return step(meas, ref)
+
+    ctl.step = broken
+    loop = ControlLoop(dev, ctl, period_s=PERIOD, clock=clock, recorder=rec,
+                       handle_signals=False)
+    with pytest.raises(FloatingPointError):
+        loop.run(duration_s=1.0)
+    assert_safe(dev, rec.path, 14)
+    rec.close()
+
+
+def test_sigterm_reaches_safe_state(tmp_path):
+    clock, dev, ctl, rec, bus = setup(tmp_path)
+
+    def ref(t, out):
+        out.fill(0.0)
+        if t >= 20 * PERIOD - 1e-12 and t < 21 * PERIOD - 1e-12:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    loop = ControlLoop(dev, ctl, period_s=PERIOD, clock=clock, recorder=rec, reference=ref)
+    stats = loop.run(duration_s=1.0)
+    assert stats.stop_reason == "SIGTERM"
+    n = stats.ticks
+    assert 20 <= n <= 22
+    assert_safe(dev, rec.path, n)
+    rec.close()
+
+
+def test_safe_state_even_if_the_device_is_gone(tmp_path):
+    clock, dev, ctl, rec, bus = setup(tmp_path, fail_read_at=5)
+
+    def dead_write(cmd):
+        raise DeviceError("port closed")
+
+    loop = ControlLoop(dev, ctl, period_s=PERIOD, clock=clock, recorder=rec,
+                       handle_signals=False)
+    dev.write = dead_write
+    stats = loop.run(duration_s=1.0)
+    assert stats.stop_reason == "fault:device_error"
+    assert any("safe command write failed" in n for n in stats.notes)
+    assert len(read_recording(rec.path)["time_s"]) == 0  # first write failed: no rows
+    rec.close()
