@@ -178,3 +178,16 @@ def test_safe_state_even_if_the_device_is_gone(tmp_path):
     assert any("safe command write failed" in n for n in stats.notes)
     assert len(read_recording(rec.path)["time_s"]) == 0  # first write failed: no rows
     rec.close()
+
+
+def test_with_the_real_safety_supervisor(tmp_path):
+    safety = pytest.importorskip("palpsim.device.safety")
+    clock, dev, ctl, rec, bus = setup(tmp_path, fail_read_at=40)
+    sup = safety.SafetySupervisor(dev, safety.SafetyLimits.from_config(CFG))
+    loop = ControlLoop(dev, ctl, period_s=PERIOD, clock=clock, recorder=rec,
+                       supervisor=sup, handle_signals=False)
+    stats = loop.run(duration_s=1.0)
+    assert stats.stop_reason == "fault:device_error"
+    assert sup.faulted and sup.fault.cause.value == "device_error"
+    assert_safe(dev, rec.path, 39)
+    rec.close()

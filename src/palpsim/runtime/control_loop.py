@@ -94,8 +94,9 @@ class ControlLoop:
     clock : Clock, optional
         Real clock by default; ``SimClock`` in tests.
     supervisor : object, optional
-        A Device wrapping ``device`` with ``faulted``, ``fault`` and
-        ``check_watchdog(now_s)``; the loop reads and writes through it.
+        A Device wrapping ``device`` (``palpsim.device.safety.SafetySupervisor``)
+        with ``faulted``, ``fault`` and ``tick(now_s)`` or ``check_watchdog(now_s)``,
+        called before each read; the loop reads and writes through it.
     recorder : Recorder, optional
         Receives one row per tick (channels from ``recorder_channels``).
     bus : StateBus, optional
@@ -150,15 +151,22 @@ class ControlLoop:
                       if a is not None and n in rec.channels]
         if bus is not None:
             bf = {k: bus.field(k) for k in bus.layout}
+        sup_tick = getattr(sup, "tick", None)
         t_start_ns = clock.now_ns()
 
         def tick(k: int, t_s: float) -> None:
             try:
-                meas = io.read()
                 if sup is not None:
-                    sup.check_watchdog((clock.now_ns() - t_start_ns) / NS_PER_S)
+                    now_s = (clock.now_ns() - t_start_ns) / NS_PER_S
+                    if sup_tick is not None:
+                        sup_tick(now_s)  # advances the supervisor's time, runs its watchdog
+                    else:
+                        sup.check_watchdog(now_s)
                     if sup.faulted:
                         raise LoopFault("supervisor", _fault_text(sup))
+                meas = io.read()
+                if sup is not None and sup.faulted:
+                    raise LoopFault("supervisor", _fault_text(sup))
                 if reference is not None:
                     reference(t_s, ref)
                 t0 = perf()
@@ -227,4 +235,5 @@ def _fault_text(sup: Any) -> str:
     if isinstance(f, tuple):
         return ": ".join(str(x) for x in f)
     cause, msg = getattr(f, "cause", None), getattr(f, "message", None)
+    cause = getattr(cause, "value", cause)  # an enum member
     return f"{cause}: {msg}" if cause is not None else str(f)
