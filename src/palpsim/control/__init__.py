@@ -1,1 +1,5 @@
-"""palpsim.control."""
+"""Discrete-time control: DOB force control, compensation, stiffness rendering."""
+
+from .controller import ForceController
+
+__all__ = ["ForceController"]

@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from .._jit import kernel
+from .._jit import inline_kernel, kernel
 from ..params import DeviceConfig
 from ..plant.hifi import force_range_n
 from ..plant.sensors import dac_output_v
@@ -76,6 +76,23 @@ def controller_consts(cfg: DeviceConfig) -> np.ndarray:
     return out
 
 
+@inline_kernel
+def dob_observe(cc, cs, ax, j, fg):
+    """Update the disturbance estimate from the measured force (Q-filtered)."""
+    d_raw = (fg - cc[CC_A_NOM, j] * cs[ax, CS_FG_PREV, j]) / cc[CC_BN, j] \
+        - cs[ax, CS_U_PREV, j]
+    q = cc[CC_Q, j]
+    cs[ax, CS_DHAT, j] = q * cs[ax, CS_DHAT, j] + (1.0 - q) * d_raw
+    cs[ax, CS_FG_PREV, j] = fg
+
+
+@inline_kernel
+def dob_command(cc, cs, ax, j, fd):
+    """Valve command deviation from neutral (V) for the demand ``fd`` (N); the caller
+    must store the command actually applied in ``cs[ax, CS_U_PREV, j]``."""
+    return fd / cc[CC_KPN, j] - cs[ax, CS_DHAT, j]
+
+
 @kernel
 def controller_tick(cc, cs, j, meas, fr_ext, lumps, regions, tissue_out, out):
     """One controller period for all axes of variant ``j``.
@@ -109,11 +126,7 @@ def controller_tick(cc, cs, j, meas, fr_ext, lumps, regions, tissue_out, out):
         v_raw = (x - cs[ax, CS_X_PREV, j]) / ts
         cs[ax, CS_VF, j] += cc[CC_ALPHA_V, j] * (v_raw - cs[ax, CS_VF, j])
         cs[ax, CS_X_PREV, j] = x
-        d_raw = (fg - cc[CC_A_NOM, j] * cs[ax, CS_FG_PREV, j]) / cc[CC_BN, j] \
-            - cs[ax, CS_U_PREV, j]
-        q = cc[CC_Q, j]
-        cs[ax, CS_DHAT, j] = q * cs[ax, CS_DHAT, j] + (1.0 - q) * d_raw
-        cs[ax, CS_FG_PREV, j] = fg
+        dob_observe(cc, cs, ax, j, fg)
         out[CO_FG, ax] = fg
         out[CO_VEL, ax] = cs[ax, CS_VF, j]
     # stiffness rendering against the virtual tissue (Eq. 4-5)
@@ -126,7 +139,7 @@ def controller_tick(cc, cs, j, meas, fr_ext, lumps, regions, tissue_out, out):
         fr = tissue_out[ax] + fr_ext[ax]
         fd = fr + cc[CC_MHAT, j] * meas[M_ACC, ax] + cc[CC_BHAT, j] * cs[ax, CS_VF, j]
         fd = min(max(fd, cc[CC_FD_MIN, j]), cc[CC_FD_MAX, j])
-        u = fd / cc[CC_KPN, j] - cs[ax, CS_DHAT, j]
+        u = dob_command(cc, cs, ax, j, fd)
         volt = dac_output_v(cc[CC_VN, j] + u, cc[CC_VMIN, j], cc[CC_VMAX, j], cc[CC_LSB, j])
         cs[ax, CS_U_PREV, j] = volt - cc[CC_VN, j]
         out[CO_VOLT, ax] = volt

@@ -1,0 +1,190 @@
+"""The simulated device: the high-fidelity plant behind the Device contract.
+
+It exchanges exactly what the rig's DAQ exchanges (see ``contract``): sensor
+readings in, valve voltages out. Its clock is its controller: every
+``write`` holds the command (zero-order hold) and advances the plant by one
+``control_period_s``. Ground truth for tests and figures comes from
+:meth:`SimDevice.truth`, never through ``read``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._jit import kernel
+from ..control.dob import N_CONTROL_STATE, controller_consts
+from ..params import DeviceConfig, ParameterError
+from ..plant.hifi import (
+    PC_P2,
+    X_ACC,
+    X_P1,
+    X_POS,
+    X_SPOOL,
+    X_VEL,
+    generation_force_n,
+    plant_consts,
+)
+from ..plant.sensors import (
+    N_NOISE,
+    NZ_ACC,
+    NZ_FORCE,
+    NZ_P1,
+    NZ_P2,
+    accel_reading_m_per_s2,
+    encoder_reading_m,
+    pressure_reading_pa,
+    sensor_consts,
+)
+from ..simulate.kernel import (
+    IN_B,
+    IN_F,
+    IN_K,
+    IN_VOLT,
+    IN_X,
+    N_INPUT,
+    N_REC,
+    run_closed_loop,
+    scratch,
+)
+from ..simulate.run import initial_state
+from ..tissue.kernel import empty_tables
+from .contract import Command, Measurement
+
+NOISE_BLOCK_TICKS = 1024
+
+
+@kernel
+def read_sensors(pc, sc, xs, noise, k, out):
+    """Fill ``out`` (5, n_axes) with the sensor readings of state ``xs`` (n_axes, *, 1)."""
+    for ax in range(xs.shape[0]):
+        z = ax * N_NOISE
+        out[0, ax] = pressure_reading_pa(sc, 0, xs[ax, X_P1, 0], noise[k, z + NZ_P1, 0])
+        out[1, ax] = pressure_reading_pa(sc, 0, pc[PC_P2, 0], noise[k, z + NZ_P2, 0])
+        out[2, ax] = encoder_reading_m(sc, 0, xs[ax, X_POS, 0])
+        out[3, ax] = accel_reading_m_per_s2(sc, 0, xs[ax, X_ACC, 0], noise[k, z + NZ_ACC, 0])
+        out[4, ax] = np.nan + 0.0 * noise[k, z + NZ_FORCE, 0]  # no force sensor on the rig
+
+
+class SimDevice:
+    """Simulated 2- (or 3-) axis pneumatic stage with a simulated operator.
+
+    Parameters
+    ----------
+    config : the device configuration
+    operator : a :class:`palpsim.operator.Behaviour` (time-scripted finger), or
+        None for a finger whose intent is set with :meth:`set_intent` (the UI)
+    seed : sensor-noise seed (default ``config.sensors.seed``)
+    """
+
+    def __init__(self, config: DeviceConfig, operator=None, seed: int | None = None) -> None:
+        self.config = config
+        self.n_axes = config.n_axes
+        self.neutral_voltage_v = config.valve.neutral_voltage_v
+        self.operator = operator
+        n = self.n_axes
+        self._pc = plant_consts(config)[:, None]
+        self._sc = sensor_consts(config)[:, None]
+        self._cc = controller_consts(config)[:, None]
+        self._rng = np.random.default_rng(config.sensors.seed if seed is None else seed)
+        self._noise = np.zeros((NOISE_BLOCK_TICKS, n * N_NOISE, 1))
+        self._noise_k = NOISE_BLOCK_TICKS
+        self._zero_noise = np.zeros((1, n * N_NOISE, 1))
+        self._inputs = np.zeros((2, n * N_INPUT, 1))
+        self._lumps, self._regions = empty_tables()
+        self._rec = np.zeros((0, n * N_REC, 1))
+        self._scratch = scratch(n, 1)
+        self._cs = np.zeros((n, N_CONTROL_STATE, 1))
+        self._meas = Measurement(n)
+        self._substeps = config.controller.substeps
+        self._ts = config.controller.control_period_s
+        self._intent_x = np.zeros(n)
+        self._intent_f = np.zeros(n)
+        k, b = (operator.impedance(config.operator, n) if operator is not None else
+                (np.full(n, config.operator.finger_stiffness_n_per_m),
+                 np.full(n, config.operator.finger_damping_n_s_per_m)))
+        self._k, self._b = k, b
+        self._opened = False
+        self.reset()
+
+    # ---- Device contract
+    def open(self) -> None:
+        self._opened = True
+
+    def close(self) -> None:
+        self._opened = False
+
+    def read(self) -> Measurement:
+        if self._noise_k >= NOISE_BLOCK_TICKS:
+            self._noise[:] = self._rng.standard_normal(self._noise.shape)
+            self._noise_k = 0
+        read_sensors(self._pc, self._sc, self._xs, self._noise, self._noise_k, self._meas.data)
+        self._noise_k += 1
+        self._meas.time_s = self.time_s
+        return self._meas
+
+    def write(self, command: Command) -> None:
+        v = command.valve_voltage_v
+        if v.shape != (self.n_axes,):
+            raise ParameterError(f"command: expected {self.n_axes} voltages, got shape {v.shape}")
+        self._fill_inputs(v)
+        run_closed_loop(self._pc, self._sc, self._cc, self._xs, self._cs, self._inputs,
+                        self._zero_noise, self._lumps, self._regions, 1, self._substeps,
+                        self._rec, 1, *self._scratch)
+        self._tick += 1
+
+    # ---- simulation-only surface
+    @property
+    def time_s(self) -> float:
+        return self._tick * self._ts
+
+    def reset(self, position_m=None) -> None:
+        x0 = (np.asarray(position_m, float) if position_m is not None else
+              self.operator.start_position_m(self.n_axes) if self.operator is not None else
+              np.zeros(self.n_axes))
+        self._xs = initial_state(self.config, x0)[:, :, None].copy()
+        self._intent_x[:] = x0
+        self._tick = 0
+
+    def set_intent(self, position_m=None, force_n=None, stiffness_n_per_m=None,
+                   damping_n_s_per_m=None) -> None:
+        """Set the simulated finger's intended position/force (used when no scripted
+        operator is given, e.g. by the browser trainer's virtual finger)."""
+        n = self.n_axes
+        if position_m is not None:
+            self._intent_x[:] = np.asarray(position_m, float)[:n]
+        if force_n is not None:
+            self._intent_f[:] = np.asarray(force_n, float)[:n]
+        if stiffness_n_per_m is not None:
+            self._k = np.full(n, float(stiffness_n_per_m))
+        if damping_n_s_per_m is not None:
+            self._b = np.full(n, float(damping_n_s_per_m))
+
+    def truth(self) -> dict[str, np.ndarray | float]:
+        """Ground truth of the simulated plant (tests and figures only)."""
+        xs = self._xs[:, :, 0]
+        return {
+            "time_s": self.time_s,
+            "position_m": xs[:, X_POS].copy(),
+            "velocity_m_per_s": xs[:, X_VEL].copy(),
+            "head_pressure_pa": xs[:, X_P1].copy(),
+            "spool_position": xs[:, X_SPOOL].copy(),
+            "generation_force_n": np.array([generation_force_n(self._pc, 0, p)
+                                            for p in xs[:, X_P1]]),
+            "intent_position_m": self._intent_x.copy(),
+        }
+
+    def _fill_inputs(self, volt: np.ndarray) -> None:
+        u = self._inputs
+        n = self.n_axes
+        if self.operator is not None:
+            t = np.array([self.time_s, self.time_s + self._ts])
+            u[:, :, 0] = self.operator.inputs(t, n, self.config.operator)
+        else:
+            for ax in range(n):
+                b = ax * N_INPUT
+                u[:, b + IN_X, 0] = self._intent_x[ax]
+                u[:, b + IN_F, 0] = self._intent_f[ax]
+                u[:, b + IN_K, 0] = self._k[ax]
+                u[:, b + IN_B, 0] = self._b[ax]
+        for ax in range(n):
+            u[:, ax * N_INPUT + IN_VOLT, 0] = volt[ax]

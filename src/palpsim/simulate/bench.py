@@ -1,0 +1,146 @@
+"""``palpsim bench``: speed of the simulation kernels (a benchmark, not a test).
+
+Measured in one run:
+- the 2-axis high-fidelity closed loop (RK4 at plant_step_s, controller at
+  control_period_s): real-time factor of one run, and variant-seconds per
+  wall second of a batch (the kernel is single-threaded: per core);
+- the reduced-model closed loop (Eq. 1-2 + DOB) at a 1 ms controller period,
+  the idiomatic python-control way (exact ZOH plant, discrete DOB,
+  ``interconnect`` + ``input_output_response``) next to palpsim's kernel; the
+  two are compared sample by sample before their times are reported;
+- the cold start of the CLI (import + loading the cached compiled kernels).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from ..control.dob import N_CONTROL_STATE, controller_consts
+from ..params import DeviceConfig
+from ..plant.reduced import ReducedAxis, run_reduced_loop
+from .run import simulate, simulate_batch
+
+TARGETS = {"hifi_single_rtf": 1000.0, "hifi_batch_variant_s_per_s_per_core": 3000.0,
+           "reduced_vs_python_control_ratio": 100.0}
+
+
+def _best_of(fn: Callable[[], None], repeat: int = 3) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def reduced_python_control(cfg: DeviceConfig, axis: ReducedAxis, period_s: float,
+                           t: np.ndarray, fd: np.ndarray):
+    """The reduced closed loop built and run with python-control. Returns fg (n_t, n_axes)."""
+    import control as ct
+
+    a, b, c, d = axis.state_space()
+    plant_c = ct.ss(a, b, c, d)
+    plant_d = ct.c2d(plant_c, period_s, method="zoh")
+    ct_c = cfg.controller
+    aa = np.exp(-period_s / ct_c.nominal_time_constant_s)
+    kpn = ct_c.nominal_gain_n_per_v
+    bn = kpn * (1 - aa)
+    q = np.exp(-period_s / ct_c.q_time_constant_s)
+    # DOB as implemented (palpsim.control.dob): x = [fg_prev, u_prev, d_hat], w = [fd, fg]
+    row_d = np.array([-(1 - q) * aa / bn, -(1 - q), q])
+    a_c = np.vstack([np.zeros(3), -row_d, row_d])
+    b_c = np.array([[0.0, 1.0], [1 / kpn, -(1 - q) / bn], [0.0, (1 - q) / bn]])
+    systems = []
+    n_axes = fd.shape[1]
+    for ax in range(n_axes):
+        systems.append(ct.ss(plant_d.A, plant_d.B, plant_d.C, plant_d.D, period_s,
+                             inputs=[f"u{ax}", f"xi{ax}"], outputs=[f"fg{ax}", f"x{ax}"],
+                             name=f"plant{ax}"))
+        systems.append(ct.ss(a_c, b_c, a_c[1:2], b_c[1:2], period_s,
+                             inputs=[f"fd{ax}", f"fg{ax}"], outputs=[f"u{ax}"], name=f"dob{ax}"))
+    inputs = [f"fd{ax}" for ax in range(n_axes)] + [f"xi{ax}" for ax in range(n_axes)]
+    loop = ct.interconnect(systems, inputs=inputs, outputs=[f"fg{ax}" for ax in range(n_axes)],
+                           check_unused=False)
+    u = np.vstack([fd.T, np.zeros((n_axes, len(t)))])
+    resp = ct.input_output_response(loop, t, u)
+    return np.atleast_2d(resp.outputs).T
+
+
+def reduced_palpsim(cfg: DeviceConfig, axis: ReducedAxis, period_s: float, fd: np.ndarray,
+                    substeps: int = 10) -> np.ndarray:
+    """The same loop on palpsim's compiled reduced-model kernel. Returns fg (n_t, n_axes)."""
+    n_axes = fd.shape[1]
+    c = cfg.replace(controller=cfg.controller.replace(control_period_s=period_s,
+                                                      plant_step_s=period_s / substeps))
+    rp = np.stack([axis.consts()] * n_axes, axis=1)
+    cc = controller_consts(c)[:, None]
+    xs = np.zeros((3, n_axes))
+    cs = np.zeros((n_axes, N_CONTROL_STATE, 1))
+    rec = np.zeros((len(fd), 3, n_axes))
+    run_reduced_loop(rp, cc, xs, cs, fd, np.zeros_like(fd), len(fd), substeps, period_s, rec)
+    return rec[:, 0, :]
+
+
+def run_benchmarks(cfg: DeviceConfig, n_variants: int = 1000, single_s: float = 20.0,
+                   batch_s: float = 1.0, reduced_s: float = 2.0,
+                   log: Callable[[str], None] | None = None) -> dict:
+    say = log or (lambda s: None)
+    res: dict = {"n_axes": cfg.n_axes, "control_period_s": cfg.controller.control_period_s,
+                 "plant_step_s": cfg.controller.plant_step_s}
+    # ---- high fidelity, one run
+    simulate(cfg, 0.05, settle_s=0.0)  # load the compiled kernel
+    wall = _best_of(lambda: simulate(cfg, single_s, settle_s=0.0))
+    res["hifi_single_rtf"] = single_s / wall
+    say(f"high-fidelity single run: {res['hifi_single_rtf']:.0f}x real time "
+        f"({single_s:g} s simulated in {wall * 1e3:.1f} ms)")
+    # ---- high fidelity, batch of variants (moving mass spread +-20 %)
+    masses = np.linspace(0.8, 1.2, n_variants) * cfg.mechanics.moving_mass_kg
+    cfgs = [cfg.replace(mechanics=cfg.mechanics.replace(moving_mass_kg=float(m)))
+            for m in masses]
+    simulate_batch(cfgs[:2], 0.02, record=False)
+    wall = _best_of(lambda: simulate_batch(cfgs, batch_s, record=False), repeat=2)
+    res["hifi_batch_variants"] = n_variants
+    res["hifi_batch_variant_s_per_s_per_core"] = n_variants * batch_s / wall
+    say(f"high-fidelity batch of {n_variants}: "
+        f"{res['hifi_batch_variant_s_per_s_per_core']:.0f} variant-s per wall s per core")
+    # ---- reduced model at 1 ms: python-control vs palpsim
+    period = 1e-3
+    axis = ReducedAxis.from_config(cfg)
+    t = np.arange(int(round(reduced_s / period))) * period
+    fd = np.zeros((len(t), cfg.n_axes))
+    fd[:, 0] = np.where(t >= 0.1, 1.0, 0.0)
+    if cfg.n_axes > 1:
+        fd[:, 1] = 2.0 * np.sin(2 * np.pi * 1.0 * t)
+    fg_pc = reduced_python_control(cfg, axis, period, t, fd)
+    fg_ps = reduced_palpsim(cfg, axis, period, fd)
+    diff = float(np.max(np.abs(fg_pc - fg_ps)))
+    res["reduced_max_abs_difference_n"] = diff
+    res["reduced_agree"] = bool(diff < 1e-6 * max(1.0, float(np.max(np.abs(fg_pc)))))
+    say(f"reduced model: python-control and palpsim differ by at most {diff:.2e} N")
+    wall_pc = _best_of(lambda: reduced_python_control(cfg, axis, period, t, fd), repeat=2)
+    long_fd = np.tile(fd, (50, 1))
+    wall_ps = _best_of(lambda: reduced_palpsim(cfg, axis, period, long_fd))
+    res["python_control_rtf"] = reduced_s / wall_pc
+    res["reduced_kernel_rtf"] = 50 * reduced_s / wall_ps
+    res["reduced_vs_python_control_ratio"] = res["reduced_kernel_rtf"] / res["python_control_rtf"]
+    say(f"reduced model at 1 ms: python-control {res['python_control_rtf']:.2f}x real time, "
+        f"palpsim kernel {res['reduced_kernel_rtf']:.0f}x: ratio "
+        f"{res['reduced_vs_python_control_ratio']:.0f}")
+    # ---- CLI cold start with the compiled kernels cached
+    code = ("import palpsim.cli, palpsim.simulate.run as r, palpsim.params as p;"
+            "r.simulate(p.preset(), 0.01, settle_s=0.0)")
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code], check=True)
+    res["cli_cold_start_s"] = time.perf_counter() - t0
+    say(f"cold start (new process: import + cached kernels + 10 ms run): "
+        f"{res['cli_cold_start_s']:.2f} s")
+    res["targets"] = TARGETS
+    res["targets_met"] = {k: bool(res[k] >= v) for k, v in TARGETS.items()}
+    for k, ok in res["targets_met"].items():
+        say(f"  target {k} >= {TARGETS[k]:g}: {'met' if ok else 'NOT met'} ({res[k]:.0f})")
+    return res
