@@ -18,6 +18,7 @@ from .params import ParameterError
 
 COMMAND_MODULES = [
     "palpsim.simulate.cli",
+    "palpsim.runtime.cli",
 ]
 
 

@@ -11,7 +11,7 @@ from palpsim.device.contract import Command, Device, DeviceError
 from palpsim.device.serial_backend import SerialDevice
 from palpsim.device.virtual_rig import RigServer, serve_pty, serve_tcp
 from palpsim.params import preset
-from palpsim.runtime._fallback import FallbackDevice, FallbackController
+from palpsim.runtime._fallback import FallbackController, FallbackDevice
 from palpsim.runtime.control_loop import ControlLoop
 
 

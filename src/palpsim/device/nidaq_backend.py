@@ -18,8 +18,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .contract import (ACCELERATION, FORCE_SENSOR, HEAD_PRESSURE, POSITION, ROD_PRESSURE,
-                       Command, DeviceError, Measurement)
+from .contract import (
+    ACCELERATION,
+    FORCE_SENSOR,
+    HEAD_PRESSURE,
+    POSITION,
+    ROD_PRESSURE,
+    Command,
+    DeviceError,
+    Measurement,
+)
 
 __all__ = ["NidaqChannels", "NidaqDevice"]
 

@@ -139,6 +139,15 @@ class RigServer:
             return [f] if f else []
         return []
 
+    def boot(self) -> None:
+        """Open the device and run one neutral cycle, as firmware does before it answers
+        (the simulated plant compiles its kernels on the first call)."""
+        if not self._opened:
+            self.device.open()
+            self._opened = True
+        self.device.read()
+        self.device.write(self._safe)
+
     # -- transports -------------------------------------------------------------
     def serve_fd(self, fd: int, stop: threading.Event) -> None:
         """Serve on a file descriptor (a pty master) until ``stop`` is set."""
@@ -184,6 +193,7 @@ def open_pty() -> tuple[int, int, str]:
 def serve_pty(server: RigServer, stop: threading.Event,
               on_ready: Callable[[str], None] | None = None) -> None:
     """Serve on a new pty (path given to ``on_ready``) until ``stop``."""
+    server.boot()
     master, slave, path = open_pty()
     try:
         if on_ready:
@@ -197,6 +207,7 @@ def serve_pty(server: RigServer, stop: threading.Event,
 def serve_tcp(server: RigServer, stop: threading.Event, port: int = 0,
               on_ready: Callable[[int], None] | None = None, host: str = "127.0.0.1") -> None:
     """Serve one client at a time on a local TCP port until ``stop``."""
+    server.boot()
     with socket.create_server((host, port)) as srv:
         srv.settimeout(0.1)
         if on_ready:

@@ -17,6 +17,7 @@ viewer in another process (``StateBus(..., buffer=shm.buf)``;
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping
 
 import numpy as np
@@ -97,7 +98,9 @@ class StateBus:
 
     def read(self, max_tries: int = 10_000) -> dict[str, np.ndarray] | None:
         """A consistent copy of the latest snapshot (``None`` before the first publish)."""
-        for _ in range(max_tries):
+        for i in range(max_tries):
+            if i:
+                time.sleep(0)  # let the writer finish (readers may wait, the writer never)
             s1 = int(self._ctrl[0])
             if s1 & 1:
                 continue
@@ -112,7 +115,9 @@ class StateBus:
 
     def history(self, max_tries: int = 10_000) -> dict[str, np.ndarray]:
         """The history ring, oldest first: ``field -> array (rows, *shape)``."""
-        for _ in range(max_tries):
+        for i in range(max_tries):
+            if i:
+                time.sleep(0)
             s1 = int(self._ctrl[0])
             if s1 & 1:
                 continue

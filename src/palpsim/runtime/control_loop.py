@@ -38,7 +38,8 @@ def make_device(config, tissue=None, operator=None) -> Device:
     except ImportError:
         from ._fallback import FallbackDevice
         return FallbackDevice(config)
-    return sim.SimDevice(config, tissue=tissue, operator=operator)
+    kw = {k: v for k, v in (("tissue", tissue), ("operator", operator)) if v is not None}
+    return sim.SimDevice(config, **kw)
 
 
 def make_controller(config, tissue=None):

@@ -231,7 +231,8 @@ def replay(path: str | Path, out_png: str | Path) -> Path:
     fig, axes = plt.subplots(n, 1, sharex=True, figsize=(8, 2.2 * n), squeeze=False)
     for ax, (title, chans) in zip(axes[:, 0], panels):
         for name, scale, unit in chans:
-            y = np.asarray(rec[name], dtype=float).reshape(len(t), -1) * scale
+            y = np.asarray(rec[name], dtype=float).reshape(len(t), -1) * scale if len(t) \
+                else np.zeros((0, 1))
             for j in range(y.shape[1]):
                 ax.plot(t, y[:, j], lw=0.8, label=f"{name}[{j}] ({unit})")
         ax.set_ylabel(title)

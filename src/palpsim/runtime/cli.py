@@ -1,0 +1,150 @@
+"""Subcommands of the runtime: rt-check, replay, virtual-rig, run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from ..params import ParameterError, load_config, preset
+
+
+def _config(args):
+    return load_config(args.config) if getattr(args, "config", None) else preset()
+
+
+def _positive(name: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") \
+                from None
+        if not (v > 0.0 and math.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"{name}: must be > 0, got {text!r}")
+        return v
+    return parse
+
+
+def _print_summary(res: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(res, indent=2, default=str))
+        return
+    print(f"rate {res['rate_hz']:.0f} Hz, {res['ticks']} ticks, stop: {res['stop_reason']}"
+          + (f", FAULT: {res['fault']}" if res.get("fault") else ""))
+    print(f"  period error  p50 {res['p50_period_error_us']:8.1f}  p99 "
+          f"{res['p99_period_error_us']:8.1f}  max {res['max_period_error_us']:8.1f} us")
+    print(f"  lateness      p50 {res['p50_lateness_us']:8.1f}  p99 "
+          f"{res['p99_lateness_us']:8.1f}  max {res['max_lateness_us']:8.1f} us")
+    print(f"  controller    p50 {res['controller_step_us_p50']:8.1f}  p99 "
+          f"{res['controller_step_us']:8.1f}  max {res['controller_step_us_max']:8.1f} us")
+    print(f"  missed slots {res['missed_slots']} (resyncs {res['resyncs']})")
+    for n in res.get("notes", []):
+        print(f"  note: {n}")
+
+
+def cmd_rt_check(args) -> int:
+    from .rtcheck import rt_check
+    res = rt_check(args.rate, args.duration, _config(args))
+    _print_summary(res, args.json)
+    return 0 if res["fault"] is None else 1
+
+
+def cmd_replay(args) -> int:
+    from .recorder import replay
+    src = Path(args.file)
+    if not src.is_file():
+        raise ParameterError(f"{src}: no such recording")
+    out = Path(args.out) if args.out else src.with_suffix(".png")
+    try:
+        replay(src, out)
+    except OSError as exc:
+        raise ParameterError(f"{src}: not a readable recording ({exc})") from None
+    print(out)
+    return 0
+
+
+def cmd_virtual_rig(args) -> int:
+    from ..device.virtual_rig import RigServer, serve_pty, serve_tcp
+    from .control_loop import make_device
+
+    cfg = _config(args)
+    server = RigServer(make_device(cfg), cfg)
+    stop = threading.Event()
+    if args.port is not None:
+        if not 0 <= args.port <= 65535:
+            raise ParameterError(f"--port: {args.port} is not a TCP port")
+        target, kw = serve_tcp, {"port": args.port, "on_ready": lambda p: print(
+            f"virtual rig on socket://127.0.0.1:{p}", flush=True)}
+    else:
+        target, kw = serve_pty, {"on_ready": lambda p: print(
+            f"virtual rig on {p}", flush=True)}
+    t = threading.Thread(target=target, args=(server, stop), kwargs=kw, daemon=True)
+    old = signal.signal(signal.SIGTERM, lambda s, f: stop.set())
+    t.start()
+    try:
+        stop.wait(args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stop.set()
+        t.join(2.0)
+        signal.signal(signal.SIGTERM, old)
+    print(f"served {server.samples} samples, {server.commands} commands, "
+          f"{server.bad_frames} bad frames, {server.faults_sent} faults", file=sys.stderr)
+    return 0
+
+
+def cmd_run(args) -> int:
+    from ..device.contract import DeviceError
+    from .rtcheck import run_backend
+    try:
+        res = run_backend(args.backend, args.duration, _config(args), port=args.port,
+                          record=args.record)
+    except DeviceError as exc:
+        raise ParameterError(f"--backend {args.backend}: {exc}") from None
+    _print_summary(res, args.json)
+    if args.record:
+        print(f"recorded to {args.record}")
+    return 0 if res["fault"] is None else 1
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("rt-check", help="measure the real-time loop on this machine",
+                              description="Run the control loop (real controller, simulated "
+                              "device) at a fixed rate and print its timing statistics.")
+    p.add_argument("--rate", type=_positive("--rate"), default=1000.0, help="rate (Hz)")
+    p.add_argument("--duration", type=_positive("--duration"), default=5.0, help="length (s)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--config", metavar="FILE", help="configuration TOML")
+    p.set_defaults(func=cmd_rt_check)
+
+    p = subparsers.add_parser("replay", help="plot a recording to a PNG")
+    p.add_argument("file", metavar="FILE", help="HDF5 recording")
+    p.add_argument("--out", metavar="PNG", help="output image (default FILE.png)")
+    p.set_defaults(func=cmd_replay)
+
+    p = subparsers.add_parser("virtual-rig", help="serve the simulated device over the rig "
+                              "protocol", description="Serve the simulated device behind the "
+                              "serial protocol on a pty (default) or a local TCP port, for "
+                              "'palpsim run --backend serial --port ...'.")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal")
+    g.add_argument("--port", type=int, metavar="N", help="serve on TCP 127.0.0.1:N (0 = any)")
+    p.add_argument("--config", metavar="FILE", help="configuration TOML")
+    p.add_argument("--duration", type=_positive("--duration"), default=None,
+                   help="stop after S seconds (default: until Ctrl-C)")
+    p.set_defaults(func=cmd_virtual_rig)
+
+    p = subparsers.add_parser("run", help="run the real-time loop against a backend")
+    p.add_argument("--backend", choices=("sim", "serial", "nidaq"), default="sim")
+    p.add_argument("--port", metavar="DEV", help="serial device, pty or socket://HOST:PORT")
+    p.add_argument("--duration", type=_positive("--duration"), default=10.0, help="length (s)")
+    p.add_argument("--record", metavar="FILE", help="record to this HDF5 file")
+    p.add_argument("--config", metavar="FILE", help="configuration TOML")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=cmd_run)

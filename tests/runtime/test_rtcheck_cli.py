@@ -1,0 +1,74 @@
+"""rt_check, run_backend and the CLI: behaviour only (no timing thresholds)."""
+
+import json
+import threading
+
+import pytest
+
+from palpsim.cli import main
+from palpsim.device.virtual_rig import RigServer, serve_pty
+from palpsim.params import ParameterError, preset
+from palpsim.runtime import read_recording, rt_check, run_backend
+from palpsim.runtime.control_loop import make_device
+
+KEYS = ("p99_period_error_us", "p99_lateness_us", "missed_slots", "controller_step_us",
+        "p50_period_error_us", "max_period_error_us", "p50_lateness_us", "max_lateness_us",
+        "controller_step_us_p50", "controller_step_us_max")
+
+
+def test_rt_check_reports_every_key():
+    res = rt_check(500, 0.2, realtime=False)
+    assert all(k in res for k in KEYS)
+    assert res["ticks"] + res["missed_slots"] == 100
+    assert res["stop_reason"] == "completed" and res["fault"] is None
+
+
+def test_rt_check_rejects_bad_rate():
+    with pytest.raises(ParameterError):
+        rt_check(-5, 1.0)
+
+
+def test_run_sim_backend_with_recording(tmp_path):
+    path = tmp_path / "run.h5"
+    res = run_backend("sim", 0.2, port=None, record=path, realtime=False)
+    d = read_recording(path)
+    assert len(d["time_s"]) == res["ticks"] > 0
+    assert d["attrs"]["stats_stop_reason"] == "completed"
+
+
+def test_run_serial_backend_against_virtual_rig(tmp_path):
+    cfg = preset()
+    server = RigServer(make_device(cfg), cfg)
+    stop, ready, port = threading.Event(), threading.Event(), []
+    t = threading.Thread(target=serve_pty, args=(server, stop),
+                         kwargs={"on_ready": lambda p: (port.append(p), ready.set())},
+                         daemon=True)
+    t.start()
+    try:
+        assert ready.wait(60)
+        res = run_backend("serial", 0.3, cfg, port=port[0], realtime=False)
+    finally:
+        stop.set()
+        t.join(5)
+    assert res["device"] == "SerialDevice"
+    assert server.commands >= res["ticks"] > 0 and server.bad_frames == 0
+
+
+def test_cli_commands(tmp_path, capsys):
+    assert main(["rt-check", "--rate", "500", "--duration", "0.1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert "p99_lateness_us" in out
+    rec = tmp_path / "r.h5"
+    assert main(["run", "--backend", "sim", "--duration", "0.1", "--record", str(rec)]) == 0
+    assert main(["replay", str(rec), "--out", str(tmp_path / "r.png")]) == 0
+    assert (tmp_path / "r.png").exists()
+
+
+def test_cli_user_errors_are_one_line(tmp_path, capsys):
+    assert main(["run", "--backend", "serial", "--duration", "0.1"]) == 2
+    assert "needs a port" in capsys.readouterr().err
+    assert main(["replay", str(tmp_path / "missing.h5")]) == 2
+    assert main(["run", "--backend", "serial", "--port", str(tmp_path / "nope"),
+                 "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot open" in err and "Traceback" not in err
