@@ -1,0 +1,93 @@
+import contextlib
+import math
+
+import numpy as np
+import pytest
+
+from palpsim.control import ForceController
+from palpsim.device.contract import Command, Device
+from palpsim.device.sim import SimDevice
+from palpsim.operator import Hold
+from palpsim.params import ParameterError, preset
+from palpsim.simulate.run import simulate
+
+DEVICE_FACTORIES = [lambda: SimDevice(preset(), Hold()), lambda: SimDevice(preset())]
+
+
+@pytest.mark.parametrize("make_device", DEVICE_FACTORIES)
+def test_device_contract(make_device):
+    with contextlib.closing(make_device()) as dev:
+        assert isinstance(dev, Device)
+        dev.open()
+        m = dev.read()
+        assert m.data.shape == (5, dev.n_axes)
+        assert np.all(np.isfinite(m.head_pressure_pa))
+        assert np.all(np.isfinite(m.position_m))
+        assert np.all(np.isnan(m.force_sensor_n))  # the rig has no force sensor
+        dev.write(Command.safe(dev.n_axes, dev.neutral_voltage_v))
+        assert dev.read().time_s == pytest.approx(preset().controller.control_period_s)
+        with pytest.raises(ParameterError):
+            dev.write(Command(np.zeros(dev.n_axes + 1)))
+
+
+def test_read_has_no_ground_truth_and_truth_is_separate():
+    dev = SimDevice(preset(), Hold())
+    m = dev.read()
+    truth = dev.truth()
+    # the measurement is quantised / noisy, truth is exact
+    assert m.position_m[0] == pytest.approx(truth["position_m"][0], abs=1e-5)
+    assert m.head_pressure_pa[0] != truth["head_pressure_pa"][0]
+
+
+def test_sim_device_with_controller_matches_kernel_simulation():
+    """Running ForceController against SimDevice equals the kernel's closed loop
+    (same dynamics; the noise streams differ, so compare settled values)."""
+    cfg = preset()
+    dev = SimDevice(cfg, Hold())
+    ctl = ForceController(cfg)
+    ref = np.zeros(2)
+    fg = []
+    for k in range(300):
+        ref[:] = 3.0 if k >= 60 else 0.0
+        dev.write(ctl.step(dev.read(), ref))
+        fg.append(dev.truth()["generation_force_n"].copy())
+    fg = np.array(fg)
+    rec = simulate(cfg, 1.5, Hold(),
+                   force_reference=lambda t: np.where(t >= 0.3, 3.0, 0.0)[:, None] * np.ones(2),
+                   settle_s=0.0)
+    np.testing.assert_allclose(fg[-50:].mean(0), rec["generation_force_n"][-50:].mean(0),
+                               atol=0.1)
+    assert fg[-50:].mean() == pytest.approx(3.0, abs=0.2)
+
+
+def test_seeded_determinism():
+    def run(seed):
+        dev = SimDevice(preset(), Hold(), seed=seed)
+        ctl = ForceController(preset())
+        out = []
+        for _ in range(50):
+            m = dev.read()
+            out.append(m.data.copy())
+            dev.write(ctl.step(m))
+        return np.array(out)
+
+    a, b, c = run(1), run(1), run(2)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_controller_rejects_too_stiff_tissue():
+    from palpsim.tissue import paper_lump
+
+    cfg = preset()
+    stiff = paper_lump()
+    lump = stiff.lumps[0]
+    import dataclasses
+
+    too = dataclasses.replace(lump, normal_stiffness_n_per_m=10 * cfg.controller.max_stiffness_n_per_m)
+    from palpsim.tissue import Tissue
+
+    with pytest.raises(ParameterError):
+        ForceController(cfg, Tissue([too]))
+    ForceController(cfg, Tissue([too]), override_stiffness_limit=True)
+    assert math.isfinite(cfg.controller.max_stiffness_n_per_m)

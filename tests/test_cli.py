@@ -1,0 +1,59 @@
+import json
+import subprocess
+import sys
+
+import h5py
+
+from palpsim.cli import main
+from palpsim.params import preset
+from palpsim.simulate.bench import run_benchmarks
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "palpsim.cli", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_simulate_writes_recording_and_figure(tmp_path):
+    rc = main(["simulate", "--duration", "0.5", "--out", str(tmp_path)])
+    assert rc == 0
+    with h5py.File(tmp_path / "recording.h5") as f:
+        assert f["generation_force_n"].shape[1] == 2
+        assert f["generation_force_n"].attrs["unit"] == "N"
+        assert "config_toml" in f.attrs
+    assert (tmp_path / "figure.png").stat().st_size > 10_000
+
+
+def test_bad_config_is_one_line_no_traceback(tmp_path):
+    bad = tmp_path / "bad.toml"
+    for text, key in [("[mechanics]\nmoving_mass_kg = -0.1\n", "mechanics.moving_mass_kg"),
+                      ("[valve]\nbogus = 1\n", "valve.bogus"),
+                      ("n_axes = 'two'\n", "n_axes"),
+                      ("[controller]\nq_time_constant_s = nan\n", "controller.q_time_constant_s"),
+                      ("[sensors]\nencoder_resolution_m = 1.0\n", "sensors.encoder_resolution_m")]:
+        bad.write_text(text)
+        r = run_cli("simulate", "--config", str(bad), "--out", str(tmp_path / "o"))
+        assert r.returncode == 2, r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and key in lines[0], r.stderr
+        assert "Traceback" not in r.stderr
+
+
+def test_bad_scenario_is_refused(tmp_path):
+    sc = tmp_path / "s.toml"
+    sc.write_text('duration_s = 1.0\n[operator]\nkind = "dance"\n')
+    r = run_cli("simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "operator.kind" in r.stderr and "Traceback" not in r.stderr
+    sc.write_text('duration_s = 1.0\n[[tissue.lumps]]\nshape = "sphere"\ncenter_m = [0.2, 0.0]\n'
+                  'radius_m = 0.01\nnormal_stiffness_n_per_m = 2000.0\n')
+    r = run_cli("simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+
+
+def test_benchmark_agrees_and_reports_keys():
+    res = run_benchmarks(preset(), n_variants=4, single_s=0.2, batch_s=0.05, reduced_s=0.3)
+    for k in ("hifi_single_rtf", "hifi_batch_variant_s_per_s_per_core", "reduced_kernel_rtf",
+              "python_control_rtf", "reduced_vs_python_control_ratio"):
+        assert res[k] > 0
+    assert res["reduced_agree"], res["reduced_max_abs_difference_n"]
+    json.dumps(res)
