@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.palpsim-installed
 
-.PHONY: demo test lint bench clean browser-deps web
+.PHONY: demo test lint bench clean browser-deps web serve
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -18,8 +18,19 @@ $(STAMP): pyproject.toml | $(BIN)/python
 demo: $(STAMP)
 	$(BIN)/palpsim demo --out out/demo
 
-test: $(STAMP) browser-deps
+test: $(STAMP) browser-deps web
 	$(BIN)/python -m pytest
+
+# three.js for the browser trainer comes from the npm registry (package-lock.json pins it)
+web: node_modules/.package-lock.json
+
+node_modules/.package-lock.json: package.json package-lock.json
+	sh scripts/ensure-node.sh
+	npm ci --no-audit --no-fund --loglevel=error
+	touch $@
+
+serve: $(STAMP) web
+	$(BIN)/palpsim serve
 
 browser-deps:
 	sh scripts/ensure-chromium.sh
@@ -31,4 +42,4 @@ bench: $(STAMP)
 	$(BIN)/palpsim bench
 
 clean:
-	rm -rf $(VENV) out build *.egg-info src/*.egg-info
+	rm -rf $(VENV) out build *.egg-info src/*.egg-info node_modules
