@@ -19,6 +19,7 @@ from .params import ParameterError
 COMMAND_MODULES = [
     "palpsim.simulate.cli",
     "palpsim.runtime.cli",
+    "palpsim.experiments.cli",
 ]
 
 

@@ -78,3 +78,111 @@ def plot_recording(rec, path: str | Path, tissue=None, title: str = "") -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+# -- the paper's experiment figures (Fig. 7-11) -------------------------------------
+def _save(fig, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_force_time(recs: dict, path: str | Path, title: str = "",
+                    channel: str = "measured_force_n", t_range_s=None) -> Path:
+    """Fig. 7 / Fig. 8 style: reference and the generation force of each axis over
+    time, one panel per setting (``recs``: label -> Recording)."""
+    fig, axs = plt.subplots(1, len(recs), figsize=(5.2 * len(recs), 3.6),
+                            constrained_layout=True, squeeze=False)
+    for ax, (label, rec) in zip(axs[0], recs.items()):
+        t = rec.time_s
+        m = np.ones(len(t), bool) if t_range_s is None else \
+            (t >= t_range_s[0]) & (t <= t_range_s[1])
+        ax.plot(t[m], rec["reference_force_n"][m, 0], "k--", lw=1.2, label="reference")
+        for a in range(rec.n_axes):
+            ax.plot(t[m], rec[channel][m, a], lw=1.0, label=f"{AXIS_NAMES[a]} axis")
+        ax.set_title(label)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("force [N]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_disturbance(recs: dict, path: str | Path, axis: int = 0, title: str = "",
+                     t_range_s=None) -> Path:
+    """Fig. 9 style: (a) residual force fg - fd for each Tq, (b) the platform displacement."""
+    fig, (af, ap) = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True,
+                                 constrained_layout=True)
+    for label, rec in recs.items():
+        t = rec.time_s
+        m = np.ones(len(t), bool) if t_range_s is None else \
+            (t >= t_range_s[0]) & (t <= t_range_s[1])
+        res = rec["measured_force_n"][m, axis] - rec["force_demand_n"][m, axis]
+        af.plot(t[m], res, lw=1.0, label=label)
+        ap.plot(t[m], rec["encoder_position_m"][m, axis] * 1e3, lw=1.0, label=label)
+    af.set_ylabel("residual force fg - fd [N]")
+    af.set_title("(a) reaction force for moving finger")
+    af.grid(alpha=0.3)
+    af.legend(fontsize=8)
+    ap.set_ylabel(f"{AXIS_NAMES[axis]} displacement [mm]")
+    ap.set_xlabel("t [s]")
+    ap.set_title("(b) displacement of finger")
+    ap.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_force_displacement(recs: dict, path: str | Path, offset_m: float = 0.025,
+                            wall_m: float | None = None, title: str = "") -> Path:
+    """Fig. 10 style: force-sensor force against displacement (x + ``offset_m``, mm)
+    per stiffness, with the target lines; a time panel shows any oscillation."""
+    fig, (ad, at) = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True,
+                                 gridspec_kw={"width_ratios": (1.2, 1)})
+    for i, (label, rec) in enumerate(recs.items()):
+        d_mm = (rec["encoder_position_m"][:, 0] + offset_m) * 1e3
+        f = rec["force_sensor_n"][:, 0]
+        line, = ad.plot(d_mm, f, lw=0.9, label=label)
+        if wall_m is not None:
+            try:
+                k = float(label.split("=")[1].split()[0])  # N/mm
+            except (IndexError, ValueError):
+                k = None
+            if k is not None:
+                w = (wall_m + offset_m) * 1e3
+                dd = np.linspace(w, max(w, d_mm.max()), 20)
+                ad.plot(dd, k * (dd - w), ":", color=line.get_color(), lw=1.2)
+        at.plot(rec.time_s, f, lw=0.8, color=line.get_color(), label=label)
+    ad.set_xlabel("displacement [mm]")
+    ad.set_ylabel("force [N]")
+    ad.set_title("force vs displacement (dotted: target K)")
+    ad.grid(alpha=0.3)
+    ad.legend(fontsize=8)
+    at.set_xlabel("t [s]")
+    at.set_ylabel("force sensor [N]")
+    at.set_title("force over time")
+    at.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_trace(rec, path: str | Path, tissue=None, title: str = "",
+               channel: str = "encoder_position_m") -> Path:
+    """Fig. 11 style: the x-y trajectory (mm) with the lump (and soft arc) drawn."""
+    fig, ax = plt.subplots(figsize=(5.2, 5.0), constrained_layout=True)
+    draw_tissue(ax, tissue)
+    p = rec[channel]
+    ax.plot(p[:, 0] * 1e3, p[:, 1] * 1e3, "b-", lw=0.9, label="trajectory")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)

@@ -1,0 +1,37 @@
+"""CLI: ``palpsim reproduce`` (the paper's experiments and the report)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def register(sub) -> None:
+    from .registry import EXPERIMENTS
+
+    p = sub.add_parser("reproduce", help="run the paper's experiments and write the report "
+                                         "(index.html, report.md, metrics.json, figures)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--quick", action="store_true",
+                   help="shortened runs (smoke check; metrics not comparable with the paper)")
+    p.add_argument("--only", metavar="NAME",
+                   help=f"run one experiment: {', '.join(EXPERIMENTS)}")
+    p.add_argument("--config", metavar="FILE",
+                   help="configuration TOML for every experiment (default: takaiwa2014)")
+    p.set_defaults(func=cmd_reproduce)
+
+
+def cmd_reproduce(args) -> int:
+    from ..params import load_config
+    from ..report.reproduce import run_with_progress_bar
+    from .registry import get
+
+    if args.only:
+        get(args.only)  # unknown name -> ParameterError before any work
+    cfg = load_config(args.config) if args.config else None
+    doc = run_with_progress_bar(Path(args.out), args.quick, args.only, cfg)
+    rows = doc["rows"]
+    v = [r["verdict"] for r in rows]
+    print(f"{len(rows)} metrics: {v.count('agrees')} agree, {v.count('differs')} differ, "
+          f"{v.count('n/a')} n/a ({doc['elapsed_s']:.1f} s)")
+    print(f"report: {Path(args.out) / 'index.html'}")
+    return 0
