@@ -66,7 +66,7 @@ def rise_time_10_90_s(t_s, y, t_step_s: float, initial: float, final: float) -> 
 
 
 def time_to_63_s(t_s, y, t_step_s: float, initial: float, final: float) -> float:
-    """Time (s) from the step to the first crossing of 63.2 % of the step (T of a first-order lag)."""
+    """Time (s) from the step to the first crossing of 63.2 % of the step (T of a 1st-order lag)."""
     tt, yy = _step_part(t_s, y, t_step_s)
     d = final - initial
     return _first_crossing_s(tt, yy, initial + (1.0 - math.exp(-1.0)) * d, d > 0)

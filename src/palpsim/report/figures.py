@@ -143,7 +143,7 @@ def plot_force_displacement(recs: dict, path: str | Path, offset_m: float = 0.02
     per stiffness, with the target lines; a time panel shows any oscillation."""
     fig, (ad, at) = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True,
                                  gridspec_kw={"width_ratios": (1.2, 1)})
-    for i, (label, rec) in enumerate(recs.items()):
+    for label, rec in recs.items():
         d_mm = (rec["encoder_position_m"][:, 0] + offset_m) * 1e3
         f = rec["force_sensor_n"][:, 0]
         line, = ad.plot(d_mm, f, lw=0.9, label=label)
@@ -154,7 +154,8 @@ def plot_force_displacement(recs: dict, path: str | Path, offset_m: float = 0.02
                 k = None
             if k is not None:
                 w = (wall_m + offset_m) * 1e3
-                dd = np.linspace(w, max(w, d_mm.max()), 20)
+                d_end = min(d_mm.max(), w + 1.1 * max(f.max(), 1e-9) / k)  # stay in range
+                dd = np.linspace(w, max(w, d_end), 20)
                 ad.plot(dd, k * (dd - w), ":", color=line.get_color(), lw=1.2)
         at.plot(rec.time_s, f, lw=0.8, color=line.get_color(), label=label)
     ad.set_xlabel("displacement [mm]")

@@ -135,7 +135,7 @@ def _table_rows(result):
 
 
 def write_markdown(path: Path, results, fig_paths, meta) -> None:
-    lines = [f"# palpsim: reproduction of Takaiwa et al. 2014", "",
+    lines = ["# palpsim: reproduction of Takaiwa et al. 2014", "",
              f"palpsim {meta['palpsim_version']}; configuration `config.toml` "
              f"(one parameter set for every experiment); mode: {meta['mode']}; "
              f"run time {meta['elapsed_s']:.1f} s.", ""]

@@ -1,0 +1,59 @@
+"""``palpsim reproduce --quick`` renders a complete report."""
+
+import json
+import re
+
+import pytest
+
+from palpsim.cli import main
+from palpsim.experiments.registry import EXPERIMENTS
+
+KEYS = {"experiment", "setting", "axis", "metric", "value", "unit", "paper_value", "verdict"}
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rep")
+    assert main(["reproduce", "--out", str(out), "--quick"]) == 0
+    return out
+
+
+def test_files_and_figures(report):
+    html = (report / "index.html").read_text()
+    md = (report / "report.md").read_text()
+    pngs = sorted(p.name for p in (report / "figures").glob("*.png"))
+    assert len(pngs) >= len(EXPERIMENTS)
+    refs = set(re.findall(r"figures/([\w.-]+\.png)", html))
+    assert refs == set(pngs)
+    assert set(re.findall(r"figures/([\w.-]+\.png)", md)) == set(pngs)
+    assert (report / "config.toml").read_text().strip()
+    for name in EXPERIMENTS:
+        assert f"id='{name}'" in html and f"## {name}" in md
+
+
+def test_metrics_json_schema(report):
+    doc = json.loads((report / "metrics.json").read_text())
+    assert doc["palpsim_version"]
+    rows = doc["rows"]
+    assert {r["experiment"] for r in rows} == set(EXPERIMENTS)
+    for r in rows:
+        assert KEYS <= set(r)
+        assert r["verdict"] in ("agrees", "differs", "n/a")
+        assert r["axis"] in ("x", "y", "x-y")
+    settings = {(r["experiment"], r["setting"]) for r in rows}
+    for s in ("1 N", "5 N"):
+        assert ("force_step", s) in settings
+    for s in ("Tq=5 ms", "Tq=7 ms", "Tq=10 ms"):
+        assert ("disturbance", s) in settings
+    stab = {r["setting"]: r["paper_value"] for r in rows
+            if r["experiment"] == "stiffness" and r["metric"] == "stable"}
+    assert stab == {"K=1 N/mm": True, "K=2 N/mm": True, "K=3 N/mm": False}
+
+
+def test_only_one_and_unknown_name(tmp_path, capsys):
+    assert main(["reproduce", "--out", str(tmp_path), "--quick", "--only", "force_sine"]) == 0
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    assert {r["experiment"] for r in doc["rows"]} == {"force_sine"}
+    assert main(["reproduce", "--out", str(tmp_path / "x"), "--only", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "nope" in err and "lump_trace" in err and "Traceback" not in err
