@@ -1,0 +1,269 @@
+"""Stability limits, margins and design sweeps of the sampled-data loops.
+
+All functions are free functions on a configuration (or on a
+:class:`~palpsim.analysis.models.ClosedLoop`) returning plain numbers or small
+result objects, so the CLI, the report and the tests share them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..params import DeviceConfig, ParameterError
+from .models import ClosedLoop, build_loop, force_loop, loop_transfer
+
+STABLE_RADIUS = 1.0 - 1e-9
+K_CAP_N_PER_M = 1e5  # search ceiling: 100 N/mm is far beyond anything a pneumatic axis renders
+
+
+def is_stable(loop: ClosedLoop, stiffness_n_per_m: float = 0.0,
+              damping_n_s_per_m: float = 0.0) -> bool:
+    """All closed-loop poles strictly inside the unit circle."""
+    return loop.spectral_radius(stiffness_n_per_m, damping_n_s_per_m) < STABLE_RADIUS
+
+
+def max_stable_stiffness(loop: ClosedLoop, damping_n_s_per_m: float = 0.0,
+                         k_cap_n_per_m: float = K_CAP_N_PER_M, rtol: float = 1e-4) -> float:
+    """Largest K (N/m) such that every K' in [0, K] gives a stable loop.
+
+    A log-spaced scan finds the first unstable stiffness (stability need not be
+    monotonic in K), then bisection on the pole magnitudes refines it. Returns 0
+    when the loop is unstable already at K = 0, ``k_cap_n_per_m`` when nothing
+    below the cap is unstable.
+    """
+    if not is_stable(loop, 0.0, damping_n_s_per_m):
+        return 0.0
+    grid = np.concatenate([np.geomspace(1.0, k_cap_n_per_m, 161)])
+    lo = 0.0
+    hi = None
+    for k in grid:
+        if is_stable(loop, k, damping_n_s_per_m):
+            lo = k
+        else:
+            hi = k
+            break
+    if hi is None:
+        return float(k_cap_n_per_m)
+    while hi - lo > rtol * hi:
+        mid = 0.5 * (lo + hi)
+        if is_stable(loop, mid, damping_n_s_per_m):
+            lo = mid
+        else:
+            hi = mid
+    return float(lo)
+
+
+def bandwidth_hz(sys, n_points: int = 4000) -> float:
+    """-3 dB bandwidth (Hz) of a discrete SISO system relative to its DC gain.
+
+    Returns the Nyquist frequency when the gain never drops 3 dB below it.
+    """
+    import control as ct
+
+    ts = float(sys.dt)
+    dc = abs(complex(np.squeeze(ct.evalfr(sys, 1.0))))
+    if dc == 0.0:
+        raise ParameterError("bandwidth: zero DC gain")
+    w = np.linspace(1e-4, math.pi / ts, n_points)
+    mag = np.abs(np.squeeze(sys(np.exp(1j * w * ts)))) / dc
+    below = np.nonzero(mag < 1 / math.sqrt(2))[0]
+    if len(below) == 0:
+        return 1.0 / (2 * ts)
+    i = below[0]
+    if i == 0:
+        return float(w[0] / (2 * math.pi))
+    # refine by bisection between the grid points
+    lo, hi = w[i - 1], w[i]
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        if abs(complex(np.squeeze(sys(np.exp(1j * mid * ts))))) / dc < 1 / math.sqrt(2):
+            hi = mid
+        else:
+            lo = mid
+    return float(0.5 * (lo + hi) / (2 * math.pi))
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Gain margin (1, and dB), phase margin (deg) and their frequencies (Hz)."""
+
+    gain_margin: float
+    phase_margin_deg: float
+    stability_margin: float
+    phase_crossover_hz: float
+    gain_crossover_hz: float
+
+    @property
+    def gain_margin_db(self) -> float:
+        return 20 * math.log10(self.gain_margin) if np.isfinite(self.gain_margin) and \
+            self.gain_margin > 0 else float("inf")
+
+
+def margins(loop_gain) -> Margins:
+    """Classical margins of a (discrete) loop gain L (negative feedback)."""
+    import control as ct
+
+    gm, pm, sm, wpc, wgc, _ = ct.stability_margins(loop_gain)
+    tohz = 1 / (2 * math.pi)
+    return Margins(float(gm), float(pm), float(sm), float(wpc) * tohz, float(wgc) * tohz)
+
+
+@dataclass(frozen=True)
+class ForceLoopReport:
+    bandwidth_hz: float
+    margins: Margins
+    frequency_hz: np.ndarray = field(repr=False)
+    magnitude_db: np.ndarray = field(repr=False)
+    phase_deg: np.ndarray = field(repr=False)
+
+
+def force_loop_report(cfg: DeviceConfig, n_points: int = 200, **kw) -> ForceLoopReport:
+    """Bandwidth (-3 dB of fg/fd), Bode data of fg/fd and the margins at the valve input."""
+    loop = force_loop(cfg, **kw)
+    t = loop.with_stiffness(0.0)[0, 0]
+    ts = loop.period_s
+    f = np.geomspace(0.05, 0.5 / ts, n_points)
+    h = np.squeeze(t(np.exp(2j * math.pi * f * ts)))
+    lg = loop_transfer(loop.plant, loop.controller)
+    return ForceLoopReport(bandwidth_hz(t), margins(lg), f, 20 * np.log10(np.abs(h)),
+                           np.degrees(np.unwrap(np.angle(h))))
+
+
+def robustly_stable(cfg: DeviceConfig, gain_ratio: float, n_gains: int = 9,
+                    **kw) -> bool:
+    """Force loop stable for every plant gain Kp * g, g in [1/r, r] (log grid, ends included)."""
+    for g in np.geomspace(1 / gain_ratio, gain_ratio, n_gains):
+        if not is_stable(force_loop(cfg, gain_ratio=float(g), **kw)):
+            return False
+    return True
+
+
+def min_robust_tq(cfg: DeviceConfig, gain_ratio: float = 2.0, rtol: float = 1e-3,
+                  **kw) -> float:
+    """Smallest Q-filter time constant Tq (s) that keeps the force loop robustly stable
+    against a plant/nominal gain ratio ``gain_ratio`` (Kp scaled in [1/r, r]).
+
+    Smaller Tq is less robust, so the limit is found by bisection between a
+    Tq of 0.05 periods and 200 periods. Returns ``inf`` if no Tq in that range works.
+    """
+    if not gain_ratio >= 1.0:
+        raise ParameterError(f"gain ratio: must be >= 1, got {gain_ratio!r}")
+    ts = kw.get("period_s", cfg.controller.control_period_s)
+    lo, hi = 0.05 * ts, 200 * ts
+
+    def ok(tq):
+        return robustly_stable(cfg, gain_ratio, q_time_constant_s=tq, **kw)
+
+    if ok(lo):
+        return float(lo)
+    if not ok(hi):
+        return float("inf")
+    while hi - lo > rtol * hi:
+        mid = math.sqrt(lo * hi)
+        if ok(mid):
+            hi = mid
+        else:
+            lo = mid
+    return float(hi)
+
+
+def colgate_bound(physical_damping_n_s_per_m: float, period_s: float,
+                  virtual_damping_n_s_per_m: float = 0.0) -> float:
+    """Colgate & Brown's passivity bound b > K T / 2 + |B|, solved for K (N/m).
+
+    K_max = 2 (b - |B|) / T; 0 when the damping does not exceed |B|.
+    """
+    return max(0.0, 2.0 * (physical_damping_n_s_per_m - abs(virtual_damping_n_s_per_m))
+               / period_s)
+
+
+def stiffness_limit(cfg: DeviceConfig, **kw) -> float:
+    """Largest stable lump stiffness (N/m) for the configuration (light finger in contact)."""
+    return max_stable_stiffness(build_loop(cfg, **kw))
+
+
+# --------------------------------------------------------------------- sweeps
+SWEEPS = {
+    # name: (label, unit, function(cfg) -> list of (value, kwargs for build_loop))
+    "control_period_s": ("controller period Ts", "ms", 1e3),
+    "q_time_constant_s": ("Q-filter Tq", "ms", 1e3),
+    "mass_compensation_kg": ("mass compensation m_hat", "kg", 1.0),
+    "damping_compensation_n_s_per_m": ("damping compensation b_hat", "N s/m", 1.0),
+    "velocity_filter_hz": ("velocity filter f_v", "Hz", 1.0),
+    "extra_delay_samples": ("extra delay", "samples", 1.0),
+}
+
+
+def sweep_values(cfg: DeviceConfig, name: str) -> list[float]:
+    c = cfg.controller
+    if name == "control_period_s":
+        return [0.001, 0.002, 0.005, 0.01]
+    if name == "q_time_constant_s":
+        return [0.0075, 0.01, 0.02, 0.04, 0.08]
+    if name == "mass_compensation_kg":
+        m = cfg.mechanics.moving_mass_kg
+        return [0.0, 0.5 * m, m, 1.5 * m]
+    if name == "damping_compensation_n_s_per_m":
+        b = cfg.mechanics.viscous_damping_n_s_per_m
+        return [0.0, 0.5 * b, b, 1.5 * b]
+    if name == "velocity_filter_hz":
+        return [5.0, 10.0, 30.0, 60.0, 100.0]
+    if name == "extra_delay_samples":
+        return [0, 1, 2, 3]
+    raise ParameterError(f"sweep: unknown parameter {name!r} (known: {', '.join(SWEEPS)})")
+
+
+def _loop_kwargs(name: str, value: float) -> dict:
+    if name == "control_period_s":
+        return {"period_s": float(value)}
+    if name == "extra_delay_samples":
+        return {"extra_delay_samples": int(value)}
+    return {name: float(value)}
+
+
+def sweep(cfg: DeviceConfig, name: str, values=None, gain_ratio: float = 2.0,
+          with_tq: bool = True) -> list[dict]:
+    """Stiffness limit, force bandwidth (and robust Tq) as one parameter moves.
+
+    Rows: {value, max_stable_stiffness_n_per_m, force_bandwidth_hz, min_robust_tq_s}.
+    """
+    rows = []
+    for v in (sweep_values(cfg, name) if values is None else values):
+        kw = _loop_kwargs(name, v)
+        kmax = max_stable_stiffness(build_loop(cfg, **kw))
+        fl_kw = {k: x for k, x in kw.items()
+                 if k not in ("mass_compensation_kg", "damping_compensation_n_s_per_m")}
+        fl = force_loop(cfg, **fl_kw)
+        bw = bandwidth_hz(fl.with_stiffness(0.0)[0, 0]) if is_stable(fl) else float("nan")
+        row = {"value": float(v), "max_stable_stiffness_n_per_m": kmax,
+               "force_bandwidth_hz": bw}
+        if with_tq and name in ("control_period_s", "extra_delay_samples"):
+            row["min_robust_tq_s"] = min_robust_tq(
+                cfg, gain_ratio, **{k: x for k, x in fl_kw.items()})
+        rows.append(row)
+    return rows
+
+
+def z_width(cfg: DeviceConfig, damping_values_n_s_per_m=None, **kw) -> dict:
+    """Stable region in (virtual stiffness K, virtual damping B) space.
+
+    The virtual damping acts on the controller's filtered encoder velocity,
+    fr = -K x - B v_f (so B = b_hat cancels the damping compensation). For each B
+    the largest stable K is found; the region below the curve is stable.
+    """
+    loop = build_loop(cfg, **kw)
+    if damping_values_n_s_per_m is None:
+        damping_values_n_s_per_m = np.linspace(-20.0, 60.0, 33)
+    b = np.asarray(damping_values_n_s_per_m, dtype=float)
+    k = np.array([max_stable_stiffness(loop, float(x)) for x in b])
+    return {"virtual_damping_n_s_per_m": b, "max_stable_stiffness_n_per_m": k}
+
+
+def stability_map(cfg: DeviceConfig, k_values, b_values, **kw) -> np.ndarray:
+    """Spectral radius on a (B, K) grid: shape (len(b_values), len(k_values))."""
+    loop = build_loop(cfg, **kw)
+    return np.array([[loop.spectral_radius(float(k), float(b)) for k in k_values]
+                     for b in b_values])
