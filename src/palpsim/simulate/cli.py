@@ -31,7 +31,8 @@ def register(sub) -> None:
     b.add_argument("--variants", type=int, default=1000, help="batch size (default 1000)")
     b.set_defaults(func=cmd_bench)
 
-    d = sub.add_parser("demo", help="the main job on the simulated device (README's make demo)")
+    d = sub.add_parser("demo", help="the main job: reproduce the paper on the simulated device "
+                                       "(README's make demo)")
     d.add_argument("--out", default="out/demo", metavar="DIR")
     d.add_argument("--config", metavar="FILE")
     d.set_defaults(func=cmd_demo)
@@ -84,9 +85,12 @@ def cmd_bench(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    """Until ``palpsim reproduce`` exists this is a default closed-loop simulation."""
+    """The main job: reproduce the paper's experiments on the simulated device."""
     import argparse
 
-    ns = argparse.Namespace(config=args.config, scenario=None, duration=None, out=args.out,
-                            seed=None)
-    return cmd_simulate(ns)
+    from ..experiments.cli import cmd_reproduce
+
+    ns = argparse.Namespace(out=args.out, quick=False, only=None, config=args.config)
+    rc = cmd_reproduce(ns)
+    print(f"open {Path(args.out) / 'index.html'} to read the report")
+    return rc
