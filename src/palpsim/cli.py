@@ -17,6 +17,7 @@ from . import __version__
 from .params import ParameterError
 
 COMMAND_MODULES = [
+    "palpsim.analysis.cli",
     "palpsim.simulate.cli",
     "palpsim.runtime.cli",
     "palpsim.experiments.cli",

@@ -1,0 +1,185 @@
+"""CLI: ``palpsim analyze`` and ``palpsim identify``."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+
+def _load_cfg(path):
+    from ..params import load_config, preset
+
+    return load_config(path) if path else preset()
+
+
+def register(sub) -> None:
+    a = sub.add_parser("analyze", help="linear stability analysis of the force and "
+                                       "stiffness loops (limits, margins, Z-width)")
+    a.add_argument("--config", metavar="FILE", help="configuration TOML (default: takaiwa2014)")
+    a.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    a.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
+    a.add_argument("--gain-ratio", type=float, default=2.0, metavar="R",
+                   help="robust Tq for plant gain Kp scaled in [1/R, R] (default 2)")
+    a.add_argument("--validate", action="store_true",
+                   help="bisect the stiffness limit on the nonlinear simulator too")
+    a.add_argument("--recommend", action="store_true",
+                   help="propose Tq, compensation gains and a stiffness limit")
+    a.add_argument("--quick", action="store_true", help="skip the sweeps and the Z-width map")
+    a.set_defaults(func=cmd_analyze)
+
+    i = sub.add_parser("identify", help="fit Eq. (1)-(2) (Tp, Kp, Kv, m, b) to an open-loop "
+                                        "recording and write a configuration TOML")
+    i.add_argument("recording", nargs="?", metavar="RECORDING", help="recording (.h5)")
+    i.add_argument("--out", metavar="FILE", help="write the identified configuration TOML")
+    i.add_argument("--config", metavar="FILE",
+                   help="base configuration (default: the recording's, else takaiwa2014)")
+    i.add_argument("--axis", type=int, default=0)
+    i.add_argument("--cutoff", type=float, default=15.0, metavar="HZ",
+                   help="low-pass corner before differentiating (default 15 Hz)")
+    i.add_argument("--make-test-recording", metavar="FILE",
+                   help="simulate an open-loop chirp test into FILE (.h5) and stop")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=cmd_identify)
+
+
+def _finite(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
+
+
+def cmd_analyze(args) -> int:
+    from ..params import ParameterError
+    from .summary import analyze_config, recommend
+
+    if not (math.isfinite(args.gain_ratio) and args.gain_ratio >= 1.0):
+        raise ParameterError(f"--gain-ratio: must be >= 1, got {args.gain_ratio!r}")
+    cfg = _load_cfg(args.config)
+    res = analyze_config(cfg, args.gain_ratio, sweeps=not args.quick, zwidth=not args.quick)
+    if args.validate:
+        from .validate import cross_validate
+
+        v = cross_validate(cfg)
+        res["validation"] = v
+        res["simulated_stiffness_n_per_mm"] = v["simulated_n_per_m"] / 1e3
+    if args.recommend:
+        res["recommendation"] = recommend(cfg, args.gain_ratio)
+    if args.plots:
+        from .plots import write_plots
+
+        res["plots"] = [str(p) for p in write_plots(res, args.plots)]
+    if args.json:
+        json.dump(_finite(res), sys.stdout, indent=1)
+        print()
+        return 0
+    _print_text(res)
+    return 0
+
+
+def _print_text(res: dict) -> None:
+    p = print
+    p(f"force loop (platform held): bandwidth {res['force_bandwidth_hz']:.1f} Hz, "
+      f"gain margin {res['force_loop_gain_margin_db']:.1f} dB, "
+      f"phase margin {res['force_loop_phase_margin_deg']:.0f} deg "
+      f"(crossover {res['force_loop_gain_crossover_hz']:.1f} Hz)")
+    p(f"max stable lump stiffness (linear, at null): {res['max_stable_stiffness_n_per_mm']:.3f}"
+      f" N/mm (configured guard {res['configured_max_stiffness_n_per_mm']:g} N/mm)")
+    p(f"min robust Tq for gain ratio {res['gain_ratio']:g}: {res['min_robust_tq_s'] * 1e3:.2f} ms"
+      f" (configured {res['configured_tq_s'] * 1e3:g} ms: "
+      f"{'robust' if res['configured_tq_robust'] else 'NOT robust'})")
+    p(f"Colgate passivity bound K < 2 b / T: {res['colgate_max_stiffness_n_per_mm']:.2f} N/mm "
+      f"with b = {res['colgate_damping_n_s_per_m']:g} N s/m; with b - b_hat = "
+      f"{res['net_device_damping_n_s_per_m']:g} N s/m: "
+      f"{res['colgate_max_stiffness_net_damping_n_per_mm']:.2f} N/mm")
+    if "sweeps" in res:
+        from .stability import SWEEPS
+
+        p("\nhow the limits move (one parameter at a time):")
+        p(f"  {'parameter':34s} {'value':>8s} {'K_max N/mm':>11s} {'BW Hz':>7s} {'Tq_min ms':>10s}")
+        for name, rows in res["sweeps"].items():
+            label, unit, scale = SWEEPS[name]
+            for r in rows:
+                tq = r.get("min_robust_tq_s")
+                p(f"  {label + ' (' + unit + ')':34s} {r['value'] * scale:8.3g} "
+                  f"{r['max_stable_stiffness_n_per_m'] / 1e3:11.3f} "
+                  f"{r['force_bandwidth_hz']:7.1f} "
+                  f"{'' if tq is None else format(tq * 1e3, '10.2f')}")
+    if "z_width" in res:
+        z = res["z_width"]
+        k = z["max_stable_stiffness_n_per_m"]
+        i = max(range(len(k)), key=lambda j: k[j])
+        p(f"\nZ-width: largest stable K {k[i] / 1e3:.3f} N/mm at virtual damping "
+          f"{z['virtual_damping_n_s_per_m'][i]:g} N s/m")
+    if "validation" in res:
+        v = res["validation"]
+        p(f"\ncross-validation ({v['n_simulations']} nonlinear simulations, "
+          f"{v['wall_time_s']:.1f} s):")
+        p(f"  linear at the contact point {v['predicted_contact_n_per_m'] / 1e3:.3f} N/mm vs "
+          f"simulated without friction {v['simulated_without_friction_n_per_m'] / 1e3:.3f} N/mm"
+          f" ({v['like_for_like_error']:+.1%})")
+        p(f"  linear at null {v['predicted_null_n_per_m'] / 1e3:.3f} N/mm vs simulated with "
+          f"friction {v['simulated_n_per_m'] / 1e3:.3f} N/mm ({v['null_vs_simulated_error']:+.1%}"
+          "; friction damps small oscillations)")
+    if "recommendation" in res:
+        r = res["recommendation"]
+        p(f"\nrecommendation: Tq = {r['q_time_constant_s'] * 1e3:.1f} ms, m_hat = "
+          f"{r['mass_compensation_kg']:.3g} kg, b_hat = {r['damping_compensation_n_s_per_m']:.3g}"
+          f" N s/m, stiffness limit {r['max_stiffness_n_per_mm']:.2f} N/mm")
+        for s in r["reasons"]:
+            p(f"  - {s}")
+    if "plots" in res:
+        p("\nfigures: " + ", ".join(res["plots"]))
+
+
+def cmd_identify(args) -> int:
+    from ..params import ParameterError, from_dict
+    from ..params.sets import DeviceConfig
+    from .identify import identified_toml, identify, make_test_recording
+
+    if args.make_test_recording:
+        cfg = _load_cfg(args.config)
+        path = Path(args.make_test_recording)
+        make_test_recording(cfg, path=path)
+        print(f"test recording (open-loop chirp, hand-moved platform): {path}")
+        return 0
+    if not args.recording:
+        raise ParameterError("identify: give a RECORDING (or --make-test-recording FILE)")
+    from ..simulate.recording import Recording
+
+    path = Path(args.recording)
+    if not path.exists():
+        raise ParameterError(f"{path}: no such recording")
+    try:
+        rec = Recording.load(path)
+    except OSError as exc:
+        raise ParameterError(f"{path}: not a readable recording ({exc})") from None
+    ident = identify(rec, axis=args.axis, cutoff_hz=args.cutoff)
+    if args.config:
+        cfg = _load_cfg(args.config)
+    elif "config_toml" in rec.meta:
+        import tomllib
+
+        cfg = from_dict(DeviceConfig, tomllib.loads(rec.meta["config_toml"]))
+    else:
+        cfg = _load_cfg(None)
+    if args.out:
+        Path(args.out).write_text(identified_toml(cfg, ident, source=str(path)))
+    if args.json:
+        json.dump(ident.to_dict(), sys.stdout, indent=1)
+        print()
+        return 0
+    for name, unit in (("time_constant_s", "s"), ("gain_n_per_v", "N/V"),
+                       ("velocity_gain_n_s_per_m", "N s/m"), ("moving_mass_kg", "kg"),
+                       ("viscous_damping_n_s_per_m", "N s/m"), ("coulomb_friction_n", "N")):
+        e = getattr(ident, name)
+        print(f"{name:28s} {e.value:10.4g} +- {e.ci95:.2g} {unit} (95 %)")
+    print(f"fit R^2: Eq. (1) {ident.fit_r2_eq1:.4f}, Eq. (2) {ident.fit_r2_eq2:.4f}")
+    if args.out:
+        print(f"configuration: {args.out}")
+    return 0
