@@ -1,0 +1,192 @@
+"""palpsim.analysis: closed-form cases, simulation cross-check, identification, CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import control as ct
+import numpy as np
+import pytest
+
+from palpsim.analysis.identify import identify, make_test_recording, simulate_reduced_recording
+from palpsim.analysis.models import ControllerModel, PlantModel, closed_loop
+from palpsim.analysis.stability import bandwidth_hz, margins, max_stable_stiffness
+from palpsim.analysis.validate import cross_validate
+from palpsim.params import ParameterError, load_config, preset
+from palpsim.plant.linearize import linearize
+from palpsim.simulate.recording import Recording
+
+TS = 0.005
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return preset()
+
+
+# ------------------------------------------------------------------ closed form
+def test_discrete_integrator_with_delay_margins():
+    # L(z) = k Ts / (z (z - 1)): |L| = k Ts / (2 sin(wT/2)), phase = -pi/2 - 3 wT / 2
+    k = 40.0
+    lg = ct.tf([k * TS], [1, -1, 0], TS)
+    m = margins(lg)
+    wt = 2 * math.asin(k * TS / 2)
+    assert m.phase_margin_deg == pytest.approx(math.degrees(math.pi / 2 - 1.5 * wt), rel=1e-3)
+    assert m.gain_margin == pytest.approx(1 / (k * TS), rel=1e-3)  # phase -180 at wT = pi/3
+    assert m.phase_crossover_hz == pytest.approx(1 / (6 * TS), rel=1e-3)
+    assert m.gain_crossover_hz == pytest.approx(wt / TS / (2 * math.pi), rel=1e-3)
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_delay_phase(n):
+    d = ControllerModel(TS, 0.02, 29.0, 0.01, 0.0, 0.0, 30.0, extra_delay_samples=n).delay()
+    w = 2 * math.pi * 7.0
+    h = complex(np.squeeze(d(np.exp(1j * w * TS))))
+    assert abs(h) == pytest.approx(1.0)
+    assert np.angle(h * np.exp(1j * w * n * TS)) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_perfect_nominal_model_gives_first_order_force_loop():
+    # plant == nominal model, no velocity coupling, platform clamped: fg/fd = Pn(z)/Kpn
+    tpn, kpn = 0.02, 29.0
+    plant = PlantModel(tpn, kpn, 0.0, 0.12, 10.0, 0.1, 1e9, 0.0)
+    loop = closed_loop(plant, ControllerModel(TS, tpn, kpn, 0.01, 0.0, 0.0, 30.0))
+    t = loop.with_stiffness(0.0)[0, 0]
+    a = math.exp(-TS / tpn)
+    # |(1-a)/(e^jwT - a)|^2 = 1/2  ->  cos(wT) = (1 + a^2 - 2 (1-a)^2) / (2 a)
+    wt = math.acos((1 + a * a - 2 * (1 - a) ** 2) / (2 * a))
+    assert bandwidth_hz(t) == pytest.approx(wt / TS / (2 * math.pi), rel=1e-4)
+
+
+def test_stiffness_limit_affine_matches_interconnect(cfg):
+    from palpsim.analysis.models import build_loop
+
+    loop = build_loop(cfg)
+    k = 300.0
+    # close fr = -K x with python-control feedback and compare the poles
+    s = loop.sys[1, 0]  # fr -> x
+    gain = np.zeros((2, 5))
+    gain[0, 1] = k  # fr = -K x; the finger intent input stays open
+    cl = ct.feedback(loop.sys, ct.ss([], [], [], gain, TS), sign=-1)
+    assert np.max(np.abs(cl.poles())) == pytest.approx(loop.spectral_radius(k), rel=1e-9)
+    assert s.dt == TS
+
+
+def test_compensation_lowers_limit(cfg):
+    p = PlantModel.from_config(cfg)
+    c = ControllerModel.from_config(cfg)
+    with_comp = max_stable_stiffness(closed_loop(p, c))
+    without = max_stable_stiffness(closed_loop(p, c.replace(mass_compensation_kg=0.0,
+                                                          damping_compensation_n_s_per_m=0.0)))
+    delayed = max_stable_stiffness(closed_loop(p, c.replace(extra_delay_samples=1)))
+    assert without > with_comp > delayed > 0
+
+
+# --------------------------------------------------------- against simulation
+def test_cross_validation_within_15_percent(cfg):
+    v = cross_validate(cfg, n_steps=4)
+    assert abs(v["like_for_like_error"]) < 0.15
+    lo, hi = v["simulated_without_friction_bracket_n_per_m"]
+    assert lo < hi
+
+
+# --------------------------------------------------------------- identification
+def test_identify_reduced_round_trip():
+    p = PlantModel(0.18, 250.0, 80.0, 0.15, 8.0, 0.1, 3000.0, 30.0)
+    rec = simulate_reduced_recording(p, 12.0, seed=3)
+    r = identify(rec)
+    truth = {"time_constant_s": 0.18, "gain_n_per_v": 250.0, "velocity_gain_n_s_per_m": 80.0,
+             "moving_mass_kg": 0.15, "viscous_damping_n_s_per_m": 8.0}
+    for name, val in truth.items():
+        e = getattr(r, name)
+        assert e.value == pytest.approx(val, rel=0.05), name
+        assert 0 < e.ci95 < 0.1 * abs(val), name
+
+
+def test_identify_high_fidelity_matches_linearize(cfg):
+    rec = make_test_recording(cfg, duration_s=10.0)
+    r = identify(rec)
+    lin = linearize(cfg)
+    assert r.time_constant_s.value == pytest.approx(lin.time_constant_s, rel=0.08)
+    assert r.gain_n_per_v.value == pytest.approx(lin.gain_n_per_v, rel=0.05)
+    assert r.velocity_gain_n_s_per_m.value == pytest.approx(lin.velocity_gain_n_s_per_m,
+                                                            rel=0.08)
+    assert r.viscous_damping_n_s_per_m.value == pytest.approx(
+        cfg.mechanics.viscous_damping_n_s_per_m, rel=0.1)
+
+
+def _rec():
+    p = PlantModel(0.2, 300.0, 100.0, 0.12, 10.0, 0.1, 3000.0, 30.0)
+    return simulate_reduced_recording(p, 4.0)
+
+
+def test_bad_recording_missing_channel():
+    rec = _rec()
+    del rec.channels["force_sensor_n"]
+    with pytest.raises(ParameterError, match="missing channel.*force_sensor_n"):
+        identify(rec)
+
+
+def test_bad_recording_nan():
+    rec = _rec()
+    rec.channels["valve_voltage_v"][10, 0] = np.nan
+    with pytest.raises(ParameterError, match="valve_voltage_v.*NaN"):
+        identify(rec)
+
+
+def test_bad_recording_too_short():
+    with pytest.raises(ParameterError, match="too few samples"):
+        identify(_rec().window(0.0, 0.5))
+
+
+def test_bad_recording_no_excitation():
+    rec = _rec()
+    rec.channels["valve_voltage_v"][:] = 5.0
+    with pytest.raises(ParameterError, match="no excitation"):
+        identify(rec)
+
+
+# ----------------------------------------------------------------------- CLI
+def test_analyze_json_schema(capsys):
+    from palpsim.cli import main
+
+    assert main(["analyze", "--json", "--quick"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    for key in ("max_stable_stiffness_n_per_mm", "min_robust_tq_s", "force_bandwidth_hz",
+                "force_loop_gain_margin_db", "force_loop_phase_margin_deg",
+                "colgate_max_stiffness_n_per_mm"):
+        assert isinstance(res[key], float), key
+    assert 0.1 < res["max_stable_stiffness_n_per_mm"] < 5.0
+    assert 0 < res["min_robust_tq_s"] < res["configured_tq_s"] * 10
+    assert len(res["bode"]["frequency_hz"]) == len(res["bode"]["magnitude_db"])
+
+
+def test_analyze_bad_gain_ratio(capsys):
+    from palpsim.cli import main
+
+    assert main(["analyze", "--gain-ratio", "0.5"]) == 2
+    assert "gain-ratio" in capsys.readouterr().err
+
+
+def test_identify_cli_round_trip(tmp_path, capsys):
+    from palpsim.cli import main
+
+    rec = tmp_path / "chirp.h5"
+    assert main(["identify", "--make-test-recording", str(rec)]) == 0
+    out = tmp_path / "identified.toml"
+    assert main(["identify", str(rec), "--out", str(out)]) == 0
+    cfg = load_config(out)
+    lin = linearize(preset())
+    assert cfg.controller.nominal_gain_n_per_v == pytest.approx(
+        cfg.controller.nominal_time_constant_s * lin.gain_n_per_v / lin.time_constant_s,
+        rel=0.08)
+    assert "time_constant_s" in out.read_text()
+
+
+def test_identify_cli_missing_file(tmp_path, capsys):
+    from palpsim.cli import main
+
+    assert main(["identify", str(tmp_path / "nope.h5")]) == 2
+    assert "no such recording" in capsys.readouterr().err
