@@ -16,3 +16,98 @@ FASTMATH = frozenset({"nsz", "arcp", "contract", "afn", "reassoc"})
 kernel = partial(njit, fastmath=set(FASTMATH), cache=True, error_model="numpy")
 inline_kernel = partial(njit, inline="always", fastmath=set(FASTMATH), cache=True,
                         error_model="numpy")
+
+
+def _make_sqrt():
+    """``sqrt`` as the LLVM intrinsic.
+
+    Without 'nnan' in the fastmath set, LLVM keeps ``math.sqrt`` as a call to the
+    C library (which may set errno), and that call blocks vectorisation. The
+    intrinsic (one vsqrtpd per vector) gives the same IEEE result, NaN for x < 0.
+    Under NUMBA_DISABLE_JIT it is plain Python with the same NaN convention.
+    """
+    import math
+
+    from numba import config
+
+    if config.DISABLE_JIT:
+        def fsqrt(x):
+            return math.sqrt(x) if x >= 0.0 else math.nan
+
+        return fsqrt
+
+    from numba import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def _llvm_sqrt(typingctx, x):
+        if not isinstance(x, types.Float):
+            return None
+        sig = x(x)
+
+        def codegen(context, builder, signature, args):
+            lty = context.get_value_type(signature.return_type)
+            fn = builder.module.declare_intrinsic("llvm.sqrt", [lty])
+            return builder.call(fn, [args[0]])
+
+        return sig, codegen
+
+    @inline_kernel
+    def fsqrt(x):
+        return _llvm_sqrt(x)
+
+    return fsqrt
+
+
+fsqrt = _make_sqrt()
+
+
+def _make_select():
+    """``select(c, a, b)``: ``a if c else b`` as one LLVM ``select``, no branch.
+
+    A Python conditional expression becomes branches in numba's IR; an array
+    that is live across them keeps reference-count calls inside the loop when
+    the loop vectoriser runs, and those calls block it. Both operands are
+    evaluated (they must be cheap and side-effect free).
+    """
+    from numba import config
+
+    if config.DISABLE_JIT:
+        def select(c, a, b):
+            return a if c else b
+
+        return select
+
+    from numba import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def _llvm_select(typingctx, c, a, b):
+        if not isinstance(c, types.Boolean):
+            return None
+        ty = typingctx.unify_types(a, b)
+        if not isinstance(ty, (types.Float, types.Integer)):
+            return None
+        sig = ty(c, a, b)
+
+        def codegen(context, builder, signature, args):
+            cv, av, bv = args
+            av = context.cast(builder, av, signature.args[1], signature.return_type)
+            bv = context.cast(builder, bv, signature.args[2], signature.return_type)
+            cv = context.cast(builder, cv, signature.args[0], types.boolean)
+            if cv.type.width != 1:
+                cv = builder.trunc(cv, ir.IntType(1))
+            return builder.select(cv, av, bv)
+
+        from llvmlite import ir
+
+        return sig, codegen
+
+    @inline_kernel
+    def select(c, a, b):
+        return _llvm_select(c, a, b)
+
+    return select
+
+
+select = _make_select()

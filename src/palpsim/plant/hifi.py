@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from .._jit import inline_kernel
+from .._jit import fsqrt, inline_kernel, select
 from ..params import DeviceConfig
 
 # ---- state rows per axis
@@ -97,16 +97,28 @@ def edge_flow_kg_per_s(cq, opening, pu, pd, b, inv_1mb, rl, lam_slope):
     lo = min(pu, pd)
     r = lo / hi
     z = (min(max(r, b), rl) - b) * inv_1mb
-    phi_turb = math.sqrt(1.0 - z * z)
+    phi_turb = fsqrt(1.0 - z * z)
     phi_lam = lam_slope * (1.0 - r)
-    phi = phi_turb if r < rl else phi_lam
+    phi = select(r < rl, phi_turb, phi_lam)
     m = cq * opening * hi * phi
-    return m if pu >= pd else -m
+    return select(pu >= pd, m, -m)
 
 
 @inline_kernel
-def chamber_dp1_dt(pc, j, p1, s, x, v):
-    """dp1/dt (Pa/s) of the head chamber for spool s, position x, velocity v.
+def consts_at(pc, j):
+    """Column ``j`` of a constant array as a tuple (``PC_*`` items)."""
+    return (pc[0, j], pc[1, j], pc[2, j], pc[3, j], pc[4, j], pc[5, j], pc[6, j], pc[7, j],
+            pc[8, j], pc[9, j], pc[10, j], pc[11, j], pc[12, j], pc[13, j], pc[14, j],
+            pc[15, j], pc[16, j], pc[17, j], pc[18, j], pc[19, j], pc[20, j], pc[21, j],
+            pc[22, j], pc[23, j], pc[24, j], pc[25, j], pc[26, j], pc[27, j], pc[28, j],
+            pc[29, j], pc[30, j], pc[31, j], pc[32, j])
+
+
+@inline_kernel
+def _chamber_dp1_dt_c(pc, p1, s, x, v):
+    """chamber_dp1_dt with the constants as a tuple ``pc`` (``PC_*`` items).
+
+    dp1/dt (Pa/s) of the head chamber for spool s, position x, velocity v.
 
     Notes
     -----
@@ -114,25 +126,32 @@ def chamber_dp1_dt(pc, j, p1, s, x, v):
     dp1/dt = RT/V1 (a_in mdot_in - a_out mdot_out) - a p1 A1 v / V1,
     V1 = V0 + A1 (L/2 + x).
     """
-    eps = pc[PC_EPS, j]
+    eps = pc[PC_EPS]
     s_c = min(max(s, -1.0), 1.0)
     open_in = min(max(s_c + eps, 0.0), 1.0)
     open_out = min(max(-s_c + eps, 0.0), 1.0)
-    b = pc[PC_B, j]
-    rl = pc[PC_RLAM, j]
-    ls = pc[PC_LAM_SLOPE, j]
-    cq = pc[PC_CQ, j]
-    ib = pc[PC_INV_1MB, j]
-    m_in = edge_flow_kg_per_s(cq, open_in, pc[PC_PS, j], p1, b, ib, rl, ls)
-    m_out = edge_flow_kg_per_s(cq, open_out, p1, pc[PC_PATM, j], b, ib, rl, ls)
-    a_in = pc[PC_A_IN, j]
-    a_out = pc[PC_A_OUT, j]
+    b = pc[PC_B]
+    rl = pc[PC_RLAM]
+    ls = pc[PC_LAM_SLOPE]
+    cq = pc[PC_CQ]
+    ib = pc[PC_INV_1MB]
+    m_in = edge_flow_kg_per_s(cq, open_in, pc[PC_PS], p1, b, ib, rl, ls)
+    m_out = edge_flow_kg_per_s(cq, open_out, p1, pc[PC_PATM], b, ib, rl, ls)
+    a_in = pc[PC_A_IN]
+    a_out = pc[PC_A_OUT]
     # Mass entering the chamber carries supply enthalpy (a_in); leaving, a_out.
-    e_in = (a_in if m_in > 0.0 else a_out) * m_in
-    e_out = (a_out if m_out > 0.0 else a_in) * m_out
-    a1 = pc[PC_A1, j]
-    vol = max(pc[PC_V0, j] + a1 * (pc[PC_HALF_STROKE, j] + x), pc[PC_VMIN_DEAD, j])
-    return (pc[PC_RT, j] * (e_in - e_out) - pc[PC_A_WORK, j] * p1 * a1 * v) / vol
+    e_in = select(m_in > 0.0, a_in, a_out) * m_in
+    e_out = select(m_out > 0.0, a_out, a_in) * m_out
+    a1 = pc[PC_A1]
+    vol = max(pc[PC_V0] + a1 * (pc[PC_HALF_STROKE] + x), pc[PC_VMIN_DEAD])
+    return (pc[PC_RT] * (e_in - e_out) - pc[PC_A_WORK] * p1 * a1 * v) / vol
+
+
+@inline_kernel
+def chamber_dp1_dt(pc, j, p1, s, x, v):
+    """dp1/dt (Pa/s) of the head chamber for spool s, position x, velocity v (see
+    :func:`_chamber_dp1_dt_c`)."""
+    return _chamber_dp1_dt_c(consts_at(pc, j), p1, s, x, v)
 
 
 @inline_kernel
@@ -142,8 +161,12 @@ def generation_force_n(pc, j, p1):
 
 
 @inline_kernel
-def axis_derivative(pc, j, x, v, p1, s, sd, af, volt, xi, vi, fi, kh, bh):
-    """Time derivative of one axis' state.
+def axis_derivative_c(pc, x, v, p1, s, sd, af, volt, xi, vi, fi, kh, bh):
+    """Time derivative of one axis' state, the constants as a tuple ``pc``.
+
+    Scalar code on values only (no arrays): a loop over lanes around it
+    vectorises (arrays passed into inlined code leave reference counting in
+    the loop).
 
     Parameters
     ----------
@@ -161,22 +184,31 @@ def axis_derivative(pc, j, x, v, p1, s, sd, af, volt, xi, vi, fi, kh, bh):
     -----
     Mechanics, Eq. (2) with the finger: (m + m_h) x'' = fg + f_op - b x' + f_fric + f_stop.
     """
-    fg = generation_force_n(pc, j, p1)
+    fg = pc[PC_A1] * p1 - pc[PC_P2] * pc[PC_A2] - pc[PC_PATM] * pc[PC_AR]
     f_op = fi + kh * (xi - x) + bh * (vi - v)
     # smooth Coulomb + Stribeck friction (no exp/tanh: vectorisable)
-    sgn = v / math.sqrt(v * v + pc[PC_VEPS2, j])
-    f_fric = -(pc[PC_FC, j] + pc[PC_FS_MINUS_FC, j] / (1.0 + v * v * pc[PC_INV_VS2, j])) * sgn
-    hs = pc[PC_HALF_STROKE, j]
+    sgn = v / fsqrt(v * v + pc[PC_VEPS2])
+    f_fric = -(pc[PC_FC] + pc[PC_FS_MINUS_FC] / (1.0 + v * v * pc[PC_INV_VS2])) * sgn
+    hs = pc[PC_HALF_STROKE]
     over = max(x - hs, 0.0)
     under = min(x + hs, 0.0)
     pen = over + under
-    f_stop = -pc[PC_K_STOP, j] * pen - (pc[PC_C_STOP, j] * v if pen != 0.0 else 0.0)
-    acc = (fg + f_op - pc[PC_DAMP, j] * v + f_fric + f_stop) * pc[PC_INV_MASS, j]
-    s_cmd = min(max((volt - pc[PC_VN, j]) * pc[PC_INV_VSPAN, j], -1.0), 1.0)
-    dsd = pc[PC_WN2, j] * (s_cmd - s) - pc[PC_2ZWN, j] * sd
-    dp1 = chamber_dp1_dt(pc, j, p1, s, x, v)
-    daf = (acc - af) * pc[PC_INV_TAU_ACC, j]
+    # select, not a conditional expression: no branch in the derivative, so a
+    # loop over lanes around it vectorises (see palpsim._jit.select)
+    f_stop = -pc[PC_K_STOP] * pen - select(pen != 0.0, pc[PC_C_STOP] * v, 0.0)
+    acc = (fg + f_op - pc[PC_DAMP] * v + f_fric + f_stop) * pc[PC_INV_MASS]
+    s_cmd = min(max((volt - pc[PC_VN]) * pc[PC_INV_VSPAN], -1.0), 1.0)
+    dsd = pc[PC_WN2] * (s_cmd - s) - pc[PC_2ZWN] * sd
+    dp1 = _chamber_dp1_dt_c(pc, p1, s, x, v)
+    daf = (acc - af) * pc[PC_INV_TAU_ACC]
     return v, acc, dp1, sd, dsd, daf, f_op
+
+
+@inline_kernel
+def axis_derivative(pc, j, x, v, p1, s, sd, af, volt, xi, vi, fi, kh, bh):
+    """Time derivative of one axis' state, constants ``pc[:, j]`` (see
+    :func:`axis_derivative_c`)."""
+    return axis_derivative_c(consts_at(pc, j), x, v, p1, s, sd, af, volt, xi, vi, fi, kh, bh)
 
 
 def equilibrium_head_pressure_pa(cfg: DeviceConfig, force_n: float = 0.0) -> float:

@@ -35,6 +35,7 @@ from ..control.dob import (
     controller_tick,
 )
 from ..plant.hifi import (
+    N_PLANT_CONSTS,
     PC_FINGER_MASS,
     PC_P2,
     X_ACC,
@@ -44,6 +45,8 @@ from ..plant.hifi import (
     X_SPOOL_RATE,
     X_VEL,
     axis_derivative,
+    axis_derivative_c,
+    consts_at,
     generation_force_n,
 )
 from ..plant.sensors import (
@@ -141,91 +144,127 @@ def run_closed_loop(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
                     rec[r, o + R_VEL_EST, j] = ctl_out[CO_VEL, ax]
         # ---- plant: RK4 sub-steps with the command held (ZOH)
         ts = cc[CC_TS, 0]
-        h = ts / substeps
         n_lanes = n_axes * n_var
-        # Sub-steps outermost; inside, the (axis, variant) lanes are independent.
-        # Lanes are advanced two at a time in one straight-line body, so the CPU
-        # overlaps two dependent RK4 chains (the single run is latency-bound).
-        for sub in range(substeps):
-            f0 = sub / substeps
-            f1 = (sub + 0.5) / substeps
-            f2 = (sub + 1.0) / substeps
-            for lane in range(0, n_lanes - 1, 2):
-                _rk4_pair(pc, xs, inputs, volt, k, lane, n_var, shared_in, ts, h, f0, f1, f2)
-            if n_lanes % 2:
-                _rk4_pair(pc, xs, inputs, volt, k, n_lanes - 1, n_var, shared_in, ts, h,
-                          f0, f1, f2, True)
+        # Lanes (axis, variant) are independent over the controller period. They
+        # are advanced in blocks of _W (all sub-steps inside the block, state in a
+        # small contiguous buffer), so the loop over the block's lanes is one
+        # straight vector loop with no aliasing that LLVM can vectorise.
+        if n_lanes <= 2:
+            _plant_blocks(pc, xs, inputs, volt, k, n_var, shared_in, ts, substeps, 2)
+        else:
+            _plant_blocks(pc, xs, inputs, volt, k, n_var, shared_in, ts, substeps, _W)
+
+
+_W = 8  # lanes per block in a batch (two AVX2 vectors of doubles)
+
+# rows of a block buffer: the plant constants (same rows as ``pc``, so the block
+# is itself a ``pc`` for axis_derivative), then the state and the held inputs
+(B_X, B_V, B_P1, B_S, B_SD, B_AF, B_XA, B_DXA, B_VI, B_FI, B_KH, B_BH, B_U) = range(
+    N_PLANT_CONSTS, N_PLANT_CONSTS + 13)
+B_PC = 0
+N_B = N_PLANT_CONSTS + 13
 
 
 @inline_kernel
-def _lane(pc, xs, inputs, volt, k, lane, n_var, shared_in, ts, f0, f1, f2):
-    ax = lane // n_var
-    j = lane - ax * n_var
-    jin = 0 if shared_in else j
-    b = ax * N_INPUT
-    xa = inputs[k, b + IN_X, jin]
-    xb = inputs[k + 1, b + IN_X, jin]
-    return (ax, j, xa + (xb - xa) * f0, xa + (xb - xa) * f1, xa + (xb - xa) * f2,
-            (xb - xa) / ts, inputs[k, b + IN_F, jin], inputs[k, b + IN_K, jin],
-            inputs[k, b + IN_B, jin], volt[ax, j])
-
-
-@inline_kernel
-def _rk4_pair(pc, xs, inputs, volt, k, lane, n_var, shared_in, ts, h, f0, f1, f2, single=False):
-    """One RK4 step of lanes ``lane`` and ``lane + 1`` (or of ``lane`` alone)."""
-    la = lane
-    lb = lane if single else lane + 1
-    ax_a, j_a, xi0a, xi1a, xi2a, via, fia, kha, bha, ua = _lane(
-        pc, xs, inputs, volt, k, la, n_var, shared_in, ts, f0, f1, f2)
-    ax_b, j_b, xi0b, xi1b, xi2b, vib, fib, khb, bhb, ub = _lane(
-        pc, xs, inputs, volt, k, lb, n_var, shared_in, ts, f0, f1, f2)
-    xa0 = xs[ax_a, X_POS, j_a]
-    va0 = xs[ax_a, X_VEL, j_a]
-    pa0 = xs[ax_a, X_P1, j_a]
-    sa0 = xs[ax_a, X_SPOOL, j_a]
-    da0 = xs[ax_a, X_SPOOL_RATE, j_a]
-    aa0 = xs[ax_a, X_ACC, j_a]
-    xb0 = xs[ax_b, X_POS, j_b]
-    vb0 = xs[ax_b, X_VEL, j_b]
-    pb0 = xs[ax_b, X_P1, j_b]
-    sb0 = xs[ax_b, X_SPOOL, j_b]
-    db0 = xs[ax_b, X_SPOOL_RATE, j_b]
-    ab0 = xs[ax_b, X_ACC, j_b]
+def _plant_blocks(pc, xs, inputs, volt, k, n_var, shared_in, ts, substeps, w):
+    """RK4 sub-steps of all lanes over one controller period, ``w`` lanes at a time."""
+    n_axes = xs.shape[0]
+    n_lanes = n_axes * n_var
+    blk = np.empty((N_B, w))  # one small allocation per call
+    h = ts / substeps
     hh = 0.5 * h
-    ka1 = axis_derivative(pc, j_a, xa0, va0, pa0, sa0, da0, aa0, ua, xi0a, via, fia, kha, bha)
-    kb1 = axis_derivative(pc, j_b, xb0, vb0, pb0, sb0, db0, ab0, ub, xi0b, vib, fib, khb, bhb)
-    ka2 = axis_derivative(pc, j_a, xa0 + hh * ka1[0], va0 + hh * ka1[1], pa0 + hh * ka1[2],
-                          sa0 + hh * ka1[3], da0 + hh * ka1[4], aa0 + hh * ka1[5], ua, xi1a,
-                          via, fia, kha, bha)
-    kb2 = axis_derivative(pc, j_b, xb0 + hh * kb1[0], vb0 + hh * kb1[1], pb0 + hh * kb1[2],
-                          sb0 + hh * kb1[3], db0 + hh * kb1[4], ab0 + hh * kb1[5], ub, xi1b,
-                          vib, fib, khb, bhb)
-    ka3 = axis_derivative(pc, j_a, xa0 + hh * ka2[0], va0 + hh * ka2[1], pa0 + hh * ka2[2],
-                          sa0 + hh * ka2[3], da0 + hh * ka2[4], aa0 + hh * ka2[5], ua, xi1a,
-                          via, fia, kha, bha)
-    kb3 = axis_derivative(pc, j_b, xb0 + hh * kb2[0], vb0 + hh * kb2[1], pb0 + hh * kb2[2],
-                          sb0 + hh * kb2[3], db0 + hh * kb2[4], ab0 + hh * kb2[5], ub, xi1b,
-                          vib, fib, khb, bhb)
-    ka4 = axis_derivative(pc, j_a, xa0 + h * ka3[0], va0 + h * ka3[1], pa0 + h * ka3[2],
-                          sa0 + h * ka3[3], da0 + h * ka3[4], aa0 + h * ka3[5], ua, xi2a,
-                          via, fia, kha, bha)
-    kb4 = axis_derivative(pc, j_b, xb0 + h * kb3[0], vb0 + h * kb3[1], pb0 + h * kb3[2],
-                          sb0 + h * kb3[3], db0 + h * kb3[4], ab0 + h * kb3[5], ub, xi2b,
-                          vib, fib, khb, bhb)
     h6 = h / 6.0
-    xs[ax_a, X_POS, j_a] = xa0 + h6 * (ka1[0] + 2.0 * (ka2[0] + ka3[0]) + ka4[0])
-    xs[ax_a, X_VEL, j_a] = va0 + h6 * (ka1[1] + 2.0 * (ka2[1] + ka3[1]) + ka4[1])
-    xs[ax_a, X_P1, j_a] = pa0 + h6 * (ka1[2] + 2.0 * (ka2[2] + ka3[2]) + ka4[2])
-    xs[ax_a, X_SPOOL, j_a] = sa0 + h6 * (ka1[3] + 2.0 * (ka2[3] + ka3[3]) + ka4[3])
-    xs[ax_a, X_SPOOL_RATE, j_a] = da0 + h6 * (ka1[4] + 2.0 * (ka2[4] + ka3[4]) + ka4[4])
-    xs[ax_a, X_ACC, j_a] = aa0 + h6 * (ka1[5] + 2.0 * (ka2[5] + ka3[5]) + ka4[5])
-    if not single:
-        xs[ax_b, X_POS, j_b] = xb0 + h6 * (kb1[0] + 2.0 * (kb2[0] + kb3[0]) + kb4[0])
-        xs[ax_b, X_VEL, j_b] = vb0 + h6 * (kb1[1] + 2.0 * (kb2[1] + kb3[1]) + kb4[1])
-        xs[ax_b, X_P1, j_b] = pb0 + h6 * (kb1[2] + 2.0 * (kb2[2] + kb3[2]) + kb4[2])
-        xs[ax_b, X_SPOOL, j_b] = sb0 + h6 * (kb1[3] + 2.0 * (kb2[3] + kb3[3]) + kb4[3])
-        xs[ax_b, X_SPOOL_RATE, j_b] = db0 + h6 * (kb1[4] + 2.0 * (kb2[4] + kb3[4]) + kb4[4])
-        xs[ax_b, X_ACC, j_b] = ab0 + h6 * (kb1[5] + 2.0 * (kb2[5] + kb3[5]) + kb4[5])
+    for l0 in range(0, n_lanes, w):
+        # gather the block (lanes past the end repeat the last lane; not written back)
+        ax = l0 // n_var
+        j = l0 - ax * n_var
+        n_valid = min(w, n_lanes - l0)
+        for i in range(w):
+            if i < n_valid:
+                jin = 0 if shared_in else j
+                b = ax * N_INPUT
+                xa = inputs[k, b + IN_X, jin]
+                xb = inputs[k + 1, b + IN_X, jin]
+                blk[B_X, i] = xs[ax, X_POS, j]
+                blk[B_V, i] = xs[ax, X_VEL, j]
+                blk[B_P1, i] = xs[ax, X_P1, j]
+                blk[B_S, i] = xs[ax, X_SPOOL, j]
+                blk[B_SD, i] = xs[ax, X_SPOOL_RATE, j]
+                blk[B_AF, i] = xs[ax, X_ACC, j]
+                blk[B_XA, i] = xa
+                blk[B_DXA, i] = xb - xa
+                blk[B_VI, i] = (xb - xa) / ts
+                blk[B_FI, i] = inputs[k, b + IN_F, jin]
+                blk[B_KH, i] = inputs[k, b + IN_K, jin]
+                blk[B_BH, i] = inputs[k, b + IN_B, jin]
+                blk[B_U, i] = volt[ax, j]
+                for r in range(N_PLANT_CONSTS):
+                    blk[B_PC + r, i] = pc[r, j]
+                j += 1
+                if j == n_var:
+                    j = 0
+                    ax += 1
+            else:
+                for r in range(N_B):
+                    blk[r, i] = blk[r, n_valid - 1]
+        _rk4_block(blk, substeps, h, hh, h6, w)
+        # scatter the state back
+        ax = l0 // n_var
+        j = l0 - ax * n_var
+        for i in range(n_valid):
+            xs[ax, X_POS, j] = blk[B_X, i]
+            xs[ax, X_VEL, j] = blk[B_V, i]
+            xs[ax, X_P1, j] = blk[B_P1, i]
+            xs[ax, X_SPOOL, j] = blk[B_S, i]
+            xs[ax, X_SPOOL_RATE, j] = blk[B_SD, i]
+            xs[ax, X_ACC, j] = blk[B_AF, i]
+            j += 1
+            if j == n_var:
+                j = 0
+                ax += 1
+
+
+@inline_kernel
+def _rk4_block(blk, substeps, h, hh, h6, w):
+    """``substeps`` RK4 steps of the ``w`` lanes held in ``blk`` (see ``B_*`` rows)."""
+    for sub in range(substeps):
+        f0 = sub / substeps
+        f1 = (sub + 0.5) / substeps
+        f2 = (sub + 1.0) / substeps
+        for i in range(w):
+            x0 = blk[B_X, i]
+            v0 = blk[B_V, i]
+            p0 = blk[B_P1, i]
+            s0 = blk[B_S, i]
+            d0 = blk[B_SD, i]
+            a0 = blk[B_AF, i]
+            u = blk[B_U, i]
+            xa = blk[B_XA, i]
+            dxa = blk[B_DXA, i]
+            vi = blk[B_VI, i]
+            fi = blk[B_FI, i]
+            kh = blk[B_KH, i]
+            bh = blk[B_BH, i]
+            c = consts_at(blk, i)
+            xi0 = xa + dxa * f0
+            xi1 = xa + dxa * f1
+            xi2 = xa + dxa * f2
+            k1 = axis_derivative_c(c, x0, v0, p0, s0, d0, a0, u, xi0, vi, fi, kh, bh)
+            k2 = axis_derivative_c(c, x0 + hh * k1[0], v0 + hh * k1[1], p0 + hh * k1[2],
+                                   s0 + hh * k1[3], d0 + hh * k1[4], a0 + hh * k1[5], u, xi1,
+                                 vi, fi, kh, bh)
+            k3 = axis_derivative_c(c, x0 + hh * k2[0], v0 + hh * k2[1], p0 + hh * k2[2],
+                                 s0 + hh * k2[3], d0 + hh * k2[4], a0 + hh * k2[5], u, xi1,
+                                 vi, fi, kh, bh)
+            k4 = axis_derivative_c(c, x0 + h * k3[0], v0 + h * k3[1], p0 + h * k3[2],
+                                 s0 + h * k3[3], d0 + h * k3[4], a0 + h * k3[5], u, xi2,
+                                 vi, fi, kh, bh)
+            blk[B_X, i] = x0 + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
+            blk[B_V, i] = v0 + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
+            blk[B_P1, i] = p0 + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
+            blk[B_S, i] = s0 + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
+            blk[B_SD, i] = d0 + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4])
+            blk[B_AF, i] = a0 + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5])
 
 
 def scratch(n_axes: int, n_var: int) -> tuple[np.ndarray, ...]:
