@@ -5,11 +5,40 @@ pneumatic x-y stage, disturbance-observer force control, stiffness rendering
 against virtual lumps, the paper's experiments, and tools to run a real rig.
 """
 
+import hashlib
+import os
+import sys
 from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
 
 try:
     __version__ = version("palpsim")
 except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0+unknown"
+
+
+def _kernel_cache_dir() -> str:
+    """A numba cache folder keyed by the source of every compiled module.
+
+    numba's ``cache=True`` only checks the time stamp of the file that holds the
+    ``@njit`` function, not of the functions it inlines from other files, so an
+    edited ``plant/hifi.py`` could silently run stale machine code. Keying the
+    cache folder by a hash of all kernel sources makes any edit recompile.
+    """
+    root = Path(__file__).parent
+    h = hashlib.sha1(__version__.encode())
+    for sub in ("_jit.py", "plant", "control", "simulate", "tissue", "device", "analysis"):
+        p = root / sub
+        for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "palpsim", "numba-" + h.hexdigest()[:16])
+
+
+if "NUMBA_CACHE_DIR" not in os.environ:
+    os.environ["NUMBA_CACHE_DIR"] = _kernel_cache_dir()
+    if "numba" in sys.modules:  # numba already imported by the caller: tell it too
+        sys.modules["numba"].config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
 __all__ = ["__version__"]
