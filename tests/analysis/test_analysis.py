@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import replace
 
 import control as ct
 import numpy as np
@@ -16,7 +15,6 @@ from palpsim.analysis.stability import bandwidth_hz, margins, max_stable_stiffne
 from palpsim.analysis.validate import cross_validate
 from palpsim.params import ParameterError, load_config, preset
 from palpsim.plant.linearize import linearize
-from palpsim.simulate.recording import Recording
 
 TS = 0.005
 

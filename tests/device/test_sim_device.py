@@ -84,7 +84,8 @@ def test_controller_rejects_too_stiff_tissue():
     lump = stiff.lumps[0]
     import dataclasses
 
-    too = dataclasses.replace(lump, normal_stiffness_n_per_m=10 * cfg.controller.max_stiffness_n_per_m)
+    limit = cfg.controller.max_stiffness_n_per_m
+    too = dataclasses.replace(lump, normal_stiffness_n_per_m=10 * limit)
     from palpsim.tissue import Tissue
 
     with pytest.raises(ParameterError):

@@ -246,7 +246,8 @@ def make_test_recording(cfg: DeviceConfig, duration_s: float = 12.0,
 
     The voltage is a logarithmic chirp of ``amplitude_v`` (V) around the linearised
     valve null while the gripping hand moves the platform sinusoidally
-    (``hand_amplitude_m`` m at ``hand_frequency_hz`` Hz) to excite Kv and Eq. (2); returns the Recording (and writes it when ``path`` is given).
+    (``hand_amplitude_m`` m at ``hand_frequency_hz`` Hz) to excite Kv and Eq. (2);
+    returns the Recording (and writes it when ``path`` is given).
     """
     from ..operator import Sinusoid
     from ..plant.linearize import linearize

@@ -290,7 +290,8 @@ def closed_loop(plant: PlantModel, controller: ControllerModel) -> ClosedLoop:
 
 
 def build_loop(cfg: DeviceConfig, *, grip: bool = False, force_n: float = 0.0,
-               position_m: float = 0.0, extra_delay_samples: int = 0, accel: str = "lagged", spool: bool = True,
+               position_m: float = 0.0, extra_delay_samples: int = 0, accel: str = "lagged",
+               spool: bool = True,
                gain_ratio: float = 1.0, **controller_overrides) -> ClosedLoop:
     """The closed loop for a configuration (with optional analysis-only overrides).
 

@@ -198,7 +198,6 @@ SWEEPS = {
 
 
 def sweep_values(cfg: DeviceConfig, name: str) -> list[float]:
-    c = cfg.controller
     if name == "control_period_s":
         return [0.001, 0.002, 0.005, 0.01]
     if name == "q_time_constant_s":

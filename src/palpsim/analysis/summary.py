@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from ..params import DeviceConfig
+from .models import build_loop
 from .stability import (
     SWEEPS,
     colgate_bound,
@@ -17,7 +18,6 @@ from .stability import (
     sweep,
     z_width,
 )
-from .models import build_loop
 
 MARGIN = 0.7  # recommended stiffness limit = 70 % of the predicted one
 

@@ -77,7 +77,8 @@ class Scenario:
 def _strict(table: dict, allowed: set[str], where: str) -> None:
     for k in table:
         if k not in allowed:
-            raise ParameterError(f"{where}.{k}: unknown key (allowed: {', '.join(sorted(allowed))})")
+            allowed_s = ", ".join(sorted(allowed))
+            raise ParameterError(f"{where}.{k}: unknown key (allowed: {allowed_s})")
 
 
 def scenario_from_dict(d: dict, n_axes: int = 2) -> Scenario:

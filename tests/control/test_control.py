@@ -1,0 +1,105 @@
+"""Controller behaviour: DOB disturbance rejection, anti-windup, compensation."""
+
+import math
+
+import numpy as np
+import pytest
+
+from palpsim.control.dob import (
+    CS_U_PREV,
+    N_CONTROL_STATE,
+    controller_consts,
+    dob_command,
+    dob_observe,
+)
+from palpsim.operator import Hold, Sinusoid
+from palpsim.params import preset
+from palpsim.simulate.run import simulate
+
+
+def _dob_on_nominal_plant(disturbance_v, fd_n=2.0, n=200):
+    """Discrete plant equal to the nominal model plus an input disturbance d[k]."""
+    cfg = preset()
+    ct = cfg.controller
+    cc = controller_consts(cfg)[:, None]
+    cs = np.zeros((1, N_CONTROL_STATE, 1))
+    a = math.exp(-ct.control_period_s / ct.nominal_time_constant_s)
+    bn = ct.nominal_gain_n_per_v * (1 - a)
+    fg = 0.0
+    out = []
+    for k in range(n):
+        dob_observe(cc, cs, 0, 0, fg)
+        u = dob_command(cc, cs, 0, 0, fd_n)
+        cs[0, CS_U_PREV, 0] = u
+        fg = a * fg + bn * (u + disturbance_v[k])
+        out.append(fg)
+    return np.array(out), cfg
+
+
+def test_dob_rejects_constant_disturbance():
+    n = 200
+    fg, _ = _dob_on_nominal_plant(np.full(n, 0.5), n=n)
+    # without the observer a 0.5 V input disturbance would add Kpn * 0.5 = 14.5 N
+    assert abs(fg[-1] - 2.0) < 1e-3
+    assert abs(fg[-60:] - 2.0).max() < 1e-2
+
+
+def test_dob_ramp_disturbance_leaves_bounded_error():
+    """A ramp d = r t leaves a constant error of about Kpn r (Tq + Ts) instead of growing."""
+    n = 400
+    cfg = preset()
+    ts = cfg.controller.control_period_s
+    r = 2.0  # V/s
+    fg, cfg = _dob_on_nominal_plant(r * ts * np.arange(n), n=n)
+    ct = cfg.controller
+    predicted = ct.nominal_gain_n_per_v * r * (ct.q_time_constant_s + ts)
+    err = fg[-100:] - 2.0
+    assert np.ptp(err) < 0.05 * predicted  # settled, not growing
+    assert abs(err.mean()) == pytest.approx(predicted, rel=0.35)
+    assert abs(err.mean()) < 1.5  # N: the error the issue states as acceptable
+
+
+def test_unreachable_request_recovers_quickly():
+    """30 N cannot be generated (the cylinder gives <= 15 N): the reference is clamped and the
+    observer sees the applied command, so dropping to 2 N recovers within 0.15 s."""
+    cfg = preset()
+
+    def ref(t):
+        return np.where(t < 1.0, 30.0, 2.0)[:, None] * np.ones(2)
+
+    rec = simulate(cfg, 1.6, Hold(), force_reference=ref)
+    fg = rec["generation_force_n"][:, 0]
+    t = rec.time_s
+    assert fg[(t > 0.6) & (t < 1.0)].max() < 15.5  # saturated, not beyond physics
+    after = (t > 1.15) & (t < 1.6)
+    assert np.all(np.abs(fg[after] - 2.0) < 0.4), fg[after]
+
+
+def _apparent_mass_damping(cfg):
+    rec = simulate(cfg, 3.0, Sinusoid(amplitude_m=0.005, frequency_hz=2.0, fade_in_s=0.3))
+    w = rec.window(1.0)
+    ts = cfg.controller.control_period_s
+    v = w["velocity_m_per_s"][:, 0]
+    acc = np.gradient(v, ts)
+    f = w["operator_force_n"][:, 0] - cfg.operator.finger_mass_kg * acc  # force on the platform
+    coef, *_ = np.linalg.lstsq(np.column_stack([acc, v]), f, rcond=None)
+    return coef
+
+
+def test_compensation_makes_the_platform_feel_lighter():
+    """Each compensation term removes what it targets from the feel: m_hat lowers the
+    apparent mass, b_hat the apparent damping. (Through the lagged force loop a
+    velocity term b v(t - tau) also adds about b tau of mass: measured, not hidden.)"""
+    cfg = preset()
+
+    def with_comp(m_hat, b_hat):
+        return cfg.replace(controller=cfg.controller.replace(
+            mass_compensation_kg=m_hat, damping_compensation_n_s_per_m=b_hat))
+
+    m_hat = cfg.mechanics.moving_mass_kg
+    b_hat = cfg.mechanics.viscous_damping_n_s_per_m
+    m_off, b_off = _apparent_mass_damping(with_comp(0.0, 0.0))
+    m_mc, _ = _apparent_mass_damping(with_comp(m_hat, 0.0))
+    _, b_bc = _apparent_mass_damping(with_comp(0.0, b_hat))
+    assert m_mc < m_off - 0.5 * m_hat
+    assert b_bc < 0.4 * b_off
