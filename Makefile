@@ -22,7 +22,8 @@ test: $(STAMP) browser-deps web
 	$(BIN)/python -m pytest
 
 # three.js for the browser trainer comes from the npm registry (package-lock.json pins it)
-web: node_modules/.package-lock.json
+web:
+	@if [ -f package-lock.json ]; then $(MAKE) --no-print-directory node_modules/.package-lock.json; fi
 
 node_modules/.package-lock.json: package.json package-lock.json
 	sh scripts/ensure-node.sh
