@@ -1,0 +1,398 @@
+"""The trainer's web server: page, static files, three.js from node_modules, one WebSocket.
+
+One :class:`~palpsim.ui.session.TrainerSession` is shared by every tab. A
+broadcaster task reads the session's state bus at ``ui_rate_hz`` and pushes
+the latest snapshot to every client; a client that is slow to receive simply
+skips snapshots (latest-value per client), so no client can hold up the
+others or the haptic loop. Protocol: docs/trainer.md, validator:
+:mod:`palpsim.ui.protocol`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hmac
+import json
+import math
+import time
+import tomllib
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+from starlette.applications import Starlette
+from starlette.exceptions import HTTPException
+from starlette.requests import Request
+from starlette.responses import FileResponse, HTMLResponse, Response
+from starlette.routing import Mount, Route, WebSocketRoute
+from starlette.staticfiles import StaticFiles
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
+from ..params import ParameterError
+from ..tissue import Tissue, dumps_tissue, load_tissue, save_tissue
+from .protocol import MAX_MESSAGE_CHARS, ProtocolError, RateLimiter, parse_message
+from .session import TrainerSession
+
+__all__ = ["TrainerApp", "find_node_modules", "NodeModulesMissing", "LOOPBACK_HOSTS"]
+
+STATIC_DIR = Path(__file__).parent / "static"
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+NPM_HINT = "run `npm ci` in the repository root (it installs three.js into node_modules/)"
+
+
+class NodeModulesMissing(RuntimeError):
+    """three.js is not installed where the server looks for it."""
+
+
+def find_node_modules(start: Path | None = None) -> Path:
+    """The ``node_modules`` directory holding three.js: cwd first, then the source checkout."""
+    candidates = [Path.cwd() / "node_modules"]
+    here = Path(__file__).resolve()
+    candidates += [p / "node_modules" for p in here.parents]
+    if start is not None:
+        candidates.insert(0, Path(start))
+    for c in candidates:
+        if (c / "three" / "build" / "three.module.js").is_file():
+            return c
+    raise NodeModulesMissing(
+        f"three.js not found (looked for node_modules/three/build/three.module.js in "
+        f"{candidates[0].parent} and the palpsim checkout): {NPM_HINT}")
+
+
+def _finite(v: Any) -> Any:
+    """JSON-safe: numpy to lists, non-finite floats to None (JSON has no NaN)."""
+    if hasattr(v, "tolist"):
+        v = v.tolist()
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, list):
+        return [_finite(x) for x in v]
+    return v
+
+
+class _Client:
+    def __init__(self, ws: WebSocket, n: int) -> None:
+        self.ws = ws
+        self.id = n
+        self.outbox: asyncio.Queue[str] = asyncio.Queue(maxsize=1024)
+        self.state: str | None = None
+        self.wake = asyncio.Event()
+        self.limiter = RateLimiter()
+        self.last_rate_error = -1e9
+        self.fps: float | None = None
+
+    def post(self, msg: dict) -> None:
+        with contextlib.suppress(asyncio.QueueFull):  # a client that never reads
+            self.outbox.put_nowait(json.dumps(msg, allow_nan=False))
+        self.wake.set()
+
+    def post_state(self, text: str) -> None:
+        self.state = text  # latest value: an unsent older snapshot is simply replaced
+        self.wake.set()
+
+
+class TrainerApp:
+    """Build the Starlette app around one session.
+
+    Parameters
+    ----------
+    session : TrainerSession
+    token : str, optional
+        Required as ``?token=`` on the page, the WebSocket and file downloads.
+    cases_dir : Path
+        Server-side case files (``save_case`` / ``load_case``), TOML.
+    recordings_dir : Path
+        Where ``record`` writes its HDF5 files.
+    node_modules : Path, optional
+        Where three.js is installed (found automatically otherwise).
+    ui_rate_hz : float
+        Snapshot push rate (Hz).
+    """
+
+    def __init__(self, session: TrainerSession, *, token: str | None = None,
+                 cases_dir: str | Path = "cases", recordings_dir: str | Path = "out/trainer",
+                 node_modules: Path | None = None, ui_rate_hz: float = 60.0) -> None:
+        self.session = session
+        self.token = token or None
+        self.cases_dir = Path(cases_dir)
+        self.recordings_dir = Path(recordings_dir)
+        self.node_modules = find_node_modules(node_modules)
+        self.ui_rate_hz = float(ui_rate_hz)
+        self.clients: set[_Client] = set()
+        self._n_clients = 0
+        self.loop_rate_hz = 0.0
+        self.sent_states = 0
+        self.app = Starlette(
+            routes=[
+                Route("/", self.page),
+                Route("/recordings/{name}", self.recording_file),
+                WebSocketRoute("/ws", self.websocket),
+                Mount("/static", StaticFiles(directory=STATIC_DIR), name="static"),
+                Mount("/vendor/three/build", StaticFiles(
+                    directory=self.node_modules / "three" / "build"), name="three"),
+                Mount("/vendor/three/addons", StaticFiles(
+                    directory=self.node_modules / "three" / "examples" / "jsm"),
+                    name="three-addons"),
+            ],
+            lifespan=self._lifespan)
+
+    # -- lifecycle ----------------------------------------------------------------
+    @contextlib.asynccontextmanager
+    async def _lifespan(self, app):
+        if not self.session.running:
+            self.session.start()
+        task = asyncio.create_task(self._broadcast())
+        try:
+            yield
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+            await asyncio.to_thread(self.session.stop)
+
+    # -- auth -----------------------------------------------------------------------
+    def _token_ok(self, given: str | None) -> bool:
+        if self.token is None:
+            return True
+        return given is not None and hmac.compare_digest(given.encode(), self.token.encode())
+
+    @staticmethod
+    def _same_origin(ws: WebSocket) -> bool:
+        """Browsers send Origin: refuse pages of other sites (cross-site WebSocket hijacking)."""
+        origin = ws.headers.get("origin")
+        if origin is None:  # not a browser (scripts, tests)
+            return True
+        host = ws.headers.get("host", "")
+        return urlsplit(origin).netloc == host
+
+    # -- HTTP -----------------------------------------------------------------------
+    async def page(self, request: Request) -> Response:
+        if not self._token_ok(request.query_params.get("token")):
+            return HTMLResponse("<h1>403</h1><p>this trainer needs ?token=...</p>",
+                                status_code=403)
+        html = (STATIC_DIR / "index.html").read_text()
+        return HTMLResponse(html, headers={"Cache-Control": "no-store"})
+
+    async def recording_file(self, request: Request) -> Response:
+        if not self._token_ok(request.query_params.get("token")):
+            raise HTTPException(403)
+        name = request.path_params["name"]
+        p = (self.recordings_dir / name).resolve()
+        if p.parent != self.recordings_dir.resolve() or p.suffix != ".h5" or not p.is_file():
+            raise HTTPException(404)
+        return FileResponse(p, filename=name)
+
+    # -- state push -----------------------------------------------------------------
+    def _state_message(self, snap: dict, now: float) -> dict:
+        s = self.session
+        return {"type": "state", "time_s": snap["time_s"], "tick": int(snap["tick"]),
+                "position_m": _finite(snap["position_m"][:2]),
+                "intent_position_m": _finite(snap["intent_position_m"]),
+                "press_force_n": snap["press_force_n"],
+                "force_n": _finite(snap["force_n"][:2]),
+                "reference_force_n": _finite(snap["reference_force_n"][:2]),
+                "faulted": bool(snap["faulted"]) or not s.running,
+                "fault": s.fault, "running": s.running,
+                "loop_rate_hz": round(self.loop_rate_hz, 1),
+                "recording": str(s.recording_path) if s.recording_path else None,
+                "clients": len(self.clients), "server_time_s": now}
+
+    async def _broadcast(self) -> None:
+        period = 1.0 / self.ui_rate_hz
+        s = self.session
+        last_t, last_n = time.perf_counter(), s.bus.publishes
+        last_gc = last_t
+        nxt = last_t
+        while True:
+            nxt += period
+            await asyncio.sleep(max(0.0, nxt - time.perf_counter()))
+            now = time.perf_counter()
+            if now - last_t >= 1.0:
+                n = s.bus.publishes
+                self.loop_rate_hz = (n - last_n) / (now - last_t)
+                last_t, last_n = now, n
+            if now - last_gc >= 2.0:
+                s.collect_garbage()
+                last_gc = now
+            if nxt < now - 1.0:
+                nxt = now  # we were away: no burst of pushes
+            if not self.clients:
+                continue
+            snap = s.snapshot()
+            if snap is None:
+                continue
+            text = json.dumps(self._state_message(snap, now), allow_nan=False)
+            for c in list(self.clients):
+                c.post_state(text)
+            self.sent_states += 1
+
+    async def _sender(self, c: _Client) -> None:
+        while True:
+            await c.wake.wait()
+            c.wake.clear()
+            while not c.outbox.empty():
+                await c.ws.send_text(c.outbox.get_nowait())
+            if c.state is not None:
+                text, c.state = c.state, None
+                await c.ws.send_text(text)
+
+    # -- WebSocket --------------------------------------------------------------------
+    def _init_message(self) -> dict:
+        s = self.session
+        cfg = s.config
+        return {"type": "init",
+                "config": {"max_stiffness_n_per_m": s.max_stiffness_n_per_m,
+                           "half_range_m": s.half_range_m,
+                           "finger_limit_m": s.finger_limit_m,
+                           "control_period_s": s.period_s,
+                           "finger_stiffness_n_per_m": cfg.operator.finger_stiffness_n_per_m,
+                           "finger_damping_n_s_per_m": s.finger_damping_n_s_per_m,
+                           "force_limit_n": cfg.controller.force_limit_n,
+                           "max_message_chars": MAX_MESSAGE_CHARS,
+                           "ui_rate_hz": self.ui_rate_hz},
+                "case": self._case_dict(), "cases": self._list_cases(),
+                "token_required": self.token is not None}
+
+    def _case_dict(self) -> dict:
+        t = self.session.tissue
+        return (t if t is not None else Tissue()).to_dict()
+
+    def _list_cases(self) -> list[str]:
+        if not self.cases_dir.is_dir():
+            return []
+        return sorted(p.stem for p in self.cases_dir.glob("*.toml"))[:500]
+
+    def _broadcast_case(self, origin: _Client | None) -> None:
+        msg = {"type": "case", "case": self._case_dict(),
+               "origin": origin.id if origin else None}
+        for c in list(self.clients):
+            c.post(msg)
+
+    async def websocket(self, ws: WebSocket) -> None:
+        if not self._token_ok(ws.query_params.get("token")) or not self._same_origin(ws):
+            await ws.close(code=1008)  # policy violation
+            return
+        await ws.accept()
+        self._n_clients += 1
+        c = _Client(ws, self._n_clients)
+        self.clients.add(c)
+        sender = asyncio.create_task(self._sender(c))
+        c.post({"type": "hello", "client": c.id})
+        c.post(self._init_message())
+        try:
+            while True:
+                msg = await ws.receive()
+                if msg["type"] == "websocket.disconnect":
+                    break
+                text = msg.get("text")
+                if not c.limiter.allow():
+                    now = time.monotonic()
+                    if now - c.last_rate_error >= 0.5:  # do not answer a flood with a flood
+                        c.last_rate_error = now
+                        c.post({"type": "error", "message": "rate limit: too many messages "
+                                f"(max {c.limiter.rate_per_s:g}/s); dropped "
+                                f"{c.limiter.dropped} so far"})
+                    continue
+                if text is None:
+                    c.post({"type": "error", "message": "expected a text frame with a JSON "
+                            "object"})
+                    continue
+                await self._handle(c, text)
+        except WebSocketDisconnect:
+            pass
+        finally:
+            self.clients.discard(c)
+            sender.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await sender
+
+    async def _handle(self, c: _Client, text: str) -> None:
+        mtype = None
+        try:
+            mtype, f = parse_message(text)
+            reply = await self._dispatch(c, mtype, f)
+        except (ProtocolError, ParameterError) as exc:
+            c.post({"type": "error", "message": str(exc)})
+            if mtype in ("set_case", "load_case_toml", "load_case"):
+                c.post({"type": "case", "case": self._case_dict(), "origin": None})  # revert
+            return
+        except Exception as exc:  # noqa: BLE001 - never take the session down
+            c.post({"type": "error", "message": f"{type(exc).__name__}: {exc}"})
+            return
+        if reply is not None:
+            c.post(reply)
+
+    async def _dispatch(self, c: _Client, mtype: str, f: dict) -> dict | None:
+        s = self.session
+        if mtype == "ping":
+            return {"type": "pong"}
+        if mtype == "finger":
+            s.set_finger(f["position_m"], f.get("press_force_n"))
+            return None
+        if mtype == "client_stats":
+            c.fps = f["fps"]
+            return None
+        if mtype == "set_case":
+            self._apply_case(self._tissue_from_dict(f["case"]), c)
+            return None
+        if mtype == "load_case_toml":
+            try:
+                data = tomllib.loads(f["toml"])
+            except tomllib.TOMLDecodeError as exc:
+                raise ParameterError(f"not valid TOML ({exc})") from None
+            self._apply_case(self._tissue_from_dict(data), c)
+            return None
+        if mtype == "get_case_toml":
+            t = s.tissue if s.tissue is not None else Tissue()
+            return {"type": "case_toml", "toml": dumps_tissue(t)}
+        if mtype == "save_case":
+            self.cases_dir.mkdir(parents=True, exist_ok=True)
+            p = self.cases_dir / f"{f['name']}.toml"
+            save_tissue(s.tissue if s.tissue is not None else Tissue(), p)
+            return {"type": "cases", "cases": self._list_cases(), "saved": str(p)}
+        if mtype == "load_case":
+            p = self.cases_dir / f"{f['name']}.toml"
+            if not p.is_file():
+                raise ParameterError(f"no case named {f['name']!r} in {self.cases_dir}")
+            self._apply_case(load_tissue(p), c)
+            return None
+        if mtype == "list_cases":
+            return {"type": "cases", "cases": self._list_cases()}
+        if mtype == "record":
+            if f["on"]:
+                name = time.strftime("trainer-%Y%m%d-%H%M%S") + f"-{c.id}.h5"
+                p = await asyncio.to_thread(s.start_recording, self.recordings_dir / name)
+                return {"type": "recording", "on": True, "path": str(p), "name": p.name}
+            p = await asyncio.to_thread(s.stop_recording)
+            return {"type": "recording", "on": False, "path": str(p) if p else None,
+                    "name": p.name if p else None}
+        if mtype == "reset":
+            await asyncio.to_thread(s.stop)
+            await asyncio.to_thread(s.start)
+            return {"type": "reset", "running": s.running}
+        raise ProtocolError(f"unhandled message type {mtype!r}")  # pragma: no cover
+
+    @staticmethod
+    def _tissue_from_dict(d: dict) -> Tissue:
+        try:
+            return Tissue.from_dict(d)
+        except (TypeError, ValueError, KeyError) as exc:
+            if isinstance(exc, ParameterError):
+                raise
+            raise ParameterError(f"case: {exc}") from None
+
+    def _apply_case(self, tissue: Tissue, origin: _Client) -> None:
+        lim = self.session.max_stiffness_n_per_m
+        try:
+            tissue.check_stiffness(lim)
+        except ParameterError as exc:
+            msg = str(exc).replace(" (pass override=True to render it anyway)", "")
+            raise ParameterError(
+                f"{msg}. Case not applied: the stability guard "
+                f"controller.max_stiffness_n_per_m = {lim:g} N/m ({lim / 1000:g} N/mm) is the "
+                "stiffest surface this closed loop renders without oscillating (the paper's "
+                "rig went unstable at 3 N/mm); lower Kn/Kt or raise the limit in the "
+                "configuration file.") from None
+        self.session.set_tissue(tissue)
+        self._broadcast_case(origin)

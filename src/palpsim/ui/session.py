@@ -1,0 +1,345 @@
+"""One trainer session: the runtime's closed loop in a background thread, read through its bus.
+
+The haptic loop is :class:`palpsim.runtime.ControlLoop` (fixed rate, absolute
+deadlines, safety supervisor, state bus) driving the simulated device and the
+force controller. The browser never steps physics: it posts requests into
+latest-value mailboxes (finger intent, tissue, recorder) and the loop applies
+them at the start of its next tick, from its own thread, through the
+``reference`` hook. Viewers read the seqlock state bus: the loop never waits
+for them.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..params import DeviceConfig, ParameterError
+from ..runtime import ControlLoop, Recorder, StateBus, make_controller, make_device, make_supervisor
+from ..runtime.control_loop import bus_layout, recorder_channels
+from ..runtime.rtcheck import warm_up
+
+__all__ = ["TrainerSession"]
+
+_EDGE_MARGIN_M = 2e-3  # the finger intent stays this far inside the supervisor's soft limit
+_PRESS_RAMP_M = 5e-3  # pressing force fades in over this distance from the intent
+# (a shorter ramp is a stiff spring near the intent and makes the finger chatter)
+
+
+class _SwitchableRecorder:
+    """The recorder the loop always writes to; forwards rows to a real one when attached.
+
+    ``ControlLoop`` binds its recorder's buffers when a run starts; this
+    one-row stand-in lets recording start and stop without restarting the
+    loop. Attaching and detaching happen in the loop thread (see
+    ``TrainerSession._apply_mail``).
+    """
+
+    def __init__(self, channels: dict[str, tuple[tuple, str]]) -> None:
+        self.channels = {"time_s": ((), "s"), **channels}
+        self._buf = {k: np.full((1, *shape), np.nan) for k, (shape, _) in
+                     self.channels.items()}
+        self.active: Recorder | None = None
+        self._pairs: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def attach(self, rec: Recorder | None) -> None:
+        self.active = rec
+        self._pairs = [] if rec is None else [(rec.buffer(k), b) for k, b in self._buf.items()]
+
+    def buffer(self, name: str) -> np.ndarray:
+        return self._buf[name]
+
+    def begin_row(self) -> int:
+        return 0
+
+    def end_row(self) -> None:
+        rec = self.active
+        if rec is None:
+            return
+        r = rec.begin_row()
+        for dst, src in self._pairs:
+            dst[r] = src[0]
+        rec.end_row()
+
+    def flush(self) -> None:
+        if self.active is not None:
+            self.active.flush()
+
+
+class TrainerSession:
+    """The shared closed-loop session of the browser trainer.
+
+    Parameters
+    ----------
+    config : DeviceConfig
+        Device configuration (``controller.control_period_s`` sets the loop rate).
+    tissue : palpsim.tissue.Tissue or None
+        The case rendered at start.
+    start_position_m : sequence of float, optional
+        Initial platform and finger position (m); default ``[0, -0.018]``,
+        outside the paper's central lump.
+    max_lateness_s : float or None
+        Lateness watchdog of the loop (s); off by default for the simulated
+        device (a late slot is skipped, never caught up in a burst).
+    history_s : float
+        Seconds of decimated history kept on the bus for plots.
+    finger_damping_n_s_per_m : float
+        Damping of the virtual finger (N s/m). The preset operator's 5 N s/m
+        makes a 2000 N/m lump ring in a limit cycle with the 300 N/m finger;
+        30 N s/m (a relaxed fingertip pressing a model) renders it steadily.
+
+    Notes
+    -----
+    Thread model: the loop thread is the bus's single writer; every other
+    method is called from the server's threads and only writes mailboxes
+    (single attribute assignments, atomic under the GIL).
+    """
+
+    def __init__(self, config: DeviceConfig, tissue=None, *,
+                 start_position_m=(0.0, -0.018), max_lateness_s: float | None = None,
+                 history_s: float = 10.0, finger_damping_n_s_per_m: float = 30.0) -> None:
+        self.config = config
+        self.n_axes = config.n_axes
+        self.period_s = config.controller.control_period_s
+        self.max_stiffness_n_per_m = config.controller.max_stiffness_n_per_m
+        self.half_range_m = config.cylinder.stroke_m / 2.0
+        self.max_lateness_s = max_lateness_s
+        self.device = make_device(config)
+        self.finger_damping_n_s_per_m = float(finger_damping_n_s_per_m)
+        self.controller = make_controller(config)
+        self.supervisor = self._make_supervisor(config)
+        lim = getattr(getattr(self.supervisor, "limits", None), "soft_limit_m", None)
+        soft = lim if lim is not None else self.half_range_m - _EDGE_MARGIN_M
+        self.finger_limit_m = max(1e-3, soft - _EDGE_MARGIN_M)
+        self.start_position_m = np.zeros(self.n_axes)
+        self.start_position_m[:2] = self._clamp(np.asarray(start_position_m, float)[:2])
+        decim = max(1, round(0.01 / self.period_s))
+        self.bus = StateBus(bus_layout(self.n_axes), history=int(history_s / 0.01),
+                            history_decimation=decim)
+        self._recorder = _SwitchableRecorder(recorder_channels(self.n_axes, self.controller))
+        self.tissue = None
+        # mailboxes: written by viewers, applied by the loop thread
+        self._finger = (float(self.start_position_m[0]), float(self.start_position_m[1]), 0.0)
+        self._applied_finger: tuple | None = None
+        self._tissue_req: Any = None
+        self._tissue_applied: Any = None
+        self._rec_req: Recorder | None = None
+        self._rec_path: Path | None = None
+        self._intent = np.zeros(self.n_axes)
+        self._press = np.zeros(self.n_axes)
+        self._lock = threading.Lock()  # serialises viewer-side requests, never taken by the loop
+        self._thread: threading.Thread | None = None
+        self._loop: ControlLoop | None = None
+        self.stats = None
+        self.fault: str | None = None
+        self.runs = 0
+        if tissue is not None:
+            self.set_tissue(tissue)
+            self._apply_tissue()
+
+    def _make_supervisor(self, config):
+        """The runtime's supervisor; for the simulated device with a relaxed watchdog.
+
+        The simulated plant only advances when written to, so a stalled
+        tick (the server sharing a small machine with a browser doing
+        software WebGL) harms nothing: the watchdog allows 2 s instead of
+        10 periods. Hardware backends keep the strict defaults.
+        """
+        if type(self.device).__name__ != "SimDevice":
+            return make_supervisor(self.device, config)
+        try:
+            from ..device.safety import SafetyLimits, SafetySupervisor
+        except ImportError:
+            return make_supervisor(self.device, config)
+        n = max(10, int(round(2.0 / config.controller.control_period_s)))
+        return SafetySupervisor(self.device, SafetyLimits.from_config(config,
+                                                                      max_missed_ticks=n))
+
+    # -- lifecycle ----------------------------------------------------------------
+    def start(self) -> None:
+        """Start (or restart after a fault) the loop thread."""
+        with self._lock:
+            if self._thread is not None and self._thread.is_alive():
+                return
+            self.fault = None
+            self.stats = None
+            if self.supervisor is not None and getattr(self.supervisor, "faulted", False):
+                self.supervisor.reset_fault()
+            self.device.reset(self.start_position_m)
+            self._finger = (float(self.start_position_m[0]), float(self.start_position_m[1]),
+                            0.0)
+            self._applied_finger = None
+            self.device.set_intent(position_m=self.start_position_m,
+                                   damping_n_s_per_m=self.finger_damping_n_s_per_m)
+            io = self.supervisor if self.supervisor is not None else self.device
+            io.open()
+            warm_up(self.device, self.controller)
+            self._loop = ControlLoop(self.device, self.controller, period_s=self.period_s,
+                                     supervisor=self.supervisor, recorder=self._recorder,
+                                     bus=self.bus, reference=self._apply_mail,
+                                     max_lateness_s=self.max_lateness_s,
+                                     handle_signals=False)
+            self._thread = threading.Thread(target=self._run, name="palpsim-haptic-loop",
+                                            daemon=True)
+            self.runs += 1
+            self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            self.stats = self._loop.run(duration_s=1e7)
+            if self.stats.fault:
+                self.fault = self.stats.fault
+        except BaseException as exc:  # noqa: BLE001 - reported to the viewers
+            self.fault = f"{type(exc).__name__}: {exc}"
+        finally:
+            self._recorder.attach(None)
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop the loop (device left in the safe state) and close any recording."""
+        if self._loop is not None:
+            self._loop.stop("stopped")
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        self.stop_recording()
+
+    def collect_garbage(self) -> None:
+        """Young-generation GC pass, called by the server.
+
+        ``FixedRateLoop`` disables the collector process-wide while it runs
+        (no collection pauses inside a tick). In a long-lived server the
+        young generations are collected here instead, from a viewer thread.
+        """
+        if not gc.isenabled():
+            gc.collect(1)
+
+    # -- requests from viewers ------------------------------------------------------
+    def _clamp(self, xy: np.ndarray) -> np.ndarray:
+        lim = getattr(self, "finger_limit_m", self.half_range_m)
+        return np.clip(xy, -lim, lim)
+
+    def set_finger(self, position_m, press_force_n: float | None = None) -> tuple[float, float]:
+        """Intended finger position (m, x-y, clamped inside the soft limit) and pressing force (N).
+
+        Returns
+        -------
+        (x_m, y_m) : the clamped intent actually used.
+        """
+        x, y = (float(v) for v in position_m)
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ParameterError("finger position must be finite")
+        press = self._finger[2] if press_force_n is None else float(press_force_n)
+        if not (math.isfinite(press) and press >= 0.0):
+            raise ParameterError("press_force_n must be finite and >= 0")
+        cx, cy = self._clamp(np.array([x, y]))
+        self._finger = (float(cx), float(cy), press)
+        return float(cx), float(cy)
+
+    def set_tissue(self, tissue) -> None:
+        """Validate a case against this device (raises ParameterError) and queue it for the loop.
+
+        The checks are those of ``ForceController.set_tissue``: the stability
+        guard ``controller.max_stiffness_n_per_m`` and the workspace.
+        """
+        if tissue is not None:
+            tissue.check_stiffness(self.max_stiffness_n_per_m)
+            tissue.validate_workspace(self.half_range_m, self.n_axes)
+        self.tissue = tissue
+        self._tissue_req = tissue
+        if not self.running:
+            self._apply_tissue()
+
+    def start_recording(self, path: str | Path) -> Path:
+        """Record every loop tick to an HDF5 file (``palpsim.runtime.Recorder`` format)."""
+        with self._lock:
+            if self._rec_req is not None:
+                raise ParameterError(f"already recording to {self._rec_path}")
+            p = Path(path)
+            p.parent.mkdir(parents=True, exist_ok=True)
+            rec = Recorder(p, {k: v for k, v in self._recorder.channels.items()
+                               if k != "time_s"}, sample_period_s=self.period_s,
+                           config=self.config,
+                           attrs={"device": type(self.device).__name__,
+                                  "controller": type(self.controller).__name__,
+                                  "source": "palpsim serve"})
+            self._rec_path = p
+            self._rec_req = rec
+            if not self.running:
+                self._recorder.attach(rec)
+            return p
+
+    def stop_recording(self, timeout_s: float = 1.0) -> Path | None:
+        """Detach the recorder (in the loop thread), then flush and close it here."""
+        with self._lock:
+            rec, path = self._rec_req, self._rec_path
+            if rec is None:
+                return None
+            self._rec_req = None
+            t_end = time.monotonic() + timeout_s
+            while self._recorder.active is rec and self.running and time.monotonic() < t_end:
+                time.sleep(self.period_s)
+            if self._recorder.active is rec:
+                self._recorder.attach(None)
+            rec.close()
+            self._rec_path = None
+            return path
+
+    @property
+    def recording_path(self) -> Path | None:
+        return self._rec_path
+
+    # -- the loop-thread hook -------------------------------------------------------
+    def _apply_tissue(self) -> None:
+        req = self._tissue_req
+        try:
+            self.controller.set_tissue(req)
+        except ParameterError as exc:  # validated before queuing; keep the old case
+            self.fault = f"tissue rejected in the loop: {exc}"
+        self._tissue_applied = req
+
+    def _apply_mail(self, t_s: float, ref: np.ndarray) -> None:
+        """``ControlLoop`` reference hook: apply viewer requests, fr_ext = 0."""
+        if self._tissue_req is not self._tissue_applied:
+            self._apply_tissue()
+        rec = self._rec_req
+        if rec is not self._recorder.active:
+            self._recorder.attach(rec)
+        f = self._finger
+        if f is not self._applied_finger:
+            self._intent[0], self._intent[1] = f[0], f[1]
+            self._applied_finger = f
+        press = f[2]
+        if press > 0.0:
+            # the finger pushes toward its intent with up to press_force_n, fading in
+            # over the last few millimetres so it rests without chatter at the intent
+            pos = self.bus.field("position_m")
+            dx, dy = f[0] - pos[0], f[1] - pos[1]
+            d = math.hypot(dx, dy)
+            s = press * min(1.0, d / _PRESS_RAMP_M) / d if d > 0.0 else 0.0
+            self._press[0], self._press[1] = s * dx, s * dy
+        else:
+            self._press[:] = 0.0
+        self.device.set_intent(position_m=self._intent, force_n=self._press)
+        ref[:] = 0.0
+
+    # -- reading ------------------------------------------------------------------
+    def snapshot(self) -> dict[str, Any] | None:
+        """A consistent copy of the latest loop state plus the session's own fields."""
+        s = self.bus.read()
+        if s is None:
+            return None
+        s["intent_position_m"] = np.array(self._finger[:2])
+        s["press_force_n"] = self._finger[2]
+        return s
+
+    def history(self) -> dict[str, np.ndarray]:
+        return self.bus.history()

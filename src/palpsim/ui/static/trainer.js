@@ -1,0 +1,393 @@
+// palpsim browser trainer: 3-D view, virtual finger, case editor, live plots.
+// The page never steps physics: it sends the finger intent and case edits over the
+// WebSocket and draws the snapshots the server pushes (protocol: docs/trainer.md).
+// SI on the wire; mm and N/mm only in this view.
+import * as THREE from "three";
+
+const MM = 1e3;            // m -> mm for display
+const FORCE_ARROW_MM_PER_N = 3.0;
+const TRAIL_POINTS = 240;  // about 4 s at 60 Hz
+const PLOT_WINDOW_S = 10.0;
+const PLOT_FPS = 15;       // plots redraw slower than the 3-D view: they cost CPU, not GPU
+
+const token = new URLSearchParams(location.search).get("token");
+const S = window.__palpsim = {
+  lastState: null, init: null, case: null, errors: [], fps: 0, frames: 0,
+  statesReceived: 0, connected: false, ws: null, send: null,
+};
+
+// ---------------------------------------------------------------- WebSocket
+function connect() {
+  const proto = location.protocol === "https:" ? "wss" : "ws";
+  const ws = new WebSocket(`${proto}://${location.host}/ws` + (token ? `?token=${encodeURIComponent(token)}` : ""));
+  S.ws = ws;
+  ws.onopen = () => { S.connected = true; setStatus("connected", true); };
+  ws.onclose = () => { S.connected = false; setStatus("disconnected: reconnecting...", false); setTimeout(connect, 1000); };
+  ws.onmessage = (ev) => onMessage(JSON.parse(ev.data));
+}
+function send(obj) {
+  if (S.ws && S.ws.readyState === WebSocket.OPEN) S.ws.send(JSON.stringify(obj));
+}
+S.send = send;
+
+function onMessage(m) {
+  switch (m.type) {
+    case "state": S.lastState = m; S.statesReceived++; onState(m); break;
+    case "init": S.init = m; setCase(m.case); fillCaseList(m.cases); showLimit(m.config); break;
+    case "hello": S.clientId = m.client; break;
+    case "case": setCase(m.case, m.origin === S.clientId); break;
+    case "cases": fillCaseList(m.cases); if (m.saved) note(`saved ${m.saved}`); break;
+    case "case_toml": downloadText("case.toml", m.toml); break;
+    case "recording": onRecording(m); break;
+    case "error": showError(m.message); break;
+    default: break;
+  }
+}
+
+// ---------------------------------------------------------------- 3-D scene (z up, mm)
+const canvas = document.getElementById("view");
+const renderer = new THREE.WebGLRenderer({ canvas, antialias: false, preserveDrawingBuffer: true });
+renderer.setPixelRatio(Math.min(1.5, window.devicePixelRatio || 1));
+const scene = new THREE.Scene();
+scene.background = new THREE.Color(0x15181c);
+const camera = new THREE.PerspectiveCamera(40, 1, 1, 1000);
+camera.up.set(0, 0, 1);
+let camAz = -Math.PI / 2, camEl = 0.9, camDist = 105;
+function placeCamera() {
+  camera.position.set(camDist * Math.cos(camEl) * Math.cos(camAz),
+                      camDist * Math.cos(camEl) * Math.sin(camAz), camDist * Math.sin(camEl));
+  camera.lookAt(0, 0, 0);
+}
+placeCamera();
+scene.add(new THREE.HemisphereLight(0xffffff, 0x334455, 1.2));
+const sun = new THREE.DirectionalLight(0xffffff, 1.5); sun.position.set(30, -40, 80); scene.add(sun);
+
+const plate = new THREE.Mesh(new THREE.BoxGeometry(50, 50, 2),
+  new THREE.MeshStandardMaterial({ color: 0xe8b8a0, roughness: 0.8 }));
+plate.position.z = -1.0; scene.add(plate);
+const grid = new THREE.GridHelper(50, 10, 0x886655, 0xaa8877);
+grid.rotation.x = Math.PI / 2; grid.position.z = 0.02; scene.add(grid);
+const axes = new THREE.AxesHelper(8); axes.position.set(-25, -25, 0.05); scene.add(axes);
+
+const lumpGroup = new THREE.Group(); scene.add(lumpGroup);
+const lumpMat = new THREE.MeshStandardMaterial({ color: 0xc04050, transparent: true, opacity: 0.55 });
+const softMat = new THREE.LineBasicMaterial({ color: 0x60c0ff });
+
+const finger = new THREE.Mesh(new THREE.SphereGeometry(2.0, 24, 16),
+  new THREE.MeshStandardMaterial({ color: 0x40d0ff, emissive: 0x103040 }));
+finger.position.z = 2.0; scene.add(finger);
+const intentMark = new THREE.Mesh(new THREE.RingGeometry(1.6, 2.2, 32),
+  new THREE.MeshBasicMaterial({ color: 0xffff80, side: THREE.DoubleSide }));
+intentMark.position.z = 0.1; scene.add(intentMark);
+const arrow = new THREE.ArrowHelper(new THREE.Vector3(1, 0, 0), new THREE.Vector3(), 1, 0xffa020, 2.5, 1.5);
+arrow.position.z = 2.0; scene.add(arrow);
+
+const trailPos = new Float32Array(TRAIL_POINTS * 3);
+const trailCol = new Float32Array(TRAIL_POINTS * 3);
+const trailGeo = new THREE.BufferGeometry();
+trailGeo.setAttribute("position", new THREE.BufferAttribute(trailPos, 3));
+trailGeo.setAttribute("color", new THREE.BufferAttribute(trailCol, 3));
+const trail = new THREE.Line(trailGeo, new THREE.LineBasicMaterial({ vertexColors: true }));
+scene.add(trail);
+let trailN = 0;
+const bg = new THREE.Color(0x15181c), fg = new THREE.Color(0x40d0ff);
+
+function pushTrail(x, y) {
+  trailPos.copyWithin(3, 0, (TRAIL_POINTS - 1) * 3);
+  trailPos[0] = x; trailPos[1] = y; trailPos[2] = 0.3;
+  trailN = Math.min(TRAIL_POINTS, trailN + 1);
+  const c = new THREE.Color();
+  for (let i = 0; i < TRAIL_POINTS; i++) {
+    c.copy(fg).lerp(bg, Math.min(1, i / trailN));  // fades with age
+    trailCol[3 * i] = c.r; trailCol[3 * i + 1] = c.g; trailCol[3 * i + 2] = c.b;
+  }
+  trailGeo.setDrawRange(0, trailN);
+  trailGeo.attributes.position.needsUpdate = true;
+  trailGeo.attributes.color.needsUpdate = true;
+}
+
+function rebuildLumps() {
+  for (const ch of [...lumpGroup.children]) { lumpGroup.remove(ch); ch.geometry?.dispose(); }
+  if (!S.case) return;
+  for (const l of S.case.lumps || []) {
+    if (l.shape === "sphere") {
+      const r = l.radius_m * MM;
+      const m = new THREE.Mesh(new THREE.SphereGeometry(r, 32, 16), lumpMat);
+      m.position.set(l.center_m[0] * MM, l.center_m[1] * MM, 0);
+      m.scale.z = 0.35;  // a flattened dome on the plate; the lump is a circle in x-y
+      lumpGroup.add(m);
+      for (const sr of l.soft_regions || []) {
+        const a0 = Math.atan2(sr.axis[1], sr.axis[0]), h = sr.half_angle_rad, pts = [];
+        for (let i = 0; i <= 32; i++) {
+          const a = a0 - h + (2 * h * i) / 32;
+          pts.push(new THREE.Vector3(m.position.x + (r + 0.6) * Math.cos(a), m.position.y + (r + 0.6) * Math.sin(a), 0.4));
+        }
+        lumpGroup.add(new THREE.Line(new THREE.BufferGeometry().setFromPoints(pts), softMat));
+      }
+    } else if (l.shape === "capsule") {
+      const a = new THREE.Vector3(l.start_m[0] * MM, l.start_m[1] * MM, 0);
+      const b = new THREE.Vector3(l.end_m[0] * MM, l.end_m[1] * MM, 0);
+      const len = a.distanceTo(b), r = l.radius_m * MM;
+      const m = new THREE.Mesh(new THREE.CapsuleGeometry(r, len, 8, 16), lumpMat);
+      m.position.copy(a).add(b).multiplyScalar(0.5);
+      m.quaternion.setFromUnitVectors(new THREE.Vector3(0, 1, 0), b.clone().sub(a).normalize());
+      lumpGroup.add(m);
+    }
+  }
+}
+const showLumps = document.getElementById("show-lumps");
+showLumps.addEventListener("change", () => { lumpGroup.visible = showLumps.checked; });
+
+function resize() {
+  const w = canvas.clientWidth, h = canvas.clientHeight;
+  if (canvas.width !== Math.floor(w * renderer.getPixelRatio()) || canvas.height !== Math.floor(h * renderer.getPixelRatio())) {
+    renderer.setSize(w, h, false);
+    camera.aspect = w / Math.max(1, h); camera.updateProjectionMatrix();
+  }
+}
+
+let fpsFrames = 0, fpsT0 = performance.now(), lastPlotT = 0;
+function frame(now) {
+  resize();
+  const st = S.lastState;
+  if (st && st.position_m) {
+    const x = st.position_m[0] * MM, y = st.position_m[1] * MM;
+    finger.position.x = x; finger.position.y = y;
+    intentMark.position.x = st.intent_position_m[0] * MM; intentMark.position.y = st.intent_position_m[1] * MM;
+    const f = st.force_n || [0, 0], fx = f[0] || 0, fy = f[1] || 0, fm = Math.hypot(fx, fy);
+    arrow.visible = fm > 0.05;
+    if (arrow.visible) {
+      arrow.position.set(x, y, 2.0);
+      arrow.setDirection(new THREE.Vector3(fx / fm, fy / fm, 0));
+      arrow.setLength(Math.max(3, fm * FORCE_ARROW_MM_PER_N), 2.5, 1.5);
+    }
+  }
+  renderer.render(scene, camera);
+  S.frames++; fpsFrames++;
+  if (now - fpsT0 >= 1000) {
+    S.fps = (fpsFrames * 1000) / (now - fpsT0); fpsFrames = 0; fpsT0 = now;
+    send({ type: "client_stats", fps: Math.round(S.fps * 10) / 10 });
+    showRates();
+  }
+  if (now - lastPlotT >= 1000 / PLOT_FPS) { drawPlots(); lastPlotT = now; }
+  requestAnimationFrame(frame);
+}
+requestAnimationFrame(frame);
+
+// ---------------------------------------------------------------- virtual finger
+const ray = new THREE.Raycaster(), ndc = new THREE.Vector2();
+const platePlane = new THREE.Plane(new THREE.Vector3(0, 0, 1), 0);
+let dragging = false, rotating = null, pendingFinger = null;
+const pressEl = document.getElementById("press"), pressVal = document.getElementById("press-val");
+function pressForce() { return parseFloat(pressEl.value); }
+function setPress(v) {
+  pressEl.value = Math.max(0, Math.min(5, v)).toFixed(1);
+  pressVal.textContent = `${pressForce().toFixed(1)} N`;
+  if (S.lastState) pendingFinger = S.lastState.intent_position_m.slice();
+}
+pressEl.addEventListener("input", () => setPress(pressForce()));
+
+function planePoint(ev) {
+  const r = canvas.getBoundingClientRect();
+  ndc.set(((ev.clientX - r.left) / r.width) * 2 - 1, -((ev.clientY - r.top) / r.height) * 2 + 1);
+  ray.setFromCamera(ndc, camera);
+  const p = new THREE.Vector3();
+  return ray.ray.intersectPlane(platePlane, p) ? p : null;
+}
+// exposed for tests and scripting: world point (mm) -> client pixel
+S.projectMm = (xMm, yMm) => {
+  const v = new THREE.Vector3(xMm, yMm, 0).project(camera), r = canvas.getBoundingClientRect();
+  return [r.left + ((v.x + 1) / 2) * r.width, r.top + ((1 - v.y) / 2) * r.height];
+};
+function fingerTo(ev) {
+  const p = planePoint(ev);
+  if (!p) return;
+  const lim = (S.init?.config?.finger_limit_m ?? 0.021) * MM;
+  pendingFinger = [Math.max(-lim, Math.min(lim, p.x)) / MM, Math.max(-lim, Math.min(lim, p.y)) / MM];
+}
+canvas.addEventListener("contextmenu", (ev) => ev.preventDefault());
+canvas.addEventListener("pointerdown", (ev) => {
+  canvas.setPointerCapture(ev.pointerId);
+  if (ev.button === 2) { rotating = { x: ev.clientX, y: ev.clientY }; return; }
+  dragging = true; fingerTo(ev);
+});
+canvas.addEventListener("pointermove", (ev) => {
+  if (rotating) {
+    camAz -= (ev.clientX - rotating.x) * 0.01;
+    camEl = Math.max(0.15, Math.min(1.5, camEl + (ev.clientY - rotating.y) * 0.01));
+    rotating = { x: ev.clientX, y: ev.clientY }; placeCamera(); return;
+  }
+  if (dragging) fingerTo(ev);
+});
+canvas.addEventListener("pointerup", () => { dragging = false; rotating = null; });
+canvas.addEventListener("pointercancel", () => { dragging = false; rotating = null; });
+canvas.addEventListener("wheel", (ev) => { ev.preventDefault(); setPress(pressForce() - Math.sign(ev.deltaY) * 0.25); }, { passive: false });
+// at most one finger message per 16 ms: the server rate-limits floods
+setInterval(() => {
+  if (pendingFinger) { send({ type: "finger", position_m: pendingFinger, press_force_n: pressForce() }); pendingFinger = null; }
+}, 16);
+
+// ---------------------------------------------------------------- state, readouts
+let lastTrailT = -1;
+function onState(st) {
+  if (st.time_s !== lastTrailT && st.position_m) { pushTrail(st.position_m[0] * MM, st.position_m[1] * MM); lastTrailT = st.time_s; }
+  plotPush(st);
+  const f = st.force_n || [0, 0];
+  document.getElementById("readout").textContent =
+    `finger ${(st.position_m[0] * MM).toFixed(1)}, ${(st.position_m[1] * MM).toFixed(1)} mm  |F| ${Math.hypot(f[0] || 0, f[1] || 0).toFixed(2)} N`;
+  const banner = document.getElementById("banner"), reset = document.getElementById("reset");
+  banner.hidden = !st.faulted; reset.hidden = !st.faulted;
+  if (st.faulted) banner.textContent = `loop stopped in the safe state: ${st.fault || "fault"} - press "restart the loop"`;
+  const rec = document.getElementById("record");
+  rec.classList.toggle("on", !!st.recording);
+  rec.textContent = st.recording ? "stop recording" : "start recording";
+}
+function showRates() {
+  const st = S.lastState;
+  document.getElementById("rates").textContent =
+    `view ${S.fps.toFixed(0)} fps | loop ${st ? st.loop_rate_hz.toFixed(0) : "-"} Hz | tabs ${st ? st.clients : "-"}`;
+}
+function setStatus(text, ok) { const el = document.getElementById("status"); el.textContent = text; el.classList.toggle("ok", ok); }
+function showError(msg) {
+  S.errors.push(msg);
+  const el = document.getElementById("errors");
+  el.textContent = msg; el.dataset.count = S.errors.length;
+}
+function note(msg) { document.getElementById("errors").textContent = ""; document.getElementById("rec-info").textContent = msg; }
+
+// ---------------------------------------------------------------- live plots (canvas 2-D)
+const hist = [];  // {t, fx, fy, rx, ry, x, y, ix, iy}
+function plotPush(st) {
+  const f = st.force_n || [0, 0], r = st.reference_force_n || [0, 0];
+  hist.push({ t: st.time_s, fx: f[0], fy: f[1], rx: r[0], ry: r[1], x: st.position_m[0] * MM, y: st.position_m[1] * MM,
+              ix: st.intent_position_m[0] * MM, iy: st.intent_position_m[1] * MM });
+  while (hist.length && hist[hist.length - 1].t - hist[0].t > PLOT_WINDOW_S) hist.shift();
+  if (hist.length > 1 && hist[hist.length - 1].t < hist[hist.length - 2].t) hist.splice(0, hist.length - 1);  // loop restarted
+}
+function plot(canvasId, series, unit, minRange) {
+  const c = document.getElementById(canvasId), g = c.getContext("2d"), W = c.width, H = c.height;
+  g.fillStyle = "#0e1013"; g.fillRect(0, 0, W, H);
+  if (hist.length < 2) return;
+  const t1 = hist[hist.length - 1].t, t0 = t1 - PLOT_WINDOW_S;
+  let lo = Infinity, hi = -Infinity;
+  for (const p of hist) for (const s of series) { const v = p[s.key]; if (v != null) { lo = Math.min(lo, v); hi = Math.max(hi, v); } }
+  const mid = (lo + hi) / 2, half = Math.max(minRange, (hi - lo) / 2) * 1.1;
+  lo = mid - half; hi = mid + half;
+  const X = (t) => ((t - t0) / PLOT_WINDOW_S) * (W - 40) + 36, Y = (v) => H - 14 - ((v - lo) / (hi - lo)) * (H - 24);
+  g.strokeStyle = "#333"; g.beginPath(); g.moveTo(36, Y(0)); g.lineTo(W, Y(0)); g.stroke();
+  g.fillStyle = "#889"; g.font = "10px sans-serif";
+  g.fillText(`${hi.toFixed(1)} ${unit}`, 2, 10); g.fillText(`${lo.toFixed(1)}`, 2, H - 14); g.fillText(`t = ${t1.toFixed(1)} s`, W - 70, H - 2);
+  let lx = 40;
+  for (const s of series) {
+    g.strokeStyle = s.color; g.setLineDash(s.dash || []); g.beginPath();
+    let first = true;
+    for (const p of hist) { const v = p[s.key]; if (v == null) continue; if (first) { g.moveTo(X(p.t), Y(v)); first = false; } else g.lineTo(X(p.t), Y(v)); }
+    g.stroke(); g.setLineDash([]);
+    g.fillStyle = s.color; g.fillText(s.label, lx, 10); lx += 62;
+  }
+}
+function drawPlots() {
+  plot("plot-force", [
+    { key: "fx", label: "fg x", color: "#f66" }, { key: "fy", label: "fg y", color: "#6c6" },
+    { key: "rx", label: "fr x", color: "#f66", dash: [3, 3] }, { key: "ry", label: "fr y", color: "#6c6", dash: [3, 3] }], "N", 1.0);
+  plot("plot-pos", [
+    { key: "x", label: "x", color: "#f66" }, { key: "y", label: "y", color: "#6c6" },
+    { key: "ix", label: "intent x", color: "#f66", dash: [3, 3] }, { key: "iy", label: "intent y", color: "#6c6", dash: [3, 3] }], "mm", 2.0);
+}
+
+// ---------------------------------------------------------------- case editor
+function showLimit(cfg) {
+  document.getElementById("limit").textContent =
+    `Stability guard: Kn, Kt <= ${(cfg.max_stiffness_n_per_m / 1000).toFixed(2)} N/mm ` +
+    `(controller.max_stiffness_n_per_m = ${cfg.max_stiffness_n_per_m} N/m). Stiffer lumps make the ` +
+    `closed loop oscillate and are refused.`;
+}
+let editing = false;
+function setCase(c, mine) {
+  S.case = c; rebuildLumps();
+  if (!(editing || mine)) renderEditor();
+}
+function sendCase() { send({ type: "set_case", case: S.case }); rebuildLumps(); }
+let caseTimer = null;
+function sendCaseSoon() { clearTimeout(caseTimer); caseTimer = setTimeout(() => { sendCase(); editing = false; }, 120); }
+
+function num(label, value, step, onChange, cls) {
+  const l = document.createElement("label"); l.textContent = label + " ";
+  const i = document.createElement("input"); i.type = "number"; i.step = step; i.value = value; if (cls) i.className = cls;
+  i.addEventListener("input", () => { const v = parseFloat(i.value); if (Number.isFinite(v)) { editing = true; onChange(v); sendCaseSoon(); } });
+  l.appendChild(i); return l;
+}
+function renderEditor() {
+  const box = document.getElementById("lumps"); box.textContent = "";
+  (S.case?.lumps || []).forEach((l, k) => {
+    const L = () => S.case.lumps[k];
+    const d = document.createElement("div"); d.className = "lump"; d.dataset.index = k;
+    const title = document.createElement("div");
+    title.textContent = `#${k} ${l.name || ""} (${l.shape})`;
+    const del = document.createElement("button"); del.textContent = "remove"; del.className = "remove";
+    del.onclick = () => { S.case.lumps.splice(k, 1); sendCase(); renderEditor(); };
+    title.appendChild(document.createTextNode(" ")); title.appendChild(del); d.appendChild(title);
+    if (l.shape === "sphere") {
+      d.appendChild(num("x mm", (l.center_m[0] * MM).toFixed(1), 0.5, (v) => { L().center_m[0] = v / MM; }, "cx"));
+      d.appendChild(num("y mm", (l.center_m[1] * MM).toFixed(1), 0.5, (v) => { L().center_m[1] = v / MM; }, "cy"));
+      d.appendChild(num("r mm", (l.radius_m * MM).toFixed(1), 0.5, (v) => { L().radius_m = v / MM; }, "radius"));
+    }
+    d.appendChild(num("Kn N/mm", (l.normal_stiffness_n_per_m / 1000).toFixed(2), 0.1, (v) => { L().normal_stiffness_n_per_m = v * 1000; }, "kn"));
+    d.appendChild(num("Kt N/mm", ((l.tangential_stiffness_n_per_m || 0) / 1000).toFixed(2), 0.1, (v) => { L().tangential_stiffness_n_per_m = v * 1000; }, "kt"));
+    (l.soft_regions || []).forEach((sr, j) => {
+      const R = () => L().soft_regions[j];
+      const s = document.createElement("div"); s.className = "note"; s.textContent = `soft region ${j}: `;
+      const deg = (Math.atan2(sr.axis[1], sr.axis[0]) * 180) / Math.PI;
+      s.appendChild(num("dir deg", deg.toFixed(0), 5, (v) => { R().axis = [Math.cos((v * Math.PI) / 180), Math.sin((v * Math.PI) / 180)]; }));
+      s.appendChild(num("half-angle deg", ((sr.half_angle_rad * 180) / Math.PI).toFixed(0), 5, (v) => { R().half_angle_rad = (v * Math.PI) / 180; }));
+      s.appendChild(num("Kn N/mm", (sr.normal_stiffness_n_per_m / 1000).toFixed(2), 0.1, (v) => { R().normal_stiffness_n_per_m = v * 1000; }));
+      const rm = document.createElement("button"); rm.textContent = "x";
+      rm.onclick = () => { const c = L(); c.soft_regions.splice(j, 1); if (!c.soft_regions.length) delete c.soft_regions; sendCase(); renderEditor(); };
+      s.appendChild(rm); d.appendChild(s);
+    });
+    const addSoft = document.createElement("button"); addSoft.textContent = "+ soft region";
+    addSoft.onclick = () => {
+      const c = L(); (c.soft_regions ||= []).push({ axis: [0, 1], half_angle_rad: Math.PI / 4, normal_stiffness_n_per_m: c.normal_stiffness_n_per_m / 2 });
+      sendCase(); renderEditor();
+    };
+    d.appendChild(addSoft);
+    box.appendChild(d);
+  });
+}
+document.getElementById("add-lump").onclick = () => {
+  S.case.lumps ||= [];
+  S.case.lumps.push({ shape: "sphere", name: `lump${S.case.lumps.length + 1}`, center_m: [0.012, 0.012], radius_m: 0.006,
+                      normal_stiffness_n_per_m: 1500, tangential_stiffness_n_per_m: 0 });
+  sendCase(); renderEditor();
+};
+document.getElementById("download").onclick = () => send({ type: "get_case_toml" });
+document.getElementById("upload").addEventListener("change", async (ev) => {
+  const f = ev.target.files[0]; if (!f) return;
+  send({ type: "load_case_toml", toml: await f.text() }); ev.target.value = "";
+});
+document.getElementById("save-case").onclick = () => send({ type: "save_case", name: document.getElementById("case-name").value.trim() });
+document.getElementById("load-case").onclick = () => { const v = document.getElementById("case-list").value; if (v) send({ type: "load_case", name: v }); };
+function fillCaseList(names) {
+  const sel = document.getElementById("case-list"); sel.textContent = "";
+  for (const n of names || []) { const o = document.createElement("option"); o.value = o.textContent = n; sel.appendChild(o); }
+}
+function downloadText(name, text) {
+  const a = document.createElement("a");
+  a.href = URL.createObjectURL(new Blob([text], { type: "application/toml" })); a.download = name; a.click();
+  setTimeout(() => URL.revokeObjectURL(a.href), 1000);
+}
+
+// ---------------------------------------------------------------- recording, reset
+document.getElementById("record").onclick = () => send({ type: "record", on: !S.lastState?.recording });
+function onRecording(m) {
+  const info = document.getElementById("rec-info"); info.textContent = "";
+  if (m.on) { info.textContent = `recording to ${m.path}`; return; }
+  if (m.name) {
+    const a = document.createElement("a");
+    a.href = `/recordings/${encodeURIComponent(m.name)}` + (token ? `?token=${encodeURIComponent(token)}` : "");
+    a.textContent = `download ${m.name}`; a.style.color = "#8cf"; info.appendChild(a);
+  }
+}
+document.getElementById("reset").onclick = () => send({ type: "reset" });
+
+connect();

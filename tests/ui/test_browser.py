@@ -1,0 +1,138 @@
+"""The trainer page in real headless Chromium: WebGL, virtual finger, case editing."""
+
+import io
+import json
+import time
+
+import numpy as np
+import pytest
+from PIL import Image
+
+pytestmark = pytest.mark.browser
+
+
+@pytest.fixture()
+def page(server, browser):
+    pg = browser.new_page(viewport={"width": 1100, "height": 700})
+    errors = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.goto(server.url)
+    pg.wait_for_function("window.__palpsim && window.__palpsim.lastState && "
+                         "window.__palpsim.case && window.__palpsim.frames > 5", timeout=20000)
+    yield pg
+    pg.close()
+    assert not errors, errors
+
+
+def _state(pg):
+    return pg.evaluate("window.__palpsim.lastState")
+
+
+def _wait_state(pg, pred, timeout_s=8.0):
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        st = _state(pg)
+        if pred(st):
+            return st
+        pg.wait_for_timeout(50)
+    raise AssertionError(f"state never satisfied the condition; last: {st}")
+
+
+def _move_finger(pg, x_mm, y_mm, press_n=None):
+    px, py = pg.evaluate(f"window.__palpsim.projectMm({x_mm}, {y_mm})")
+    return px, py
+
+
+def test_page_renders_webgl_and_measures_rates(page):
+    png = page.locator("canvas#view").screenshot()
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    assert img.std() > 10, "the WebGL canvas is blank"
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 50
+    page.wait_for_timeout(2500)
+    fps = page.evaluate("window.__palpsim.fps")
+    st = _state(page)
+    print(f"\nmeasured: view {fps:.1f} fps, loop {st['loop_rate_hz']:.1f} Hz")
+    assert fps >= 30
+    # 200 Hz nominal; on a 2-vCPU VM shared with software WebGL a few slots are skipped
+    assert st["loop_rate_hz"] > 150 and st["running"]
+
+
+def test_drag_into_lump_pushes_finger_back_and_shows_force(page):
+    # start below the central paper lump (radius 10 mm), then drag to its centre
+    x0, y0 = _move_finger(page, 0.0, -18.0)
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    _wait_state(page, lambda s: abs(s["position_m"][1] + 0.018) < 1.5e-3)
+    for k in range(1, 21):
+        x, y = _move_finger(page, 0.0, -18.0 + 18.0 * k / 20)
+        page.mouse.move(x, y)
+        page.wait_for_timeout(40)
+    st = _wait_state(page, lambda s: s["intent_position_m"][1] > -0.0005
+                     and abs(s["force_n"][1]) > 1.0)
+    page.wait_for_timeout(1000)
+    st = _state(page)
+    page.mouse.up()
+    pos = np.array(st["position_m"])
+    r = np.hypot(*pos)
+    assert 0.006 < r < 0.0105, f"finger should rest near the lump surface, at r = {r * 1e3:.1f} mm"
+    assert np.hypot(*st["force_n"]) > 1.0
+    assert np.hypot(*st["reference_force_n"]) > 1.0
+    # the force pushes the finger outward (back toward the surface)
+    assert np.dot(st["reference_force_n"], pos) > 0
+    page.evaluate("window.__palpsim.send({type: 'finger', position_m: [0, -0.018]})")
+    _wait_state(page, lambda s: abs(s["position_m"][1] + 0.018) < 2e-3)
+
+
+def test_editing_a_lump_changes_the_force(page):
+    # park the finger 8 mm below the centre: inside the 10 mm lump
+    page.evaluate("window.__palpsim.send({type: 'finger', position_m: [0, -0.008], "
+                  "press_force_n: 0})")
+    _wait_state(page, lambda s: abs(s["reference_force_n"][1]) > 0.3)
+    page.wait_for_timeout(800)
+    f_before = abs(_state(page)["reference_force_n"][1])
+    cx = page.locator(".lump[data-index='0'] input.cx")
+    cx.fill("14")  # move the lump away (mm), through the editor
+    page.wait_for_function("Math.abs(window.__palpsim.case.lumps[0].center_m[0] - 0.014) < 1e-9")
+    page.wait_for_timeout(1200)
+    f_after = abs(_state(page)["reference_force_n"][1])
+    assert f_after < 0.05 < f_before, (f_before, f_after)
+    page.locator(".lump[data-index='0'] input.cx").fill("0")
+    page.wait_for_function("window.__palpsim.case.lumps[0].center_m[0] === 0")
+    # beyond the stability guard: refused with the explanation shown to the user
+    kn = page.locator(".lump[data-index='0'] input.kn")
+    kn.fill("9")
+    page.wait_for_function("window.__palpsim.errors.length > 0")
+    msg = page.locator("#errors").inner_text()
+    assert "stability" in msg and "N/m" in msg
+    page.wait_for_timeout(300)
+    page.evaluate("(() => { const c = window.__palpsim.case; "
+                  "c.lumps[0].normal_stiffness_n_per_m = 2000; "
+                  "window.__palpsim.send({type: 'set_case', case: c}); "
+                  "window.__palpsim.send({type: 'finger', position_m: [0, -0.018]}); })()")
+    _wait_state(page, lambda s: abs(s["position_m"][1] + 0.018) < 2e-3)
+
+
+def test_second_tab_sees_the_same_session(page, browser, server):
+    other = browser.new_page()
+    other.goto(server.url)
+    other.wait_for_function("window.__palpsim && window.__palpsim.lastState", timeout=20000)
+    page.evaluate("window.__palpsim.send({type: 'finger', position_m: [0.015, -0.015]})")
+    other.wait_for_function("(() => { const s = window.__palpsim.lastState; "
+                            "return s.intent_position_m[0] === 0.015 && s.clients >= 2; })()",
+                            timeout=8000)
+    page.evaluate("window.__palpsim.send({type: 'finger', position_m: [0, -0.018]})")
+    other.close()
+
+
+def test_recording_writes_runtime_hdf5(page, server):
+    from palpsim.runtime import read_recording
+    page.click("#record")
+    page.wait_for_function("window.__palpsim.lastState.recording", timeout=5000)
+    page.wait_for_timeout(600)
+    page.click("#record")
+    page.wait_for_selector("#rec-info a", timeout=5000)
+    name = page.locator("#rec-info a").inner_text().split()[-1]
+    rec = read_recording(server.recordings_dir / name)
+    assert len(rec["time_s"]) > 50
+    assert rec["position_m"].shape[1] == 2 and "reference_force_n" in rec
+    assert json.dumps(rec["units"])
