@@ -46,18 +46,22 @@ def from_dict(cls: type, data: dict[str, Any], where: str = "") -> Any:
         raise ParameterError(f"{prefix}{name}:{rest}") from None
 
 
-def load_config(path: str | Path) -> DeviceConfig:
-    """Read a whole configuration from TOML; missing keys take preset defaults."""
+def read_toml(path: str | Path, what: str = "configuration") -> dict[str, Any]:
+    """Parse a TOML file; unreadable or invalid files become one-line ParameterErrors."""
     p = Path(path)
     try:
         text = p.read_text()
     except OSError as exc:
-        raise ParameterError(f"{p}: cannot read configuration ({exc.strerror})") from None
+        raise ParameterError(f"{p}: cannot read {what} ({exc.strerror})") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{p}: not valid TOML ({exc})") from None
-    return from_dict(DeviceConfig, data)
+
+
+def load_config(path: str | Path) -> DeviceConfig:
+    """Read a whole configuration from TOML; missing keys take preset defaults."""
+    return from_dict(DeviceConfig, read_toml(path, "configuration"))
 
 
 def dumps_config(cfg: DeviceConfig) -> str:

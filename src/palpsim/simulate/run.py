@@ -96,6 +96,11 @@ def build_inputs(cfg: DeviceConfig, operator, t: np.ndarray, force_reference: Fo
     return u[:, :, None]
 
 
+def _settle_inputs(cfg: DeviceConfig, operator, n_settle: int) -> np.ndarray:
+    """The operator's t = 0 intent held for ``n_settle`` ticks, no reference, closed loop."""
+    return np.repeat(build_inputs(cfg, operator, np.zeros(1)), n_settle + 1, axis=0)
+
+
 def simulate(cfg: DeviceConfig, duration_s: float, operator=None, tissue=None,
              force_reference: ForceRef = None, voltage_override: ForceRef = None,
              seed: int | None = None, settle_s: float = 0.5, rec_stride: int = 1,
@@ -141,9 +146,7 @@ def simulate(cfg: DeviceConfig, duration_s: float, operator=None, tissue=None,
     empty_rec = np.zeros((0, n * N_REC, 1))
     if settle_s > 0:
         n_settle = int(round(settle_s / ts))
-        settle_in = np.repeat(build_inputs(cfg, op, np.zeros(1))[:1], n_settle + 1, axis=0)
-        settle_in[:, [ax * N_INPUT + IN_FREF for ax in range(n)], :] = 0.0
-        settle_in[:, [ax * N_INPUT + IN_VOLT for ax in range(n)], :] = np.nan
+        settle_in = _settle_inputs(cfg, op, n_settle)
         run_closed_loop(pc, sc, cc, xs, cs, settle_in, noise_block(rng, n_settle, n, 1),
                         lumps, regions, n_settle, cfg.controller.substeps, empty_rec, 1, *scr)
     n_rec = (n_ticks + rec_stride - 1) // rec_stride
@@ -222,8 +225,7 @@ def simulate_batch(cfgs: Sequence[DeviceConfig], duration_s: float, operator=Non
     empty_rec = np.zeros((0, n * N_REC, nv))
     if settle_s > 0:
         n_settle = int(round(settle_s / ts))
-        settle_in = np.repeat(build_inputs(base, op, np.zeros(1))[:1], n_settle + 1, axis=0)
-        settle_in[:, [ax * N_INPUT + IN_FREF for ax in range(n)], :] = 0.0
+        settle_in = _settle_inputs(base, op, n_settle)
         _run(pc, sc, cc, xs, cs, settle_in, noise(n_settle), lumps, regions, n_settle, base,
              empty_rec, 1, scr)
     n_rec = (n_ticks + rec_stride - 1) // rec_stride if record else 0

@@ -20,7 +20,6 @@ Unknown keys are errors naming the key.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -114,14 +113,9 @@ def scenario_from_dict(d: dict, n_axes: int = 2) -> Scenario:
 
 
 def load_scenario(path: str | Path, n_axes: int = 2) -> Scenario:
-    p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text())
-    except OSError as exc:
-        raise ParameterError(f"{p}: cannot read scenario ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{p}: not valid TOML ({exc})") from None
-    return scenario_from_dict(data, n_axes)
+    from ..params.io import read_toml
+
+    return scenario_from_dict(read_toml(path, "scenario"), n_axes)
 
 
 def default_scenario() -> Scenario:

@@ -8,7 +8,6 @@ two bit-for-bit equal.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -415,16 +414,9 @@ def _lump_from_dict(d: Any, where: str) -> Lump:
 
 def load_tissue(path: str | Path) -> Tissue:
     """Read a tissue case from a TOML file (strict keys; see ``Tissue.from_dict``)."""
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ParameterError(f"{p}: cannot read tissue case ({exc.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{p}: not valid TOML ({exc})") from None
-    return Tissue.from_dict(data)
+    from ..params.io import read_toml
+
+    return Tissue.from_dict(read_toml(path, "tissue case"))
 
 
 def dumps_tissue(tissue: Tissue) -> str:
