@@ -88,7 +88,7 @@ class SimDevice:
         self._rng = np.random.default_rng(config.sensors.seed if seed is None else seed)
         self._noise = np.zeros((NOISE_BLOCK_TICKS, n * N_NOISE, 1))
         self._noise_k = NOISE_BLOCK_TICKS
-        self._zero_noise = np.zeros((1, n * N_NOISE, 1))
+        self._zero_noise = np.zeros((1, 1, n * N_NOISE))
         self._inputs = np.zeros((2, n * N_INPUT, 1))
         self._lumps, self._regions = empty_tables()
         self._rec = np.zeros((0, n * N_REC, 1))

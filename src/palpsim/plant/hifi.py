@@ -8,8 +8,8 @@ with end stops and optional Coulomb/Stribeck friction.
 
 The derivative is written as scalar, branch-light numba code so that the
 closed-loop kernel can inline it inside a loop over variants (SIMD-friendly):
-no ``exp``/``tanh`` in the hot path (smooth sign by ``v/sqrt(v^2+e^2)``,
-Stribeck bump by a rational curve). Constants are packed once per variant by
+no ``exp``/``tanh`` in the hot path (friction's smooth sign and Stribeck
+bump are rational curves) and one division per derivative. Constants are packed once per variant by
 :func:`plant_consts` (``PC_*`` rows) so the kernel reads folded numbers.
 
 State per axis (``X_*`` rows): position (m, 0 at mid-stroke), velocity (m/s),
@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from .._jit import fsqrt, inline_kernel, select
+from .._jit import fsqrt, inline_kernel, kernel, select
 from ..params import DeviceConfig
 
 # ---- state rows per axis
@@ -36,8 +36,10 @@ STATE_NAMES = ("position_m", "velocity_m_per_s", "head_pressure_pa", "spool_posi
 (PC_A1, PC_A2, PC_AR, PC_HALF_STROKE, PC_V0, PC_RT, PC_PS, PC_P2, PC_PATM, PC_CQ,
  PC_B, PC_RLAM, PC_LAM_SLOPE, PC_EPS, PC_WN2, PC_2ZWN, PC_A_IN, PC_A_OUT, PC_A_WORK,
  PC_INV_MASS, PC_DAMP, PC_FC, PC_FS_MINUS_FC, PC_INV_VS2, PC_VEPS2, PC_K_STOP, PC_C_STOP,
- PC_INV_TAU_ACC, PC_FINGER_MASS, PC_VN, PC_INV_VSPAN, PC_VMIN_DEAD, PC_INV_1MB) = range(33)
-N_PLANT_CONSTS = 33
+ PC_INV_TAU_ACC, PC_FINGER_MASS, PC_VN, PC_INV_VSPAN, PC_VMIN_DEAD, PC_INV_1MB,
+ # products folded once so that the derivative does not recompute them
+ PC_F_OFF, PC_RT_CQ, PC_WORK_A1, PC_INV_1MB2, PC_V_MID, PC_VEPS) = range(39)
+N_PLANT_CONSTS = 39
 
 
 def plant_consts(cfg: DeviceConfig) -> np.ndarray:
@@ -83,7 +85,31 @@ def plant_consts(cfg: DeviceConfig) -> np.ndarray:
     out[PC_VN] = v.neutral_voltage_v
     out[PC_INV_VSPAN] = 1.0 / (v.full_scale_voltage_v - v.neutral_voltage_v)
     out[PC_VMIN_DEAD] = 0.05 * max(c.dead_volume_m3 + pn.tube_volume_m3, 1e-9)
+    out[PC_F_OFF] = out[PC_P2] * out[PC_A2] + out[PC_PATM] * out[PC_AR]
+    out[PC_RT_CQ] = out[PC_RT] * out[PC_CQ]
+    out[PC_WORK_A1] = out[PC_A_WORK] * out[PC_A1]
+    out[PC_INV_1MB2] = out[PC_INV_1MB] ** 2
+    out[PC_V_MID] = out[PC_V0] + out[PC_A1] * out[PC_HALF_STROKE]
+    out[PC_VEPS] = me.friction_smoothing_velocity_m_per_s
     return out
+
+
+@inline_kernel
+def _edge_g(hi, lo, b, inv_1mb2, rl, lam_slope):
+    """``hi * phi(lo / hi)`` (Pa) of the ISO 6358 curve, without a division.
+
+    With r = lo/hi and z = (max(r, b) - b) / (1 - b), hi * sqrt(1 - z^2) equals
+    sqrt(hi^2 - (t / (1 - b))^2) with t = max(lo - b hi, 0), and the laminar
+    branch hi * slope * (1 - r) equals slope * (hi - lo). (t never exceeds
+    (1 - b) hi, so the square root is real also where the laminar branch is
+    taken.) Keeping the division out matters: the head pressure's dependency
+    chain through this function sets the speed of a single run, and the
+    divider is the batch's bottleneck.
+    """
+    t = max(lo - b * hi, 0.0)
+    turb = fsqrt(hi * hi - inv_1mb2 * t * t)
+    lam = lam_slope * (hi - lo)
+    return select(lo < rl * hi, turb, lam)
 
 
 @inline_kernel
@@ -95,63 +121,69 @@ def edge_flow_kg_per_s(cq, opening, pu, pd, b, inv_1mb, rl, lam_slope):
     """
     hi = max(pu, pd)
     lo = min(pu, pd)
-    r = lo / hi
-    z = (min(max(r, b), rl) - b) * inv_1mb
-    phi_turb = fsqrt(1.0 - z * z)
-    phi_lam = lam_slope * (1.0 - r)
-    phi = select(r < rl, phi_turb, phi_lam)
-    m = cq * opening * hi * phi
+    m = cq * opening * _edge_g(hi, lo, b, inv_1mb * inv_1mb, rl, lam_slope)
     return select(pu >= pd, m, -m)
 
 
 @inline_kernel
 def consts_at(pc, j):
     """Column ``j`` of a constant array as a tuple (``PC_*`` items)."""
-    return (pc[0, j], pc[1, j], pc[2, j], pc[3, j], pc[4, j], pc[5, j], pc[6, j], pc[7, j],
-            pc[8, j], pc[9, j], pc[10, j], pc[11, j], pc[12, j], pc[13, j], pc[14, j],
-            pc[15, j], pc[16, j], pc[17, j], pc[18, j], pc[19, j], pc[20, j], pc[21, j],
-            pc[22, j], pc[23, j], pc[24, j], pc[25, j], pc[26, j], pc[27, j], pc[28, j],
-            pc[29, j], pc[30, j], pc[31, j], pc[32, j])
+    return (pc[0, j], pc[1, j], pc[2, j], pc[3, j], pc[4, j], pc[5, j], pc[6, j], pc[7,
+            j], pc[8, j], pc[9, j], pc[10, j], pc[11, j], pc[12, j], pc[13, j], pc[14,
+            j], pc[15, j], pc[16, j], pc[17, j], pc[18, j], pc[19, j], pc[20, j], pc[21,
+            j], pc[22, j], pc[23, j], pc[24, j], pc[25, j], pc[26, j], pc[27, j], pc[28,
+            j], pc[29, j], pc[30, j], pc[31, j], pc[32, j], pc[33, j], pc[34, j], pc[35,
+            j], pc[36, j], pc[37, j], pc[38, j])
 
 
 @inline_kernel
-def _chamber_dp1_dt_c(pc, p1, s, x, v):
-    """chamber_dp1_dt with the constants as a tuple ``pc`` (``PC_*`` items).
-
-    dp1/dt (Pa/s) of the head chamber for spool s, position x, velocity v.
+def _chamber_dp1_dt_c(pc, p1, s, v, inv_vol):
+    """dp1/dt (Pa/s) of the head chamber for spool s and velocity v, the chamber
+    volume given as ``inv_vol`` = 1/V1 (1/m^3), the constants as a tuple ``pc``.
 
     Notes
     -----
     Richer & Hurmuzlu energy balance:
     dp1/dt = RT/V1 (a_in mdot_in - a_out mdot_out) - a p1 A1 v / V1,
-    V1 = V0 + A1 (L/2 + x).
+    V1 = V0 + A1 (L/2 + x). Mass entering the chamber carries the supply's
+    enthalpy (exponent a_in), mass leaving it a_out, whichever edge it passes.
     """
+    # edge openings (the spool's travel limit +-1 needs no clamp of its own:
+    # past it one opening is already 1 and the other 0)
     eps = pc[PC_EPS]
-    s_c = min(max(s, -1.0), 1.0)
-    open_in = min(max(s_c + eps, 0.0), 1.0)
-    open_out = min(max(-s_c + eps, 0.0), 1.0)
+    open_in = min(max(s + eps, 0.0), 1.0)
+    open_out = min(max(eps - s, 0.0), 1.0)
     b = pc[PC_B]
+    ib2 = pc[PC_INV_1MB2]
     rl = pc[PC_RLAM]
     ls = pc[PC_LAM_SLOPE]
-    cq = pc[PC_CQ]
-    ib = pc[PC_INV_1MB]
-    m_in = edge_flow_kg_per_s(cq, open_in, pc[PC_PS], p1, b, ib, rl, ls)
-    m_out = edge_flow_kg_per_s(cq, open_out, p1, pc[PC_PATM], b, ib, rl, ls)
+    ps = pc[PC_PS]
+    pa = pc[PC_PATM]
     a_in = pc[PC_A_IN]
     a_out = pc[PC_A_OUT]
-    # Mass entering the chamber carries supply enthalpy (a_in); leaving, a_out.
-    e_in = select(m_in > 0.0, a_in, a_out) * m_in
-    e_out = select(m_out > 0.0, a_out, a_in) * m_out
-    a1 = pc[PC_A1]
-    vol = max(pc[PC_V0] + a1 * (pc[PC_HALF_STROKE] + x), pc[PC_VMIN_DEAD])
-    return (pc[PC_RT] * (e_in - e_out) - pc[PC_A_WORK] * p1 * a1 * v) / vol
+    g_in = _edge_g(max(ps, p1), min(ps, p1), b, ib2, rl, ls)
+    g_out = _edge_g(max(p1, pa), min(p1, pa), b, ib2, rl, ls)
+    # signed energy weights: supply -> chamber fills (a_in) or, reversed, vents
+    # (a_out); chamber -> atmosphere vents (a_out) or, reversed, fills (a_in)
+    w_in = select(ps >= p1, a_in, -a_out) * open_in
+    w_out = select(p1 >= pa, a_out, -a_in) * open_out
+    # grouped so that the head pressure's own chain (p1 -> g -> dp1) is short
+    k = pc[PC_RT_CQ] * inv_vol
+    return (k * w_in) * g_in - (k * w_out) * g_out - (pc[PC_WORK_A1] * v * inv_vol) * p1
+
+
+@inline_kernel
+def _volume_m3(pc, x):
+    """Head-chamber volume V1 (m^3) at position x, never below a small floor."""
+    return max(pc[PC_V_MID] + pc[PC_A1] * x, pc[PC_VMIN_DEAD])
 
 
 @inline_kernel
 def chamber_dp1_dt(pc, j, p1, s, x, v):
     """dp1/dt (Pa/s) of the head chamber for spool s, position x, velocity v (see
     :func:`_chamber_dp1_dt_c`)."""
-    return _chamber_dp1_dt_c(consts_at(pc, j), p1, s, x, v)
+    c = consts_at(pc, j)
+    return _chamber_dp1_dt_c(c, p1, s, v, 1.0 / _volume_m3(c, x))
 
 
 @inline_kernel
@@ -161,7 +193,14 @@ def generation_force_n(pc, j, p1):
 
 
 @inline_kernel
-def axis_derivative_c(pc, x, v, p1, s, sd, af, volt, xi, vi, fi, kh, bh):
+def spool_command(pc, volt):
+    """Spool position (-1..1) the valve drives to for voltage ``volt`` (constants
+    as a tuple ``pc``)."""
+    return min(max((volt - pc[PC_VN]) * pc[PC_INV_VSPAN], -1.0), 1.0)
+
+
+@inline_kernel
+def axis_derivative_c(pc, x, v, p1, s, sd, af, s_cmd, f_free, kh, bh):
     """Time derivative of one axis' state, the constants as a tuple ``pc``.
 
     Scalar code on values only (no arrays): a loop over lanes around it
@@ -172,9 +211,11 @@ def axis_derivative_c(pc, x, v, p1, s, sd, af, volt, xi, vi, fi, kh, bh):
     ----------
     pc : folded plant constants (``PC_*`` rows, one column per variant ``j``)
     x, v, p1, s, sd, af : state (m, m/s, Pa, -, 1/s, m/s^2)
-    volt : valve command (V), held over the controller period
-    xi, vi, fi, kh, bh : operator intent: position (m), velocity (m/s), force (N),
-        finger stiffness (N/m) and damping (N s/m)
+    s_cmd : spool command (-1..1) of the held valve voltage (:func:`spool_command`)
+    f_free, kh, bh : the operator: the force (N) the finger would put on a platform
+        held at x = 0, v = 0, and the finger's stiffness (N/m) and damping
+        (N s/m); for an intent (position xi, velocity vi, force fi),
+        f_free = fi + kh xi + bh vi and f_op = f_free - kh x - bh v
 
     Returns
     -------
@@ -184,31 +225,61 @@ def axis_derivative_c(pc, x, v, p1, s, sd, af, volt, xi, vi, fi, kh, bh):
     -----
     Mechanics, Eq. (2) with the finger: (m + m_h) x'' = fg + f_op - b x' + f_fric + f_stop.
     """
-    fg = pc[PC_A1] * p1 - pc[PC_P2] * pc[PC_A2] - pc[PC_PATM] * pc[PC_AR]
-    f_op = fi + kh * (xi - x) + bh * (vi - v)
-    # smooth Coulomb + Stribeck friction (no exp/tanh: vectorisable)
-    sgn = v / fsqrt(v * v + pc[PC_VEPS2])
-    f_fric = -(pc[PC_FC] + pc[PC_FS_MINUS_FC] / (1.0 + v * v * pc[PC_INV_VS2])) * sgn
+    fg = pc[PC_A1] * p1 - pc[PC_F_OFF]
+    f_op = f_free - kh * x - bh * v
+    # Smooth Coulomb + Stribeck friction, rational (no exp/tanh/sqrt):
+    #   f_fric = -(Fc + (Fs - Fc) / q) sgn_e(v),  q = 1 + v^2 / vs^2,
+    #   sgn_e(v) = v (|v| + e) / (v^2 + e |v| + e^2),
+    # a smooth sign with slope 1/e at 0 that is within e^2/v^2 of +-1.
+    av = abs(v)
+    e = pc[PC_VEPS]
+    vv = v * v
+    q = 1.0 + vv * pc[PC_INV_VS2]
+    den_fric = q * (vv + e * av + pc[PC_VEPS2])
+    num_fric = -(pc[PC_FC] * q + pc[PC_FS_MINUS_FC]) * v * (av + e)
+    # one division for both the friction and 1/V1 (the divider is the bottleneck)
+    vol = _volume_m3(pc, x)
+    inv = 1.0 / (vol * den_fric)
+    f_fric = num_fric * vol * inv
+    inv_vol = den_fric * inv
     hs = pc[PC_HALF_STROKE]
-    over = max(x - hs, 0.0)
-    under = min(x + hs, 0.0)
-    pen = over + under
+    pen = x - min(max(x, -hs), hs)  # penetration into an end stop (m)
     # select, not a conditional expression: no branch in the derivative, so a
     # loop over lanes around it vectorises (see palpsim._jit.select)
     f_stop = -pc[PC_K_STOP] * pen - select(pen != 0.0, pc[PC_C_STOP] * v, 0.0)
     acc = (fg + f_op - pc[PC_DAMP] * v + f_fric + f_stop) * pc[PC_INV_MASS]
-    s_cmd = min(max((volt - pc[PC_VN]) * pc[PC_INV_VSPAN], -1.0), 1.0)
     dsd = pc[PC_WN2] * (s_cmd - s) - pc[PC_2ZWN] * sd
-    dp1 = _chamber_dp1_dt_c(pc, p1, s, x, v)
+    dp1 = _chamber_dp1_dt_c(pc, p1, s, v, inv_vol)
     daf = (acc - af) * pc[PC_INV_TAU_ACC]
     return v, acc, dp1, sd, dsd, daf, f_op
 
 
 @inline_kernel
 def axis_derivative(pc, j, x, v, p1, s, sd, af, volt, xi, vi, fi, kh, bh):
-    """Time derivative of one axis' state, constants ``pc[:, j]`` (see
+    """Time derivative of one axis' state, constants ``pc[:, j]``, for valve
+    voltage ``volt`` and the operator's intent: position xi (m), velocity vi
+    (m/s), force fi (N), finger stiffness kh (N/m) and damping bh (N s/m) (see
     :func:`axis_derivative_c`)."""
-    return axis_derivative_c(consts_at(pc, j), x, v, p1, s, sd, af, volt, xi, vi, fi, kh, bh)
+    c = consts_at(pc, j)
+    return axis_derivative_c(c, x, v, p1, s, sd, af, spool_command(c, volt),
+                             fi + kh * xi + bh * vi, kh, bh)
+
+
+@kernel
+def null_spool_positions(pc, p1):
+    """Spool position (-1..1) at which the head chamber of each variant (column of
+    ``pc``) is in flow balance at head pressure ``p1[j]`` (Pa), at rest (bisection)."""
+    out = np.empty(pc.shape[1])
+    for j in range(pc.shape[1]):
+        lo, hi = -1.0, 1.0
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            if chamber_dp1_dt(pc, j, p1[j], mid, 0.0, 0.0) > 0.0:
+                hi = mid
+            else:
+                lo = mid
+        out[j] = 0.5 * (lo + hi)
+    return out
 
 
 def equilibrium_head_pressure_pa(cfg: DeviceConfig, force_n: float = 0.0) -> float:

@@ -64,6 +64,11 @@ def dac_output_v(volt, vmin, vmax, lsb):
     return vmin + np.floor((v - vmin) / lsb + 0.5) * lsb
 
 
-def noise_block(rng: np.random.Generator, n_ticks: int, n_axes: int, n_var: int) -> np.ndarray:
-    """Standard normal sensor noise, shape (n_ticks, n_axes * N_NOISE, n_var)."""
-    return rng.standard_normal((n_ticks, n_axes * N_NOISE, n_var))
+def noise_block(rngs: list[np.random.Generator], n_ticks: int, n_axes: int) -> np.ndarray:
+    """Standard normal sensor noise of the next ``n_ticks`` ticks, shape (len(rngs),
+    n_ticks, n_axes * N_NOISE): row ``j`` drawn from ``rngs[j]``, so a variant's
+    noise does not depend on the batch it runs in."""
+    out = np.empty((len(rngs), n_ticks, n_axes * N_NOISE))
+    for j, r in enumerate(rngs):
+        r.standard_normal(out=out[j])
+    return out

@@ -17,10 +17,12 @@ from ..control.dob import N_CONTROL_STATE, controller_consts
 from ..params import DeviceConfig, ParameterError, dumps_config
 from ..plant.hifi import (
     N_STATE,
+    PC_A1,
+    PC_F_OFF,
     X_P1,
     X_POS,
     X_SPOOL,
-    equilibrium_head_pressure_pa,
+    null_spool_positions,
     plant_consts,
 )
 from ..plant.sensors import N_NOISE, noise_block, sensor_consts
@@ -39,28 +41,23 @@ def _packed_tissue(tissue):
 
 def null_spool(cfg: DeviceConfig, p1_pa: float) -> float:
     """Spool position (-1..1) at which the head chamber is in flow balance at p1."""
-    from .. import plant
-
-    pc = plant_consts(cfg)[:, None]
-    f = plant.hifi.chamber_dp1_dt
-    lo, hi = -1.0, 1.0
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        if f(pc, 0, p1_pa, mid, 0.0, 0.0) > 0.0:
-            hi = mid
-        else:
-            lo = mid
-    return 0.5 * (lo + hi)
+    return float(null_spool_positions(plant_consts(cfg)[:, None], np.array([float(p1_pa)]))[0])
 
 
 def initial_state(cfg: DeviceConfig, position_m: np.ndarray, force_n: float = 0.0) -> np.ndarray:
     """Plant state (n_axes, N_STATE) at rest, valve in flow balance at ``force_n``."""
-    xs = np.zeros((cfg.n_axes, N_STATE))
-    p1 = equilibrium_head_pressure_pa(cfg, force_n)
-    s0 = null_spool(cfg, p1)
-    xs[:, X_POS] = position_m
+    return _initial_states(plant_consts(cfg)[:, None], cfg.n_axes, position_m, force_n)[:, :, 0]
+
+
+def _initial_states(pc: np.ndarray, n_axes: int, position_m: np.ndarray,
+                    force_n: float = 0.0) -> np.ndarray:
+    """Plant states (n_axes, N_STATE, n_var) at rest for the variants (columns) of
+    ``pc``: head pressure making ``force_n``, valve in flow balance there."""
+    p1 = (force_n + pc[PC_F_OFF]) / pc[PC_A1]
+    xs = np.zeros((n_axes, N_STATE, pc.shape[1]))
+    xs[:, X_POS] = np.asarray(position_m, dtype=float).reshape(-1, 1) * np.ones(pc.shape[1])
     xs[:, X_P1] = p1
-    xs[:, X_SPOOL] = s0
+    xs[:, X_SPOOL] = null_spool_positions(pc, p1)
     return xs
 
 
@@ -147,7 +144,7 @@ def simulate(cfg: DeviceConfig, duration_s: float, operator=None, tissue=None,
     if settle_s > 0:
         n_settle = int(round(settle_s / ts))
         settle_in = _settle_inputs(cfg, op, n_settle)
-        run_closed_loop(pc, sc, cc, xs, cs, settle_in, noise_block(rng, n_settle, n, 1),
+        run_closed_loop(pc, sc, cc, xs, cs, settle_in, noise_block([rng], n_settle, n),
                         lumps, regions, n_settle, cfg.controller.substeps, empty_rec, 1, *scr)
     n_rec = (n_ticks + rec_stride - 1) // rec_stride
     rec = np.zeros((n_rec, n * N_REC, 1))
@@ -156,7 +153,7 @@ def simulate(cfg: DeviceConfig, duration_s: float, operator=None, tissue=None,
         k1 = min(n_ticks, k0 + chunk)
         if k0 % rec_stride:
             raise AssertionError("chunk must be a multiple of rec_stride")
-        run_closed_loop(pc, sc, cc, xs, cs, inputs[k0:k1 + 1], noise_block(rng, k1 - k0, n, 1),
+        run_closed_loop(pc, sc, cc, xs, cs, inputs[k0:k1 + 1], noise_block([rng], k1 - k0, n),
                         lumps, regions, k1 - k0, cfg.controller.substeps,
                         rec[k0 // rec_stride:], rec_stride, *scr)
         if progress is not None:
@@ -213,13 +210,13 @@ def simulate_batch(cfgs: Sequence[DeviceConfig], duration_s: float, operator=Non
     sc = np.stack([sensor_consts(c) for c in cfgs], axis=1)
     cc = np.stack([controller_consts(c) for c in cfgs], axis=1)
     x0 = op.start_position_m(n)
-    xs = np.stack([initial_state(c, x0) for c in cfgs], axis=2)
+    xs = _initial_states(pc, n, x0)
     cs = np.zeros((n, N_CONTROL_STATE, nv))
     seed0 = base.sensors.seed if seed is None else seed
     rngs = [np.random.default_rng(seed0 + j) for j in range(nv)]
 
     def noise(k):
-        return np.stack([noise_block(r, k, n, 1)[:, :, 0] for r in rngs], axis=2)
+        return noise_block(rngs, k, n)
 
     scr = scratch(n, nv)
     empty_rec = np.zeros((0, n * N_REC, nv))
@@ -251,7 +248,7 @@ def _run(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, cfg, rec, s
             xj, cj = xs[:, :, s].copy(), cs[:, :, s].copy()
             recj = rec[:, :, s].copy()
             run_closed_loop(pc[:, s].copy(), sc[:, s].copy(), cc[:, s].copy(), xj, cj, inputs,
-                            np.ascontiguousarray(noise[:, :, s]), lumps[j], regions[j], n_ticks,
+                            noise[s], lumps[j], regions[j], n_ticks,
                             cfg.controller.substeps, recj, stride, *sub)
             xs[:, :, s], cs[:, :, s], rec[:, :, s] = xj, cj, recj
         return
