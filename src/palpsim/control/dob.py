@@ -25,15 +25,17 @@ import math
 
 import numpy as np
 
-from .._jit import inline_kernel, kernel
+from .._jit import inline_kernel
 from ..params import DeviceConfig
 from ..plant.hifi import force_range_n
 from ..plant.sensors import dac_output_v
 from ..tissue.kernel import reaction_force
 
 (CC_A1, CC_A2, CC_AR, CC_PATM, CC_A_NOM, CC_BN, CC_Q, CC_KPN, CC_VN, CC_MHAT, CC_BHAT,
- CC_ALPHA_V, CC_TS, CC_FD_MIN, CC_FD_MAX, CC_LSB, CC_VMIN, CC_VMAX) = range(18)
-N_CONTROL_CONSTS = 18
+ CC_ALPHA_V, CC_TS, CC_FD_MIN, CC_FD_MAX, CC_LSB, CC_VMIN, CC_VMAX,
+ # reciprocals, so that a tick multiplies instead of dividing
+ CC_INV_TS, CC_INV_BN, CC_INV_KPN, CC_INV_LSB) = range(22)
+N_CONTROL_CONSTS = 22
 
 # controller state per axis
 CS_FG_PREV, CS_U_PREV, CS_DHAT, CS_X_PREV, CS_VF, CS_STARTED = range(6)
@@ -73,13 +75,17 @@ def controller_consts(cfg: DeviceConfig) -> np.ndarray:
     out[CC_LSB] = cfg.dac.lsb_v
     out[CC_VMIN] = cfg.dac.min_voltage_v
     out[CC_VMAX] = cfg.dac.max_voltage_v
+    out[CC_INV_TS] = 1.0 / out[CC_TS]
+    out[CC_INV_BN] = 1.0 / out[CC_BN]
+    out[CC_INV_KPN] = 1.0 / out[CC_KPN]
+    out[CC_INV_LSB] = 1.0 / out[CC_LSB]
     return out
 
 
 @inline_kernel
 def dob_observe(cc, cs, ax, j, fg):
     """Update the disturbance estimate from the measured force (Q-filtered)."""
-    d_raw = (fg - cc[CC_A_NOM, j] * cs[ax, CS_FG_PREV, j]) / cc[CC_BN, j] \
+    d_raw = (fg - cc[CC_A_NOM, j] * cs[ax, CS_FG_PREV, j]) * cc[CC_INV_BN, j] \
         - cs[ax, CS_U_PREV, j]
     q = cc[CC_Q, j]
     cs[ax, CS_DHAT, j] = q * cs[ax, CS_DHAT, j] + (1.0 - q) * d_raw
@@ -90,10 +96,10 @@ def dob_observe(cc, cs, ax, j, fg):
 def dob_command(cc, cs, ax, j, fd):
     """Valve command deviation from neutral (V) for the demand ``fd`` (N); the caller
     must store the command actually applied in ``cs[ax, CS_U_PREV, j]``."""
-    return fd / cc[CC_KPN, j] - cs[ax, CS_DHAT, j]
+    return fd * cc[CC_INV_KPN, j] - cs[ax, CS_DHAT, j]
 
 
-@kernel
+@inline_kernel
 def controller_tick(cc, cs, j, meas, fr_ext, lumps, regions, tissue_out, out):
     """One controller period for all axes of variant ``j``.
 
@@ -109,7 +115,6 @@ def controller_tick(cc, cs, j, meas, fr_ext, lumps, regions, tissue_out, out):
         D/A), generation force (N), demand fd (N), reference fr (N), velocity (m/s)
     """
     n_axes = meas.shape[1]
-    ts = cc[CC_TS, j]
     # pass 1: forces and velocities from the sensors
     for ax in range(n_axes):
         fg = meas[M_P1, ax] * cc[CC_A1, j] - meas[M_P2, ax] * cc[CC_A2, j] \
@@ -123,7 +128,7 @@ def controller_tick(cc, cs, j, meas, fr_ext, lumps, regions, tissue_out, out):
             # start as if in steady state: fg = Kpn (u + d)
             cs[ax, CS_DHAT, j] = fg / cc[CC_KPN, j]
             cs[ax, CS_STARTED, j] = 1.0
-        v_raw = (x - cs[ax, CS_X_PREV, j]) / ts
+        v_raw = (x - cs[ax, CS_X_PREV, j]) * cc[CC_INV_TS, j]
         cs[ax, CS_VF, j] += cc[CC_ALPHA_V, j] * (v_raw - cs[ax, CS_VF, j])
         cs[ax, CS_X_PREV, j] = x
         dob_observe(cc, cs, ax, j, fg)
@@ -133,14 +138,20 @@ def controller_tick(cc, cs, j, meas, fr_ext, lumps, regions, tissue_out, out):
     px = meas[M_POS, 0]
     py = meas[M_POS, 1] if n_axes > 1 else 0.0
     pz = meas[M_POS, 2] if n_axes > 2 else 0.0
-    reaction_force(lumps, regions, px, py, pz, tissue_out)
+    if lumps.shape[0] > 0:
+        reaction_force(lumps, regions, px, py, pz, tissue_out)
+    else:  # no tissue: no call (a call costs more than this whole tick's arithmetic)
+        tissue_out[0] = 0.0
+        tissue_out[1] = 0.0
+        tissue_out[2] = 0.0
     # pass 2: demand and command
     for ax in range(n_axes):
         fr = tissue_out[ax] + fr_ext[ax]
         fd = fr + cc[CC_MHAT, j] * meas[M_ACC, ax] + cc[CC_BHAT, j] * cs[ax, CS_VF, j]
         fd = min(max(fd, cc[CC_FD_MIN, j]), cc[CC_FD_MAX, j])
         u = dob_command(cc, cs, ax, j, fd)
-        volt = dac_output_v(cc[CC_VN, j] + u, cc[CC_VMIN, j], cc[CC_VMAX, j], cc[CC_LSB, j])
+        volt = dac_output_v(cc[CC_VN, j] + u, cc[CC_VMIN, j], cc[CC_VMAX, j], cc[CC_LSB, j],
+                            cc[CC_INV_LSB, j])
         cs[ax, CS_U_PREV, j] = volt - cc[CC_VN, j]
         out[CO_VOLT, ax] = volt
         out[CO_FD, ax] = fd

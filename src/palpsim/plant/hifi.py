@@ -19,6 +19,7 @@ accelerometer-filtered acceleration (m/s^2).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -38,8 +39,16 @@ STATE_NAMES = ("position_m", "velocity_m_per_s", "head_pressure_pa", "spool_posi
  PC_INV_MASS, PC_DAMP, PC_FC, PC_FS_MINUS_FC, PC_INV_VS2, PC_VEPS2, PC_K_STOP, PC_C_STOP,
  PC_INV_TAU_ACC, PC_FINGER_MASS, PC_VN, PC_INV_VSPAN, PC_VMIN_DEAD, PC_INV_1MB,
  # products folded once so that the derivative does not recompute them
- PC_F_OFF, PC_RT_CQ, PC_WORK_A1, PC_INV_1MB2, PC_V_MID, PC_VEPS) = range(39)
-N_PLANT_CONSTS = 39
+ PC_F_OFF, PC_RQ_IN, PC_WORK_A1, PC_INV_1MB2, PC_V_MID, PC_VEPS, PC_RQ_OUT, PC_NRQ_IN,
+ PC_NRQ_OUT, PC_NFC, PC_NFS_MINUS_FC,
+ # RK4 over one plant step h of the two linear sub-systems, in closed form
+ # (see rk4_linear_coefficients): spool stage positions s2..s4 and update, as
+ # s_i = a s0 + b sd0 + g s_cmd ...
+ PC_SP_S3A, PC_SP_S3B, PC_SP_S3G, PC_SP_S4A, PC_SP_S4B, PC_SP_S4G,
+ PC_SP_SA, PC_SP_SB, PC_SP_SG, PC_SP_DA, PC_SP_DB, PC_SP_DG,
+ # ... and the accelerometer filter: af1 = r af0 + sum c_i acc_i
+ PC_AF_R, PC_AF_C1, PC_AF_C2, PC_AF_C3, PC_AF_C4) = range(61)
+N_PLANT_CONSTS = 61
 
 
 def plant_consts(cfg: DeviceConfig) -> np.ndarray:
@@ -86,12 +95,68 @@ def plant_consts(cfg: DeviceConfig) -> np.ndarray:
     out[PC_INV_VSPAN] = 1.0 / (v.full_scale_voltage_v - v.neutral_voltage_v)
     out[PC_VMIN_DEAD] = 0.05 * max(c.dead_volume_m3 + pn.tube_volume_m3, 1e-9)
     out[PC_F_OFF] = out[PC_P2] * out[PC_A2] + out[PC_PATM] * out[PC_AR]
-    out[PC_RT_CQ] = out[PC_RT] * out[PC_CQ]
+    # energy-weighted flow gains RT Cq a (filling, venting) and negated copies, so
+    # that the derivative neither multiplies nor negates them per evaluation
+    out[PC_RQ_IN] = out[PC_RT] * out[PC_CQ] * out[PC_A_IN]
+    out[PC_RQ_OUT] = out[PC_RT] * out[PC_CQ] * out[PC_A_OUT]
+    out[PC_NRQ_IN] = -out[PC_RQ_IN]
+    out[PC_NRQ_OUT] = -out[PC_RQ_OUT]
+    out[PC_NFC] = -out[PC_FC]
+    out[PC_NFS_MINUS_FC] = -out[PC_FS_MINUS_FC]
     out[PC_WORK_A1] = out[PC_A_WORK] * out[PC_A1]
     out[PC_INV_1MB2] = out[PC_INV_1MB] ** 2
     out[PC_V_MID] = out[PC_V0] + out[PC_A1] * out[PC_HALF_STROKE]
     out[PC_VEPS] = me.friction_smoothing_velocity_m_per_s
+    h = cfg.controller.control_period_s / cfg.controller.substeps
+    out[PC_SP_S3A:] = _linear_parts_rk4(wn, v.spool_damping_ratio, 1.0 / s.accel_lag_s, h)
     return out
+
+
+@functools.lru_cache(maxsize=256)
+def _linear_parts_rk4(wn: float, zeta: float, accel_rate_per_s: float, h: float) -> tuple:
+    """The ``PC_SP_*`` and ``PC_AF_*`` rows (cached: a batch's variants mostly share
+    the valve and the accelerometer)."""
+    # spool: (s, sd)' = [[0, 1], [-wn^2, -2 zeta wn]] (s, sd) + [0, wn^2] s_cmd
+    sp = rk4_linear_coefficients(np.array([[0.0, 1.0], [-wn * wn, -2.0 * zeta * wn]]),
+                                 np.array([[0.0], [wn * wn]]), h)
+    rows = (list(sp["stages"][2][0]) + list(sp["stages"][3][0]) + list(sp["update"][0])
+            + list(sp["update"][1]))
+    # accelerometer lag: af' = (acc - af) / tau, acc different at every stage
+    return tuple(rows + list(rk4_filter_coefficients(accel_rate_per_s, h)))
+
+
+def rk4_linear_coefficients(a: np.ndarray, b: np.ndarray, h: float) -> dict:
+    """One classical RK4 step of y' = A y + B u with u held, in closed form.
+
+    RK4 applied to a linear system is linear in (y0, u): its stage states Y1..Y4
+    and its result are fixed matrices acting on [y0; u]. Stepping with them gives
+    the same numbers as evaluating the four stages (up to rounding) at a fraction
+    of the cost. Returns ``{"stages": [M1..M4], "update": M}``, each (n, n + m).
+    """
+    n, m = b.shape
+    bm = np.hstack([np.zeros((n, n)), b])
+    m1 = np.hstack([np.eye(n), np.zeros((n, m))])
+    k1 = a @ m1 + bm
+    m2 = m1 + 0.5 * h * k1
+    k2 = a @ m2 + bm
+    m3 = m1 + 0.5 * h * k2
+    k3 = a @ m3 + bm
+    m4 = m1 + h * k3
+    k4 = a @ m4 + bm
+    return {"stages": [m1, m2, m3, m4], "update": m1 + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)}
+
+
+def rk4_filter_coefficients(rate_per_s: float, h: float) -> np.ndarray:
+    """One classical RK4 step of af' = rate (acc - af), with acc taking the values
+    acc1..acc4 at the four stages: af1 = r af0 + c1 acc1 + ... + c4 acc4. Returns
+    (r, c1, c2, c3, c4)."""
+    basis = np.eye(5)  # coefficient vectors of (af0, acc1..acc4)
+    af0 = basis[0]
+    d1 = rate_per_s * (basis[1] - af0)
+    d2 = rate_per_s * (basis[2] - (af0 + 0.5 * h * d1))
+    d3 = rate_per_s * (basis[3] - (af0 + 0.5 * h * d2))
+    d4 = rate_per_s * (basis[4] - (af0 + h * d3))
+    return af0 + h / 6.0 * (d1 + 2 * d2 + 2 * d3 + d4)
 
 
 @inline_kernel
@@ -127,13 +192,17 @@ def edge_flow_kg_per_s(cq, opening, pu, pd, b, inv_1mb, rl, lam_slope):
 
 @inline_kernel
 def consts_at(pc, j):
-    """Column ``j`` of a constant array as a tuple (``PC_*`` items)."""
+    """Column ``j`` of a constant array as a tuple (``PC_*`` items; unused items
+    cost nothing once inlined). Written out: numba needs a literal tuple."""
     return (pc[0, j], pc[1, j], pc[2, j], pc[3, j], pc[4, j], pc[5, j], pc[6, j], pc[7,
             j], pc[8, j], pc[9, j], pc[10, j], pc[11, j], pc[12, j], pc[13, j], pc[14,
             j], pc[15, j], pc[16, j], pc[17, j], pc[18, j], pc[19, j], pc[20, j], pc[21,
             j], pc[22, j], pc[23, j], pc[24, j], pc[25, j], pc[26, j], pc[27, j], pc[28,
             j], pc[29, j], pc[30, j], pc[31, j], pc[32, j], pc[33, j], pc[34, j], pc[35,
-            j], pc[36, j], pc[37, j], pc[38, j])
+            j], pc[36, j], pc[37, j], pc[38, j], pc[39, j], pc[40, j], pc[41, j], pc[42,
+            j], pc[43, j], pc[44, j], pc[45, j], pc[46, j], pc[47, j], pc[48, j], pc[49,
+            j], pc[50, j], pc[51, j], pc[52, j], pc[53, j], pc[54, j], pc[55, j], pc[56,
+            j], pc[57, j], pc[58, j], pc[59, j], pc[60, j])
 
 
 @inline_kernel
@@ -159,17 +228,13 @@ def _chamber_dp1_dt_c(pc, p1, s, v, inv_vol):
     ls = pc[PC_LAM_SLOPE]
     ps = pc[PC_PS]
     pa = pc[PC_PATM]
-    a_in = pc[PC_A_IN]
-    a_out = pc[PC_A_OUT]
     g_in = _edge_g(max(ps, p1), min(ps, p1), b, ib2, rl, ls)
     g_out = _edge_g(max(p1, pa), min(p1, pa), b, ib2, rl, ls)
-    # signed energy weights: supply -> chamber fills (a_in) or, reversed, vents
-    # (a_out); chamber -> atmosphere vents (a_out) or, reversed, fills (a_in)
-    w_in = select(ps >= p1, a_in, -a_out) * open_in
-    w_out = select(p1 >= pa, a_out, -a_in) * open_out
-    # grouped so that the head pressure's own chain (p1 -> g -> dp1) is short
-    k = pc[PC_RT_CQ] * inv_vol
-    return (k * w_in) * g_in - (k * w_out) * g_out - (pc[PC_WORK_A1] * v * inv_vol) * p1
+    # signed energy weights (RT Cq a): supply -> chamber fills (a_in) or, reversed,
+    # vents (a_out); chamber -> atmosphere vents (a_out) or, reversed, fills (a_in)
+    w_in = select(ps >= p1, pc[PC_RQ_IN], pc[PC_NRQ_OUT]) * open_in
+    w_out = select(p1 >= pa, pc[PC_RQ_OUT], pc[PC_NRQ_IN]) * open_out
+    return (w_in * g_in - w_out * g_out - pc[PC_WORK_A1] * v * p1) * inv_vol
 
 
 @inline_kernel
@@ -200,6 +265,42 @@ def spool_command(pc, volt):
 
 
 @inline_kernel
+def axis_rates_c(pc, x, v, p1, s, f_free, kh, bh):
+    """The nonlinear part of one axis' derivative: acceleration, dp1/dt and the
+    operator force, the constants as a tuple ``pc`` (see :func:`axis_derivative_c`).
+
+    Returns
+    -------
+    (acc, dp1, f_op) in m/s^2, Pa/s, N
+    """
+    fg = pc[PC_A1] * p1 - pc[PC_F_OFF]
+    f_op = f_free - kh * x - bh * v
+    # Smooth Coulomb + Stribeck friction, rational (no exp/tanh/sqrt):
+    #   f_fric = -(Fc + (Fs - Fc) / q) sgn_e(v),  q = 1 + v^2 / vs^2,
+    #   sgn_e(v) = v (|v| + e) / (v^2 + e |v| + e^2),
+    # a smooth sign with slope 1/e at 0 that is within e^2/v^2 of +-1.
+    av = abs(v)
+    e = pc[PC_VEPS]
+    vv = v * v
+    q = 1.0 + vv * pc[PC_INV_VS2]
+    den_fric = q * (vv + e * av + pc[PC_VEPS2])
+    num_fric = (pc[PC_NFC] * q + pc[PC_NFS_MINUS_FC]) * (v * (av + e))
+    # one division for both the friction and 1/V1 (the divider is the bottleneck)
+    vol = _volume_m3(pc, x)
+    inv = 1.0 / (vol * den_fric)
+    f_fric = num_fric * vol * inv
+    inv_vol = den_fric * inv
+    hs = pc[PC_HALF_STROKE]
+    pen = x - min(max(x, -hs), hs)  # penetration into an end stop (m)
+    # select, not a conditional expression: no branch in the derivative, so a
+    # loop over lanes around it vectorises (see palpsim._jit.select)
+    f_stop = -pc[PC_K_STOP] * pen - select(pen != 0.0, pc[PC_C_STOP] * v, 0.0)
+    acc = (fg + f_op - pc[PC_DAMP] * v + f_fric + f_stop) * pc[PC_INV_MASS]
+    dp1 = _chamber_dp1_dt_c(pc, p1, s, v, inv_vol)
+    return acc, dp1, f_op
+
+
+@inline_kernel
 def axis_derivative_c(pc, x, v, p1, s, sd, af, s_cmd, f_free, kh, bh):
     """Time derivative of one axis' state, the constants as a tuple ``pc``.
 
@@ -224,32 +325,11 @@ def axis_derivative_c(pc, x, v, p1, s, sd, af, s_cmd, f_free, kh, bh):
     Notes
     -----
     Mechanics, Eq. (2) with the finger: (m + m_h) x'' = fg + f_op - b x' + f_fric + f_stop.
+    The spool (second order) and the accelerometer lag (first order) are linear;
+    the kernel steps them with :func:`rk4_linear_coefficients`.
     """
-    fg = pc[PC_A1] * p1 - pc[PC_F_OFF]
-    f_op = f_free - kh * x - bh * v
-    # Smooth Coulomb + Stribeck friction, rational (no exp/tanh/sqrt):
-    #   f_fric = -(Fc + (Fs - Fc) / q) sgn_e(v),  q = 1 + v^2 / vs^2,
-    #   sgn_e(v) = v (|v| + e) / (v^2 + e |v| + e^2),
-    # a smooth sign with slope 1/e at 0 that is within e^2/v^2 of +-1.
-    av = abs(v)
-    e = pc[PC_VEPS]
-    vv = v * v
-    q = 1.0 + vv * pc[PC_INV_VS2]
-    den_fric = q * (vv + e * av + pc[PC_VEPS2])
-    num_fric = -(pc[PC_FC] * q + pc[PC_FS_MINUS_FC]) * v * (av + e)
-    # one division for both the friction and 1/V1 (the divider is the bottleneck)
-    vol = _volume_m3(pc, x)
-    inv = 1.0 / (vol * den_fric)
-    f_fric = num_fric * vol * inv
-    inv_vol = den_fric * inv
-    hs = pc[PC_HALF_STROKE]
-    pen = x - min(max(x, -hs), hs)  # penetration into an end stop (m)
-    # select, not a conditional expression: no branch in the derivative, so a
-    # loop over lanes around it vectorises (see palpsim._jit.select)
-    f_stop = -pc[PC_K_STOP] * pen - select(pen != 0.0, pc[PC_C_STOP] * v, 0.0)
-    acc = (fg + f_op - pc[PC_DAMP] * v + f_fric + f_stop) * pc[PC_INV_MASS]
+    acc, dp1, f_op = axis_rates_c(pc, x, v, p1, s, f_free, kh, bh)
     dsd = pc[PC_WN2] * (s_cmd - s) - pc[PC_2ZWN] * sd
-    dp1 = _chamber_dp1_dt_c(pc, p1, s, v, inv_vol)
     daf = (acc - af) * pc[PC_INV_TAU_ACC]
     return v, acc, dp1, sd, dsd, daf, f_op
 

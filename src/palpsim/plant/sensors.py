@@ -58,10 +58,11 @@ def force_reading_n(sc, j, f, z):
 
 
 @inline_kernel
-def dac_output_v(volt, vmin, vmax, lsb):
-    """What the D/A puts out for a requested voltage: saturated, then quantised."""
+def dac_output_v(volt, vmin, vmax, lsb, inv_lsb):
+    """What the D/A puts out for a requested voltage: saturated, then quantised to
+    steps of ``lsb`` (``inv_lsb`` = 1 / lsb)."""
     v = min(max(volt, vmin), vmax)
-    return vmin + np.floor((v - vmin) / lsb + 0.5) * lsb
+    return vmin + np.floor((v - vmin) * inv_lsb + 0.5) * lsb
 
 
 def noise_block(rngs: list[np.random.Generator], n_ticks: int, n_axes: int) -> np.ndarray:

@@ -26,6 +26,7 @@ import numpy as np
 
 from .._jit import inline_kernel, kernel
 from ..control.dob import (
+    CC_INV_TS,
     CC_TS,
     CO_FD,
     CO_FG,
@@ -37,8 +38,25 @@ from ..control.dob import (
 )
 from ..plant.hifi import (
     N_PLANT_CONSTS,
+    PC_AF_C1,
+    PC_AF_C2,
+    PC_AF_C3,
+    PC_AF_C4,
+    PC_AF_R,
     PC_FINGER_MASS,
     PC_P2,
+    PC_SP_DA,
+    PC_SP_DB,
+    PC_SP_DG,
+    PC_SP_S3A,
+    PC_SP_S3B,
+    PC_SP_S3G,
+    PC_SP_S4A,
+    PC_SP_S4B,
+    PC_SP_S4G,
+    PC_SP_SA,
+    PC_SP_SB,
+    PC_SP_SG,
     X_ACC,
     X_P1,
     X_POS,
@@ -46,6 +64,7 @@ from ..plant.hifi import (
     X_SPOOL_RATE,
     X_VEL,
     axis_derivative_c,
+    axis_rates_c,
     consts_at,
     generation_force_n,
     spool_command,
@@ -107,17 +126,18 @@ def run_closed_loop(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
                         rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext, _W)
 
 
-_W = 16  # lanes per block in a batch
+_W = 8  # lanes per block in a batch (two AVX2 vectors of doubles)
 _W_SMALL = 4  # lanes per block of a single device (one vector; padding lanes idle)
 
 # rows of a block buffer: the plant constants (same rows as ``pc``, so the block
 # is itself a ``pc`` for consts_at), the state, then what is held over a tick:
 # spool command, operator force at x = v = 0 at the tick's start and its rate of
-# change over the tick, finger stiffness and damping
-(B_X, B_V, B_P1, B_S, B_SD, B_AF, B_SCMD, B_F0, B_DF, B_KH, B_BH) = range(
-    N_PLANT_CONSTS, N_PLANT_CONSTS + 11)
+# change over the tick, stiffness and damping, and the spool command's terms in the closed-form
+# RK4 of the spool (see plant.hifi.rk4_linear_coefficients)
+(B_X, B_V, B_P1, B_S, B_SD, B_AF, B_SCMD, B_F0, B_DF, B_KH, B_BH, B_G3, B_G4, B_GS,
+ B_GD) = range(N_PLANT_CONSTS, N_PLANT_CONSTS + 15)
 B_PC = 0
-N_B = N_PLANT_CONSTS + 11
+N_B = N_PLANT_CONSTS + 15
 
 
 @inline_kernel
@@ -132,6 +152,7 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
     do_rec = rec.shape[0] > 0
     vb = w // n_axes  # variants per block
     ts = cc[CC_TS, 0]
+    inv_ts = cc[CC_INV_TS, 0]
     h = ts / substeps
     # local, with compile-time strides (w is a constant at both call sites): the
     # lane loop then vectorises without run-time alias checks, which a
@@ -184,8 +205,13 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
                     dxa = inputs[k + 1, b + IN_X, jin] - xa
                     kh = inputs[k, b + IN_K, jin]
                     bh = inputs[k, b + IN_B, jin]
-                    blk[B_SCMD, i] = spool_command(consts_at(blk, i), u)
-                    blk[B_F0, i] = inputs[k, b + IN_F, jin] + kh * xa + bh * dxa / ts
+                    s_cmd = spool_command(consts_at(blk, i), u)
+                    blk[B_SCMD, i] = s_cmd
+                    blk[B_G3, i] = blk[PC_SP_S3G, i] * s_cmd
+                    blk[B_G4, i] = blk[PC_SP_S4G, i] * s_cmd
+                    blk[B_GS, i] = blk[PC_SP_SG, i] * s_cmd
+                    blk[B_GD, i] = blk[PC_SP_DG, i] * s_cmd
+                    blk[B_F0, i] = inputs[k, b + IN_F, jin] + kh * xa + bh * dxa * inv_ts
                     blk[B_DF, i] = kh * dxa
                     blk[B_KH, i] = kh
                     blk[B_BH, i] = bh
@@ -248,7 +274,13 @@ def _record(rec, r, blk, pc, sc, noise, k, j, jl, vb, meas, ctl_out, volt):
 
 @inline_kernel
 def _rk4_block(blk, substeps, h, w):
-    """``substeps`` RK4 steps of the ``w`` lanes held in ``blk`` (see ``B_*`` rows)."""
+    """``substeps`` RK4 steps of the ``w`` lanes held in ``blk`` (see ``B_*`` rows).
+
+    Classical RK4 of the whole axis state. The nonlinear part (position,
+    velocity, head pressure) is evaluated stage by stage; the spool and the
+    accelerometer lag are linear, so their stage values and update are the same
+    RK4 written in closed form (plant.hifi.rk4_linear_coefficients).
+    """
     hh = 0.5 * h
     h6 = h / 6.0
     for sub in range(substeps):
@@ -261,32 +293,31 @@ def _rk4_block(blk, substeps, h, w):
             p0 = blk[B_P1, i]
             s0 = blk[B_S, i]
             d0 = blk[B_SD, i]
-            a0 = blk[B_AF, i]
-            u = blk[B_SCMD, i]
             fa = blk[B_F0, i]
             df = blk[B_DF, i]
             kh = blk[B_KH, i]
             bh = blk[B_BH, i]
             c = consts_at(blk, i)
-            fo0 = fa + df * f0
-            fo1 = fa + df * f1
-            fo2 = fa + df * f2
-            k1 = axis_derivative_c(c, x0, v0, p0, s0, d0, a0, u, fo0, kh, bh)
-            k2 = axis_derivative_c(c, x0 + hh * k1[0], v0 + hh * k1[1], p0 + hh * k1[2],
-                                   s0 + hh * k1[3], d0 + hh * k1[4], a0 + hh * k1[5], u, fo1,
-                                   kh, bh)
-            k3 = axis_derivative_c(c, x0 + hh * k2[0], v0 + hh * k2[1], p0 + hh * k2[2],
-                                   s0 + hh * k2[3], d0 + hh * k2[4], a0 + hh * k2[5], u, fo1,
-                                   kh, bh)
-            k4 = axis_derivative_c(c, x0 + h * k3[0], v0 + h * k3[1], p0 + h * k3[2],
-                                   s0 + h * k3[3], d0 + h * k3[4], a0 + h * k3[5], u, fo2,
-                                   kh, bh)
-            blk[B_X, i] = x0 + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
-            blk[B_V, i] = v0 + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
-            blk[B_P1, i] = p0 + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
-            blk[B_S, i] = s0 + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
-            blk[B_SD, i] = d0 + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4])
-            blk[B_AF, i] = a0 + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5])
+            s2 = s0 + hh * d0
+            s3 = c[PC_SP_S3A] * s0 + c[PC_SP_S3B] * d0 + blk[B_G3, i]
+            s4 = c[PC_SP_S4A] * s0 + c[PC_SP_S4B] * d0 + blk[B_G4, i]
+            a1, q1, _f = axis_rates_c(c, x0, v0, p0, s0, fa + df * f0, kh, bh)
+            x2 = x0 + hh * v0
+            v2 = v0 + hh * a1
+            a2, q2, _f = axis_rates_c(c, x2, v2, p0 + hh * q1, s2, fa + df * f1, kh, bh)
+            x3 = x0 + hh * v2
+            v3 = v0 + hh * a2
+            a3, q3, _f = axis_rates_c(c, x3, v3, p0 + hh * q2, s3, fa + df * f1, kh, bh)
+            x4 = x0 + h * v3
+            v4 = v0 + h * a3
+            a4, q4, _f = axis_rates_c(c, x4, v4, p0 + h * q3, s4, fa + df * f2, kh, bh)
+            blk[B_X, i] = x0 + h6 * (v0 + 2.0 * (v2 + v3) + v4)
+            blk[B_V, i] = v0 + h6 * (a1 + 2.0 * (a2 + a3) + a4)
+            blk[B_P1, i] = p0 + h6 * (q1 + 2.0 * (q2 + q3) + q4)
+            blk[B_S, i] = c[PC_SP_SA] * s0 + c[PC_SP_SB] * d0 + blk[B_GS, i]
+            blk[B_SD, i] = c[PC_SP_DA] * s0 + c[PC_SP_DB] * d0 + blk[B_GD, i]
+            blk[B_AF, i] = (c[PC_AF_R] * blk[B_AF, i] + c[PC_AF_C1] * a1 + c[PC_AF_C2] * a2
+                            + c[PC_AF_C3] * a3 + c[PC_AF_C4] * a4)
 
 
 def scratch(n_axes: int, n_var: int) -> tuple[np.ndarray, ...]:
