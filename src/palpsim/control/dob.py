@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from .._jit import inline_kernel
+from .._jit import inline_kernel, kernel
 from ..params import DeviceConfig
 from ..plant.hifi import force_range_n
 from ..plant.sensors import dac_output_v
@@ -100,59 +100,77 @@ def dob_command(cc, cs, ax, j, fd):
 
 
 @inline_kernel
-def controller_tick(cc, cs, j, meas, fr_ext, lumps, regions, tissue_out, out):
-    """One controller period for all axes of variant ``j``.
+def controller_ticks(cc, cs, j0, nj, meas, fr_ext, lumps, regions, tissue_out, out):
+    """One controller period for all axes of variants ``j0 .. j0 + nj - 1``.
 
     Parameters
     ----------
     cc : (N_CONTROL_CONSTS, n_var) folded constants
     cs : (n_axes, N_CONTROL_STATE, n_var) controller state, updated in place
-    meas : (5, n_axes) measurement (Pa, Pa, m, m/s^2, N)
-    fr_ext : (n_axes,) external force reference added to the tissue force (N)
+    meas : (>= nj, 5, n_axes) measurement of each variant (Pa, Pa, m, m/s^2, N)
+    fr_ext : (>= nj, n_axes) external force reference added to the tissue force (N)
     lumps, regions : packed tissue (see palpsim.tissue)
     tissue_out : (3,) scratch
-    out : (N_CONTROL_OUT, n_axes) outputs: valve voltage (V, as put out by the
-        D/A), generation force (N), demand fd (N), reference fr (N), velocity (m/s)
+    out : (>= nj, N_CONTROL_OUT, n_axes) outputs: valve voltage (V, as put out by
+        the D/A), generation force (N), demand fd (N), reference fr (N), velocity (m/s)
+
+    Row ``i`` of meas, fr_ext and out belongs to variant ``j0 + i``. The
+    simulation kernel calls this once per tick for a block of variants: numba
+    reference-counts the arrays of an inlined call with branches at every call,
+    which per variant would cost more than the arithmetic.
     """
-    n_axes = meas.shape[1]
-    # pass 1: forces and velocities from the sensors
-    for ax in range(n_axes):
-        fg = meas[M_P1, ax] * cc[CC_A1, j] - meas[M_P2, ax] * cc[CC_A2, j] \
-            - cc[CC_PATM, j] * cc[CC_AR, j]
-        x = meas[M_POS, ax]
-        if cs[ax, CS_STARTED, j] == 0.0:
+    n_axes = meas.shape[2]
+    for i in range(nj):
+        j = j0 + i
+        # pass 1: forces and velocities from the sensors
+        for ax in range(n_axes):
+            fg = meas[i, M_P1, ax] * cc[CC_A1, j] - meas[i, M_P2, ax] * cc[CC_A2, j] \
+                - cc[CC_PATM, j] * cc[CC_AR, j]
+            x = meas[i, M_POS, ax]
+            if cs[ax, CS_STARTED, j] == 0.0:
+                cs[ax, CS_X_PREV, j] = x
+                cs[ax, CS_VF, j] = 0.0
+                cs[ax, CS_U_PREV, j] = 0.0
+                cs[ax, CS_FG_PREV, j] = fg
+                # start as if in steady state: fg = Kpn (u + d)
+                cs[ax, CS_DHAT, j] = fg / cc[CC_KPN, j]
+                cs[ax, CS_STARTED, j] = 1.0
+            v_raw = (x - cs[ax, CS_X_PREV, j]) * cc[CC_INV_TS, j]
+            cs[ax, CS_VF, j] += cc[CC_ALPHA_V, j] * (v_raw - cs[ax, CS_VF, j])
             cs[ax, CS_X_PREV, j] = x
-            cs[ax, CS_VF, j] = 0.0
-            cs[ax, CS_U_PREV, j] = 0.0
-            cs[ax, CS_FG_PREV, j] = fg
-            # start as if in steady state: fg = Kpn (u + d)
-            cs[ax, CS_DHAT, j] = fg / cc[CC_KPN, j]
-            cs[ax, CS_STARTED, j] = 1.0
-        v_raw = (x - cs[ax, CS_X_PREV, j]) * cc[CC_INV_TS, j]
-        cs[ax, CS_VF, j] += cc[CC_ALPHA_V, j] * (v_raw - cs[ax, CS_VF, j])
-        cs[ax, CS_X_PREV, j] = x
-        dob_observe(cc, cs, ax, j, fg)
-        out[CO_FG, ax] = fg
-        out[CO_VEL, ax] = cs[ax, CS_VF, j]
-    # stiffness rendering against the virtual tissue (Eq. 4-5)
-    px = meas[M_POS, 0]
-    py = meas[M_POS, 1] if n_axes > 1 else 0.0
-    pz = meas[M_POS, 2] if n_axes > 2 else 0.0
-    if lumps.shape[0] > 0:
-        reaction_force(lumps, regions, px, py, pz, tissue_out)
-    else:  # no tissue: no call (a call costs more than this whole tick's arithmetic)
-        tissue_out[0] = 0.0
-        tissue_out[1] = 0.0
-        tissue_out[2] = 0.0
-    # pass 2: demand and command
-    for ax in range(n_axes):
-        fr = tissue_out[ax] + fr_ext[ax]
-        fd = fr + cc[CC_MHAT, j] * meas[M_ACC, ax] + cc[CC_BHAT, j] * cs[ax, CS_VF, j]
-        fd = min(max(fd, cc[CC_FD_MIN, j]), cc[CC_FD_MAX, j])
-        u = dob_command(cc, cs, ax, j, fd)
-        volt = dac_output_v(cc[CC_VN, j] + u, cc[CC_VMIN, j], cc[CC_VMAX, j], cc[CC_LSB, j],
-                            cc[CC_INV_LSB, j])
-        cs[ax, CS_U_PREV, j] = volt - cc[CC_VN, j]
-        out[CO_VOLT, ax] = volt
-        out[CO_FD, ax] = fd
-        out[CO_FR, ax] = fr
+            dob_observe(cc, cs, ax, j, fg)
+            out[i, CO_FG, ax] = fg
+            out[i, CO_VEL, ax] = cs[ax, CS_VF, j]
+        # stiffness rendering against the virtual tissue (Eq. 4-5)
+        px = meas[i, M_POS, 0]
+        py = meas[i, M_POS, 1] if n_axes > 1 else 0.0
+        pz = meas[i, M_POS, 2] if n_axes > 2 else 0.0
+        if lumps.shape[0] > 0:
+            reaction_force(lumps, regions, px, py, pz, tissue_out)
+        else:  # no tissue: no call
+            tissue_out[0] = 0.0
+            tissue_out[1] = 0.0
+            tissue_out[2] = 0.0
+        # pass 2: demand and command
+        for ax in range(n_axes):
+            fr = tissue_out[ax] + fr_ext[i, ax]
+            fd = fr + cc[CC_MHAT, j] * meas[i, M_ACC, ax] + cc[CC_BHAT, j] * cs[ax, CS_VF, j]
+            fd = min(max(fd, cc[CC_FD_MIN, j]), cc[CC_FD_MAX, j])
+            u = dob_command(cc, cs, ax, j, fd)
+            volt = dac_output_v(cc[CC_VN, j] + u, cc[CC_VMIN, j], cc[CC_VMAX, j],
+                                cc[CC_LSB, j], cc[CC_INV_LSB, j])
+            cs[ax, CS_U_PREV, j] = volt - cc[CC_VN, j]
+            out[i, CO_VOLT, ax] = volt
+            out[i, CO_FD, ax] = fd
+            out[i, CO_FR, ax] = fr
+
+
+@kernel
+def controller_tick(cc, cs, j, meas, fr_ext, lumps, regions, tissue_out, out):
+    """One controller period for all axes of variant ``j`` (see
+    :func:`controller_ticks`): ``meas`` (5, n_axes), ``fr_ext`` (n_axes,), ``out``
+    (N_CONTROL_OUT, n_axes). This is what :class:`palpsim.control.ForceController`
+    runs against a device."""
+    controller_ticks(cc, cs, j, 1, meas.reshape((1, meas.shape[0], meas.shape[1])),
+                     fr_ext.reshape((1, fr_ext.shape[0])), lumps, regions, tissue_out,
+                     out.reshape((1, out.shape[0], out.shape[1])))

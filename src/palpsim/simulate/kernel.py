@@ -34,7 +34,7 @@ from ..control.dob import (
     CO_VEL,
     CO_VOLT,
     N_CONTROL_OUT,
-    controller_tick,
+    controller_ticks,
 )
 from ..plant.hifi import (
     N_PLANT_CONSTS,
@@ -105,11 +105,11 @@ def run_closed_loop(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
                     rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext):
     """Advance every variant by ``n_ticks`` controller periods (see module doc).
 
-    ``meas`` (5, n_axes), ``ctl_out`` (N_CONTROL_OUT, n_axes), ``volt``
-    (n_axes, n_var), ``tissue_out`` (3,) and ``fr_ext`` (n_axes,) are caller-owned
+    ``meas`` (_W, 5, n_axes), ``ctl_out`` (_W, N_CONTROL_OUT, n_axes), ``volt``
+    (n_axes, n_var), ``tissue_out`` (3,) and ``fr_ext`` (_W, n_axes) are caller-owned
     scratch buffers (:func:`scratch`). The one allocation is the plant's small
-    block buffer (a few kB of machine memory, no Python object), made once per
-    call.
+    block buffer and its padding-lane list (a few kB of machine memory, no Python
+    object), made once per call.
     """
     n_axes = xs.shape[0]
     n_var = xs.shape[2]
@@ -126,7 +126,7 @@ def run_closed_loop(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
                         rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext, _W)
 
 
-_W = 8  # lanes per block in a batch (two AVX2 vectors of doubles)
+_W = 12  # lanes per block in a batch: three AVX2 vectors, 6 variants of 2 axes or 4 of 3
 _W_SMALL = 4  # lanes per block of a single device (one vector; padding lanes idle)
 
 # rows of a block buffer: the plant constants (same rows as ``pc``, so the block
@@ -158,13 +158,17 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
     # lane loop then vectorises without run-time alias checks, which a
     # caller-owned buffer of run-time shape would need (LLVM gives up on them)
     blk = np.empty((N_B, w))
+    pad = np.empty(w, dtype=np.int64)  # lanes of the block that carry no variant
     for j0 in range(0, n_var, vb):
         nvb = min(vb, n_var - j0)
         # gather constants and states once per call
+        n_pad = 0
         for i in range(w):
             ax = i // vb
             jl = i - ax * vb
             if ax >= n_axes or jl >= nvb:
+                pad[n_pad] = i
+                n_pad += 1
                 ax = 0
                 jl = 0
             j = j0 + jl
@@ -184,20 +188,23 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
                 for ax in range(n_axes):
                     i = ax * vb + jl
                     z = ax * N_NOISE
-                    meas[0, ax] = pressure_reading_pa(sc, j, blk[B_P1, i],
-                                                      noise[j, k, z + NZ_P1])
-                    meas[1, ax] = pressure_reading_pa(sc, j, pc[PC_P2, j],
-                                                      noise[j, k, z + NZ_P2])
-                    meas[2, ax] = encoder_reading_m(sc, j, blk[B_X, i])
-                    meas[3, ax] = accel_reading_m_per_s2(sc, j, blk[B_AF, i],
-                                                         noise[j, k, z + NZ_ACC])
-                    fr_ext[ax] = inputs[k, ax * N_INPUT + IN_FREF, jin]
-                controller_tick(cc, cs, j, meas, fr_ext, lumps, regions, tissue_out, ctl_out)
+                    meas[jl, 0, ax] = pressure_reading_pa(sc, j, blk[B_P1, i],
+                                                          noise[j, k, z + NZ_P1])
+                    meas[jl, 1, ax] = pressure_reading_pa(sc, j, pc[PC_P2, j],
+                                                          noise[j, k, z + NZ_P2])
+                    meas[jl, 2, ax] = encoder_reading_m(sc, j, blk[B_X, i])
+                    meas[jl, 3, ax] = accel_reading_m_per_s2(sc, j, blk[B_AF, i],
+                                                             noise[j, k, z + NZ_ACC])
+                    fr_ext[jl, ax] = inputs[k, ax * N_INPUT + IN_FREF, jin]
+            controller_ticks(cc, cs, j0, nvb, meas, fr_ext, lumps, regions, tissue_out, ctl_out)
+            for jl in range(nvb):
+                j = j0 + jl
+                jin = 0 if shared_in else j
                 for ax in range(n_axes):
                     i = ax * vb + jl
                     b = ax * N_INPUT
                     v_over = inputs[k, b + IN_VOLT, jin]
-                    u = ctl_out[CO_VOLT, ax] if np.isnan(v_over) else v_over
+                    u = ctl_out[jl, CO_VOLT, ax] if np.isnan(v_over) else v_over
                     volt[ax, j] = u
                     # operator intent over the tick: position interpolated linearly,
                     # f_op = f0 + df * (t - t_k) / ts - kh x - bh v
@@ -219,11 +226,9 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
                     _record(rec, k // rec_stride, blk, pc, sc, noise, k, j, jl, vb, meas,
                             ctl_out, volt)
             # padding lanes follow lane 0 (so that they stay in its range)
-            for i in range(w):
-                ax = i // vb
-                if ax >= n_axes or i - ax * vb >= nvb:
-                    for r in range(B_X, N_B):
-                        blk[r, i] = blk[r, 0]
+            for i in range(n_pad):
+                for r in range(B_X, N_B):
+                    blk[r, pad[i]] = blk[r, 0]
             # ---- plant: RK4 sub-steps with the command held (ZOH)
             _rk4_block(blk, substeps, h, w)
         # scatter the states back
@@ -239,10 +244,15 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
                 xs[ax, X_ACC, j] = blk[B_AF, i]
 
 
-@inline_kernel
+@kernel
 def _record(rec, r, blk, pc, sc, noise, k, j, jl, vb, meas, ctl_out, volt):
-    """Write row ``r`` of the recording for variant ``j`` at the start of tick ``k``."""
-    n_axes = meas.shape[1]
+    """Write row ``r`` of the recording for variant ``j`` at the start of tick ``k``.
+
+    A call, not inlined: numba's reference counting of the arrays an inlined
+    function receives stays in the caller's loop (16 atomic operations per
+    variant and tick, most of a tick's cost) even when nothing is recorded.
+    """
+    n_axes = meas.shape[2]
     for ax in range(n_axes):
         i = ax * vb + jl
         x = blk[B_X, i]
@@ -258,18 +268,18 @@ def _record(rec, r, blk, pc, sc, noise, k, j, jl, vb, meas, ctl_out, volt):
         rec[r, o + R_P1, j] = p1
         rec[r, o + R_FG, j] = generation_force_n(pc, j, p1)
         rec[r, o + R_SPOOL, j] = blk[B_S, i]
-        rec[r, o + R_FG_MEAS, j] = ctl_out[CO_FG, ax]
-        rec[r, o + R_FD, j] = ctl_out[CO_FD, ax]
-        rec[r, o + R_FR, j] = ctl_out[CO_FR, ax]
+        rec[r, o + R_FG_MEAS, j] = ctl_out[jl, CO_FG, ax]
+        rec[r, o + R_FD, j] = ctl_out[jl, CO_FD, ax]
+        rec[r, o + R_FR, j] = ctl_out[jl, CO_FR, ax]
         rec[r, o + R_VOLT, j] = volt[ax, j]
         # the force sensor sits between finger and platform: it sees the
         # operator force minus what accelerates the finger's own mass
         rec[r, o + R_FSENS, j] = force_reading_n(
             sc, j, f_op - pc[PC_FINGER_MASS, j] * d[1], noise[j, k, ax * N_NOISE + NZ_FORCE])
         rec[r, o + R_FOP, j] = f_op
-        rec[r, o + R_POS_MEAS, j] = meas[2, ax]
-        rec[r, o + R_ACC_MEAS, j] = meas[3, ax]
-        rec[r, o + R_VEL_EST, j] = ctl_out[CO_VEL, ax]
+        rec[r, o + R_POS_MEAS, j] = meas[jl, 2, ax]
+        rec[r, o + R_ACC_MEAS, j] = meas[jl, 3, ax]
+        rec[r, o + R_VEL_EST, j] = ctl_out[jl, CO_VEL, ax]
 
 
 @inline_kernel
@@ -283,10 +293,12 @@ def _rk4_block(blk, substeps, h, w):
     """
     hh = 0.5 * h
     h6 = h / 6.0
+    inv_sub = 1.0 / substeps
     for sub in range(substeps):
-        f0 = sub / substeps
-        f1 = (sub + 0.5) / substeps
-        f2 = (sub + 1.0) / substeps
+        # fraction of the tick elapsed at the sub-step's start, middle and end
+        f0 = sub * inv_sub
+        f1 = (sub + 0.5) * inv_sub
+        f2 = (sub + 1.0) * inv_sub
         for i in range(w):
             x0 = blk[B_X, i]
             v0 = blk[B_V, i]
@@ -322,5 +334,5 @@ def _rk4_block(blk, substeps, h, w):
 
 def scratch(n_axes: int, n_var: int) -> tuple[np.ndarray, ...]:
     """Caller-owned scratch buffers of :func:`run_closed_loop`."""
-    return (np.zeros((5, n_axes)), np.zeros((N_CONTROL_OUT, n_axes)),
-            np.zeros((n_axes, n_var)), np.zeros(3), np.zeros(n_axes))
+    return (np.zeros((_W, 5, n_axes)), np.zeros((_W, N_CONTROL_OUT, n_axes)),
+            np.zeros((n_axes, n_var)), np.zeros(3), np.zeros((_W, n_axes)))

@@ -31,6 +31,7 @@ from .recording import Recording
 
 ForceRef = Callable[[np.ndarray], np.ndarray] | np.ndarray | None
 
+
 def _packed_tissue(tissue):
     if tissue is None:
         from ..tissue.kernel import empty_tables
@@ -93,9 +94,134 @@ def build_inputs(cfg: DeviceConfig, operator, t: np.ndarray, force_reference: Fo
     return u[:, :, None]
 
 
-def _settle_inputs(cfg: DeviceConfig, operator, n_settle: int) -> np.ndarray:
-    """The operator's t = 0 intent held for ``n_settle`` ticks, no reference, closed loop."""
-    return np.repeat(build_inputs(cfg, operator, np.zeros(1)), n_settle + 1, axis=0)
+class ClosedLoopRun:
+    """One or many variants prepared for the kernel, advanced tick range by tick range.
+
+    It folds the parameters, builds the operator/reference inputs and the
+    initial states, owns each variant's noise generator and the recording, and
+    hands the kernel nothing but arrays. :func:`simulate` and
+    :func:`simulate_batch` are thin wrappers; ``palpsim bench`` times
+    :meth:`advance` on its own (the closed loop) and the wrappers whole.
+
+    All variants share the controller period, plant step, number of axes, the
+    operator and (unless ``tissues`` gives one per variant with the same number
+    of lumps) the tissue. Variant ``j`` uses the noise seed ``seed + j``.
+    """
+
+    def __init__(self, cfgs: Sequence[DeviceConfig], duration_s: float, operator=None,
+                 tissue=None, force_reference: ForceRef = None,
+                 voltage_override: ForceRef = None, seed: int | None = None,
+                 rec_stride: int = 1, record: bool = True, tissues: Sequence | None = None):
+        if not cfgs:
+            raise ParameterError("simulate_batch: no variants")
+        if not (np.isfinite(duration_s) and duration_s > 0):
+            raise ParameterError(f"duration_s: must be > 0, got {duration_s!r}")
+        if int(rec_stride) != rec_stride or rec_stride < 1:
+            raise ParameterError(f"rec_stride: must be an integer >= 1, got {rec_stride!r}")
+        base = cfgs[0]
+        for c in cfgs:
+            if (c.n_axes, c.controller.control_period_s, c.controller.plant_step_s) != \
+                    (base.n_axes, base.controller.control_period_s, base.controller.plant_step_s):
+                raise ParameterError("simulate_batch: variants must share n_axes,"
+                                     " control_period_s and plant_step_s")
+        from ..operator import Hold
+
+        self.cfg = base
+        self.operator = operator if operator is not None else Hold()
+        self.tissue = tissue
+        self.seed = base.sensors.seed if seed is None else int(seed)
+        n, nv = base.n_axes, len(cfgs)
+        self.n_axes, self.n_variants = n, nv
+        self.ts = base.controller.control_period_s
+        self.n_ticks = int(round(duration_s / self.ts))
+        self.t = np.arange(self.n_ticks + 1) * self.ts
+        self.inputs = build_inputs(base, self.operator, self.t, force_reference,
+                                   voltage_override)
+        if tissues is not None:
+            packs = [t_.pack() for t_ in tissues]
+            self.lumps = np.stack([p[0] for p in packs])
+            self.regions = np.stack([p[1] for p in packs])
+        else:
+            self.lumps, self.regions = _packed_tissue(tissue)
+        self.pc = np.stack([plant_consts(c) for c in cfgs], axis=1)
+        self.sc = np.stack([sensor_consts(c) for c in cfgs], axis=1)
+        self.cc = np.stack([controller_consts(c) for c in cfgs], axis=1)
+        self.xs = _initial_states(self.pc, n, self.operator.start_position_m(n))
+        self.cs = np.zeros((n, N_CONTROL_STATE, nv))
+        self.rngs = [np.random.default_rng(self.seed + j) for j in range(nv)]
+        self.rec_stride = int(rec_stride)
+        n_rec = (self.n_ticks + self.rec_stride - 1) // self.rec_stride if record else 0
+        self.rec = np.zeros((n_rec, n * N_REC, nv))
+        self._scratch = scratch(n, nv)
+
+    def draw_noise(self, n_ticks: int) -> np.ndarray:
+        """The next ``n_ticks`` ticks of every variant's sensor noise."""
+        return noise_block(self.rngs, n_ticks, self.n_axes)
+
+    def settle(self, settle_s: float) -> None:
+        """Run ``settle_s`` with the operator's t = 0 intent and no reference, so that
+        the run starts from a settled device (nothing is recorded)."""
+        if settle_s <= 0:
+            return
+        n_settle = int(round(settle_s / self.ts))
+        settle_in = np.repeat(build_inputs(self.cfg, self.operator, np.zeros(1)), n_settle + 1,
+                              axis=0)
+        self._kernel(settle_in, self.draw_noise(n_settle), n_settle,
+                     np.zeros((0,) + self.rec.shape[1:]), 1)
+
+    def advance(self, k0: int, k1: int, noise: np.ndarray) -> None:
+        """Advance every variant over ticks ``k0 .. k1 - 1`` (``noise`` from
+        :meth:`draw_noise`), recording every ``rec_stride``-th tick."""
+        if k0 % self.rec_stride:
+            raise ValueError("advance: k0 must be a multiple of rec_stride")
+        rec = self.rec[k0 // self.rec_stride:] if self.rec.shape[0] else self.rec
+        self._kernel(self.inputs[k0:k1 + 1], noise, k1 - k0, rec, self.rec_stride)
+
+    def run(self, progress: Callable[[float], None] | None = None,
+            chunk_s: float = 1.0) -> None:
+        """Advance through the whole duration, a chunk (and its noise) at a time."""
+        # a whole number of recording strides per chunk
+        chunk = max(int(round(chunk_s / self.ts)) // self.rec_stride, 1) * self.rec_stride
+        for k0 in range(0, self.n_ticks, chunk):
+            k1 = min(self.n_ticks, k0 + chunk)
+            self.advance(k0, k1, self.draw_noise(k1 - k0))
+            if progress is not None:
+                progress(k1 / self.n_ticks)
+
+    def _kernel(self, inputs, noise, n_ticks, rec, stride):
+        substeps = self.cfg.controller.substeps
+        if self.lumps.ndim == 3:
+            # one tissue per variant: run variant by variant (same kernel, n_var = 1)
+            for j in range(self.n_variants):
+                s = slice(j, j + 1)
+                xj, cj, recj = self.xs[:, :, s].copy(), self.cs[:, :, s].copy(), \
+                    rec[:, :, s].copy()
+                run_closed_loop(self.pc[:, s].copy(), self.sc[:, s].copy(),
+                                self.cc[:, s].copy(), xj, cj, inputs, noise[s], self.lumps[j],
+                                self.regions[j], n_ticks, substeps, recj, stride,
+                                *scratch(self.n_axes, 1))
+                self.xs[:, :, s], self.cs[:, :, s], rec[:, :, s] = xj, cj, recj
+            return
+        run_closed_loop(self.pc, self.sc, self.cc, self.xs, self.cs, inputs, noise, self.lumps,
+                        self.regions, n_ticks, substeps, rec, stride, *self._scratch)
+
+    def recording(self) -> Recording:
+        """What was recorded: channels (n_rec, n_axes) for one variant, (n_rec,
+        n_axes, n_variants) for a batch."""
+        n_rec = self.rec.shape[0]
+        ch, units = {}, {}
+        for r, (name, unit) in enumerate(REC_CHANNELS):
+            a = self.rec[:, r::N_REC, :]
+            ch[name] = np.ascontiguousarray(a[:, :, 0] if self.n_variants == 1 else a)
+            units[name] = unit
+        t = self.t[:-1:self.rec_stride][:n_rec]
+        if self.n_variants > 1:
+            return Recording(t, ch, units, {"palpsim_version": __version__,
+                                            "n_variants": self.n_variants})
+        meta = {"palpsim_version": __version__, "config_toml": dumps_config(self.cfg),
+                "seed": self.seed, "operator": repr(self.operator)[:500],
+                "tissue": repr(self.tissue)[:2000]}
+        return Recording(t, ch, units, meta)
 
 
 def simulate(cfg: DeviceConfig, duration_s: float, operator=None, tissue=None,
@@ -122,139 +248,29 @@ def simulate(cfg: DeviceConfig, duration_s: float, operator=None, tissue=None,
     -------
     Recording sampled at every ``rec_stride``-th controller tick.
     """
-    if not (np.isfinite(duration_s) and duration_s > 0):
-        raise ParameterError(f"duration_s: must be > 0, got {duration_s!r}")
-    from ..operator import Hold
-
-    op = operator if operator is not None else Hold()
-    ts = cfg.controller.control_period_s
-    n_ticks = int(round(duration_s / ts))
-    t = np.arange(n_ticks + 1) * ts
-    inputs = build_inputs(cfg, op, t, force_reference, voltage_override)
-    lumps, regions = _packed_tissue(tissue)
-    rng = np.random.default_rng(cfg.sensors.seed if seed is None else seed)
-    n = cfg.n_axes
-    pc, sc, cc = (plant_consts(cfg)[:, None], sensor_consts(cfg)[:, None],
-                  controller_consts(cfg)[:, None])
-    x0 = op.start_position_m(n)
-    xs = initial_state(cfg, x0)[:, :, None].copy()
-    cs = np.zeros((n, N_CONTROL_STATE, 1))
-    scr = scratch(n, 1)
-    empty_rec = np.zeros((0, n * N_REC, 1))
-    if settle_s > 0:
-        n_settle = int(round(settle_s / ts))
-        settle_in = _settle_inputs(cfg, op, n_settle)
-        run_closed_loop(pc, sc, cc, xs, cs, settle_in, noise_block([rng], n_settle, n),
-                        lumps, regions, n_settle, cfg.controller.substeps, empty_rec, 1, *scr)
-    n_rec = (n_ticks + rec_stride - 1) // rec_stride
-    rec = np.zeros((n_rec, n * N_REC, 1))
-    chunk = max(1, int(round(1.0 / ts)))  # one simulated second per kernel call
-    for k0 in range(0, n_ticks, chunk):
-        k1 = min(n_ticks, k0 + chunk)
-        if k0 % rec_stride:
-            raise AssertionError("chunk must be a multiple of rec_stride")
-        run_closed_loop(pc, sc, cc, xs, cs, inputs[k0:k1 + 1], noise_block([rng], k1 - k0, n),
-                        lumps, regions, k1 - k0, cfg.controller.substeps,
-                        rec[k0 // rec_stride:], rec_stride, *scr)
-        if progress is not None:
-            progress(k1 / n_ticks)
-    return _to_recording(cfg, rec[:, :, 0], t[:-1:rec_stride][:n_rec], seed, op, tissue)
-
-
-def _to_recording(cfg, rec2d, t, seed, op, tissue) -> Recording:
-    n = cfg.n_axes
-    ch, units = {}, {}
-    for r, (name, unit) in enumerate(REC_CHANNELS):
-        ch[name] = np.stack([rec2d[:, ax * N_REC + r] for ax in range(n)], axis=1)
-        units[name] = unit
-    meta = {"palpsim_version": __version__, "config_toml": dumps_config(cfg),
-            "seed": int(cfg.sensors.seed if seed is None else seed),
-            "operator": repr(op)[:500], "tissue": repr(tissue)[:2000]}
-    return Recording(t, ch, units, meta)
+    run = ClosedLoopRun([cfg], duration_s, operator, tissue, force_reference, voltage_override,
+                        seed, rec_stride)
+    run.settle(settle_s)
+    run.run(progress)
+    return run.recording()
 
 
 def simulate_batch(cfgs: Sequence[DeviceConfig], duration_s: float, operator=None,
                    tissue=None, force_reference: ForceRef = None, seed: int | None = None,
                    settle_s: float = 0.0, rec_stride: int = 1, record: bool = True,
                    tissues: Sequence | None = None) -> Recording | None:
-    """Run many configuration variants in one kernel call (variants innermost).
+    """Run many configuration variants together (variants innermost in the kernel).
 
-    All variants share the controller period, plant step, number of axes, the
-    operator and (unless ``tissues`` gives one per variant with the same number
-    of lumps) the tissue. Variant ``j`` uses the noise seed ``seed + j`` so that
-    a batch equals the same runs made one by one with those seeds.
+    See :class:`ClosedLoopRun` for what the variants share. Variant ``j`` uses the
+    noise seed ``seed + j``, so that a batch equals the same runs made one by one
+    with those seeds. Returns None when ``record`` is False.
     """
-    if not cfgs:
-        raise ParameterError("simulate_batch: no variants")
-    base = cfgs[0]
-    for c in cfgs:
-        if (c.n_axes, c.controller.control_period_s, c.controller.plant_step_s) != \
-                (base.n_axes, base.controller.control_period_s, base.controller.plant_step_s):
-            raise ParameterError("simulate_batch: variants must share n_axes, control_period_s"
-                                 " and plant_step_s")
-    from ..operator import Hold
-
-    op = operator if operator is not None else Hold()
-    n, nv = base.n_axes, len(cfgs)
-    ts = base.controller.control_period_s
-    n_ticks = int(round(duration_s / ts))
-    t = np.arange(n_ticks + 1) * ts
-    inputs = build_inputs(base, op, t, force_reference)
-    if tissues is not None:
-        packs = [t_.pack() for t_ in tissues]
-        lumps = np.stack([p[0] for p in packs])
-        regions = np.stack([p[1] for p in packs])
-    else:
-        lumps, regions = _packed_tissue(tissue)
-    pc = np.stack([plant_consts(c) for c in cfgs], axis=1)
-    sc = np.stack([sensor_consts(c) for c in cfgs], axis=1)
-    cc = np.stack([controller_consts(c) for c in cfgs], axis=1)
-    x0 = op.start_position_m(n)
-    xs = _initial_states(pc, n, x0)
-    cs = np.zeros((n, N_CONTROL_STATE, nv))
-    seed0 = base.sensors.seed if seed is None else seed
-    rngs = [np.random.default_rng(seed0 + j) for j in range(nv)]
-
-    def noise(k):
-        return noise_block(rngs, k, n)
-
-    scr = scratch(n, nv)
-    empty_rec = np.zeros((0, n * N_REC, nv))
-    if settle_s > 0:
-        n_settle = int(round(settle_s / ts))
-        settle_in = _settle_inputs(base, op, n_settle)
-        _run(pc, sc, cc, xs, cs, settle_in, noise(n_settle), lumps, regions, n_settle, base,
-             empty_rec, 1, scr)
-    n_rec = (n_ticks + rec_stride - 1) // rec_stride if record else 0
-    rec = np.zeros((n_rec, n * N_REC, nv))
-    _run(pc, sc, cc, xs, cs, inputs, noise(n_ticks), lumps, regions, n_ticks, base, rec,
-         rec_stride, scr)
-    if not record:
-        return None
-    ch, units = {}, {}
-    for r, (name, unit) in enumerate(REC_CHANNELS):
-        ch[name] = np.stack([rec[:, ax * N_REC + r, :] for ax in range(n)], axis=1)
-        units[name] = unit
-    return Recording(t[:-1:rec_stride][:n_rec], ch, units,
-                     {"palpsim_version": __version__, "n_variants": nv})
+    run = ClosedLoopRun(cfgs, duration_s, operator, tissue, force_reference, None, seed,
+                        rec_stride, record, tissues)
+    run.settle(settle_s)
+    run.run()
+    return run.recording() if record else None
 
 
-def _run(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, cfg, rec, stride, scr):
-    if lumps.ndim == 3:
-        # one tissue per variant: run variant by variant (same kernel, n_var = 1 slices)
-        for j in range(xs.shape[2]):
-            s = slice(j, j + 1)
-            sub = scratch(xs.shape[0], 1)
-            xj, cj = xs[:, :, s].copy(), cs[:, :, s].copy()
-            recj = rec[:, :, s].copy()
-            run_closed_loop(pc[:, s].copy(), sc[:, s].copy(), cc[:, s].copy(), xj, cj, inputs,
-                            noise[s], lumps[j], regions[j], n_ticks,
-                            cfg.controller.substeps, recj, stride, *sub)
-            xs[:, :, s], cs[:, :, s], rec[:, :, s] = xj, cj, recj
-        return
-    run_closed_loop(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks,
-                    cfg.controller.substeps, rec, stride, *scr)
-
-
-__all__ = ["simulate", "simulate_batch", "initial_state", "null_spool", "build_inputs",
-           "N_NOISE"]
+__all__ = ["ClosedLoopRun", "simulate", "simulate_batch", "initial_state", "null_spool",
+           "build_inputs", "N_NOISE"]
