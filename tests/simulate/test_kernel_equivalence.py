@@ -54,6 +54,33 @@ def test_batch_of_many_lanes_equals_single_runs():
             _assert_close(ch, batch.channels[name][:, :, j], f"{name}[{j}]")
 
 
+def test_three_axis_batch_equals_single_runs():
+    # 3 axes: 4 variants per block; 5 variants leave a partial block
+    cfg = preset().replace(n_axes=3)
+    cfgs = [cfg.replace(mechanics=cfg.mechanics.replace(moving_mass_kg=0.1 + 0.04 * j))
+            for j in range(5)]
+    batch = simulate_batch(cfgs, 0.1, seed=9, settle_s=0)
+    for j in (0, 4):
+        single = simulate(cfgs[j], 0.1, seed=9 + j, settle_s=0)
+        for name, ch in single.channels.items():
+            assert ch.shape[1] == 3
+            _assert_close(ch, batch.channels[name][:, :, j], f"{name}[{j}]")
+
+
+def test_chunked_advance_equals_one_call():
+    """Advancing in chunks (noise drawn per chunk) equals one kernel call."""
+    from palpsim.simulate.run import ClosedLoopRun
+
+    cfg = preset()
+    a = ClosedLoopRun([cfg], 0.2, seed=4)
+    a.advance(0, a.n_ticks, a.draw_noise(a.n_ticks))
+    b = ClosedLoopRun([cfg], 0.2, seed=4)
+    for k0 in range(0, b.n_ticks, 7):
+        k1 = min(b.n_ticks, k0 + 7)
+        b.advance(k0, k1, b.draw_noise(k1 - k0))
+    np.testing.assert_array_equal(a.rec, b.rec)
+
+
 _SCRIPT = textwrap.dedent("""
     import sys
     import numpy as np

@@ -117,9 +117,9 @@ def run_benchmarks(cfg: DeviceConfig, n_variants: int = 1000, single_s: float = 
                  "plant_step_s": cfg.controller.plant_step_s}
     # ---- high fidelity, one run (recording every tick, as simulate does)
     simulate(cfg, 0.05, settle_s=0.0)  # load the compiled kernel
-    wall = _time_closed_loop(lambda: ClosedLoopRun([cfg], single_s))
+    wall = _time_closed_loop(lambda: ClosedLoopRun([cfg], single_s), repeat=5)
     res["hifi_single_rtf"] = single_s / wall
-    wall_e2e = _best_of(lambda: simulate(cfg, single_s, settle_s=0.0))
+    wall_e2e = _best_of(lambda: simulate(cfg, single_s, settle_s=0.0), repeat=5)
     res["hifi_single_end_to_end_rtf"] = single_s / wall_e2e
     say(f"high-fidelity single run: {res['hifi_single_rtf']:.0f}x real time "
         f"({single_s:g} s simulated in {wall * 1e3:.1f} ms); end to end (simulate): "

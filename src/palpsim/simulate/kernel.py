@@ -16,8 +16,11 @@ Layout (Drake/MuJoCo style: a fixed model, a mutable state, a free function):
 - ``rec`` (n_rec, n_axes * N_REC, n_var): what a tick records (n_rec = 0 to skip).
 
 The same function runs one device in real time (n_ticks = 1 per call, n_var =
-1) and thousands of variants as a batch: the inner loop over variants is
-branch-light scalar code that LLVM vectorises.
+1) and thousands of variants as a batch. Variants are advanced a block of
+lanes (axis, variant) at a time through all ticks of a call, the block's
+constants and states held in one small local buffer; the loop over the block's
+lanes is branch-free scalar code (plant.hifi.axis_rates_c) that LLVM
+vectorises. docs/simulation.md describes the design and its measured speed.
 """
 
 from __future__ import annotations
