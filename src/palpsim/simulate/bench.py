@@ -129,7 +129,7 @@ def run_benchmarks(cfg: DeviceConfig, n_variants: int = 1000, single_s: float = 
     cfgs = [cfg.replace(mechanics=cfg.mechanics.replace(moving_mass_kg=float(m)))
             for m in masses]
     simulate_batch(cfgs[:2], 0.02, record=False)
-    wall = _time_closed_loop(lambda: ClosedLoopRun(cfgs, batch_s, record=False), repeat=3)
+    wall = _time_closed_loop(lambda: ClosedLoopRun(cfgs, batch_s, record=False), repeat=5)
     res["hifi_batch_variants"] = n_variants
     res["hifi_batch_variant_s_per_s_per_core"] = n_variants * batch_s / wall
     wall_e2e = _best_of(lambda: simulate_batch(cfgs, batch_s, record=False), repeat=2)
