@@ -30,7 +30,9 @@ def test_bad_config_is_one_line_no_traceback(tmp_path):
                       ("[valve]\nbogus = 1\n", "valve.bogus"),
                       ("n_axes = 'two'\n", "n_axes"),
                       ("[controller]\nq_time_constant_s = nan\n", "controller.q_time_constant_s"),
-                      ("[sensors]\nencoder_resolution_m = 1.0\n", "sensors.encoder_resolution_m")]:
+                      ("[sensors]\nencoder_resolution_m = 1.0\n", "sensors.encoder_resolution_m"),
+                      ("n_axes = 2.0\n", "n_axes"),
+                      ("[sensors]\nseed = 2014.0\n", "sensors.seed")]:
         bad.write_text(text)
         r = run_cli("simulate", "--config", str(bad), "--out", str(tmp_path / "o"))
         assert r.returncode == 2, r.stderr
@@ -39,8 +41,25 @@ def test_bad_config_is_one_line_no_traceback(tmp_path):
         assert "Traceback" not in r.stderr
 
 
+def test_bad_bytes_and_seed_are_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b"\xff\xfe[mechanics]")
+    for args in (["--config", str(bad)], ["--scenario", str(bad)], ["--seed", "-5"]):
+        r = run_cli("simulate", *args, "--duration", "0.1", "--out", str(tmp_path / "o"))
+        assert r.returncode == 2, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+
+
 def test_bad_scenario_is_refused(tmp_path):
     sc = tmp_path / "s.toml"
+    for text, key in [('operator = 5\n', "operator"),
+                      ('[reference]\nkind = "step"\naxes = ["x"]\n', "reference.axes"),
+                      ('[operator]\nkind = "hold"\nposition_m = [0.0, 0.0, 0.0, 0.0]\n',
+                       "operator.position_m")]:
+        sc.write_text(text)
+        r = run_cli("simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"))
+        assert r.returncode == 2 and key in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
     sc.write_text('duration_s = 1.0\n[operator]\nkind = "dance"\n')
     r = run_cli("simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "operator.kind" in r.stderr and "Traceback" not in r.stderr

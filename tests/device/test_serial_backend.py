@@ -181,7 +181,7 @@ def test_firmware_watchdog_fault_reaches_host(cfg):
 
 
 def test_wrong_axis_count_refused_at_open(rig, cfg):
-    dev = SerialDevice(rig.port, cfg.replace(n_axes=1), timeout_s=0.2)
+    dev = SerialDevice(rig.port, cfg.replace(n_axes=3), timeout_s=0.2)
     with pytest.raises(DeviceError, match="axes"):
         dev.open()
 

@@ -92,3 +92,44 @@ def test_controller_rejects_too_stiff_tissue():
         ForceController(cfg, Tissue([too]))
     ForceController(cfg, Tissue([too]), override_stiffness_limit=True)
     assert math.isfinite(cfg.controller.max_stiffness_n_per_m)
+
+
+def test_nan_command_is_refused_not_read_as_closed_loop():
+    from palpsim.device.contract import DeviceError
+
+    dev = SimDevice(preset(), Hold())
+    with pytest.raises(DeviceError, match="finite"):
+        dev.write(Command(np.array([np.nan, 5.0])))
+    assert dev.time_s == 0.0  # nothing was advanced
+    with pytest.raises(ParameterError, match="seed"):
+        SimDevice(preset(), seed=-5)
+
+
+def test_optional_force_sensor_reads_the_operator_force():
+    """With the force sensor fitted, a gripping hand holding the platform against
+    a 1 N generation force reads -1 N on that axis (and the recording of the
+    kernel agrees)."""
+    cfg = preset()
+    cfg = cfg.replace(sensors=cfg.sensors.replace(force_sensor_noise_n=0.0))
+    dev = SimDevice(cfg, Hold(), force_sensor=True)
+    ctl = ForceController(cfg)
+    ref = np.array([1.0, 0.0])
+    for _ in range(200):  # 1 s: settled
+        dev.write(ctl.step(dev.read(), ref))
+    f = dev.read().force_sensor_n
+    assert f[0] == pytest.approx(-1.0, abs=0.1)
+    assert f[1] == pytest.approx(0.0, abs=0.1)
+    rec = simulate(cfg, 1.0, Hold(), force_reference=lambda t: np.ones_like(t)[:, None] * ref,
+                   settle_s=0.0)
+    np.testing.assert_allclose(f, rec["force_sensor_n"][-1], atol=0.1)
+
+
+def test_truth_intent_follows_a_scripted_operator():
+    from palpsim.operator import Sinusoid
+
+    cfg = preset()
+    op = Sinusoid(amplitude_m=0.005, frequency_hz=2.0, fade_in_s=0.0)
+    dev = SimDevice(cfg, op)
+    for _ in range(25):  # 0.125 s: a quarter period, intent at its crest
+        dev.write(Command.safe(2, dev.neutral_voltage_v))
+    assert dev.truth()["intent_position_m"][0] == pytest.approx(0.005, rel=1e-6)

@@ -36,7 +36,12 @@ def test_params_are_frozen():
     ({"controller": {"q_time_constant_s": 0.0}}, "controller.q_time_constant_s"),
     ({"dac": {"bits": 12.5}}, "dac.bits"),
     ({"n_axes": 7}, "n_axes"),
+    ({"n_axes": 1}, "n_axes"),
+    ({"n_axes": 2.0}, "n_axes"),  # a whole-number float is not an integer
+    ({"sensors": {"seed": 2014.0}}, "sensors.seed"),
     ({"cylinder": 3}, "cylinder"),
+    # a rule across sections keeps its section in the key
+    ({"dac": {"max_voltage_v": 4.0}}, "valve.neutral_voltage_v"),
 ])
 def test_bad_values_are_refused_with_key(bad, key):
     with pytest.raises(ParameterError) as exc:
@@ -75,6 +80,9 @@ def test_partial_file_takes_defaults_and_bad_toml(tmp_path):
         load_config(p)
     with pytest.raises(ParameterError, match="cannot read"):
         load_config(tmp_path / "missing.toml")
+    p.write_bytes(b"\xff\xfe[mechanics]")
+    with pytest.raises(ParameterError, match="not a UTF-8 text file"):
+        load_config(p)
 
 
 def test_derived_areas():

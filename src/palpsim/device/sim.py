@@ -15,12 +15,15 @@ from .._jit import kernel
 from ..control.dob import N_CONTROL_STATE, controller_consts
 from ..params import DeviceConfig, ParameterError
 from ..plant.hifi import (
+    PC_FINGER_MASS,
     PC_P2,
     X_ACC,
     X_P1,
     X_POS,
     X_SPOOL,
+    X_SPOOL_RATE,
     X_VEL,
+    axis_derivative,
     generation_force_n,
     plant_consts,
 )
@@ -32,6 +35,7 @@ from ..plant.sensors import (
     NZ_P2,
     accel_reading_m_per_s2,
     encoder_reading_m,
+    force_reading_n,
     pressure_reading_pa,
     sensor_consts,
 )
@@ -48,21 +52,38 @@ from ..simulate.kernel import (
 )
 from ..simulate.run import initial_state
 from ..tissue.kernel import empty_tables
-from .contract import Command, Measurement
+from .contract import Command, DeviceError, Measurement
 
 NOISE_BLOCK_TICKS = 1024
 
 
 @kernel
-def read_sensors(pc, sc, xs, noise, k, out):
-    """Fill ``out`` (5, n_axes) with the sensor readings of state ``xs`` (n_axes, *, 1)."""
+def read_sensors(pc, sc, xs, noise, k, inputs, volt, ts, force_sensor, out):
+    """Fill ``out`` (5, n_axes) with the sensor readings of state ``xs`` (n_axes, *, 1).
+
+    With ``force_sensor`` the last row is the force sensor between finger and
+    platform (the operator force minus what accelerates the finger's own mass,
+    from the intent ``inputs`` of this tick and the held ``volt``); without it
+    NaN, as on the paper's rig.
+    """
     for ax in range(xs.shape[0]):
         z = ax * N_NOISE
         out[0, ax] = pressure_reading_pa(sc, 0, xs[ax, X_P1, 0], noise[k, z + NZ_P1, 0])
         out[1, ax] = pressure_reading_pa(sc, 0, pc[PC_P2, 0], noise[k, z + NZ_P2, 0])
         out[2, ax] = encoder_reading_m(sc, 0, xs[ax, X_POS, 0])
         out[3, ax] = accel_reading_m_per_s2(sc, 0, xs[ax, X_ACC, 0], noise[k, z + NZ_ACC, 0])
-        out[4, ax] = np.nan + 0.0 * noise[k, z + NZ_FORCE, 0]  # no force sensor on the rig
+        if force_sensor:
+            b = ax * N_INPUT
+            xi = inputs[0, b + IN_X, 0]
+            d = axis_derivative(pc, 0, xs[ax, X_POS, 0], xs[ax, X_VEL, 0], xs[ax, X_P1, 0],
+                                xs[ax, X_SPOOL, 0], xs[ax, X_SPOOL_RATE, 0], xs[ax, X_ACC, 0],
+                                volt[ax], xi, (inputs[1, b + IN_X, 0] - xi) / ts,
+                                inputs[0, b + IN_F, 0], inputs[0, b + IN_K, 0],
+                                inputs[0, b + IN_B, 0])
+            out[4, ax] = force_reading_n(sc, 0, d[6] - pc[PC_FINGER_MASS, 0] * d[1],
+                                         noise[k, z + NZ_FORCE, 0])
+        else:
+            out[4, ax] = np.nan
 
 
 class SimDevice:
@@ -74,10 +95,18 @@ class SimDevice:
     operator : a :class:`palpsim.operator.Behaviour` (time-scripted finger), or
         None for a finger whose intent is set with :meth:`set_intent` (the UI)
     seed : sensor-noise seed (default ``config.sensors.seed``)
+    force_sensor : fit the optional force sensor between finger and platform
+        (``force_sensor_n``; noise ``sensors.force_sensor_noise_n``). The paper's
+        rig has none: NaN by default.
     """
 
-    def __init__(self, config: DeviceConfig, operator=None, seed: int | None = None) -> None:
+    def __init__(self, config: DeviceConfig, operator=None, seed: int | None = None,
+                 force_sensor: bool = False) -> None:
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)
+                                 or seed < 0):
+            raise ParameterError(f"seed: must be an integer >= 0, got {seed!r}")
         self.config = config
+        self.force_sensor = bool(force_sensor)
         self.n_axes = config.n_axes
         self.neutral_voltage_v = config.valve.neutral_voltage_v
         self.operator = operator
@@ -99,6 +128,7 @@ class SimDevice:
         self._ts = config.controller.control_period_s
         self._intent_x = np.zeros(n)
         self._intent_f = np.zeros(n)
+        self._volt = np.full(n, self.neutral_voltage_v)  # the command held since the last write
         k, b = (operator.impedance(config.operator, n) if operator is not None else
                 (np.full(n, config.operator.finger_stiffness_n_per_m),
                  np.full(n, config.operator.finger_damping_n_s_per_m)))
@@ -117,7 +147,10 @@ class SimDevice:
         if self._noise_k >= NOISE_BLOCK_TICKS:
             self._noise[:] = self._rng.standard_normal(self._noise.shape)
             self._noise_k = 0
-        read_sensors(self._pc, self._sc, self._xs, self._noise, self._noise_k, self._meas.data)
+        if self.force_sensor:
+            self._fill_inputs(self._volt)
+        read_sensors(self._pc, self._sc, self._xs, self._noise, self._noise_k, self._inputs,
+                     self._volt, self._ts, self.force_sensor, self._meas.data)
         self._noise_k += 1
         self._meas.time_s = self.time_s
         return self._meas
@@ -126,6 +159,10 @@ class SimDevice:
         v = command.valve_voltage_v
         if v.shape != (self.n_axes,):
             raise ParameterError(f"command: expected {self.n_axes} voltages, got shape {v.shape}")
+        if not np.all(np.isfinite(v)):
+            # a D/A cannot put out NaN; the kernel would read NaN as "no override"
+            raise DeviceError(f"command: valve voltages must be finite, got {v.tolist()!r}")
+        self._volt[:] = v
         self._fill_inputs(v)
         run_closed_loop(self._pc, self._sc, self._cc, self._xs, self._cs, self._inputs,
                         self._zero_noise, self._lumps, self._regions, 1, self._substeps,
@@ -170,8 +207,14 @@ class SimDevice:
             "spool_position": xs[:, X_SPOOL].copy(),
             "generation_force_n": np.array([generation_force_n(self._pc, 0, p)
                                             for p in xs[:, X_P1]]),
-            "intent_position_m": self._intent_x.copy(),
+            "intent_position_m": self._intent_position_m(),
         }
+
+    def _intent_position_m(self) -> np.ndarray:
+        if self.operator is None:
+            return self._intent_x.copy()
+        u = self.operator.inputs(np.array([self.time_s]), self.n_axes, self.config.operator)
+        return u[0, IN_X::N_INPUT].copy()
 
     def _fill_inputs(self, volt: np.ndarray) -> None:
         u = self._inputs

@@ -19,8 +19,9 @@ def check(name: str, value: Any, *, gt: float | None = None, ge: float | None = 
     """Raise ParameterError unless ``value`` is a finite number within the range."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(f"{name}: expected a number, got {type(value).__name__} {value!r}")
-    if integer and not float(value).is_integer():
-        raise ParameterError(f"{name}: expected an integer, got {value!r}")
+    if integer and not isinstance(value, int):
+        raise ParameterError(f"{name}: expected an integer, got {type(value).__name__} "
+                             f"{value!r}")
     if not math.isfinite(value):
         raise ParameterError(f"{name}: must be finite, got {value!r}")
     rules = []

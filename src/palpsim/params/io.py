@@ -40,8 +40,9 @@ def from_dict(cls: type, data: dict[str, Any], where: str = "") -> Any:
         return cls(**kwargs)
     except ParameterError as exc:
         # Field errors are prefixed with the class name; show the TOML path instead.
+        # (Cross-section checks already name the path below this table: keep it.)
         head, _, rest = str(exc).partition(":")
-        name = head.split(".")[-1]
+        name = head[len(cls.__name__) + 1:] if head.startswith(cls.__name__ + ".") else head
         prefix = f"{where}." if where else ""
         raise ParameterError(f"{prefix}{name}:{rest}") from None
 
@@ -50,9 +51,12 @@ def read_toml(path: str | Path, what: str = "configuration") -> dict[str, Any]:
     """Parse a TOML file; unreadable or invalid files become one-line ParameterErrors."""
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ParameterError(f"{p}: cannot read {what} ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{p}: not a UTF-8 text file (byte {exc.start}), so not TOML") \
+            from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -191,7 +191,7 @@ class ControllerParams(Params):
 class DeviceConfig(Params):
     """A whole configuration: every parameter of the simulated device and controller."""
 
-    n_axes: int = spec(2, integer=True, ge=1, le=3)
+    n_axes: int = spec(2, integer=True, ge=2, le=3)  # x-y stage, optional z
     cylinder: CylinderParams = field(default_factory=CylinderParams)
     pneumatic: PneumaticParams = field(default_factory=PneumaticParams)
     valve: ValveParams = field(default_factory=ValveParams)

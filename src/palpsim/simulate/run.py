@@ -116,6 +116,9 @@ class ClosedLoopRun:
             raise ParameterError("simulate_batch: no variants")
         if not (np.isfinite(duration_s) and duration_s > 0):
             raise ParameterError(f"duration_s: must be > 0, got {duration_s!r}")
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
+                                 or seed < 0):
+            raise ParameterError(f"seed: must be an integer >= 0, got {seed!r}")
         if int(rec_stride) != rec_stride or rec_stride < 1:
             raise ParameterError(f"rec_stride: must be an integer >= 1, got {rec_stride!r}")
         base = cfgs[0]

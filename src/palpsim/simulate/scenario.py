@@ -87,17 +87,31 @@ def scenario_from_dict(d: dict, n_axes: int = 2) -> Scenario:
     dur = d.get("duration_s", 8.0)
     if isinstance(dur, bool) or not isinstance(dur, (int, float)) or not 0 < dur <= 3600:
         raise ParameterError(f"duration_s: must be a number in (0, 3600], got {dur!r}")
-    op_d = dict(d.get("operator", {"kind": "hold"}))
+    op_raw = d.get("operator", {"kind": "hold"})
+    if not isinstance(op_raw, dict):
+        raise ParameterError(f"operator: expected a table, got {op_raw!r}")
+    op_d = dict(op_raw)
     kind = op_d.pop("kind", "hold")
     if kind not in _OPERATORS:
         raise ParameterError(f"operator.kind: unknown {kind!r} (known: {', '.join(_OPERATORS)})")
     ctor, allowed = _OPERATORS[kind]
     _strict(op_d, allowed, "operator")
+    for k, v in op_d.items():
+        if k.endswith("_m") and isinstance(v, list) and len(v) != n_axes:
+            raise ParameterError(f"operator.{k}: expected {n_axes} values (one per axis), "
+                                 f"got {v!r}")
+        if k == "axis" and (isinstance(v, bool) or not isinstance(v, int)
+                            or not 0 <= v < n_axes):
+            raise ParameterError(f"operator.axis: expected an axis index 0..{n_axes - 1}, "
+                                 f"got {v!r}")
     try:
         operator = ctor(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in op_d.items()})
     except (TypeError, ValueError) as exc:
         raise ParameterError(f"operator: {exc}") from None
-    ref_d = dict(d.get("reference", {}))
+    ref_raw = d.get("reference", {})
+    if not isinstance(ref_raw, dict):
+        raise ParameterError(f"reference: expected a table, got {ref_raw!r}")
+    ref_d = dict(ref_raw)
     _strict(ref_d, {"kind", "amplitude_n", "frequency_hz", "start_s", "axes"}, "reference")
     if ref_d.get("kind", "none") not in ("none", "step", "sine"):
         raise ParameterError(f"reference.kind: unknown {ref_d['kind']!r} (none, step, sine)")
@@ -106,7 +120,12 @@ def scenario_from_dict(d: dict, n_axes: int = 2) -> Scenario:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
             raise ParameterError(f"reference.{k}: expected a finite number, got {v!r}")
     if "axes" in ref_d:
-        ref_d["axes"] = tuple(int(a) for a in ref_d["axes"])
+        axes = ref_d["axes"]
+        if not isinstance(axes, list) or not all(
+                isinstance(a, int) and not isinstance(a, bool) and 0 <= a < n_axes for a in axes):
+            raise ParameterError(f"reference.axes: expected a list of axis indices 0..{n_axes - 1},"
+                                 f" got {axes!r}")
+        ref_d["axes"] = tuple(axes)
     reference = Reference(**ref_d)
     tissue = Tissue.from_dict(d["tissue"]) if "tissue" in d else None
     return Scenario(float(dur), operator, tissue, reference)
