@@ -25,13 +25,14 @@ def main() -> None:
     a = ap.parse_args()
     cfg = preset()
     simulate(cfg, 0.05, settle_s=0)
-    loop = _time_closed_loop(lambda: ClosedLoopRun([cfg], a.single_s), a.repeats)
+    loop, _ = _time_closed_loop(lambda: ClosedLoopRun([cfg], a.single_s), a.repeats)
     e2e = _best_of(lambda: simulate(cfg, a.single_s, settle_s=0), a.repeats)
     print(f"single run   real-time factor  {a.single_s / loop:8.0f} x  "
           f"(end to end {a.single_s / e2e:.0f} x)")
     cfgs = [cfg] * a.batch
     simulate_batch(cfgs[:2], 0.05, record=False)
-    loop = _time_closed_loop(lambda: ClosedLoopRun(cfgs, a.batch_s, record=False), a.repeats)
+    loop, _ = _time_closed_loop(lambda: ClosedLoopRun(cfgs, a.batch_s, record=False),
+                                a.repeats)
     e2e = _best_of(lambda: simulate_batch(cfgs, a.batch_s, record=False), a.repeats)
     print(f"batch {a.batch:5d}   variant-s per s   {a.batch * a.batch_s / loop:8.0f} (one core; "
           f"end to end {a.batch * a.batch_s / e2e:.0f})")

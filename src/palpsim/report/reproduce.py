@@ -287,7 +287,7 @@ def run_with_progress_bar(out_dir, quick=False, only=None, config=None) -> dict[
     from tqdm import tqdm
 
     with tqdm(total=100, desc="reproduce", unit="%", file=sys.stderr,
-              bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt}% [{elapsed}]") as bar:
+              bar_format="{l_bar}{bar}| [{elapsed}<{remaining}]") as bar:
         def progress(f):
             bar.n = round(100 * f, 1)
             bar.refresh()

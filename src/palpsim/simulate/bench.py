@@ -45,20 +45,22 @@ def _best_of(fn: Callable[[], None], repeat: int = 3) -> float:
 
 
 def _time_closed_loop(make_run: Callable[[], ClosedLoopRun], repeat: int = 3,
-                      chunk_s: float = 1.0) -> float:
-    """Best wall time of advancing a fresh run through its duration, in the same
-    chunks as ``ClosedLoopRun.run``, with the noise drawn before the clock starts."""
-    best = np.inf
+                      chunk_s: float = 1.0) -> tuple[float, float]:
+    """Best and median wall time of advancing a fresh run through its duration, in
+    the same chunks as ``ClosedLoopRun.run``, with the noise drawn (and the
+    recording's pages touched) before the clock starts."""
+    walls = []
     for _ in range(repeat):
         run = make_run()
+        run.rec.fill(0.0)
         chunk = max(1, int(round(chunk_s / run.ts)))
         spans = [(k0, min(run.n_ticks, k0 + chunk)) for k0 in range(0, run.n_ticks, chunk)]
         noise = [run.draw_noise(k1 - k0) for k0, k1 in spans]
         t0 = time.perf_counter()
         for (k0, k1), z in zip(spans, noise, strict=True):
             run.advance(k0, k1, z)
-        best = min(best, time.perf_counter() - t0)
-    return best
+        walls.append(time.perf_counter() - t0)
+    return min(walls), float(np.median(walls))
 
 
 def reduced_python_control(cfg: DeviceConfig, axis: ReducedAxis, period_s: float,
@@ -117,25 +119,31 @@ def run_benchmarks(cfg: DeviceConfig, n_variants: int = 1000, single_s: float = 
                  "plant_step_s": cfg.controller.plant_step_s}
     # ---- high fidelity, one run (recording every tick, as simulate does)
     simulate(cfg, 0.05, settle_s=0.0)  # load the compiled kernel
-    wall = _time_closed_loop(lambda: ClosedLoopRun([cfg], single_s), repeat=5)
+    # The VM's host steals time in bursts: best of many short trials, median shown
+    wall, wall_med = _time_closed_loop(lambda: ClosedLoopRun([cfg], single_s), repeat=15)
     res["hifi_single_rtf"] = single_s / wall
+    res["hifi_single_rtf_median"] = single_s / wall_med
     wall_e2e = _best_of(lambda: simulate(cfg, single_s, settle_s=0.0), repeat=5)
     res["hifi_single_end_to_end_rtf"] = single_s / wall_e2e
     say(f"high-fidelity single run: {res['hifi_single_rtf']:.0f}x real time "
-        f"({single_s:g} s simulated in {wall * 1e3:.1f} ms); end to end (simulate): "
+        f"({single_s:g} s simulated in {wall * 1e3:.1f} ms; median of 15 "
+        f"{res['hifi_single_rtf_median']:.0f}x); end to end (simulate): "
         f"{res['hifi_single_end_to_end_rtf']:.0f}x")
     # ---- high fidelity, batch of variants (moving mass spread +-20 %)
     masses = np.linspace(0.8, 1.2, n_variants) * cfg.mechanics.moving_mass_kg
     cfgs = [cfg.replace(mechanics=cfg.mechanics.replace(moving_mass_kg=float(m)))
             for m in masses]
     simulate_batch(cfgs[:2], 0.02, record=False)
-    wall = _time_closed_loop(lambda: ClosedLoopRun(cfgs, batch_s, record=False), repeat=5)
+    wall, wall_med = _time_closed_loop(lambda: ClosedLoopRun(cfgs, batch_s, record=False),
+                                       repeat=7)
     res["hifi_batch_variants"] = n_variants
     res["hifi_batch_variant_s_per_s_per_core"] = n_variants * batch_s / wall
+    res["hifi_batch_variant_s_per_s_per_core_median"] = n_variants * batch_s / wall_med
     wall_e2e = _best_of(lambda: simulate_batch(cfgs, batch_s, record=False), repeat=2)
     res["hifi_batch_end_to_end_variant_s_per_s_per_core"] = n_variants * batch_s / wall_e2e
     say(f"high-fidelity batch of {n_variants}: "
-        f"{res['hifi_batch_variant_s_per_s_per_core']:.0f} variant-s per wall s per core; "
+        f"{res['hifi_batch_variant_s_per_s_per_core']:.0f} variant-s per wall s per core "
+        f"(median of 7 {res['hifi_batch_variant_s_per_s_per_core_median']:.0f}); "
         f"end to end (simulate_batch): "
         f"{res['hifi_batch_end_to_end_variant_s_per_s_per_core']:.0f}")
     # ---- reduced model at 1 ms: python-control vs palpsim

@@ -27,14 +27,14 @@ def register(sub) -> None:
 
     b = sub.add_parser("bench", help="speed benchmark of the simulation kernels")
     b.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    b.add_argument("--config", metavar="FILE")
+    b.add_argument("--config", metavar="FILE", help="configuration TOML (default: takaiwa2014)")
     b.add_argument("--variants", type=int, default=1000, help="batch size (default 1000)")
     b.set_defaults(func=cmd_bench)
 
     d = sub.add_parser("demo", help="the main job: reproduce the paper on the simulated device "
                                        "(README's make demo)")
     d.add_argument("--out", default="out/demo", metavar="DIR")
-    d.add_argument("--config", metavar="FILE")
+    d.add_argument("--config", metavar="FILE", help="configuration TOML (default: takaiwa2014)")
     d.set_defaults(func=cmd_demo)
 
 
