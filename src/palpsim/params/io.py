@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -68,7 +69,9 @@ def load_config(path: str | Path) -> DeviceConfig:
     return from_dict(DeviceConfig, read_toml(path, "configuration"))
 
 
+@functools.lru_cache(maxsize=64)
 def dumps_config(cfg: DeviceConfig) -> str:
+    """The configuration as TOML text (cached: every recording stores it)."""
     return tomli_w.dumps(cfg.to_dict())
 
 
