@@ -76,3 +76,10 @@ def test_benchmark_agrees_and_reports_keys():
         assert res[k] > 0
     assert res["reduced_agree"], res["reduced_max_abs_difference_n"]
     json.dumps(res)
+
+
+def test_absurd_operator_force_is_refused(tmp_path):
+    sc = tmp_path / "s.toml"
+    sc.write_text('[operator]\nkind = "force_ramp"\npeak_force_n = -1e6\n')
+    r = run_cli("simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "peak_force_n" in r.stderr and "Traceback" not in r.stderr

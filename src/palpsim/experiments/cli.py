@@ -31,7 +31,8 @@ def cmd_reproduce(args) -> int:
     doc = run_with_progress_bar(Path(args.out), args.quick, args.only, cfg)
     rows = doc["rows"]
     v = [r["verdict"] for r in rows]
-    print(f"{len(rows)} metrics: {v.count('agrees')} agree, {v.count('differs')} differ, "
-          f"{v.count('n/a')} n/a ({doc['elapsed_s']:.1f} s)")
+    print(f"{len(rows)} metrics against the paper: {v.count('agrees')} agree, "
+          f"{v.count('differs')} differ (the report says why), {v.count('n/a')} have no "
+          f"paper value ({doc['elapsed_s']:.1f} s)")
     print(f"report: {Path(args.out) / 'index.html'}")
     return 0

@@ -106,6 +106,15 @@ class ForceRamp(Behaviour):
     axis: int = 0
     position_m: Sequence[float] = (0.0, 0.0)
 
+    def __post_init__(self):
+        # a fingertip pushes with tens of newtons at most; beyond that the run is
+        # a crash test of the end stops, not a palpation
+        if not (np.isfinite(self.peak_force_n) and abs(self.peak_force_n) <= 100.0):
+            raise ParameterError(f"ForceRamp.peak_force_n: {self.peak_force_n!r} is out of "
+                                 "range, allowed -100 to 100 N")
+        if not (np.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ParameterError(f"ForceRamp.duration_s: must be > 0, got {self.duration_s!r}")
+
     def intent(self, t_s, n_axes):
         x = np.tile(_vec(self.position_m, n_axes), (len(t_s), 1))
         f = np.zeros_like(x)
