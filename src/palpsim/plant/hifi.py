@@ -168,8 +168,8 @@ def _edge_g(hi, lo, b, inv_1mb2, rl, lam_slope):
     branch hi * slope * (1 - r) equals slope * (hi - lo). (t never exceeds
     (1 - b) hi, so the square root is real also where the laminar branch is
     taken.) Keeping the division out matters: the head pressure's dependency
-    chain through this function sets the speed of a single run, and the
-    divider is the batch's bottleneck.
+    chain through this function sets the speed of a single run, and a batch
+    shares the slow divide/square-root unit among all its lanes.
     """
     t = max(lo - b * hi, 0.0)
     turb = fsqrt(hi * hi - inv_1mb2 * t * t)
@@ -285,7 +285,7 @@ def axis_rates_c(pc, x, v, p1, s, f_free, kh, bh):
     q = 1.0 + vv * pc[PC_INV_VS2]
     den_fric = q * (vv + e * av + pc[PC_VEPS2])
     num_fric = (pc[PC_NFC] * q + pc[PC_NFS_MINUS_FC]) * (v * (av + e))
-    # one division for both the friction and 1/V1 (the divider is the bottleneck)
+    # one division for both the friction and 1/V1 (divisions are the slowest operations)
     vol = _volume_m3(pc, x)
     inv = 1.0 / (vol * den_fric)
     f_fric = num_fric * vol * inv

@@ -132,11 +132,11 @@ def run_closed_loop(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
 _W = 8  # lanes per block in a batch: two AVX2 vectors, interleaved (see _rk4_block)
 _W_SMALL = 4  # lanes per block of a single device (one vector; padding lanes idle)
 
-# rows of a block buffer: the plant constants (same rows as ``pc``, so the block
+# Rows of a block buffer: the plant constants (same rows as ``pc``, so the block
 # is itself a ``pc`` for consts_at), the state, then what is held over a tick:
-# spool command, operator force at x = v = 0 at the tick's start and its rate of
-# change over the tick, stiffness and damping, and the spool command's terms in the closed-form
-# RK4 of the spool (see plant.hifi.rk4_linear_coefficients)
+# the spool command; the operator force at x = v = 0 at the tick's start and its
+# change over the tick; finger stiffness and damping; the spool command's terms
+# in the closed-form RK4 of the spool (see plant.hifi.rk4_linear_coefficients).
 (B_X, B_V, B_P1, B_S, B_SD, B_AF, B_SCMD, B_F0, B_DF, B_KH, B_BH, B_G3, B_G4, B_GS,
  B_GD) = range(N_PLANT_CONSTS, N_PLANT_CONSTS + 15)
 B_PC = 0
@@ -146,9 +146,9 @@ N_B = N_PLANT_CONSTS + 15
 @inline_kernel
 def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, substeps,
                     rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext, w):
-    """All ticks of all variants, ``w // n_axes`` variants (lane = axis * nvb_max +
-    variant in block) at a time. Padding lanes mirror lane 0 and are not written
-    back."""
+    """All ticks of all variants, ``vb = w // n_axes`` variants at a time (lane =
+    axis * vb + variant in the block). Padding lanes mirror lane 0 and are not
+    written back."""
     n_axes = xs.shape[0]
     n_var = xs.shape[2]
     shared_in = inputs.shape[2] == 1
@@ -251,9 +251,9 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
 def _record(rec, r, blk, pc, sc, noise, k, j, jl, vb, meas, ctl_out, volt):
     """Write row ``r`` of the recording for variant ``j`` at the start of tick ``k``.
 
-    A call, not inlined: numba's reference counting of the arrays an inlined
-    function receives stays in the caller's loop (16 atomic operations per
-    variant and tick, most of a tick's cost) even when nothing is recorded.
+    A call rather than inlined code: it runs on recorded ticks only, and inlined
+    code that receives arrays and branches keeps numba's reference counting of
+    those arrays in the caller's loop (see control.dob.controller_ticks).
     """
     n_axes = meas.shape[2]
     for ax in range(n_axes):
