@@ -295,19 +295,21 @@ def _lane_start(blk, i, hh):
     s2 = s0 + hh * d0
     s3 = c[PC_SP_S3A] * s0 + c[PC_SP_S3B] * d0 + blk[B_G3, i]
     s4 = c[PC_SP_S4A] * s0 + c[PC_SP_S4B] * d0 + blk[B_G4, i]
-    return (c, blk[B_X, i], blk[B_V, i], blk[B_P1, i], s0, d0, s2, s3, s4, blk[B_F0, i],
-            blk[B_DF, i], blk[B_KH, i], blk[B_BH, i])
+    return (c, blk[B_X, i], blk[B_V, i], blk[B_P1, i], s0, d0, blk[B_AF, i], s2, s3, s4,
+            blk[B_F0, i], blk[B_DF, i], blk[B_KH, i], blk[B_BH, i])
 
 
 @inline_kernel
-def _lane_end(blk, i, c, x0, v0, p0, s0, d0, h6, v2, v3, v4, a1, a2, a3, a4, q1, q2, q3, q4):
-    """Write a lane's state after the sub-step (RK4 weights; linear parts in closed form)."""
+def _lane_end(blk, i, c, x0, v0, p0, s0, d0, af0, h6, v2, v3, v4, a1, a2, a3, a4, q1, q2, q3,
+              q4):
+    """Write a lane's state after the sub-step (RK4 weights; linear parts in closed form).
+    A function of the sub-step's start values only, so writing a lane twice is harmless."""
     blk[B_X, i] = x0 + h6 * (v0 + 2.0 * (v2 + v3) + v4)
     blk[B_V, i] = v0 + h6 * (a1 + 2.0 * (a2 + a3) + a4)
     blk[B_P1, i] = p0 + h6 * (q1 + 2.0 * (q2 + q3) + q4)
     blk[B_S, i] = c[PC_SP_SA] * s0 + c[PC_SP_SB] * d0 + blk[B_GS, i]
     blk[B_SD, i] = c[PC_SP_DA] * s0 + c[PC_SP_DB] * d0 + blk[B_GD, i]
-    blk[B_AF, i] = (c[PC_AF_R] * blk[B_AF, i] + c[PC_AF_C1] * a1 + c[PC_AF_C2] * a2
+    blk[B_AF, i] = (c[PC_AF_R] * af0 + c[PC_AF_C1] * a1 + c[PC_AF_C2] * a2
                     + c[PC_AF_C3] * a3 + c[PC_AF_C4] * a4)
 
 
@@ -320,44 +322,26 @@ def _rk4_block(blk, substeps, h, w):
     accelerometer lag are linear, so their stage values and update are the same
     RK4 written in closed form (plant.hifi.rk4_linear_coefficients).
 
-    A block of ``_W_SMALL`` lanes (one device) is one vector and one dependency
-    chain. A batch block interleaves lanes i and i + w/2 stage by stage: two
-    independent chains in flight keep the divider and the vector units busy at
-    the same time (about 15 % faster than one after the other).
+    A batch block interleaves lanes i and i + w/2 stage by stage: two independent
+    dependency chains in flight keep the divider and the vector units busy at
+    the same time (about 15 % faster than one after the other). A block of
+    ``_W_SMALL`` lanes (one device) is one vector: there the "pair" is the lane
+    with itself, which the compiler folds into one chain.
     """
     hh = 0.5 * h
     h6 = h / 6.0
     inv_sub = 1.0 / substeps
-    if w <= _W_SMALL:
-        for sub in range(substeps):
-            f0 = sub * inv_sub
-            f1 = (sub + 0.5) * inv_sub
-            f2 = (sub + 1.0) * inv_sub
-            for i in range(w):
-                c, x0, v0, p0, s0, d0, s2, s3, s4, fa, df, kh, bh = _lane_start(blk, i, hh)
-                a1, q1, _f = axis_rates_c(c, x0, v0, p0, s0, fa + df * f0, kh, bh)
-                v2 = v0 + hh * a1
-                a2, q2, _f = axis_rates_c(c, x0 + hh * v0, v2, p0 + hh * q1, s2, fa + df * f1,
-                                          kh, bh)
-                v3 = v0 + hh * a2
-                a3, q3, _f = axis_rates_c(c, x0 + hh * v2, v3, p0 + hh * q2, s3, fa + df * f1,
-                                          kh, bh)
-                v4 = v0 + h * a3
-                a4, q4, _f = axis_rates_c(c, x0 + h * v3, v4, p0 + h * q3, s4, fa + df * f2,
-                                          kh, bh)
-                _lane_end(blk, i, c, x0, v0, p0, s0, d0, h6, v2, v3, v4, a1, a2, a3, a4,
-                          q1, q2, q3, q4)
-        return
-    half = w // 2
+    half = w // 2 if w > _W_SMALL else w
+    offset = half if w > _W_SMALL else 0
     for sub in range(substeps):
         # fraction of the tick elapsed at the sub-step's start, middle and end
         f0 = sub * inv_sub
         f1 = (sub + 0.5) * inv_sub
         f2 = (sub + 1.0) * inv_sub
         for i in range(half):
-            j = i + half
-            ca, xa, va, pa, sa, da, sa2, sa3, sa4, fa, dfa, ka, ba = _lane_start(blk, i, hh)
-            cb, xb, vb, pb, sb, db, sb2, sb3, sb4, fb, dfb, kb, bb = _lane_start(blk, j, hh)
+            j = i + offset
+            ca, xa, va, pa, sa, da, ea, sa2, sa3, sa4, fa, dfa, ka, ba = _lane_start(blk, i, hh)
+            cb, xb, vb, pb, sb, db, eb, sb2, sb3, sb4, fb, dfb, kb, bb = _lane_start(blk, j, hh)
             a1a, q1a, _f = axis_rates_c(ca, xa, va, pa, sa, fa + dfa * f0, ka, ba)
             a1b, q1b, _f = axis_rates_c(cb, xb, vb, pb, sb, fb + dfb * f0, kb, bb)
             v2a = va + hh * a1a
@@ -378,9 +362,9 @@ def _rk4_block(blk, substeps, h, w):
                                         fa + dfa * f2, ka, ba)
             a4b, q4b, _f = axis_rates_c(cb, xb + h * v3b, v4b, pb + h * q3b, sb4,
                                         fb + dfb * f2, kb, bb)
-            _lane_end(blk, i, ca, xa, va, pa, sa, da, h6, v2a, v3a, v4a, a1a, a2a, a3a, a4a,
+            _lane_end(blk, i, ca, xa, va, pa, sa, da, ea, h6, v2a, v3a, v4a, a1a, a2a, a3a, a4a,
                       q1a, q2a, q3a, q4a)
-            _lane_end(blk, j, cb, xb, vb, pb, sb, db, h6, v2b, v3b, v4b, a1b, a2b, a3b, a4b,
+            _lane_end(blk, j, cb, xb, vb, pb, sb, db, eb, h6, v2b, v3b, v4b, a1b, a2b, a3b, a4b,
                       q1b, q2b, q3b, q4b)
 
 
