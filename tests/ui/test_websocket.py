@@ -75,10 +75,14 @@ def test_flood_is_rate_limited_and_loop_keeps_running(server):
             for _ in range(3000):
                 await ws.send(msg)
             err = await _until(ws, "error", timeout=10)
-            t0 = (await _until(ws, "state"))["tick"]
+            s0 = await _until(ws, "state")
             await asyncio.sleep(0.5)
+            # states sent during the flood may still be queued: read on to one the
+            # server sent at least 0.4 s after s0 (its own clock)
             st = await _until(ws, "state")
-            return err, t0, st
+            while st["server_time_s"] < s0["server_time_s"] + 0.4:
+                st = await _until(ws, "state")
+            return err, s0["tick"], st
 
     err, t0, st = _run(go())
     assert "rate limit" in err["message"]
