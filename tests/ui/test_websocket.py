@@ -78,9 +78,10 @@ def test_flood_is_rate_limited_and_loop_keeps_running(server):
             s0 = await _until(ws, "state")
             await asyncio.sleep(0.5)
             # states sent during the flood may still be queued: read on to one the
-            # server sent at least 0.4 s after s0 (its own clock)
+            # server sent at least 0.4 s after s0 (its own clock), once it has
+            # measured the loop's rate (every second)
             st = await _until(ws, "state")
-            while st["server_time_s"] < s0["server_time_s"] + 0.4:
+            while st["server_time_s"] < s0["server_time_s"] + 0.4 or not st["loop_rate_hz"]:
                 st = await _until(ws, "state")
             return err, s0["tick"], st
 
