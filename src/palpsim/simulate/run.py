@@ -177,8 +177,8 @@ class ClosedLoopRun:
         :meth:`draw_noise`), recording every ``rec_stride``-th tick."""
         if k0 % self.rec_stride:
             raise ValueError("advance: k0 must be a multiple of rec_stride")
-        rec = self.rec[k0 // self.rec_stride:] if self.rec.shape[0] else self.rec
-        self._kernel(self.inputs[k0:k1 + 1], noise, k1 - k0, rec, self.rec_stride)
+        self._kernel(self.inputs[k0:k1 + 1], noise, k1 - k0, self.rec[k0 // self.rec_stride:],
+                     self.rec_stride)
 
     def run(self, progress: Callable[[float], None] | None = None,
             chunk_s: float = 1.0) -> None:
