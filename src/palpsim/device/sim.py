@@ -15,7 +15,6 @@ from .._jit import kernel
 from ..control.dob import N_CONTROL_STATE, controller_consts
 from ..params import DeviceConfig, ParameterError
 from ..plant.hifi import (
-    PC_FINGER_MASS,
     PC_P2,
     X_ACC,
     X_P1,
@@ -26,6 +25,7 @@ from ..plant.hifi import (
     axis_derivative,
     generation_force_n,
     plant_consts,
+    sensed_contact_force_n,
 )
 from ..plant.sensors import (
     N_NOISE,
@@ -80,7 +80,7 @@ def read_sensors(pc, sc, xs, noise, k, inputs, volt, ts, force_sensor, out):
                                 volt[ax], xi, (inputs[1, b + IN_X, 0] - xi) / ts,
                                 inputs[0, b + IN_F, 0], inputs[0, b + IN_K, 0],
                                 inputs[0, b + IN_B, 0])
-            out[4, ax] = force_reading_n(sc, 0, d[6] - pc[PC_FINGER_MASS, 0] * d[1],
+            out[4, ax] = force_reading_n(sc, 0, sensed_contact_force_n(pc, 0, d[6], d[1]),
                                          noise[k, z + NZ_FORCE, 0])
         else:
             out[4, ax] = np.nan

@@ -258,6 +258,13 @@ def generation_force_n(pc, j, p1):
 
 
 @inline_kernel
+def sensed_contact_force_n(pc, j, f_op, acc):
+    """What a force sensor between finger and platform sees (N): the operator force
+    ``f_op`` minus what accelerates the finger's own mass (``acc`` in m/s^2)."""
+    return f_op - pc[PC_FINGER_MASS, j] * acc
+
+
+@inline_kernel
 def spool_command(pc, volt):
     """Spool position (-1..1) the valve drives to for voltage ``volt`` (constants
     as a tuple ``pc``)."""

@@ -46,7 +46,6 @@ from ..plant.hifi import (
     PC_AF_C3,
     PC_AF_C4,
     PC_AF_R,
-    PC_FINGER_MASS,
     PC_P2,
     PC_SP_DA,
     PC_SP_DB,
@@ -70,6 +69,7 @@ from ..plant.hifi import (
     axis_rates_c,
     consts_at,
     generation_force_n,
+    sensed_contact_force_n,
     spool_command,
 )
 from ..plant.sensors import (
@@ -275,10 +275,9 @@ def _record(rec, r, blk, pc, sc, noise, k, j, jl, vb, meas, ctl_out, volt):
         rec[r, o + R_FD, j] = ctl_out[jl, CO_FD, ax]
         rec[r, o + R_FR, j] = ctl_out[jl, CO_FR, ax]
         rec[r, o + R_VOLT, j] = volt[ax, j]
-        # the force sensor sits between finger and platform: it sees the
-        # operator force minus what accelerates the finger's own mass
         rec[r, o + R_FSENS, j] = force_reading_n(
-            sc, j, f_op - pc[PC_FINGER_MASS, j] * d[1], noise[j, k, ax * N_NOISE + NZ_FORCE])
+            sc, j, sensed_contact_force_n(pc, j, f_op, d[1]),
+            noise[j, k, ax * N_NOISE + NZ_FORCE])
         rec[r, o + R_FOP, j] = f_op
         rec[r, o + R_POS_MEAS, j] = meas[jl, 2, ax]
         rec[r, o + R_ACC_MEAS, j] = meas[jl, 3, ax]
