@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "palpsim.simulate.cli",
     "palpsim.runtime.cli",
     "palpsim.experiments.cli",
+    "palpsim.calibration.cli",
     "palpsim.ui.cli",
 ]
 

@@ -62,6 +62,14 @@ def cmd_analyze(args) -> int:
         raise ParameterError(f"--gain-ratio: must be >= 1, got {args.gain_ratio!r}")
     cfg = _load_cfg(args.config)
     res = analyze_config(cfg, args.gain_ratio, sweeps=not args.quick, zwidth=not args.quick)
+    from ..experiments.limit import simulated_stiffness_limit
+
+    sim = simulated_stiffness_limit(cfg)
+    res["simulated_max_stable_stiffness_n_per_mm"] = float(sim.limit_n_per_m[0]) / 1e3
+    res["simulated_stable_bracket_n_per_mm"] = [float(sim.stable_n_per_m[0]) / 1e3,
+                                               float(sim.unstable_n_per_m[0]) / 1e3]
+    lin, nl = res["max_stable_stiffness_n_per_mm"], res["simulated_max_stable_stiffness_n_per_mm"]
+    res["linear_vs_simulated_rel_diff"] = abs(lin - nl) / nl if nl > 0 else None
     if args.validate:
         from .validate import cross_validate
 
@@ -88,8 +96,10 @@ def _print_text(res: dict) -> None:
       f"gain margin {res['force_loop_gain_margin_db']:.1f} dB, "
       f"phase margin {res['force_loop_phase_margin_deg']:.0f} deg "
       f"(crossover {res['force_loop_gain_crossover_hz']:.1f} Hz)")
-    p(f"max stable lump stiffness (linear, at null): {res['max_stable_stiffness_n_per_mm']:.3f}"
-      f" N/mm (configured guard {res['configured_max_stiffness_n_per_mm']:g} N/mm)")
+    p(f"max stable lump stiffness: linear (at the probe's contact point) "
+      f"{res['max_stable_stiffness_n_per_mm']:.3f} N/mm, nonlinear simulator (scan-then-refine)"
+      f" {res['simulated_max_stable_stiffness_n_per_mm']:.3f} N/mm "
+      f"(configured cap {res['configured_max_stiffness_n_per_mm']:g} N/mm)")
     p(f"min robust Tq for gain ratio {res['gain_ratio']:g}: {res['min_robust_tq_s'] * 1e3:.2f} ms"
       f" (configured {res['configured_tq_s'] * 1e3:g} ms: "
       f"{'robust' if res['configured_tq_robust'] else 'NOT robust'})")

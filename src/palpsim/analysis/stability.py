@@ -181,7 +181,17 @@ def colgate_bound(physical_damping_n_s_per_m: float, period_s: float,
 
 
 def stiffness_limit(cfg: DeviceConfig, **kw) -> float:
-    """Largest stable lump stiffness (N/m) for the configuration (light finger in contact)."""
+    """Largest stable lump stiffness (N/m) for the configuration (light finger in contact).
+
+    Without keyword arguments: linearised at the contact operating point of the
+    stability probe (:func:`palpsim.experiments.limit.linear_stiffness_limit`), the
+    value ``palpsim analyze`` reports and the trainer's guard uses. With keyword
+    arguments (``force_n``, ``position_m``, controller overrides): at that point.
+    """
+    if not kw:
+        from ..experiments.limit import linear_stiffness_limit
+
+        return linear_stiffness_limit(cfg)
     return max_stable_stiffness(build_loop(cfg, **kw))
 
 

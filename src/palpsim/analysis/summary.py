@@ -42,6 +42,8 @@ def analyze_config(cfg: DeviceConfig, gain_ratio: float = 2.0, sweeps: bool = Tr
                  "phase_deg": fl.phase_deg.tolist()},
         "max_stable_stiffness_n_per_m": kmax,
         "max_stable_stiffness_n_per_mm": kmax / 1000.0,
+        "max_stable_stiffness_operating_point": "contact point of the stability probe "
+                                                "(palpsim.experiments.limit)",
         "configured_max_stiffness_n_per_mm": c.max_stiffness_n_per_m / 1000.0,
         "gain_ratio": gain_ratio,
         "min_robust_tq_s": tq_min,

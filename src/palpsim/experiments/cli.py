@@ -32,7 +32,7 @@ def cmd_reproduce(args) -> int:
     rows = doc["rows"]
     v = [r["verdict"] for r in rows]
     print(f"{len(rows)} metrics against the paper: {v.count('agrees')} agree, "
-          f"{v.count('differs')} differ (the report says why), {v.count('n/a')} have no "
+          f"{v.count('differs')} differ, {v.count('n/a')} have no "
           f"paper value ({doc['elapsed_s']:.1f} s)")
     print(f"report: {Path(args.out) / 'index.html'}")
     return 0

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from ..operator import Sinusoid
 from ..params import DeviceConfig, ParameterError
-from ..simulate.run import simulate
+from ..simulate.run import SETTLE_S, simulate_batch
 from . import metrics as m
 from .base import AXES, MetricRow, Result, resolve_config
 
@@ -61,58 +61,66 @@ def setting_label(tq_s: float) -> str:
 
 def run(scenario: Scenario = Scenario(), progress=None) -> Result:
     """Simulate each Tq; residual force RMS and peak on the moved axis."""
-    base = resolve_config(scenario.config)
+    return run_batch(scenario, [resolve_config(scenario.config)], progress)[0]
+
+
+def run_batch(scenario: Scenario, cfgs, progress=None) -> list[Result]:
+    """:func:`run` for many configurations at once (one batch-kernel call per Tq)."""
     op = Sinusoid(scenario.amplitude_m, scenario.frequency_hz, axis=scenario.axis)
-    recs, rms = {}, {}
-    rows = []
+    recs = [dict() for _ in cfgs]
+    rms = [dict() for _ in cfgs]
+    rows = [[] for _ in cfgs]
     ax = scenario.axis
     for i, tq in enumerate(scenario.q_time_constants_s):
-        cfg = base.replace(controller=base.controller.replace(q_time_constant_s=tq))
-        rec = simulate(cfg, scenario.duration_s, op, seed=scenario.seed)
+        vcfgs = [c.replace(controller=c.controller.replace(q_time_constant_s=tq)) for c in cfgs]
+        batch = simulate_batch(vcfgs, scenario.duration_s, op, seed=scenario.seed,
+                               settle_s=SETTLE_S)
         label = setting_label(tq)
-        recs[label] = rec
-        w = rec.window(scenario.skip_s)
-        fg, fd, fr = (w["measured_force_n"][:, ax], w["force_demand_n"][:, ax],
-                      w["reference_force_n"][:, ax])
-        rms[label] = m.residual_force_rms_n(fg, fd)
-        peak = m.residual_force_peak_n(fg, fd)
-        gpeak = m.residual_force_peak_n(fg, fr)
-        bound = "within" if peak <= PAPER_RESIDUAL_BOUND_N else "outside"
-        rows += [
-            MetricRow(NAME, label, AXES[ax], "residual_force_rms_n", rms[label], "N", None,
-                      "n/a", ""),  # verdict filled below from the trend over Tq
-            MetricRow(NAME, label, AXES[ax], "residual_force_peak_n", peak, "N",
-                      PAPER_RESIDUAL_BOUND_N,
-                      "agrees" if peak <= PAPER_RESIDUAL_BOUND_N else "differs",
-                      f"paper: within about +-2 N ({bound}); residual = fg - fd"),
-            MetricRow(NAME, label, AXES[ax], "generation_force_peak_n", gpeak, "N",
-                      PAPER_RESIDUAL_BOUND_N,
-                      "agrees" if gpeak <= PAPER_RESIDUAL_BOUND_N else "differs",
-                      "fg - fr, includes the m a + b v compensation"),
-        ]
+        for j in range(len(cfgs)):
+            rec = batch if len(cfgs) == 1 else batch.variant(j)
+            recs[j][label] = rec
+            w = rec.window(scenario.skip_s)
+            fg, fd, fr = (w["measured_force_n"][:, ax], w["force_demand_n"][:, ax],
+                          w["reference_force_n"][:, ax])
+            rms[j][label] = m.residual_force_rms_n(fg, fd)
+            peak = m.residual_force_peak_n(fg, fd)
+            gpeak = m.residual_force_peak_n(fg, fr)
+            bound = "within" if peak <= PAPER_RESIDUAL_BOUND_N else "outside"
+            rows[j] += [
+                MetricRow(NAME, label, AXES[ax], "residual_force_rms_n", rms[j][label], "N",
+                          None, "n/a", ""),  # verdict filled below from the order over Tq
+                MetricRow(NAME, label, AXES[ax], "residual_force_peak_n", peak, "N",
+                          PAPER_RESIDUAL_BOUND_N,
+                          "agrees" if peak <= PAPER_RESIDUAL_BOUND_N else "differs",
+                          f"paper: within about +-2 N (Fig. 9a; {bound}); residual = fg - fd"),
+                MetricRow(NAME, label, AXES[ax], "generation_force_peak_n", gpeak, "N",
+                          None, "n/a", "fg - fr, includes the m a + b v compensation"),
+            ]
         if progress is not None:
             progress((i + 1) / len(scenario.q_time_constants_s))
-    trend = residual_trend(scenario.q_time_constants_s, list(rms.values()))
-    note = ("paper: smaller Tq gives less residual; here RMS over Tq "
-            + ", ".join(f"{k}: {v:.3f} N" for k, v in rms.items()) + f" -> {trend}")
-    verdict = {"decreasing": "agrees"}.get(trend, "differs")
-    rows = [r if r.metric != "residual_force_rms_n" else
-            MetricRow(r.experiment, r.setting, r.axis, r.metric, r.value, r.unit, None,
-                      verdict, note) for r in rows]
-    return Result(NAME, scenario, recs, tuple(rows), extras={"trend": trend})
+    out = []
+    for j in range(len(cfgs)):
+        trend = residual_trend(scenario.q_time_constants_s, list(rms[j].values()))
+        note = ("paper: smaller Tq gives less residual (p. 531); here RMS over Tq "
+                + ", ".join(f"{k}: {v:.3f} N" for k, v in rms[j].items()) + f" -> {trend}")
+        verdict = "agrees" if trend == "decreasing" else "differs"
+        rj = [r if r.metric != "residual_force_rms_n" else
+              MetricRow(r.experiment, r.setting, r.axis, r.metric, r.value, r.unit, None,
+                        verdict, note) for r in rows[j]]
+        out.append(Result(NAME, scenario, recs[j], tuple(rj), extras={"trend": trend}))
+    return out
 
 
-def residual_trend(tqs, rms_values, rel: float = 0.05) -> str:
-    """``"decreasing"`` if the RMS falls by more than ``rel`` at each smaller Tq,
-    ``"flat"`` if the whole spread is within ``rel``, else ``"increasing"``/``"mixed"``."""
+def residual_trend(tqs, rms_values) -> str:
+    """Order of the residual RMS over Tq: ``"decreasing"`` if it is strictly smaller at
+    each smaller Tq (the paper's claim), ``"increasing"`` if strictly larger, ``"flat"``
+    if all equal, else ``"mixed"``. No tolerance: the paper states an order, not a size."""
     pairs = sorted(zip(tqs, rms_values))
     v = [p[1] for p in pairs]  # ascending Tq
-    if len(v) < 2:
+    if len(v) < 2 or all(b == a for a, b in zip(v, v[1:])):
         return "flat"
-    if max(v) - min(v) <= rel * max(v):
-        return "flat"
-    if all(b > a * (1 + rel) for a, b in zip(v, v[1:])):
+    if all(b > a for a, b in zip(v, v[1:])):
         return "decreasing"
-    if all(b < a * (1 - rel) for a, b in zip(v, v[1:])):
+    if all(b < a for a, b in zip(v, v[1:])):
         return "increasing"
     return "mixed"

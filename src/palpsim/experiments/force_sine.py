@@ -15,12 +15,14 @@ import numpy as np
 
 from ..operator import Hold
 from ..params import DeviceConfig, ParameterError
-from ..simulate.run import simulate
+from ..simulate.run import SETTLE_S, simulate_batch
 from . import metrics as m
 from .base import AXES, MetricRow, Result, resolve_config
 
 NAME = "force_sine"
 PAPER_PHASE_LAG_3HZ_DEG = 50.0
+LAG_TOLERANCE_DEG = 10.0  # as the calibration target
+GAIN_TOLERANCE = 0.1
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,40 +57,58 @@ def setting_label(f_hz: float) -> str:
 
 def run(scenario: Scenario = Scenario(), progress=None) -> Result:
     """Simulate each frequency; fit gain and phase lag per axis."""
-    cfg = resolve_config(scenario.config)
-    recs, rows = {}, []
+    return run_batch(scenario, [resolve_config(scenario.config)], progress)[0]
+
+
+def run_batch(scenario: Scenario, cfgs, progress=None) -> list[Result]:
+    """:func:`run` for many configurations at once (one batch-kernel call per frequency)."""
+    recs = [dict() for _ in cfgs]
+    rows = [[] for _ in cfgs]
+    n_axes = cfgs[0].n_axes
     for i, f in enumerate(scenario.frequencies_hz):
         def ref(t, f=f):
             s = scenario.offset_n + scenario.amplitude_n * np.sin(2 * np.pi * f * t)
-            return s[:, None] * np.ones(cfg.n_axes)
+            return s[:, None] * np.ones(n_axes)
 
-        rec = simulate(cfg, scenario.duration_s, Hold(), force_reference=ref, seed=scenario.seed)
+        batch = simulate_batch(list(cfgs), scenario.duration_s, Hold(), force_reference=ref,
+                               seed=scenario.seed, settle_s=SETTLE_S)
         label = setting_label(f)
-        recs[label] = rec
-        w = rec.window(scenario.skip_s)
-        for ax in range(cfg.n_axes):
-            r, y = w["reference_force_n"][:, ax], w["measured_force_n"][:, ax]
-            g = m.gain(w.time_s, r, y, f)
-            lag = m.phase_lag_deg(w.time_s, r, y, f)
-            if f == 3.0:
-                lag_paper, lag_verdict = PAPER_PHASE_LAG_3HZ_DEG, (
-                    "agrees" if abs(lag - PAPER_PHASE_LAG_3HZ_DEG) <= 15.0 else "differs")
-                lag_note = "paper: about 50 deg at 3 Hz; tolerance +-15 deg"
-                g_paper, g_verdict, g_note = None, "n/a", "not reported"
-            elif f == 1.0:
-                lag_paper = None
-                lag_verdict = "agrees" if abs(lag) <= 20.0 else "differs"
-                lag_note = "paper: tracks at 1 Hz (no number); 'agrees' if lag <= 20 deg"
-                g_paper, g_verdict = 1.0, ("agrees" if abs(g - 1.0) <= 0.1 else "differs")
-                g_note = "paper: tracks at 1 Hz; tolerance +-0.1"
-            else:
-                lag_paper, lag_verdict, lag_note = None, "n/a", "not in the paper"
-                g_paper, g_verdict, g_note = None, "n/a", "not in the paper"
-            rows += [
-                MetricRow(NAME, label, AXES[ax], "gain", g, "1", g_paper, g_verdict, g_note),
-                MetricRow(NAME, label, AXES[ax], "phase_lag_deg", lag, "deg", lag_paper,
-                          lag_verdict, lag_note),
-            ]
+        for j in range(len(cfgs)):
+            rec = batch if len(cfgs) == 1 else batch.variant(j)
+            recs[j][label] = rec
+            rows[j] += measure(rec, scenario, f)
         if progress is not None:
             progress((i + 1) / len(scenario.frequencies_hz))
-    return Result(NAME, scenario, recs, tuple(rows))
+    return [Result(NAME, scenario, recs[j], tuple(rows[j])) for j in range(len(cfgs))]
+
+
+def measure(rec, scenario: Scenario, f: float) -> list[MetricRow]:
+    """The metric rows of one sine run (``rec`` of one variant)."""
+    label = setting_label(f)
+    w = rec.window(scenario.skip_s)
+    rows = []
+    for ax in range(rec.n_axes):
+        r, y = w["reference_force_n"][:, ax], w["measured_force_n"][:, ax]
+        g = m.gain(w.time_s, r, y, f)
+        lag = m.phase_lag_deg(w.time_s, r, y, f)
+        if f == 3.0:
+            lag_paper = PAPER_PHASE_LAG_3HZ_DEG
+            lag_verdict = "agrees" if abs(lag - lag_paper) <= LAG_TOLERANCE_DEG else "differs"
+            lag_note = (f"paper: about 50 deg at 3 Hz (p. 531); tolerance "
+                        f"+-{LAG_TOLERANCE_DEG:g} deg")
+            g_paper, g_verdict, g_note = None, "n/a", "not reported"
+        elif f == 1.0:
+            lag_paper, lag_verdict = None, "n/a"
+            lag_note = "paper: tracks at 1 Hz (no phase given)"
+            g_paper = 1.0
+            g_verdict = "agrees" if abs(g - 1.0) <= GAIN_TOLERANCE else "differs"
+            g_note = f"paper: tracks at 1 Hz (Fig. 8a); tolerance +-{GAIN_TOLERANCE:g}"
+        else:
+            lag_paper, lag_verdict, lag_note = None, "n/a", "not in the paper"
+            g_paper, g_verdict, g_note = None, "n/a", "not in the paper"
+        rows += [
+            MetricRow(NAME, label, AXES[ax], "gain", g, "1", g_paper, g_verdict, g_note),
+            MetricRow(NAME, label, AXES[ax], "phase_lag_deg", lag, "deg", lag_paper,
+                      lag_verdict, lag_note),
+        ]
+    return rows

@@ -4,7 +4,9 @@ The platform is held by the finger (a gripping hand, so the chamber volume
 stays nearly constant) and the force reference steps from 0 to 1.0 N and to
 5.0 N on both axes. The paper reports a rise time of about 0.05 s for every
 reference. The response measured is the generation force from the pressure
-sensors (``measured_force_n``: fg = p1 A1 - p2 A2), as on the rig.
+sensors (``measured_force_n``: fg = p1 A1 - p2 A2), as on the rig. The paper's
+"rising time" is compared as the time to 63 % of the step (the reading that makes
+Figs. 7 and 8 one loop; see ``calibration/targets/takaiwa2014.toml``).
 """
 
 from __future__ import annotations
@@ -15,12 +17,13 @@ import numpy as np
 
 from ..operator import Hold
 from ..params import DeviceConfig, ParameterError
-from ..simulate.run import simulate
+from ..simulate.run import SETTLE_S, simulate_batch
 from . import metrics as m
 from .base import AXES, MetricRow, Result, resolve_config, within
 
 NAME = "force_step"
 PAPER_RISE_TIME_S = 0.05
+RISE_TOLERANCE_REL = 0.2  # the calibration target's tolerance (0.01 s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,34 +56,53 @@ def setting_label(level_n: float) -> str:
 
 def run(scenario: Scenario = Scenario(), progress=None) -> Result:
     """Simulate the steps and measure rise time, overshoot and steady-state error."""
-    cfg = resolve_config(scenario.config)
-    recs, rows = {}, []
+    return run_batch(scenario, [resolve_config(scenario.config)], progress)[0]
+
+
+def run_batch(scenario: Scenario, cfgs, progress=None) -> list[Result]:
+    """:func:`run` for many configurations at once (one batch-kernel call per level);
+    variant ``j`` of the batch gives ``Result`` ``j`` (noise seed ``seed + j``)."""
+    recs = [dict() for _ in cfgs]
+    rows = [[] for _ in cfgs]
+    n_axes = cfgs[0].n_axes
     for i, level in enumerate(scenario.levels_n):
         def ref(t, level=level):
-            return np.where(t[:, None] >= scenario.step_time_s, level, 0.0) * np.ones(cfg.n_axes)
+            return np.where(t[:, None] >= scenario.step_time_s, level, 0.0) * np.ones(n_axes)
 
-        rec = simulate(cfg, scenario.duration_s, Hold(), force_reference=ref, seed=scenario.seed)
+        batch = simulate_batch(list(cfgs), scenario.duration_s, Hold(), force_reference=ref,
+                               seed=scenario.seed, settle_s=SETTLE_S)
         label = setting_label(level)
-        recs[label] = rec
-        t = rec.time_s
-        for ax in range(cfg.n_axes):
-            y = rec["measured_force_n"][:, ax]
-            y0 = float(y[t < scenario.step_time_s][-20:].mean())
-            args = (t, y, scenario.step_time_s, y0, level)
-            rise = m.rise_time_10_90_s(*args)
-            rows += [
-                MetricRow(NAME, label, AXES[ax], "rise_time_10_90_s", rise, "s",
-                          PAPER_RISE_TIME_S, within(rise, PAPER_RISE_TIME_S, 0.4),
-                          "paper: rising time about 0.05 s for both references; "
-                          "tolerance +-40 %"),
-                MetricRow(NAME, label, AXES[ax], "time_to_63_s", m.time_to_63_s(*args), "s",
-                          None, "n/a", "not reported"),
-                MetricRow(NAME, label, AXES[ax], "overshoot_pct", m.overshoot_pct(*args), "%",
-                          None, "n/a", "not reported (Fig. 7 shows little overshoot)"),
-                MetricRow(NAME, label, AXES[ax], "steady_state_error_n",
-                          m.steady_state_error_n(t, y, level), "N", None, "n/a",
-                          "not reported"),
-            ]
+        for j in range(len(cfgs)):
+            rec = batch if len(cfgs) == 1 else batch.variant(j)
+            recs[j][label] = rec
+            rows[j] += measure(rec, scenario, level)
         if progress is not None:
             progress((i + 1) / len(scenario.levels_n))
-    return Result(NAME, scenario, recs, tuple(rows))
+    return [Result(NAME, scenario, recs[j], tuple(rows[j])) for j in range(len(cfgs))]
+
+
+def measure(rec, scenario: Scenario, level: float) -> list[MetricRow]:
+    """The metric rows of one step run (``rec`` of one variant)."""
+    label = setting_label(level)
+    t = rec.time_s
+    rows = []
+    for ax in range(rec.n_axes):
+        y = rec["measured_force_n"][:, ax]
+        y0 = float(y[t < scenario.step_time_s][-20:].mean())
+        args = (t, y, scenario.step_time_s, y0, level)
+        t63 = m.time_to_63_s(*args)
+        rows += [
+            MetricRow(NAME, label, AXES[ax], "time_to_63_s", t63, "s", PAPER_RISE_TIME_S,
+                      within(t63, PAPER_RISE_TIME_S, RISE_TOLERANCE_REL),
+                      "paper: 'the rising time of transient response is about 0.05 s' "
+                      "(p. 531), read as the time to 63 % (see the calibration targets); "
+                      f"tolerance +-{RISE_TOLERANCE_REL * 100:g} %"),
+            MetricRow(NAME, label, AXES[ax], "rise_time_10_90_s", m.rise_time_10_90_s(*args),
+                      "s", None, "n/a", "the 10-90 % rise, for reference"),
+            MetricRow(NAME, label, AXES[ax], "overshoot_pct", m.overshoot_pct(*args), "%",
+                      None, "n/a", "not reported (Fig. 7 shows little overshoot)"),
+            MetricRow(NAME, label, AXES[ax], "steady_state_error_n",
+                      m.steady_state_error_n(t, y, level), "N", None, "n/a",
+                      "not reported"),
+        ]
+    return rows

@@ -13,6 +13,7 @@ time: they never read a clock.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -138,14 +139,26 @@ class FollowPath(Behaviour):
 
 
 def push_into(axis: int, start_m: float, depth_m: float, duration_s: float,
-              n_axes: int = 2, hold_s: float = 0.5) -> FollowPath:
+              n_axes: int = 2, hold_s: float = 0.5, tap_m: float = 0.0,
+              tap_time_s: float | None = None, tap_duration_s: float = 0.03) -> FollowPath:
     """Press slowly along ``axis`` from ``start_m`` by ``depth_m`` and back (triangle),
-    after ``hold_s`` at the start: the stiffness experiment's operator."""
+    after ``hold_s`` at the start: the stiffness experiment's operator.
+
+    ``tap_m`` adds a short jolt of the intended position (a firm tap of the finger,
+    ``tap_duration_s`` long, at ``tap_time_s`` after the start; default: 30 % into the
+    press, when the finger is in contact), so that stability is tested against a
+    perturbation and not only against a smooth ramp that friction may hold still.
+    """
+    if not (math.isfinite(tap_m) and tap_m >= 0.0 and tap_duration_s > 0.0):
+        raise ParameterError("push_into: tap_m must be >= 0 and tap_duration_s > 0")
+    t_tap = hold_s + 0.3 * duration_s if tap_time_s is None else float(tap_time_s)
 
     def path(t: np.ndarray) -> np.ndarray:
         p = np.zeros((len(t), n_axes))
         tau = np.clip((t - hold_s) / duration_s, 0.0, 1.0)
         p[:, axis] = start_m + depth_m * (1.0 - np.abs(2.0 * tau - 1.0))
+        if tap_m > 0.0:
+            p[:, axis] += tap_m * ((t >= t_tap) & (t < t_tap + tap_duration_s))
         return p
 
     return FollowPath(path=path)

@@ -162,18 +162,19 @@ class ControllerParams(Params):
 
     control_period_s: float = spec(5e-3, gt=0.0, le=0.1)
     plant_step_s: float = spec(1e-4, gt=0.0, le=0.01)
-    nominal_time_constant_s: float = spec(0.02, gt=0.0, le=10.0,
-                                          doc="Tpn: design choice, see docs/parameters.md")
-    nominal_gain_n_per_v: float = spec(29.0, gt=0.0, le=1e5,
+    nominal_time_constant_s: float = spec(0.0597, gt=0.0, le=10.0,
+                                          doc="Tpn: calibrated, see docs/parameters.md")
+    nominal_gain_n_per_v: float = spec(86.45, gt=0.0, le=1e5,
                                        doc="Kpn = Tpn * Kp/Tp of the linearised plant")
     q_time_constant_s: float = spec(0.010, gt=0.0, le=10.0, doc="Tq of Q(s) = 1/(1+Tq s)")
     mass_compensation_kg: float = spec(0.12, ge=0.0, le=100.0, doc="m_hat, 0 = off")
     damping_compensation_n_s_per_m: float = spec(10.0, ge=0.0, le=1e4, doc="b_hat, 0 = off")
-    velocity_filter_hz: float = spec(30.0, gt=0.0, le=1e4)
+    velocity_filter_hz: float = spec(5.0, gt=0.0, le=1e4)
     force_limit_n: float = spec(12.0, gt=0.0, le=1e4,
                                 doc="|fd| clamp: the cylinder delivers about -12..15 N")
-    max_stiffness_n_per_m: float = spec(2500.0, gt=0.0, le=1e7,
-                                        doc="stability guard on lump stiffness")
+    max_stiffness_n_per_m: float = spec(5000.0, gt=0.0, le=1e7,
+                                        doc="hard cap on lump stiffness (the guard is the "
+                                            "smaller of it and the computed limit)")
 
     def validate(self) -> None:
         ratio = self.control_period_s / self.plant_step_s

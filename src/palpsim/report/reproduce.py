@@ -22,49 +22,24 @@ from ..experiments import registry
 from ..params import DeviceConfig, dumps_config, preset
 from . import figures
 
-# Why a result can differ from the paper: what the simulation showed, not a fix.
-DISCUSSION = {
-    "force_step": (
-        "The simulated 10-90 % rise time is about 2 Tq (Tq = 10 ms): with the nominal model "
-        "close to the plant, the disturbance-observer loop behaves like Q(s) = 1/(1 + Tq s), "
-        "as designed. The paper's 0.05 s is 2-3 times slower; together with the 50 deg lag at "
-        "3 Hz it points to dynamics of the real rig that the model lacks or underestimates "
-        "(valve dead time, tube volume, I/O delay, filtering of the pressure signals). The "
-        "overshoot of about 25 % comes from the mismatch between the first-order nominal model "
-        "and the nonlinear chamber/valve plant. The parameters were derived from the hardware "
-        "data, not fitted to Fig. 7, and were not tuned here."),
-    "force_sine": (
-        "At 1 Hz the force tracks as in the paper. At 3 Hz the simulated lag (about 10 deg) is "
-        "what Q(s) with Tq = 10 ms gives (atan(2 pi 3 Tq) = 11 deg), far less than the paper's "
-        "50 deg; the same missing slow dynamics as in the step response (a 50 deg lag at 3 Hz "
-        "corresponds to a delay of about 45 ms)."),
-    "disturbance": (
-        "The residual force fg - fd stays well within +-2 N, as in the paper, but it hardly "
-        "changes with Tq: it is a 1 Hz component of about 0.13 N, i.e. a lag of roughly 20 ms "
-        "between the force demand (m a + b v from the velocity estimate and the accelerometer) "
-        "and the generation force, which Q(s) does not set. The velocity disturbance "
-        "Kv dl/dt that the observer rejects is evidently small in the simulated plant compared "
-        "with the rig's, where the residual approached +-2 N and fell with smaller Tq."),
-    "stiffness": (
-        "Stability emerges from the simulation and depends on how fast the finger presses "
-        "into the wall (see the sensitivity table): a slow press is stable even at 3 N/mm, a "
-        "10 mm/s press turns K >= 2 N/mm into a limit cycle of about 6.5 Hz (the force demand "
-        "hits the 12 N force limit and the platform bounces off the stroke end), and 20 mm/s "
-        "destabilises even 1 N/mm. So the simulated instability is a large-signal limit cycle "
-        "started by the contact transient rather than a fixed stiffness limit; at the default "
-        "press (10 mm/s) the boundary lies between 1 and 2 N/mm, lower than the paper's "
-        "(between 2 and 3 N/mm). When stable, the slope follows K closely (friction acts on "
-        "the platform, which the force sensor does not see as an error of the rendered law)."),
-    "lump_trace": (
-        "With Kn = 2 N/mm the simulated trace falls into the same contact limit cycle as the "
-        "2 N/mm wall: the fingertip bounces on the surface instead of riding on it, so the "
-        "distance from the surface is large. This is consistent with the stiffness result, "
-        "not with the paper's Fig. 11a, where the operator traced the surface smoothly."),
-    "collapse": (
-        "The soft arc (Kn = 1 N/mm) is rendered, but because the trace oscillates in contact "
-        "(as in lump_trace) the stiffness felt from force against penetration is not a clean "
-        "measure of the rendered law; the inside/outside ratio is printed, not trusted."),
-}
+def roles() -> dict[str, str]:
+    """Experiment -> "fitted" (its figure calibrated the preset) or "predicted"
+    (not used by the calibration), from the shipped calibration targets."""
+    from ..calibration.targets import load_targets
+
+    t = load_targets()
+    fit = {x.experiment for x in t.fit}
+    return {name: ("fitted" if name in fit else "predicted") for name in registry.EXPERIMENTS}
+
+
+def differences(result) -> str:
+    """One generated sentence listing the rows of ``result`` that differ from the paper."""
+    bad = [r for r in result.rows if r.verdict == "differs"]
+    if not bad:
+        return ""
+    parts = [f"{r.setting} {r.axis} {r.metric} = {_fmt(r.value)} {r.unit} (paper "
+             f"{_fmt(r.paper_value)})" for r in bad]
+    return f"{len(bad)} row(s) differ from the paper: " + "; ".join(parts) + "."
 
 
 def _fmt(v: Any) -> str:
@@ -142,14 +117,19 @@ def write_markdown(path: Path, results, fig_paths, meta) -> None:
     if meta["mode"] == "quick":
         lines += ["**Quick mode**: shortened runs for a smoke check; the metrics are not "
                   "comparable with the paper.", ""]
-    lines += ["| experiment | agrees | differs | n/a |", "|---|---|---|---|"]
+    role = roles()
+    lines += ["One calibrated parameter set (`palpsim calibrate`): *fitted* experiments "
+              "calibrated its free design values, *predicted* ones were not used by the "
+              "calibration.", "",
+              "| experiment | role | agrees | differs | n/a |", "|---|---|---|---|---|"]
     for res in results:
         v = [r.verdict for r in res.rows]
-        lines.append(f"| {res.experiment} | {v.count('agrees')} | {v.count('differs')} | "
-                     f"{v.count('n/a')} |")
+        lines.append(f"| {res.experiment} | {role[res.experiment]} | {v.count('agrees')} | "
+                     f"{v.count('differs')} | {v.count('n/a')} |")
     for res in results:
         exp = registry.get(res.experiment)
-        lines += ["", f"## {res.experiment} ({exp.figure}): {exp.title}", ""]
+        lines += ["", f"## {res.experiment} ({exp.figure}): {exp.title} "
+                  f"[{role[res.experiment]}]", ""]
         for p, cap in fig_paths[res.experiment]:
             lines += [f"![{cap}](figures/{p.name})", "", f"*{cap}*", ""]
         lines += ["| setting | axis | metric | value | unit | paper | verdict | note |",
@@ -159,7 +139,7 @@ def write_markdown(path: Path, results, fig_paths, meta) -> None:
                          f"{_fmt(r.paper_value)} | {r.verdict} | {r.note} |")
         lines += _sensitivity_md(res)
         if any(r.verdict == "differs" for r in res.rows):
-            lines += ["", f"**Where it differs, and why (likely):** {DISCUSSION[res.experiment]}"]
+            lines += ["", f"**Differs:** {differences(res)}"]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
@@ -179,17 +159,23 @@ def write_html(path: Path, results, fig_paths, meta) -> None:
     if meta["mode"] == "quick":
         h.append("<p><b>Quick mode</b>: shortened runs for a smoke check; the metrics are not "
                  "comparable with the paper.</p>")
-    h.append("<table><tr><th>experiment</th><th>agrees</th><th>differs</th><th>n/a</th></tr>")
+    role = roles()
+    h.append("<p>One calibrated parameter set (<code>palpsim calibrate</code>): <i>fitted</i> "
+             "experiments calibrated its free design values, <i>predicted</i> ones were not "
+             "used by the calibration.</p>")
+    h.append("<table><tr><th>experiment</th><th>role</th><th>agrees</th><th>differs</th>"
+             "<th>n/a</th></tr>")
     for res in results:
         v = [r.verdict for r in res.rows]
         h.append(f"<tr><td><a href='#{res.experiment}'>{res.experiment}</a></td>"
+                 f"<td>{role[res.experiment]}</td>"
                  f"<td>{v.count('agrees')}</td><td>{v.count('differs')}</td>"
                  f"<td>{v.count('n/a')}</td></tr>")
     h.append("</table>")
     for res in results:
         exp = registry.get(res.experiment)
         h.append(f"<h2 id='{res.experiment}'>{res.experiment} ({e(exp.figure)}): "
-                 f"{e(exp.title)}</h2>")
+                 f"{e(exp.title)} [{role[res.experiment]}]</h2>")
         for p, cap in fig_paths[res.experiment]:
             h.append(f"<figure><img src='figures/{e(p.name)}' alt='{e(cap)}'>"
                      f"<figcaption>{e(cap)}</figcaption></figure>")
@@ -215,8 +201,7 @@ def write_html(path: Path, results, fig_paths, meta) -> None:
                                    for k in labels) + "</tr>")
             h.append("</table>")
         if any(r.verdict == "differs" for r in res.rows):
-            h.append(f"<p><b>Where it differs, and why (likely):</b> "
-                     f"{e(DISCUSSION[res.experiment])}</p>")
+            h.append(f"<p><b>Differs:</b> {e(differences(res))}</p>")
     h.append("</body></html>")
     path.write_text("\n".join(h) + "\n", encoding="utf-8")
 
@@ -262,6 +247,7 @@ def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
     (out / "config.toml").write_text(dumps_config(cfg), encoding="utf-8")
     doc = {"palpsim_version": __version__, "mode": meta["mode"],
            "experiments": names, "elapsed_s": round(meta["elapsed_s"], 3),
+           "roles": {res.experiment: roles()[res.experiment] for res in results},
            "rows": [row for res in results for row in _table_rows(res)],
            "extras": {res.experiment: _jsonable(res.extras) for res in results if res.extras}}
     (out / "metrics.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")

@@ -29,6 +29,9 @@ from ..plant.sensors import N_NOISE, noise_block, sensor_consts
 from .kernel import IN_FREF, IN_VOLT, N_INPUT, N_REC, REC_CHANNELS, run_closed_loop, scratch
 from .recording import Recording
 
+SETTLE_S = 0.5
+"""Settling time (s) before every experiment run: the device starts at rest."""
+
 ForceRef = Callable[[np.ndarray], np.ndarray] | np.ndarray | None
 
 
@@ -229,7 +232,7 @@ class ClosedLoopRun:
 
 def simulate(cfg: DeviceConfig, duration_s: float, operator=None, tissue=None,
              force_reference: ForceRef = None, voltage_override: ForceRef = None,
-             seed: int | None = None, settle_s: float = 0.5, rec_stride: int = 1,
+             seed: int | None = None, settle_s: float = SETTLE_S, rec_stride: int = 1,
              progress: Callable[[float], None] | None = None) -> Recording:
     """One closed-loop run of the high-fidelity model.
 

@@ -1,0 +1,63 @@
+"""CLI: ``palpsim calibrate``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def register(sub) -> None:
+    p = sub.add_parser("calibrate", help="fit the unstated design values on Figs. 7-8, predict "
+                                         "Figs. 9-11, bisect the stiffness limit, Monte Carlo "
+                                         "over the assumed values; writes a configuration TOML "
+                                         "and a report")
+    p.add_argument("--targets", metavar="FILE",
+                   help="targets TOML (default: the shipped takaiwa2014 targets)")
+    p.add_argument("--out", default="out/calibrate", metavar="DIR",
+                   help="output folder (default out/calibrate)")
+    p.add_argument("--draws", type=int, default=500, metavar="N",
+                   help="Monte Carlo draws over the assumed values (default 500; 0: none)")
+    p.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="seed of the search and the draws (default: the targets file's)")
+    p.set_defaults(func=cmd_calibrate)
+
+
+def cmd_calibrate(args) -> int:
+    from tqdm import tqdm
+
+    from ..params import ParameterError
+    from .run import calibrate, write_report
+    from .targets import load_targets
+
+    if args.draws < 0:
+        raise ParameterError(f"--draws: must be >= 0, got {args.draws}")
+    if args.seed is not None and args.seed < 0:
+        raise ParameterError(f"--seed: must be >= 0, got {args.seed}")
+    targets = load_targets(args.targets)
+    bars = {}
+
+    def progress(stage, f):
+        b = bars.get(stage)
+        if b is None:
+            for o in bars.values():
+                o.close()
+            b = bars[stage] = tqdm(total=100, desc=f"calibrate: {stage}", unit="%",
+                                   file=sys.stderr,
+                                   bar_format="{l_bar}{bar}| [{elapsed}<{remaining}]")
+        b.n = round(100 * f, 1)
+        b.refresh()
+
+    rep = calibrate(targets, args.draws, args.seed, progress)
+    for b in bars.values():
+        b.close()
+    doc = write_report(rep, targets, args.out)
+    out = Path(args.out)
+    for k, v in doc["fitted"].items():
+        print(f"fitted {k} = {v['value']:.5g} +- {v['std']:.2g}"
+              + ("" if v["identified"] else " (unidentified by the fit targets)"))
+    n_ok = sum(r["holds"] for r in rep.predict_rows)
+    print(f"predicted targets holding: {n_ok} of {len(rep.predict_rows)}; stiffness limit "
+          f"{doc['simulated_max_stable_stiffness_n_per_mm']:.3g} N/mm simulated, "
+          f"{doc['linear_max_stable_stiffness_n_per_mm']:.3g} N/mm linear")
+    print(f"configuration: {out / 'calibrated.toml'}; report: {out / 'report.md'}")
+    return 0

@@ -1,0 +1,197 @@
+"""The targets file: what the paper reports, what is free, what is assumed.
+
+A targets file (TOML, ``calibration/targets/<preset>.toml``) has ``[[fit]]`` and
+``[[predict]]`` tables (one result of the paper each, with its source, value,
+definition and tolerance), ``[[free]]`` tables (the parameters the fit may move,
+each a design choice or an assumed value, with a range and its reason) and
+``[[assumed]]`` tables (the assumed values the Monte Carlo draws). Unknown keys,
+parameter paths that do not exist and empty ranges are refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..params import DeviceConfig, ParameterError
+from ..params.io import read_toml
+
+CHECKS = ("at_most", "below", "within_rel", "equals", "decreasing_with_tq", "within_abs")
+KINDS = ("design", "assumed")
+DEFAULT_TARGETS = Path(__file__).parent / "targets" / "takaiwa2014.toml"
+
+
+@dataclass(frozen=True)
+class Target:
+    """One reported result of the paper."""
+
+    id: str
+    group: str  # "fit" or "predict"
+    experiment: str
+    metric: str
+    source: str
+    definition: str
+    value: Any = None
+    tolerance: float | None = None
+    unit: str = ""
+    setting: str | None = None
+    axes: tuple[str, ...] = ("x",)
+    check: str = "within_abs"
+
+
+@dataclass(frozen=True)
+class FreeParam:
+    key: str
+    low: float
+    high: float
+    kind: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class AssumedParam:
+    key: str
+    low: float
+    high: float
+    reason: str
+
+
+@dataclass(frozen=True)
+class DerivedParam:
+    key: str
+    rule: str
+    reason: str
+
+
+def _high_frequency_match(cfg: DeviceConfig) -> float:
+    """Kpn = Tpn Kp/Tp of the plant linearised at the valve null (N/V)."""
+    from ..plant.linearize import linearize
+
+    return cfg.controller.nominal_time_constant_s * linearize(cfg).gain_rate_n_per_s_v
+
+
+RULES = {"high_frequency_match": _high_frequency_match}
+
+
+@dataclass(frozen=True)
+class Targets:
+    preset: str
+    seed: int
+    fit: tuple[Target, ...]
+    predict: tuple[Target, ...]
+    free: tuple[FreeParam, ...]
+    assumed: tuple[AssumedParam, ...]
+    derived: tuple[DerivedParam, ...] = ()
+    path: str = ""
+
+    def configure(self, base: DeviceConfig, values: dict[str, float]) -> DeviceConfig:
+        """``base`` with the free ``values`` set, then the derived values by their rules."""
+        cfg = apply_values(base, values)
+        if self.derived:
+            cfg = apply_values(cfg, {d.key: RULES[d.rule](cfg) for d in self.derived})
+        return cfg
+
+
+def get_value(cfg: DeviceConfig, key: str) -> float:
+    """The value at ``section.field`` of a configuration."""
+    section, _, name = key.partition(".")
+    try:
+        return getattr(getattr(cfg, section), name)
+    except AttributeError:
+        raise ParameterError(f"{key}: no such configuration parameter") from None
+
+
+def apply_values(cfg: DeviceConfig, values: dict[str, float]) -> DeviceConfig:
+    """``cfg`` with ``{"section.field": value}`` replaced (validated like any configuration)."""
+    by_section: dict[str, dict[str, float]] = {}
+    for key, v in values.items():
+        get_value(cfg, key)
+        section, _, name = key.partition(".")
+        by_section.setdefault(section, {})[name] = float(v)
+    changes = {s: getattr(cfg, s).replace(**d) for s, d in by_section.items()}
+    return cfg.replace(**changes)
+
+
+def _fields(cls) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
+def _make(cls, table: dict, where: str, **extra):
+    allowed = _fields(cls) - set(extra)
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ParameterError(f"{where}: unknown key(s) {', '.join(unknown)}; "
+                             f"allowed {', '.join(sorted(allowed))}")
+    try:
+        return cls(**table, **extra)
+    except TypeError as e:
+        raise ParameterError(f"{where}: {e}") from None
+
+
+def parse_targets(doc: dict, path: str = "") -> Targets:
+    """Validate a parsed targets document (see the module docstring)."""
+    from ..params import preset as load_preset
+
+    top = {"preset", "seed", "fit", "predict", "free", "assumed", "derived"}
+    unknown = sorted(set(doc) - top)
+    if unknown:
+        raise ParameterError(f"targets: unknown key(s) {', '.join(unknown)}")
+    base = load_preset(doc.get("preset", "takaiwa2014"))
+    groups = {}
+    for g in ("fit", "predict"):
+        out = []
+        for i, t in enumerate(doc.get(g, [])):
+            t = dict(t)
+            if "axes" in t:
+                t["axes"] = tuple(t["axes"])
+            tgt = _make(Target, t, f"targets.{g}[{i}]", group=g)
+            if tgt.check not in CHECKS:
+                raise ParameterError(f"targets.{g}[{i}].check: {tgt.check!r} is not one of "
+                                     f"{', '.join(CHECKS)}")
+            if tgt.check in ("within_rel", "within_abs") and not (
+                    tgt.tolerance is not None and tgt.tolerance > 0):
+                raise ParameterError(f"targets.{g}[{i}].tolerance: must be > 0 for "
+                                     f"check {tgt.check!r}")
+            out.append(tgt)
+        groups[g] = tuple(out)
+    if not groups["fit"]:
+        raise ParameterError("targets: no [[fit]] targets")
+    free = []
+    for i, f in enumerate(doc.get("free", [])):
+        p = _make(FreeParam, f, f"targets.free[{i}]")
+        get_value(base, p.key)
+        if p.kind not in KINDS:
+            raise ParameterError(f"targets.free[{i}].kind: must be one of {KINDS}")
+        if not p.low < p.high:
+            raise ParameterError(f"targets.free[{i}]: low must be < high")
+        free.append(p)
+    assumed = []
+    for i, a in enumerate(doc.get("assumed", [])):
+        p = _make(AssumedParam, a, f"targets.assumed[{i}]")
+        get_value(base, p.key)
+        if not p.low < p.high:
+            raise ParameterError(f"targets.assumed[{i}]: low must be < high")
+        assumed.append(p)
+    derived = []
+    for i, d in enumerate(doc.get("derived", [])):
+        p = _make(DerivedParam, d, f"targets.derived[{i}]")
+        get_value(base, p.key)
+        if p.rule not in RULES:
+            raise ParameterError(f"targets.derived[{i}].rule: {p.rule!r} is not one of "
+                                 f"{', '.join(RULES)}")
+        derived.append(p)
+    if not free:
+        raise ParameterError("targets: no [[free]] parameters")
+    seed = doc.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ParameterError(f"targets.seed: must be an integer >= 0, got {seed!r}")
+    return Targets(doc.get("preset", "takaiwa2014"), seed, groups["fit"], groups["predict"],
+                   tuple(free), tuple(assumed), tuple(derived), path)
+
+
+def load_targets(path: str | Path | None = None) -> Targets:
+    """Read a targets file (default: the shipped ``takaiwa2014.toml``)."""
+    p = DEFAULT_TARGETS if path is None else Path(path)
+    return parse_targets(read_toml(p, "targets file"), str(p))

@@ -1,0 +1,150 @@
+"""The stiffness limit of a configuration: on the nonlinear simulator and linearised.
+
+One stability probe and one limit search, used by ``palpsim analyze``, ``palpsim
+reproduce``, ``palpsim calibrate``, the Monte Carlo and the trainer's guard:
+
+* **Probe.** The stiffness experiment's press (Fig. 10,
+  :class:`palpsim.experiments.stiffness.Scenario`): the fingertip presses into a
+  wall of stiffness K and back out, with a firm tap while in contact (friction can
+  hold a smoothly pressed platform still, so a smooth ramp alone does not test
+  stability); the verdict is :mod:`palpsim.experiments.detector`'s.
+* **Nonlinear limit** (:func:`simulated_stiffness_limits`): scan-then-refine.
+  Stability need not be monotonic in K, so a grid of K is scanned first (one
+  batch-kernel call per K for all configurations) and the limit is the first
+  unstable grid point, refined by bisection between it and the stable point below
+  it. Every K below the returned limit on the grid was found stable.
+* **Linear limit** (:func:`linear_stiffness_limit`): the sampled-data loop
+  (:mod:`palpsim.analysis.models`) linearised at the operating point the probe
+  reaches in contact at that stiffness (generation force and piston position of
+  the finger-wall equilibrium at the tap), found by a fixed-point iteration
+  K -> operating point(K) -> limit. Friction is left out of the linear loop: once
+  an oscillation is large enough to slide the platform, Coulomb friction's
+  describing-function damping 4 Fc / (pi A w) is small, so the large-perturbation
+  limit the probe measures is that of the frictionless loop at the contact point.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..params import DeviceConfig
+from . import detector
+from .stiffness import Scenario, press_operator
+
+K_GRID_N_PER_M = tuple(float(k) for k in np.arange(500.0, 5000.1, 250.0))
+N_REFINE = 5
+
+
+def _stable_many(cfgs: Sequence[DeviceConfig], ks: Sequence[float], sc: Scenario) -> np.ndarray:
+    """Detector verdict of the probe for configuration ``cfgs[j]`` at stiffness ``ks[j]``."""
+    from ..simulate.run import SETTLE_S, simulate_batch
+    from ..tissue.presets import wall
+
+    op = press_operator(cfgs[0], sc, sc.push_duration_s)
+    same = all(k == ks[0] for k in ks)
+    kw = ({"tissue": wall(sc.wall_position_m, 0, ks[0])} if same else
+          {"tissues": [wall(sc.wall_position_m, 0, k) for k in ks]})
+    rec = simulate_batch(list(cfgs), sc.duration_s, op, settle_s=SETTLE_S, seed=sc.seed, **kw)
+    x = rec["encoder_position_m"][:, 0]
+    f = rec["force_sensor_n"][:, 0]
+    x, f = (x[:, None], f[:, None]) if x.ndim == 1 else (x, f)
+    dt = float(rec.time_s[1] - rec.time_s[0])
+    ok = np.array([v.stable for v in detector.detect_oscillation_many(x, dt)])
+    from . import metrics
+
+    slope = np.array([metrics.measured_stiffness_n_per_mm(x[:, j], f[:, j], sc.wall_position_m)
+                      for j in range(x.shape[1])])
+    return ok, slope
+
+
+@dataclass(frozen=True)
+class SimulatedLimits:
+    """Nonlinear stiffness limits (N/m), one per configuration.
+
+    ``limit_n_per_m[j]``: bisected boundary between ``stable_n_per_m[j]`` (stable)
+    and ``unstable_n_per_m[j]`` (first unstable); ``inf`` when the whole grid was
+    stable, 0 when its first point was already unstable.
+    """
+
+    limit_n_per_m: np.ndarray
+    stable_n_per_m: np.ndarray
+    unstable_n_per_m: np.ndarray
+    grid_n_per_m: tuple[float, ...]
+    grid_stable: np.ndarray  # (n_grid, n_cfg)
+    grid_slope_n_per_mm: np.ndarray  # (n_grid, n_cfg) measured force-displacement slope
+
+
+def simulated_stiffness_limits(cfgs: Sequence[DeviceConfig], scenario: Scenario | None = None,
+                               grid_n_per_m: Sequence[float] = K_GRID_N_PER_M,
+                               n_refine: int = N_REFINE,
+                               progress: Callable[[float], None] | None = None
+                               ) -> SimulatedLimits:
+    """Scan-then-refine stiffness limit of each configuration (see the module doc)."""
+    sc = Scenario() if scenario is None else scenario
+    cfgs = list(cfgs)
+    n = len(cfgs)
+    grid = tuple(float(k) for k in grid_n_per_m)
+    steps = len(grid) + n_refine
+    ok = np.zeros((len(grid), n), bool)
+    slope = np.zeros((len(grid), n))
+    for i, k in enumerate(grid):
+        ok[i], slope[i] = _stable_many(cfgs, [k] * n, sc)
+        if progress is not None:
+            progress((i + 1) / steps)
+    first_bad = np.array([int(np.argmax(~ok[:, j])) if (~ok[:, j]).any() else -1
+                          for j in range(n)])
+    lo = np.array([0.0 if i <= 0 else grid[i - 1] for i in first_bad])
+    hi = np.array([np.inf if i < 0 else grid[i] for i in first_bad])
+    todo = np.nonzero(first_bad > 0)[0]
+    for r in range(n_refine):
+        if len(todo):
+            mid = 0.5 * (lo[todo] + hi[todo])
+            st, _ = _stable_many([cfgs[j] for j in todo], list(mid), sc)
+            lo[todo] = np.where(st, mid, lo[todo])
+            hi[todo] = np.where(st, hi[todo], mid)
+        if progress is not None:
+            progress((len(grid) + r + 1) / steps)
+    lim = np.where(first_bad < 0, np.inf, np.where(first_bad == 0, 0.0, 0.5 * (lo + hi)))
+    return SimulatedLimits(lim, lo, hi, grid, ok, slope)
+
+
+def simulated_stiffness_limit(cfg: DeviceConfig, scenario: Scenario | None = None,
+                              progress=None) -> SimulatedLimits:
+    """:func:`simulated_stiffness_limits` of one configuration."""
+    return simulated_stiffness_limits([cfg], scenario, progress=progress)
+
+
+def contact_operating_point(cfg: DeviceConfig, k_n_per_m: float,
+                            scenario: Scenario | None = None) -> tuple[float, float]:
+    """(generation force N, piston position m) of the probe in contact at the tap.
+
+    The finger's intended position at the tap time is held against the wall through
+    the finger stiffness: depth d = k_h (x_i - x_w) / (k_h + K), force -K d (the
+    device pushes back), position x_w + d.
+    """
+    sc = Scenario() if scenario is None else scenario
+    kh = cfg.operator.finger_stiffness_n_per_m
+    tau = sc.tap_fraction
+    x_i = sc.start_m + sc.depth_m * (1.0 - abs(2.0 * tau - 1.0))
+    d = max(0.0, kh * (x_i - sc.wall_position_m) / (kh + k_n_per_m))
+    return -k_n_per_m * d, sc.wall_position_m + d
+
+
+def linear_stiffness_limit(cfg: DeviceConfig, scenario: Scenario | None = None,
+                           k_start_n_per_m: float = 2000.0, max_iter: int = 6,
+                           rtol: float = 0.01) -> float:
+    """Linear limit (N/m) at the probe's contact operating point (fixed-point iteration)."""
+    from ..analysis.models import build_loop
+    from ..analysis.stability import max_stable_stiffness
+
+    k = float(k_start_n_per_m)
+    for _ in range(max_iter):
+        f, x = contact_operating_point(cfg, k, scenario)
+        k_new = max_stable_stiffness(build_loop(cfg, force_n=f, position_m=x))
+        if abs(k_new - k) <= rtol * max(k_new, 1.0):
+            return float(k_new)
+        k = k_new
+    return float(k)

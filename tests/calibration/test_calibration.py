@@ -1,0 +1,81 @@
+"""Calibration: the targets file, the verdict rules, and a synthetic fit whose truth is known."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from palpsim.calibration import load_targets
+from palpsim.calibration.fit import evaluate, fit, parameter_std
+from palpsim.calibration.targets import parse_targets
+from palpsim.calibration.verdicts import holds, target_value
+from palpsim.params import ParameterError, preset
+
+
+def test_shipped_targets_split_fit_and_predict():
+    t = load_targets()
+    assert {x.experiment for x in t.fit} == {"force_step", "force_sine"}
+    assert {x.experiment for x in t.predict} >= {"disturbance", "stiffness", "lump_trace",
+                                                   "collapse"}
+    assert all(x.source and x.definition for x in t.fit + t.predict)
+    assert [p.key for p in t.free] == ["controller.nominal_time_constant_s"]
+
+
+def test_targets_refuse_unknown_keys_and_paths():
+    doc = {"fit": [{"id": "a", "experiment": "force_step", "metric": "time_to_63_s",
+                    "source": "s", "definition": "d", "value": 0.05, "tolerance": 0.01}],
+           "free": [{"key": "controller.nominal_time_constant_s", "low": 0.01, "high": 0.1,
+                     "kind": "design", "reason": "r"}]}
+    parse_targets(doc)
+    with pytest.raises(ParameterError, match="unknown key"):
+        parse_targets({**doc, "fitt": []})
+    bad = dict(doc, free=[dict(doc["free"][0], key="controller.no_such")])
+    with pytest.raises(ParameterError, match="no such configuration parameter"):
+        parse_targets(bad)
+    bad = dict(doc, free=[dict(doc["free"][0], low=0.2)])
+    with pytest.raises(ParameterError, match="low must be < high"):
+        parse_targets(bad)
+
+
+def test_parameter_std_flags_an_unseen_direction():
+    import numpy as np
+
+    jac = np.array([[2.0, 0.0], [0.0, 0.0], [1.0, 0.0]])
+    s = parameter_std(jac)
+    assert s[0] == pytest.approx(1 / np.sqrt(5.0))
+    assert s[1] == float("inf")
+
+
+def test_synthetic_fit_recovers_a_known_tpn():
+    """Targets made from a configuration with a known Tpn (41 ms) are fitted back to it."""
+    t = load_targets()
+    base = preset()
+    true_tpn = 0.041
+    truth = t.configure(base, {"controller.nominal_time_constant_s": true_tpn})
+    vals = evaluate([truth], t.fit)[0]
+    fit_targets, col = [], 0
+    for x in t.fit:
+        v = float(vals[col:col + len(x.axes)].mean())
+        col += len(x.axes)
+        fit_targets.append(dataclasses.replace(x, value=v))
+    synth = dataclasses.replace(t, fit=tuple(fit_targets))
+    r = fit(base, synth, seed=3, popsize=5, maxiter=8)
+    got = r.values["controller.nominal_time_constant_s"]
+    assert r.identified["controller.nominal_time_constant_s"]
+    # within the fit's own uncertainty and within 5 % of the truth
+    assert abs(got - true_tpn) <= max(2 * r.std["controller.nominal_time_constant_s"], 1e-3)
+    assert abs(got - true_tpn) <= 0.05 * true_tpn
+
+
+def test_verdict_rules():
+    t = {x.id: x for x in load_targets().predict}
+    from palpsim.experiments.base import MetricRow
+
+    rows = [MetricRow("disturbance", f"Tq={q} ms", "x", "residual_force_rms_n", v, "N", None,
+                      "n/a") for q, v in ((5, 0.30), (7, 0.31), (10, 0.33))]
+    assert holds(t["disturbance_order"], target_value(t["disturbance_order"], rows))
+    rows[1] = dataclasses.replace(rows[1], value=0.29)
+    assert not holds(t["disturbance_order"], target_value(t["disturbance_order"], rows))
+    r3 = [MetricRow("stiffness", "K=3 N/mm", "x", "stable", True, "bool", False, "differs")]
+    assert not holds(t["unstable_3"], target_value(t["unstable_3"], r3))
