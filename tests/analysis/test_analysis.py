@@ -84,8 +84,8 @@ def test_compensation_lowers_limit(cfg):
 
 # --------------------------------------------------------- against simulation
 def test_cross_validation_within_15_percent(cfg):
-    v = cross_validate(cfg, n_steps=4)
-    assert abs(v["like_for_like_error"]) < 0.15
+    v = cross_validate(cfg)
+    assert abs(v["linear_vs_simulated_error"]) < 0.15
     lo, hi = v["simulated_without_friction_bracket_n_per_m"]
     assert lo < hi
 

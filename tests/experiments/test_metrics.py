@@ -67,26 +67,6 @@ def test_measured_stiffness_uses_contact_part_only():
     assert math.isnan(m.measured_stiffness_n_per_mm(x, f, 0.01))
 
 
-def oscillation(growth_per_s, t_end=4.0, f=6.5, a0=0.02):
-    t = np.arange(0, t_end, 0.005)
-    slow = 0.05 * np.sin(2 * np.pi * 0.25 * t)  # voluntary motion: ignored
-    return t, slow + a0 * np.exp(growth_per_s * t) * np.sin(2 * np.pi * f * t)
-
-
-def test_growing_oscillation_is_unstable_damped_is_stable():
-    _, grow = oscillation(+1.0)
-    _, damp = oscillation(-8.0, a0=0.2)  # a big contact bump that dies out
-    assert not m.stable(grow, 0.005, threshold=0.01)
-    assert m.stable(damp, 0.005, threshold=0.01)
-
-
-def test_sustained_limit_cycle_is_unstable_quiet_is_stable():
-    _, cyc = oscillation(0.0, a0=0.1)
-    assert not m.stable(cyc, 0.005, threshold=0.01)
-    rng = np.random.default_rng(0)
-    assert m.stable(rng.normal(0, 5e-4, 800), 0.005, threshold=0.01)
-
-
 def test_highpass_removes_slow_motion():
     t = np.arange(0, 4, 0.005)
     slow = np.sin(2 * np.pi * 0.5 * t)

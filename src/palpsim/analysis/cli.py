@@ -128,14 +128,12 @@ def _print_text(res: dict) -> None:
           f"{z['virtual_damping_n_s_per_m'][i]:g} N s/m")
     if "validation" in res:
         v = res["validation"]
-        p(f"\ncross-validation ({v['n_simulations']} nonlinear simulations, "
-          f"{v['wall_time_s']:.1f} s):")
+        p(f"\ncross-validation ({v['wall_time_s']:.1f} s):")
         p(f"  linear at the contact point {v['predicted_contact_n_per_m'] / 1e3:.3f} N/mm vs "
-          f"simulated without friction {v['simulated_without_friction_n_per_m'] / 1e3:.3f} N/mm"
-          f" ({v['like_for_like_error']:+.1%})")
-        p(f"  linear at null {v['predicted_null_n_per_m'] / 1e3:.3f} N/mm vs simulated with "
-          f"friction {v['simulated_n_per_m'] / 1e3:.3f} N/mm ({v['null_vs_simulated_error']:+.1%}"
-          "; friction damps small oscillations)")
+          f"simulated {v['simulated_n_per_m'] / 1e3:.3f} N/mm "
+          f"({v['linear_vs_simulated_error']:+.1%}); simulated without friction "
+          f"{v['simulated_without_friction_n_per_m'] / 1e3:.3f} N/mm "
+          f"({v['like_for_like_error']:+.1%})")
     if "recommendation" in res:
         r = res["recommendation"]
         p(f"\nrecommendation: Tq = {r['q_time_constant_s'] * 1e3:.1f} ms, m_hat = "

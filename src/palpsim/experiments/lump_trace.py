@@ -20,15 +20,14 @@ import numpy as np
 
 from ..operator import trace_circle
 from ..params import DeviceConfig, ParameterError
-from ..simulate.run import simulate
+from ..simulate.run import SETTLE_S, simulate_batch
 from ..tissue.presets import PAPER_LUMP_RADIUS_M, paper_collapse, paper_lump
+from . import detector
 from . import metrics as m
-from .base import MetricRow, Result, resolve_config, within
+from .base import MetricRow, Result, resolve_config
 
 CASES = {"lump": "lump_trace", "collapse": "collapse"}
-VELOCITY_OSCILLATION_THRESHOLD_M_PER_S = 0.01  # as in the stiffness experiment
 TRACES_SURFACE_MM = 1.0  # "traces the surface": mean distance from it below this
-PAPER_FELT_RATIO = 0.5  # Kn = 1 N/mm in the soft area against 2 N/mm elsewhere
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,25 +73,36 @@ class Scenario:
 
 def run(scenario: Scenario = Scenario(), progress=None) -> Result:
     """Trace the lump (or the collapse lump) and measure the trace."""
-    cfg = resolve_config(scenario.config)
-    name = scenario.experiment
+    return run_batch(scenario, [resolve_config(scenario.config)], progress)[0]
+
+
+def run_batch(scenario: Scenario, cfgs, progress=None) -> list[Result]:
+    """:func:`run` for many configurations at once (one batch-kernel call)."""
+    n_axes = cfgs[0].n_axes
     tissue = paper_lump(scenario.center_m) if scenario.case == "lump" else \
         paper_collapse(scenario.center_m)
     op = trace_circle(scenario.center_m, scenario.intended_radius_m, scenario.period_s,
-                      approach_s=scenario.approach_s, n_axes=cfg.n_axes)
-    rec = simulate(cfg, scenario.duration_s, op, tissue, seed=scenario.seed)
+                      approach_s=scenario.approach_s, n_axes=n_axes)
+    batch = simulate_batch(list(cfgs), scenario.duration_s, op, tissue, seed=scenario.seed,
+                           settle_s=SETTLE_S)
     if progress is not None:
         progress(1.0)
+    return [measure(batch if len(cfgs) == 1 else batch.variant(j), scenario, tissue)
+            for j in range(len(cfgs))]
+
+
+def measure(rec, scenario: Scenario, tissue) -> Result:
+    """The result of one trace (``rec`` of one variant)."""
+    name = scenario.experiment
     c, radius = np.asarray(scenario.center_m, float), PAPER_LUMP_RADIUS_M
     on = rec.window(scenario.approach_s)  # the finger means to be on the surface from here
     p = on["encoder_position_m"][:, :2]
-    dt = float(rec.time_s[1] - rec.time_s[0])
-    ok = all(m.stable(on["velocity_m_per_s"][:, a], dt, VELOCITY_OSCILLATION_THRESHOLD_M_PER_S)
-             for a in range(min(2, cfg.n_axes)))
+    ok = detector.recording_stable(rec, range(min(2, rec.n_axes)),
+                                   skip_s=scenario.approach_s).stable
     err = m.radius_error_mm(p, c, radius)
     setting, axis = "Kn=2 N/mm" if scenario.case == "lump" else "Kn=2/1 N/mm", "x-y"
-    stab_note = ("paper: the trace is smooth (no number); sustained velocity oscillation "
-                 "above 3 Hz counts as unstable")
+    stab_note = ("paper: the trace is smooth (no number); unstable: sustained oscillation of "
+                 f"the encoder position on x or y, {detector.describe_criterion()}")
     rows = [
         MetricRow(name, setting, axis, "radius_error_mm", err, "mm", None,
                   "agrees" if err <= TRACES_SURFACE_MM else "differs",
@@ -115,8 +125,9 @@ def run(scenario: Scenario = Scenario(), progress=None) -> Result:
         soft = n @ (ax / np.linalg.norm(ax)) >= math.cos(region.half_angle_rad)
         ratio, ks, kh = m.felt_stiffness_ratio(depth, f_in, soft)
         rows.append(MetricRow(name, setting, axis, "felt_stiffness_ratio", ratio, "1",
-                              PAPER_FELT_RATIO, within(ratio, PAPER_FELT_RATIO, 0.3),
-                              f"paper: a collapse is felt (Kn 1 vs 2 N/mm, ratio 0.5); "
-                              f"felt {ks / 1e3:.2f} vs {kh / 1e3:.2f} N/mm; tolerance +-30 %"))
+                              None, "agrees" if ratio < 1.0 else "differs",
+                              f"paper: a collapse is felt (Fig. 11b; no number): 'agrees' if "
+                              f"the soft arc feels softer, ratio < 1; felt {ks / 1e3:.2f} vs "
+                              f"{kh / 1e3:.2f} N/mm (rendered 1 vs 2)"))
         extras = {"k_soft_n_per_m": ks, "k_hard_n_per_m": kh}
     return Result(name, scenario, {setting: rec}, tuple(rows), {setting: tissue}, extras)

@@ -15,7 +15,7 @@ import numpy as np
 __all__ = [
     "rise_time_10_90_s", "time_to_63_s", "overshoot_pct", "steady_state_error_n",
     "fit_sinusoid", "gain", "phase_lag_deg", "residual_force_rms_n", "residual_force_peak_n",
-    "linear_slope", "measured_stiffness_n_per_mm", "highpass", "windowed_rms", "stable",
+    "linear_slope", "measured_stiffness_n_per_mm", "highpass", "windowed_rms",
     "radius_error_mm", "max_penetration_mm", "felt_stiffness_ratio",
 ]
 
@@ -176,37 +176,6 @@ def windowed_rms(y, n_window: int) -> np.ndarray:
     if k == 0:
         return np.array([float(np.sqrt(np.mean(y**2)))]) if len(y) else np.zeros(0)
     return np.sqrt(np.mean(y[: k * n_window].reshape(k, n_window) ** 2, axis=1))
-
-
-def stable(signal, dt_s: float, threshold: float, cutoff_hz: float = 3.0,
-           window_s: float = 0.25, sustained_s: float = 1.0) -> bool:
-    """Instability detector: False if a sustained oscillation above ``cutoff_hz`` is present.
-
-    The signal (e.g. platform velocity, m/s) is high-passed (:func:`highpass`)
-    and cut into windows of ``window_s``; the run is unstable if the window RMS
-    stays above ``threshold`` for at least ``sustained_s`` without a break. A
-    decaying transient (a bump on contact) is therefore stable, a growing or
-    limit-cycle oscillation is not. Slow voluntary motion (below the cut-off)
-    is ignored.
-
-    Parameters
-    ----------
-    signal : array, sampled every ``dt_s`` seconds
-    dt_s : float, sample period (s)
-    threshold : float, RMS level (signal unit) that counts as oscillating
-    cutoff_hz : float, high-pass cut-off (Hz); palpation itself is at most ~1 Hz
-    window_s, sustained_s : float, window length and required duration (s)
-    """
-    h = highpass(signal, dt_s, cutoff_hz)
-    nw = max(1, int(round(window_s / dt_s)))
-    r = windowed_rms(h, nw) > threshold
-    need = max(1, int(math.ceil(sustained_s / window_s)))
-    run = 0
-    for above in r:
-        run = run + 1 if above else 0
-        if run >= need:
-            return False
-    return True
 
 
 # -- lump trace and collapse (Fig. 11) -----------------------------------------------

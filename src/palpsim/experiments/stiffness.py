@@ -8,8 +8,8 @@ stroke end); the wall sits at x = -15 mm (10 mm in that coordinate). The
 paper: the force-displacement slope follows K = 1 and 2 N/mm with a small
 error from friction; K = 3 N/mm made the system unstable.
 
-Stability is not asserted: :func:`palpsim.experiments.metrics.stable` looks
-for a sustained oscillation of the platform velocity above 3 Hz. The runs
+Stability is not asserted: :func:`palpsim.experiments.detector.detect_oscillation`
+looks for a sustained oscillation of the platform position (encoder) above 3 Hz. The runs
 render stiffnesses above the controller's stability guard
 (``controller.max_stiffness_n_per_m``) on purpose, as the paper did; the guard
 is applied by the device layer, not by :func:`palpsim.simulate.run.simulate`.
@@ -23,13 +23,14 @@ from ..operator import push_into
 from ..params import DeviceConfig, ParameterError
 from ..simulate.run import simulate
 from ..tissue.presets import wall
+from . import detector
 from . import metrics as m
 from .base import AXES, MetricRow, Result, resolve_config, within
 
 NAME = "stiffness"
 PAPER_DISPLACEMENT_OFFSET_M = 0.025  # paper displacement = x + 25 mm
 PAPER_STABLE = {1000.0: True, 2000.0: True, 3000.0: False}
-VELOCITY_OSCILLATION_THRESHOLD_M_PER_S = 0.01  # noise floor ~0.0005 m/s, limit cycles ~0.1
+STIFFNESS_TOLERANCE_REL = 0.10  # the issue and the calibration targets: within 10 %
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +50,12 @@ class Scenario:
     hold_s, tail_s : free time before and after the press (s)
     sensitivity_push_durations_s : extra press durations (s) run for every K to
         show how stability depends on the pressing speed (empty: none)
+    tap_m : a firm tap of the finger while in contact: the intended position jumps
+        by this much for 30 ms at ``tap_fraction`` of the press (0: no tap). With
+        friction, a smoothly pressed platform can stick while the loop is unstable;
+        the tap makes the verdict one of stability against a perturbation, the way
+        an operator's finger perturbs the device
+    tap_fraction : when the tap comes, as a fraction of the press (in contact)
     config, seed : as in :class:`palpsim.experiments.force_step.Scenario`
     """
 
@@ -60,6 +67,8 @@ class Scenario:
     hold_s: float = 0.5
     tail_s: float = 0.5
     sensitivity_push_durations_s: tuple[float, ...] = (4.0, 16.0)
+    tap_m: float = 0.002
+    tap_fraction: float = 0.3
     config: DeviceConfig | None = None
     seed: int | None = None
 
@@ -78,20 +87,24 @@ def setting_label(k_n_per_m: float) -> str:
     return f"K={k_n_per_m / 1e3:g} N/mm"
 
 
+def press_operator(cfg, scenario: Scenario, push_duration_s: float):
+    """The operator of one press (with the scenario's tap)."""
+    return push_into(0, scenario.start_m, scenario.depth_m, push_duration_s, cfg.n_axes,
+                     hold_s=scenario.hold_s, tap_m=scenario.tap_m,
+                     tap_time_s=scenario.hold_s + scenario.tap_fraction * push_duration_s)
+
+
 def press(cfg, scenario: Scenario, k_n_per_m: float, push_duration_s: float):
     """One press into a wall of stiffness ``k_n_per_m``: (recording, tissue)."""
     tissue = wall(scenario.wall_position_m, 0, k_n_per_m)
-    op = push_into(0, scenario.start_m, scenario.depth_m, push_duration_s, cfg.n_axes,
-                   hold_s=scenario.hold_s)
+    op = press_operator(cfg, scenario, push_duration_s)
     dur = scenario.hold_s + push_duration_s + scenario.tail_s
     return simulate(cfg, dur, op, tissue, seed=scenario.seed), tissue
 
 
 def is_stable(rec, axis: int = 0) -> bool:
-    """Sustained-oscillation detector on the platform velocity of ``axis``."""
-    dt = float(rec.time_s[1] - rec.time_s[0])
-    return m.stable(rec["velocity_m_per_s"][:, axis], dt,
-                    VELOCITY_OSCILLATION_THRESHOLD_M_PER_S)
+    """Sustained-oscillation detector (:mod:`.detector`) on the encoder position of ``axis``."""
+    return detector.recording_stable(rec, [axis]).stable
 
 
 def run(scenario: Scenario = Scenario(), progress=None) -> Result:
@@ -115,8 +128,9 @@ def run(scenario: Scenario = Scenario(), progress=None) -> Result:
         k_mm = k / 1e3
         paper_ok = PAPER_STABLE.get(k)
         if paper_ok:
-            kv = within(k_meas, k_mm, 0.15)
-            knote = "paper: slope follows K (small error from friction); tolerance +-15 %"
+            kv = within(k_meas, k_mm, STIFFNESS_TOLERANCE_REL)
+            knote = ("paper: slope follows K (small error from friction); tolerance "
+                     f"+-{STIFFNESS_TOLERANCE_REL * 100:g} %")
             if not ok:
                 knote += "; the run oscillates, so the slope is not a stiffness"
         else:
@@ -127,8 +141,8 @@ def run(scenario: Scenario = Scenario(), progress=None) -> Result:
                       k_mm if paper_ok else None, kv, knote),
             MetricRow(NAME, label, AXES[0], "stable", bool(ok), "bool", paper_ok,
                       "n/a" if paper_ok is None else ("agrees" if ok == paper_ok else "differs"),
-                      "sustained velocity oscillation above 3 Hz "
-                      f"(RMS > {VELOCITY_OSCILLATION_THRESHOLD_M_PER_S} m/s for 1 s)"),
+                      "unstable: sustained oscillation of the encoder position, "
+                      f"{detector.describe_criterion()}"),
         ]
         for pd in scenario.sensitivity_push_durations_s:
             r2, _ = press(cfg, scenario, k, pd)
