@@ -15,6 +15,25 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-backg
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
 
 
+def ui_lump_stiffness_n_per_m(stiffness_limit_n_per_m: float) -> float:
+    """Kn of the lump the UI tests render: the paper's 2 N/mm, or half the guard if lower.
+
+    Half the guard keeps the loop steady with the preset finger whatever the
+    preset's computed limit (while the preset's limit is 0.57 N/mm, the paper's
+    2 N/mm lump oscillates with its 5 N s/m finger).
+    """
+    return min(2000.0, 0.5 * stiffness_limit_n_per_m)
+
+
+def ui_lump_case(init: dict) -> dict:
+    """The paper's central lump (radius 10 mm) at the test stiffness, from an ``init`` message."""
+    kn = ui_lump_stiffness_n_per_m(init["config"]["stiffness_limit_n_per_m"])
+    return {"description": "UI tests: the paper's lump at a stiffness below the guard",
+            "lumps": [{"shape": "sphere", "name": "paper lump", "center_m": [0.0, 0.0],
+                       "radius_m": 0.01, "normal_stiffness_n_per_m": kn,
+                       "tangential_stiffness_n_per_m": 0.0}]}
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -38,7 +57,9 @@ class Server:
             stdout=self.log, stderr=subprocess.STDOUT)
 
     def start(self) -> None:
-        t_end = time.monotonic() + 30
+        # the session computes its stiffness guard at start (stiffness_limit(cfg): the first
+        # call in a fresh process compiles and imports for 5-20 s on a small VM)
+        t_end = time.monotonic() + 120
         while True:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"palpsim serve exited with {self.proc.returncode}")
@@ -46,7 +67,7 @@ class Server:
                 if s.connect_ex(("127.0.0.1", self.port)) == 0:
                     return
             if time.monotonic() > t_end:
-                raise RuntimeError("palpsim serve did not start")
+                raise RuntimeError("palpsim serve did not start within 120 s")
             time.sleep(0.1)
 
     def stop(self) -> None:
@@ -61,7 +82,11 @@ class Server:
 @pytest.fixture(scope="session")
 def server(tmp_path_factory):
     srv = Server(tmp_path_factory.mktemp("trainer"), _free_port())
-    srv.start()
+    try:
+        srv.start()
+    except BaseException:
+        srv.stop()  # no orphaned server when it did not come up in time
+        raise
     yield srv
     srv.stop()
 

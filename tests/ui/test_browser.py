@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import ui_lump_case
 from PIL import Image
 
 pytestmark = pytest.mark.browser
@@ -38,6 +39,44 @@ def _wait_state(pg, pred, timeout_s=8.0):
     raise AssertionError(f"state never satisfied the condition; last: {st}")
 
 
+def _use_ui_lump(pg) -> dict:
+    """Render the paper's central lump at the UI tests' stiffness (below the guard).
+
+    The shared server starts with whatever default case its guard allows, and
+    earlier tests edit the case: every test that touches a lump sets its own.
+    """
+    init = pg.evaluate("window.__palpsim.init")
+    case = ui_lump_case(init)
+    pg.evaluate("(c) => window.__palpsim.send({type: 'set_case', case: c})", case)
+    kn = case["lumps"][0]["normal_stiffness_n_per_m"]
+    pg.wait_for_function("(kn) => { const c = window.__palpsim.case; return c && c.lumps.length"
+                         " === 1 && c.lumps[0].normal_stiffness_n_per_m === kn && "
+                         "c.lumps[0].center_m[0] === 0 && c.lumps[0].center_m[1] === 0; }",
+                         arg=kn, timeout=5000)
+    return {"kn": kn, "radius_m": case["lumps"][0]["radius_m"],
+            "finger_k": init["config"]["finger_stiffness_n_per_m"]}
+
+
+def _glide_finger(pg, x_m, y_m, duration_ms=600):
+    """Move the finger intent to (x, y) in 20 ms steps, as a hand would, not in one jump.
+
+    With the preset's finger (5 N s/m) a step of the intent overshoots by 20-40 %:
+    a 13 mm jump from inside the lump back to y = -18 mm carries the finger past
+    the 23 mm soft limit and the supervisor stops the loop.
+    """
+    pg.evaluate("""([x1, y1, n]) => new Promise((done) => {
+        const s = window.__palpsim.lastState, x0 = s.intent_position_m[0],
+              y0 = s.intent_position_m[1];
+        let k = 0;
+        const t = setInterval(() => {
+          k++;
+          const a = k / n;
+          window.__palpsim.send({type: 'finger', press_force_n: 0, position_m: k >= n ? [x1, y1] :
+                                 [x0 + a * (x1 - x0), y0 + a * (y1 - y0)]});
+          if (k >= n) { clearInterval(t); done(); }
+        }, 20); })""", [x_m, y_m, max(1, duration_ms // 20)])
+
+
 def _move_finger(pg, x_mm, y_mm, press_n=None):
     px, py = pg.evaluate(f"window.__palpsim.projectMm({x_mm}, {y_mm})")
     return px, py
@@ -58,6 +97,12 @@ def test_page_renders_webgl_and_measures_rates(page):
 
 
 def test_drag_into_lump_pushes_finger_back_and_shows_force(page):
+    lump = _use_ui_lump(page)
+    # at rest with the intent at the centre: the finger spring (kf, pulled in by r) balances
+    # the lump (Kn, pressed in by R - r): r = Kn R / (kf + Kn), force kf r
+    kn, big_r, kf = lump["kn"], lump["radius_m"], lump["finger_k"]
+    r_eq = kn * big_r / (kf + kn)
+    f_eq = kf * r_eq
     # start below the central paper lump (radius 10 mm), then drag to its centre
     x0, y0 = _move_finger(page, 0.0, -18.0)
     page.mouse.move(x0, y0)
@@ -68,25 +113,31 @@ def test_drag_into_lump_pushes_finger_back_and_shows_force(page):
         page.mouse.move(x, y)
         page.wait_for_timeout(40)
     st = _wait_state(page, lambda s: s["intent_position_m"][1] > -0.0005
-                     and abs(s["force_n"][1]) > 1.0)
+                     and abs(s["force_n"][1]) > 0.5 * f_eq)
     page.wait_for_timeout(1000)
     st = _state(page)
     page.mouse.up()
     pos = np.array(st["position_m"])
     r = np.hypot(*pos)
-    assert 0.006 < r < 0.0105, f"finger should rest near the lump surface, at r = {r * 1e3:.1f} mm"
-    assert np.hypot(*st["force_n"]) > 1.0
-    assert np.hypot(*st["reference_force_n"]) > 1.0
+    assert 0.6 * r_eq < r < big_r + 5e-4, (
+        f"finger should rest near r = {r_eq * 1e3:.1f} mm (Kn = {kn:g} N/m), "
+        f"at r = {r * 1e3:.1f} mm")
+    assert np.hypot(*st["force_n"]) > 0.6 * f_eq
+    assert np.hypot(*st["reference_force_n"]) > 0.6 * f_eq
     # the force pushes the finger outward (back toward the surface)
     assert np.dot(st["reference_force_n"], pos) > 0
-    page.evaluate("window.__palpsim.send({type: 'finger', position_m: [0, -0.018]})")
+    _glide_finger(page, 0.0, -0.018)
     _wait_state(page, lambda s: abs(s["position_m"][1] + 0.018) < 2e-3)
+    page.wait_for_timeout(500)
+    st = _state(page)
+    assert st["running"] and not st["faulted"], st["fault"]
 
 
 def test_editing_a_lump_changes_the_force(page):
-    # park the finger 8 mm below the centre: inside the 10 mm lump
-    page.evaluate("window.__palpsim.send({type: 'finger', position_m: [0, -0.008], "
-                  "press_force_n: 0})")
+    lump = _use_ui_lump(page)
+    # park the finger intent 4 mm below the centre: inside the 10 mm lump (the finger
+    # rests between the intent and the surface, r = 6.9 mm at the softest test lump)
+    _glide_finger(page, 0.0, -0.004)
     _wait_state(page, lambda s: abs(s["reference_force_n"][1]) > 0.3)
     page.wait_for_timeout(800)
     f_before = abs(_state(page)["reference_force_n"][1])
@@ -98,29 +149,36 @@ def test_editing_a_lump_changes_the_force(page):
     assert f_after < 0.05 < f_before, (f_before, f_after)
     page.locator(".lump[data-index='0'] input.cx").fill("0")
     page.wait_for_function("window.__palpsim.case.lumps[0].center_m[0] === 0")
-    # beyond the stability guard: refused with the explanation shown to the user
+    # beyond the stiffness guard: refused with the limit and the reason shown to the user
+    cfg = page.evaluate("window.__palpsim.init.config")
+    lim = cfg["stiffness_limit_n_per_m"]
     kn = page.locator(".lump[data-index='0'] input.kn")
-    kn.fill("9")
+    kn.fill(f"{2.0 * lim / 1000:.2f}")
     page.wait_for_function("window.__palpsim.errors.length > 0")
     msg = page.locator("#errors").inner_text()
-    assert "stability" in msg and "N/m" in msg
+    assert "case refused" in msg and f"{lim / 1000:.3g} N/mm" in msg, msg
+    assert "stability limit" in msg or "configured cap" in msg
+    assert f"{lim / 1000:.3g} N/mm" in page.locator("#limit").inner_text()
     page.wait_for_timeout(300)
-    page.evaluate("(() => { const c = window.__palpsim.case; "
-                  "c.lumps[0].normal_stiffness_n_per_m = 2000; "
-                  "window.__palpsim.send({type: 'set_case', case: c}); "
-                  "window.__palpsim.send({type: 'finger', position_m: [0, -0.018]}); })()")
+    page.evaluate("(kn) => { const c = window.__palpsim.case; "
+                  "c.lumps[0].normal_stiffness_n_per_m = kn; "
+                  "window.__palpsim.send({type: 'set_case', case: c}); }", lump["kn"])
+    _glide_finger(page, 0.0, -0.018)
     _wait_state(page, lambda s: abs(s["position_m"][1] + 0.018) < 2e-3)
+    page.wait_for_timeout(500)
+    st = _state(page)
+    assert st["running"] and not st["faulted"], st["fault"]
 
 
 def test_second_tab_sees_the_same_session(page, browser, server):
     other = browser.new_page()
     other.goto(server.url)
     other.wait_for_function("window.__palpsim && window.__palpsim.lastState", timeout=20000)
-    page.evaluate("window.__palpsim.send({type: 'finger', position_m: [0.015, -0.015]})")
+    _glide_finger(page, 0.015, -0.015)
     other.wait_for_function("(() => { const s = window.__palpsim.lastState; "
                             "return s.intent_position_m[0] === 0.015 && s.clients >= 2; })()",
                             timeout=8000)
-    page.evaluate("window.__palpsim.send({type: 'finger', position_m: [0, -0.018]})")
+    _glide_finger(page, 0.0, -0.018)
     other.close()
 
 

@@ -4,7 +4,9 @@ import asyncio
 import json
 import threading
 
+import pytest
 import websockets
+from conftest import ui_lump_case
 
 
 async def _until(ws, mtype, timeout=5.0):
@@ -95,14 +97,19 @@ def test_second_connection_sees_the_same_session(server):
     async def go():
         async with websockets.connect(server.ws_url) as a, websockets.connect(server.ws_url) as b:
             init_b = await _until(b, "init")
-            case = init_b["case"]
+            case = ui_lump_case(init_b)
+            await a.send(json.dumps({"type": "set_case", "case": case}))
+            await _until(b, "case")
             case["lumps"][0]["radius_m"] = 0.008
             await a.send(json.dumps({"type": "set_case", "case": case}))
             got = await _until(b, "case")
-            await a.send(json.dumps({"type": "finger", "position_m": [0.02, -0.02]}))
+            # a step of the intent, kept 8 mm inside the soft limit: with the preset's
+            # 5 N s/m finger a step overshoots by ~20 % (a 20 mm step in x peaks beyond the
+            # 23 mm soft limit and the supervisor stops the loop)
+            await a.send(json.dumps({"type": "finger", "position_m": [0.012, -0.012]}))
             for _ in range(200):
                 st = await _until(b, "state")
-                if st["intent_position_m"] == [0.02, -0.02]:
+                if st["intent_position_m"] == [0.012, -0.012]:
                     break
             case["lumps"][0]["radius_m"] = 0.010
             await a.send(json.dumps({"type": "set_case", "case": case}))
@@ -111,25 +118,104 @@ def test_second_connection_sees_the_same_session(server):
 
     got, st = _run(go())
     assert got["case"]["lumps"][0]["radius_m"] == 0.008
-    assert st["intent_position_m"] == [0.02, -0.02]
+    assert st["intent_position_m"] == [0.012, -0.012]
     assert st["clients"] >= 2
 
 
+def test_init_reports_the_preset_finger_and_the_computed_guard(server):
+    from palpsim.analysis.stability import stiffness_limit
+    from palpsim.params import preset
+
+    async def go():
+        async with websockets.connect(server.ws_url) as ws:
+            return await _until(ws, "init")
+
+    cfg = _run(go())["config"]
+    p = preset()
+    op = p.operator
+    assert cfg["finger_mass_kg"] == op.finger_mass_kg
+    assert cfg["finger_stiffness_n_per_m"] == op.finger_stiffness_n_per_m
+    assert cfg["finger_damping_n_s_per_m"] == op.finger_damping_n_s_per_m  # no override
+    k = min(stiffness_limit(p), p.controller.max_stiffness_n_per_m)
+    assert cfg["stiffness_limit_n_per_m"] == pytest.approx(k, rel=1e-9)
+    g = cfg["stiffness_guard"]
+    assert g["limit_n_per_m"] == cfg["stiffness_limit_n_per_m"]
+    assert g["cap_n_per_m"] == p.controller.max_stiffness_n_per_m
+    assert f"{k / 1000:.3g} N/mm" in g["source"]
+
+
+def _lump_toml(kn, name="stiff"):
+    return (f'[[lumps]]\nshape = "sphere"\nname = "{name}"\ncenter_m = [0.0, 0.0]\n'
+            f"radius_m = 0.01\nnormal_stiffness_n_per_m = {kn!r}\n")
+
+
 def test_stability_guard_is_enforced_with_explanation(server):
+    """Edited, uploaded and server-side cases above the guard: refused, reverted, loop runs."""
     async def go():
         async with websockets.connect(server.ws_url) as ws:
             init = await _until(ws, "init")
-            case = init["case"]
-            case["lumps"][0]["normal_stiffness_n_per_m"] = 4000.0
-            await ws.send(json.dumps({"type": "set_case", "case": case}))
-            err = await _until(ws, "error")
-            back = await _until(ws, "case")
-            return init, err, back
+            lim = init["config"]["stiffness_limit_n_per_m"]
+            good = ui_lump_case(init)
+            await ws.send(json.dumps({"type": "set_case", "case": good}))
+            in_use = (await _until(ws, "case"))["case"]
+            s0 = await _until(ws, "state")
+            out = []
+            edited = json.loads(json.dumps(good))
+            edited["lumps"][0]["normal_stiffness_n_per_m"] = 1.5 * lim
+            region = json.loads(json.dumps(good))
+            region["lumps"][0]["soft_regions"] = [
+                {"axis": [0.0, 1.0], "half_angle_rad": 0.7, "normal_stiffness_n_per_m": 2 * lim}]
+            server.cases_dir.mkdir(parents=True, exist_ok=True)
+            (server.cases_dir / "too-stiff.toml").write_text(_lump_toml(1.5 * lim))
+            for msg in [{"type": "set_case", "case": edited},
+                        {"type": "set_case", "case": region},
+                        {"type": "load_case_toml", "toml": _lump_toml(1.5 * lim)},
+                        {"type": "load_case", "name": "too-stiff"}]:
+                await ws.send(json.dumps(msg))
+                err = await _until(ws, "error")
+                back = await _until(ws, "case")
+                out.append((err["message"], back["case"]))
+            await asyncio.sleep(0.5)
+            st = await _until(ws, "state")
+            while st["server_time_s"] < s0["server_time_s"] + 0.4:
+                st = await _until(ws, "state")
+            return init, in_use, out, s0, st
 
-    init, err, back = _run(go())
-    lim = init["config"]["max_stiffness_n_per_m"]
-    assert "stability" in err["message"] and f"{lim:g}" in err["message"]
-    assert back["case"]["lumps"][0]["normal_stiffness_n_per_m"] <= lim
+    init, in_use, out, s0, st = _run(go())
+    g = init["config"]["stiffness_guard"]
+    lim_txt = f"{g['limit_n_per_m'] / 1000:.3g} N/mm"
+    why = ("stability limit of this configuration" if g["binding"] == "stability"
+           else "configured cap controller.max_stiffness_n_per_m")
+    for message, back in out:
+        assert "case refused" in message and lim_txt in message and why in message, message
+        assert back == in_use  # reverted to the case in use
+    assert "soft region 0 Kn" in out[1][0]
+    assert st["running"] and not st["faulted"], st["fault"]
+    assert st["tick"] > s0["tick"]
+
+
+def test_paper_lump_at_2_n_per_mm_is_accepted_when_the_limit_allows(server):
+    from palpsim.analysis.stability import stiffness_limit
+    from palpsim.params import preset
+    k = stiffness_limit(preset())
+    if not k > 2000.0:
+        pytest.skip(f"stiffness_limit(preset()) = {k:.1f} N/m ({k / 1000:.3g} N/mm) <= 2 N/mm: "
+                    "the preset's paper lump is refused until the preset is recalibrated")
+
+    async def go():
+        async with websockets.connect(server.ws_url) as ws:
+            init = await _until(ws, "init")
+            case = ui_lump_case(init)
+            case["lumps"][0]["normal_stiffness_n_per_m"] = 2000.0
+            await ws.send(json.dumps({"type": "set_case", "case": case}))
+            while True:
+                m = json.loads(await asyncio.wait_for(ws.recv(), 5.0))
+                if m["type"] in ("case", "error"):
+                    return m
+
+    m = _run(go())
+    assert m["type"] == "case", m
+    assert m["case"]["lumps"][0]["normal_stiffness_n_per_m"] == 2000.0
 
 
 def test_token_required_off_loopback():

@@ -37,10 +37,17 @@ def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None
               record_dir: str | Path = "out/trainer"):
     """The session and the web app, validated; the loop starts with the server.
 
+    The stiffness guard is computed here, once, for ``config``
+    (:func:`palpsim.ui.guard.stiffness_guard`). A ``case`` above it is
+    refused (ParameterError with the limit and why); the default case (the
+    paper's lump) above it is not loaded: the trainer starts with no lump and
+    every tab is told why (``init.notices``).
+
     Raises
     ------
     ParameterError
-        A non-loopback host without a token, a bad config or case.
+        A non-loopback host without a token, a bad config or case, a case
+        above the stiffness guard.
     NodeModulesMissing
         three.js is not installed (``npm ci``).
     """
@@ -52,9 +59,22 @@ def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None
         raise ParameterError(f"--host {host}: serving beyond this machine needs --token T "
                              "(then open the printed URL, which carries ?token=T)")
     cfg = config if config is not None else preset()
-    tissue = load_tissue(case) if case else paper_lump()
-    session = TrainerSession(cfg, tissue)
-    return TrainerApp(session, token=token, cases_dir=cases_dir, recordings_dir=record_dir)
+    tissue = load_tissue(case) if case else None
+    session = TrainerSession(cfg)
+    notices = []
+    if tissue is not None:
+        try:
+            session.set_tissue(tissue)
+        except ParameterError as exc:
+            raise ParameterError(f"--case {case}: {exc}") from None
+    else:
+        try:
+            session.set_tissue(paper_lump())
+        except ParameterError as exc:  # refused before anything changed: no lump
+            notices.append(f"The default case (the paper's lump) was not loaded: {exc}. "
+                           "The trainer starts with no lump; add one below the limit.")
+    return TrainerApp(session, token=token, cases_dir=cases_dir, recordings_dir=record_dir,
+                      notices=notices)
 
 
 def cmd_serve(args) -> int:
@@ -74,6 +94,9 @@ def cmd_serve(args) -> int:
     shown = f"[{args.host}]" if ":" in args.host else args.host
     url = f"http://{shown}:{args.port}/" + (f"?token={args.token}" if args.token else "")
     print(f"palpsim trainer: {url}", flush=True)
+    print(f"  stiffness guard: {web.session.guard.source}", flush=True)
+    for n in web.notices:
+        print(f"  note: {n}", flush=True)
     print("  (Ctrl-C to stop; the simulated device is left in the safe state)", flush=True)
     uvicorn.run(web.app, host=args.host, port=args.port, log_level="warning",
                 ws_max_size=1 << 20, ws_ping_interval=20.0)

@@ -108,12 +108,17 @@ class TrainerApp:
         Where three.js is installed (found automatically otherwise).
     ui_rate_hz : float
         Snapshot push rate (Hz).
+    notices : sequence of str
+        Shown to every tab on connect (``init.notices``), e.g. why the default
+        case was not loaded.
     """
 
     def __init__(self, session: TrainerSession, *, token: str | None = None,
                  cases_dir: str | Path = "cases", recordings_dir: str | Path = "out/trainer",
-                 node_modules: Path | None = None, ui_rate_hz: float = 60.0) -> None:
+                 node_modules: Path | None = None, ui_rate_hz: float = 60.0,
+                 notices=()) -> None:
         self.session = session
+        self.notices = tuple(str(n) for n in notices)
         self.token = token or None
         self.cases_dir = Path(cases_dir)
         self.recordings_dir = Path(recordings_dir)
@@ -241,17 +246,21 @@ class TrainerApp:
     def _init_message(self) -> dict:
         s = self.session
         cfg = s.config
+        g = s.guard
         return {"type": "init",
-                "config": {"max_stiffness_n_per_m": s.max_stiffness_n_per_m,
+                "config": {"stiffness_limit_n_per_m": g.limit_n_per_m,
+                           "stiffness_guard": g.to_dict(),
                            "half_range_m": s.half_range_m,
                            "finger_limit_m": s.finger_limit_m,
                            "control_period_s": s.period_s,
-                           "finger_stiffness_n_per_m": cfg.operator.finger_stiffness_n_per_m,
+                           "finger_mass_kg": s.finger_mass_kg,
+                           "finger_stiffness_n_per_m": s.finger_stiffness_n_per_m,
                            "finger_damping_n_s_per_m": s.finger_damping_n_s_per_m,
                            "force_limit_n": cfg.controller.force_limit_n,
                            "max_message_chars": MAX_MESSAGE_CHARS,
                            "ui_rate_hz": self.ui_rate_hz},
                 "case": self._case_dict(), "cases": self._list_cases(),
+                "notices": list(self.notices),
                 "token_required": self.token is not None}
 
     def _case_dict(self) -> dict:
@@ -383,16 +392,7 @@ class TrainerApp:
             raise ParameterError(f"case: {exc}") from None
 
     def _apply_case(self, tissue: Tissue, origin: _Client) -> None:
-        lim = self.session.max_stiffness_n_per_m
-        try:
-            tissue.check_stiffness(lim)
-        except ParameterError as exc:
-            msg = str(exc).replace(" (pass override=True to render it anyway)", "")
-            raise ParameterError(
-                f"{msg}. Case not applied: the stability guard "
-                f"controller.max_stiffness_n_per_m = {lim:g} N/m ({lim / 1000:g} N/mm) is the "
-                "stiffest surface this closed loop renders without oscillating (the paper's "
-                "rig went unstable at 3 N/mm); lower Kn/Kt or raise the limit in the "
-                "configuration file.") from None
+        # the session checks the stiffness guard (ParameterError with the limit and why:
+        # sent to the client, whose case is reverted) and the workspace
         self.session.set_tissue(tissue)
         self._broadcast_case(origin)

@@ -24,10 +24,18 @@ from ..params import DeviceConfig, ParameterError
 from ..runtime import ControlLoop, Recorder, StateBus, make_controller, make_device, make_supervisor
 from ..runtime.control_loop import bus_layout, recorder_channels
 from ..runtime.rtcheck import warm_up
+from .guard import StiffnessGuard, stiffness_guard
 
 __all__ = ["TrainerSession"]
 
 _EDGE_MARGIN_M = 2e-3  # the finger intent stays this far inside the supervisor's soft limit
+FINGER_MAX_SPEED_M_PER_S = 0.05
+"""Fastest the simulated finger's intent follows the pointer (m/s). A mouse can jump
+across the workspace in one event, a finger cannot: palpation strokes run at a few
+cm/s. With the preset's light finger (5 N s/m) an instant jump of the intent to the
+edge overshoots the soft limit by about 1 mm (measured: a jump to 20 mm peaked at
+23.04 mm); at this speed the overshoot of the finger-platform mode (about
+v / w_n = 0.05 / 37 = 1.4 mm at most) stays inside the 2 mm edge margin."""
 _PRESS_RAMP_M = 5e-3  # pressing force fades in over this distance from the intent
 # (a shorter ramp is a stiff spring near the intent and makes the finger chatter)
 
@@ -89,10 +97,14 @@ class TrainerSession:
         device (a late slot is skipped, never caught up in a burst).
     history_s : float
         Seconds of decimated history kept on the bus for plots.
-    finger_damping_n_s_per_m : float
-        Damping of the virtual finger (N s/m). The preset operator's 5 N s/m
-        makes a 2000 N/m lump ring in a limit cycle with the 300 N/m finger;
-        30 N s/m (a relaxed fingertip pressing a model) renders it steadily.
+
+    Attributes
+    ----------
+    finger_mass_kg, finger_stiffness_n_per_m, finger_damping_n_s_per_m : float
+        The virtual finger: exactly ``config.operator.finger_*`` (no override).
+    guard : StiffnessGuard
+        The stiffness guard of ``config`` (:func:`palpsim.ui.guard.stiffness_guard`,
+        computed once here); every case is checked against it.
 
     Notes
     -----
@@ -103,15 +115,18 @@ class TrainerSession:
 
     def __init__(self, config: DeviceConfig, tissue=None, *,
                  start_position_m=(0.0, -0.018), max_lateness_s: float | None = None,
-                 history_s: float = 10.0, finger_damping_n_s_per_m: float = 30.0) -> None:
+                 history_s: float = 10.0) -> None:
         self.config = config
         self.n_axes = config.n_axes
         self.period_s = config.controller.control_period_s
-        self.max_stiffness_n_per_m = config.controller.max_stiffness_n_per_m
+        self.guard: StiffnessGuard = stiffness_guard(config)
         self.half_range_m = config.cylinder.stroke_m / 2.0
         self.max_lateness_s = max_lateness_s
+        op = config.operator
+        self.finger_mass_kg = float(op.finger_mass_kg)  # in the plant constants of the device
+        self.finger_stiffness_n_per_m = float(op.finger_stiffness_n_per_m)
+        self.finger_damping_n_s_per_m = float(op.finger_damping_n_s_per_m)
         self.device = make_device(config)
-        self.finger_damping_n_s_per_m = float(finger_damping_n_s_per_m)
         self.controller = make_controller(config)
         self.supervisor = self._make_supervisor(config)
         lim = getattr(getattr(self.supervisor, "limits", None), "soft_limit_m", None)
@@ -175,7 +190,9 @@ class TrainerSession:
             self._finger = (float(self.start_position_m[0]), float(self.start_position_m[1]),
                             0.0)
             self._applied_finger = None
+            self._intent[:2] = self.start_position_m[:2]
             self.device.set_intent(position_m=self.start_position_m,
+                                   stiffness_n_per_m=self.finger_stiffness_n_per_m,
                                    damping_n_s_per_m=self.finger_damping_n_s_per_m)
             io = self.supervisor if self.supervisor is not None else self.device
             io.open()
@@ -222,6 +239,11 @@ class TrainerSession:
         if not gc.isenabled():
             gc.collect(1)
 
+    @property
+    def stiffness_limit_n_per_m(self) -> float:
+        """The stiffness guard in force (N/m): ``guard.limit_n_per_m``."""
+        return self.guard.limit_n_per_m
+
     # -- requests from viewers ------------------------------------------------------
     def _clamp(self, xy: np.ndarray) -> np.ndarray:
         lim = getattr(self, "finger_limit_m", self.half_range_m)
@@ -247,11 +269,12 @@ class TrainerSession:
     def set_tissue(self, tissue) -> None:
         """Validate a case against this device (raises ParameterError) and queue it for the loop.
 
-        The checks are those of ``ForceController.set_tissue``: the stability
-        guard ``controller.max_stiffness_n_per_m`` and the workspace.
+        Checks: the stiffness guard :attr:`guard` (every Kn, Kt and soft-region
+        Kn; the message gives the limit and why) and the workspace. A refused
+        case changes nothing: the loop keeps rendering the previous one.
         """
         if tissue is not None:
-            tissue.check_stiffness(self.max_stiffness_n_per_m)
+            self.guard.check(tissue)
             tissue.validate_workspace(self.half_range_m, self.n_axes)
         self.tissue = tissue
         self._tissue_req = tissue
@@ -315,8 +338,16 @@ class TrainerSession:
             self._recorder.attach(rec)
         f = self._finger
         if f is not self._applied_finger:
-            self._intent[0], self._intent[1] = f[0], f[1]
-            self._applied_finger = f
+            # the intent moves toward the pointer at FINGER_MAX_SPEED_M_PER_S at most
+            dx, dy = f[0] - self._intent[0], f[1] - self._intent[1]
+            d = math.hypot(dx, dy)
+            step = FINGER_MAX_SPEED_M_PER_S * self.period_s
+            if d <= step:
+                self._intent[0], self._intent[1] = f[0], f[1]
+                self._applied_finger = f
+            else:
+                self._intent[0] += dx * step / d
+                self._intent[1] += dy * step / d
         press = f[2]
         if press > 0.0:
             # the finger pushes toward its intent with up to press_force_n, fading in

@@ -12,7 +12,7 @@ const PLOT_FPS = 15;       // plots redraw slower than the 3-D view: they cost C
 
 const token = new URLSearchParams(location.search).get("token");
 const S = window.__palpsim = {
-  lastState: null, init: null, case: null, errors: [], fps: 0, frames: 0,
+  lastState: null, init: null, case: null, errors: [], notices: [], fps: 0, frames: 0,
   statesReceived: 0, connected: false, ws: null, send: null,
 };
 
@@ -33,7 +33,7 @@ S.send = send;
 function onMessage(m) {
   switch (m.type) {
     case "state": S.lastState = m; S.statesReceived++; onState(m); break;
-    case "init": S.init = m; setCase(m.case); fillCaseList(m.cases); showLimit(m.config); break;
+    case "init": S.init = m; setCase(m.case); fillCaseList(m.cases); showLimit(m.config); showNotices(m.notices); break;
     case "hello": S.clientId = m.client; break;
     case "case": setCase(m.case, m.origin === S.clientId); break;
     case "cases": fillCaseList(m.cases); if (m.saved) note(`saved ${m.saved}`); break;
@@ -297,10 +297,21 @@ function drawPlots() {
 
 // ---------------------------------------------------------------- case editor
 function showLimit(cfg) {
+  // the guard is computed by the server for its configuration (palpsim.ui.guard)
+  const g = cfg.stiffness_guard;
   document.getElementById("limit").textContent =
-    `Stability guard: Kn, Kt <= ${(cfg.max_stiffness_n_per_m / 1000).toFixed(2)} N/mm ` +
-    `(controller.max_stiffness_n_per_m = ${cfg.max_stiffness_n_per_m} N/m). Stiffer lumps make the ` +
-    `closed loop oscillate and are refused.`;
+    `Stiffness guard: Kn, Kt <= ${(cfg.stiffness_limit_n_per_m / 1000).toFixed(3)} N/mm, the ${g.source}. ` +
+    `Stiffer lumps are refused.`;
+}
+function showNotices(list) {
+  // server notices (e.g. the default case was refused): shown, not counted as errors
+  S.notices = list || [];
+  if (S.notices.length) document.getElementById("errors").textContent = S.notices.join("\n");
+}
+// a new lump: 1.5 N/mm, or half the guard if that is lower
+function newLumpStiffness() {
+  const lim = S.init?.config?.stiffness_limit_n_per_m ?? 1500;
+  return Math.min(1500, Math.floor(lim / 20) * 10);
 }
 let editing = false;
 function setCase(c, mine) {
@@ -357,7 +368,7 @@ function renderEditor() {
 document.getElementById("add-lump").onclick = () => {
   S.case.lumps ||= [];
   S.case.lumps.push({ shape: "sphere", name: `lump${S.case.lumps.length + 1}`, center_m: [0.012, 0.012], radius_m: 0.006,
-                      normal_stiffness_n_per_m: 1500, tangential_stiffness_n_per_m: 0 });
+                      normal_stiffness_n_per_m: newLumpStiffness(), tangential_stiffness_n_per_m: 0 });
   sendCase(); renderEditor();
 };
 document.getElementById("download").onclick = () => send({ type: "get_case_toml" });

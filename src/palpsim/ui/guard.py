@@ -1,0 +1,143 @@
+"""The trainer's stiffness guard: the stiffest lump the session renders, and why.
+
+The guard is computed once per configuration, at session start, from
+:func:`palpsim.analysis.stability.stiffness_limit` (the linear sampled-data
+stability limit of the rendered lump stiffness, with the configuration's own
+finger) and the configuration's hard cap ``controller.max_stiffness_n_per_m``
+(which the user may set lower). The smaller one binds. A case with any
+stiffness above it is refused with a message that gives the limit in N/mm,
+which of the two binds and why.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..params import DeviceConfig, ParameterError
+
+__all__ = ["StiffnessGuard", "stiffness_guard", "STABILITY", "CAP"]
+
+STABILITY = "stability"
+"""``StiffnessGuard.binding``: the computed stability limit is the smaller one."""
+CAP = "cap"
+"""``StiffnessGuard.binding``: ``controller.max_stiffness_n_per_m`` is the smaller one."""
+
+_CAP_KEY = "controller.max_stiffness_n_per_m"
+
+
+def _n_per_mm(k_n_per_m: float, digits: int = 3) -> str:
+    return f"{k_n_per_m / 1000.0:.{digits}g} N/mm"
+
+
+def _ms(t_s: float) -> str:
+    return f"{t_s * 1e3:g} ms"
+
+
+@dataclass(frozen=True, slots=True)
+class StiffnessGuard:
+    """The stiffness guard of one configuration.
+
+    Attributes
+    ----------
+    limit_n_per_m : float
+        Largest accepted Kn, Kt and soft-region Kn (N/m): the smaller of the
+        two below.
+    source : str
+        One human sentence: where the limit comes from, with the values.
+    binding : str
+        ``"stability"`` or ``"cap"``: which of the two is the limit.
+    stability_limit_n_per_m : float
+        ``stiffness_limit(cfg)`` (N/m).
+    cap_n_per_m : float
+        ``controller.max_stiffness_n_per_m`` of the configuration (N/m).
+    analysis : str
+        The analysis behind the stability limit, with the configuration's
+        values (period, Q filter, finger).
+    """
+
+    limit_n_per_m: float
+    source: str
+    binding: str
+    stability_limit_n_per_m: float
+    cap_n_per_m: float
+    analysis: str
+
+    def _reason(self) -> str:
+        """'the ... limit, X N/mm (why); consequence' for a refusal message."""
+        lim = _n_per_mm(self.limit_n_per_m)
+        if self.binding == STABILITY:
+            if self.stability_limit_n_per_m <= 0.0:
+                return (f"the stability limit of this configuration, {lim} ({self.analysis}: "
+                        "the force loop is unstable even without a lump); no lump stiffness "
+                        "renders steadily")
+            return (f"the stability limit of this configuration, {lim} ({self.analysis}); "
+                    "a stiffer lump would oscillate")
+        return (f"the configured cap {_CAP_KEY} = {lim} (the configuration's hard limit; "
+                f"the stability limit of this configuration is higher, "
+                f"{_n_per_mm(self.stability_limit_n_per_m)}, {self.analysis}); lower the "
+                f"stiffness or raise {_CAP_KEY} in the configuration file")
+
+    def violations(self, tissue) -> list[str]:
+        """One line per stiffness of ``tissue`` above the guard (empty if none)."""
+        if tissue is None:
+            return []
+        out = []
+        for i, lump in enumerate(tissue.lumps):
+            who = f"lump {lump.name!r}" if lump.name else f"lumps[{i}]"
+            values = [(f"{who} Kn", lump.normal_stiffness_n_per_m),
+                      (f"{who} Kt", lump.tangential_stiffness_n_per_m)]
+            values += [(f"{who} soft region {j} Kn", r.normal_stiffness_n_per_m)
+                       for j, r in enumerate(lump.soft_regions)]
+            for what, k in values:
+                if k > self.limit_n_per_m:
+                    ks, ls = _n_per_mm(k), _n_per_mm(self.limit_n_per_m)
+                    if ks == ls:  # e.g. 574 against 573.6 N/m: show the difference
+                        ks = _n_per_mm(k, 6)
+                    out.append(f"{what} = {ks} exceeds")
+        return out
+
+    def check(self, tissue) -> None:
+        """Raise ParameterError (the refusal message) if any stiffness is above the guard."""
+        bad = self.violations(tissue)
+        if not bad:
+            return
+        more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+        raise ParameterError(f"case refused: {bad[0]} {self._reason()}{more}")
+
+    def to_dict(self) -> dict:
+        """JSON-ready fields for the trainer's ``init`` message."""
+        return {"limit_n_per_m": self.limit_n_per_m, "binding": self.binding,
+                "stability_limit_n_per_m": self.stability_limit_n_per_m,
+                "cap_n_per_m": self.cap_n_per_m, "source": self.source}
+
+
+def stiffness_guard(cfg: DeviceConfig) -> StiffnessGuard:
+    """The stiffness guard of ``cfg``: min(``stiffness_limit(cfg)``, the configured cap).
+
+    Calls :func:`palpsim.analysis.stability.stiffness_limit` once (the linear
+    stability analysis of the sampled force loop with ``cfg``'s finger).
+    """
+    from ..analysis.stability import stiffness_limit
+
+    k_stab = float(stiffness_limit(cfg))
+    if math.isnan(k_stab):
+        raise ParameterError("stiffness guard: the stability analysis of this configuration "
+                             "returned NaN")
+    k_stab = max(0.0, k_stab)
+    cap = float(cfg.controller.max_stiffness_n_per_m)
+    c, op = cfg.controller, cfg.operator
+    analysis = (f"linear analysis of the sampled force loop, Ts = {_ms(c.control_period_s)}, "
+                f"Tq = {_ms(c.q_time_constant_s)}, with this configuration's finger "
+                f"{op.finger_mass_kg:g} kg, {op.finger_stiffness_n_per_m:g} N/m, "
+                f"{op.finger_damping_n_s_per_m:g} N s/m")
+    stab_txt = (f"linear stability limit of this configuration (Ts = {_ms(c.control_period_s)}, "
+                f"Tq = {_ms(c.q_time_constant_s)}, finger {op.finger_mass_kg:g} kg, "
+                f"{op.finger_stiffness_n_per_m:g} N/m, {op.finger_damping_n_s_per_m:g} N s/m)")
+    if k_stab <= cap:
+        source = (f"{stab_txt}: {_n_per_mm(k_stab)}; it binds, below the configured cap "
+                  f"{_CAP_KEY} = {_n_per_mm(cap)}")
+        return StiffnessGuard(k_stab, source, STABILITY, k_stab, cap, analysis)
+    source = (f"configured cap {_CAP_KEY} = {_n_per_mm(cap)}; it binds, below the "
+              f"{stab_txt}: {_n_per_mm(k_stab)}")
+    return StiffnessGuard(cap, source, CAP, k_stab, cap, analysis)
