@@ -79,3 +79,17 @@ def test_verdict_rules():
     assert not holds(t["disturbance_order"], target_value(t["disturbance_order"], rows))
     r3 = [MetricRow("stiffness", "K=3 N/mm", "x", "stable", True, "bool", False, "differs")]
     assert not holds(t["unstable_3"], target_value(t["unstable_3"], r3))
+
+
+def test_the_fit_reproduces_the_shipped_preset_from_its_seed():
+    """`palpsim calibrate`'s search, from the targets file's seed, lands on the preset."""
+    t = load_targets()
+    base = preset()
+    r = fit(base, t)
+    key = "controller.nominal_time_constant_s"
+    assert r.identified[key]
+    assert abs(r.values[key] - base.controller.nominal_time_constant_s) <= r.std[key]
+    cfg = t.configure(base, r.values)
+    assert cfg.controller.nominal_gain_n_per_v == pytest.approx(
+        base.controller.nominal_gain_n_per_v, rel=r.std[key] / r.values[key])
+    assert all(abs(x) <= 1.0 for x in r.scaled_residuals)  # every fit target within tolerance

@@ -28,6 +28,26 @@ DESIGN_CHECKS = (("controller.q_time_constant_s", 0.005, 0.02),
                  ("controller.mass_compensation_kg", 0.0, 0.16))
 
 
+PROBE_TAPS_M = (0.0, 0.5e-3, 1e-3, 2e-3)
+
+
+def probe_sensitivity(cfg: DeviceConfig) -> list[dict]:
+    """The simulated limit for other tap sizes of the probe, with and without friction."""
+    import dataclasses
+
+    from ..analysis.validate import without_friction
+    from ..experiments.limit import simulated_stiffness_limits
+    from ..experiments.stiffness import Scenario
+
+    out = []
+    for tap in PROBE_TAPS_M:
+        sc = dataclasses.replace(Scenario(), tap_m=tap)
+        lim = simulated_stiffness_limits([cfg, without_friction(cfg)], sc).limit_n_per_m
+        out.append({"tap_m": tap, "limit_n_per_m": float(lim[0]),
+                    "limit_without_friction_n_per_m": float(lim[1])})
+    return out
+
+
 @dataclass
 class CalibrationReport:
     config: DeviceConfig
@@ -38,6 +58,9 @@ class CalibrationReport:
     linear_limit_n_per_m: float
     simulated_limit_n_per_m: float
     monte_carlo: dict[str, Any] = field(default_factory=dict)
+    probe: list[dict] = field(default_factory=list)
+    oat: list[dict] = field(default_factory=list)
+    oat_fixed: list[dict] = field(default_factory=list)
     elapsed_s: float = 0.0
 
 
@@ -85,8 +108,26 @@ def draw_assumed(base: DeviceConfig, targets: Targets, n: int,
     hi = np.array([a.high for a in targets.assumed])
     u = qmc.LatinHypercube(len(lo), seed=seed).random(n)
     x = lo + u * (hi - lo)
-    cfgs = [apply_values(base, dict(zip([a.key for a in targets.assumed], row))) for row in x]
+    keys = [a.key for a in targets.assumed]
+    # the derived values follow the drawn device, as the calibration procedure sets them
+    cfgs = [targets.derive(apply_values(base, dict(zip(keys, row)))) for row in x]
     return cfgs, x
+
+
+def one_at_a_time(cfg: DeviceConfig, targets: Targets, derived: bool = True) -> list[dict]:
+    """Simulated limit with each assumed value at the low and the high end of its range
+    (the others at the preset), with the derived values following (``derived``) or kept."""
+    from ..experiments.limit import simulated_stiffness_limits
+
+    cfgs = []
+    for a in targets.assumed:
+        for v in (a.low, a.high):
+            c = apply_values(cfg, {a.key: v})
+            cfgs.append(targets.derive(c) if derived else c)
+    lim = simulated_stiffness_limits(cfgs).limit_n_per_m
+    return [{"key": a.key, "low": a.low, "high": a.high,
+             "limit_low_n_per_m": float(lim[2 * i]), "limit_high_n_per_m": float(lim[2 * i + 1])}
+            for i, a in enumerate(targets.assumed)]
 
 
 def monte_carlo(base: DeviceConfig, targets: Targets, n_draws: int, seed: int,
@@ -104,16 +145,19 @@ def monte_carlo(base: DeviceConfig, targets: Targets, n_draws: int, seed: int,
             "lump_trace": lump_trace, "collapse": lump_trace}
     rows = [[] for _ in cfgs]
     names = [n for n in mods if any(t.experiment == n for t in targets.fit + targets.predict)]
-    steps = len(names) + 1
+    steps = 2 * len(names)  # the limit search costs about as much as the experiments
     for i, n in enumerate(names):
         res = mods[n].run_batch(registry.get(n).full(None), cfgs)
         for j, r in enumerate(res):
             rows[j] += list(r.rows)
         if progress is not None:
             progress((i + 1) / steps)
-    lim = simulated_stiffness_limits(
-        cfgs, grid_n_per_m=MC_GRID_N_PER_M, n_refine=MC_REFINE, progress=None if progress is None else
-        (lambda f: progress((len(names) + f) / steps)))
+    def lim_progress(f):
+        if progress is not None:
+            progress((len(names) + f * len(names)) / steps)
+
+    lim = simulated_stiffness_limits(cfgs, grid_n_per_m=MC_GRID_N_PER_M, n_refine=MC_REFINE,
+                                     progress=lim_progress)
     grid = list(lim.grid_n_per_m)
     from ..experiments.base import MetricRow
 
@@ -176,10 +220,13 @@ def calibrate(targets: Targets, n_draws: int = 500, seed: int | None = None,
         progress("predict", 1.0)
     lin = linear_stiffness_limit(cfg)
     sim = float(simulated_stiffness_limit(cfg, progress=stage("limit")).limit_n_per_m[0])
+    probe = probe_sensitivity(cfg)
+    oat = one_at_a_time(cfg, targets, derived=True)
+    oat_fixed = one_at_a_time(cfg, targets, derived=False)
     mc = monte_carlo(cfg, targets, n_draws, seed, progress=stage("monte carlo")) \
         if n_draws > 0 else {}
-    return CalibrationReport(cfg, fr, fit_rows, pred_rows, vis, lin, sim, mc,
-                             time.perf_counter() - t0)
+    return CalibrationReport(cfg, fr, fit_rows, pred_rows, vis, lin, sim, mc, probe, oat,
+                             oat_fixed, time.perf_counter() - t0)
 
 
 def _fmt(v) -> str:
@@ -213,6 +260,8 @@ def write_report(rep: CalibrationReport, targets: Targets, out_dir: str | Path) 
         "linear_max_stable_stiffness_n_per_mm": lim_lin,
         "simulated_max_stable_stiffness_n_per_mm": lim_sim,
         "monte_carlo": {k: v for k, v in rep.monte_carlo.items() if k != "draws"},
+        "probe_sensitivity": rep.probe,
+        "one_at_a_time": rep.oat, "one_at_a_time_controller_fixed": rep.oat_fixed,
     }
     (out / "calibration.json").write_text(json.dumps(doc, indent=1, default=_plain),
                                           encoding="utf-8")
@@ -261,6 +310,34 @@ def write_report(rep: CalibrationReport, targets: Targets, out_dir: str | Path) 
           f"{agree_pct:.1f} %. The limit lies "
           + ("inside" if 2.0 < lim_sim < 3.0 else "outside")
           + " the paper's bracket (2, 3) N/mm."]
+    if rep.probe:
+        from ..experiments.stiffness import Scenario
+
+        L += ["", "How the simulated limit depends on the probe's tap (the default is "
+              f"{Scenario().tap_m * 1e3:g} mm) and on friction:", "",
+              "| tap (mm) | limit with friction (N/mm) | without friction (N/mm) |",
+              "|---|---|---|"]
+        for p in rep.probe:
+            L.append(f"| {p['tap_m'] * 1e3:g} | {p['limit_n_per_m'] / 1e3:.3g} | "
+                     f"{p['limit_without_friction_n_per_m'] / 1e3:.3g} |")
+        small = rep.probe[0]
+        L += ["", f"Without a tap, friction holds the pressed platform still up to "
+              f"{small['limit_n_per_m'] / 1e3:.3g} N/mm; the frictionless loop's own limit is "
+              f"{small['limit_without_friction_n_per_m'] / 1e3:.3g} N/mm. The linear analysis "
+              f"(no friction) gives {lim_lin:.3g} N/mm, "
+              f"{(lim_lin / (small['limit_without_friction_n_per_m'] / 1e3) - 1) * 100:+.0f} % "
+              "from that small-perturbation frictionless limit."]
+    if rep.oat:
+        L += ["", "Simulated limit (N/mm) with one assumed value at an end of its range. "
+              "*Derived follow*: Kpn, m_hat and b_hat follow the device by their rules (as "
+              "calibrating that device would set them); *controller kept*: the preset's "
+              "controller on the other device (a wrong identification).", "",
+              "| parameter | range | derived follow: low / high | controller kept: low / high |",
+              "|---|---|---|---|"]
+        for o, f in zip(rep.oat, rep.oat_fixed or rep.oat):
+            L.append(f"| `{o['key']}` | {o['low']:.3g} - {o['high']:.3g} | "
+                     f"{o['limit_low_n_per_m'] / 1e3:.3g} / {o['limit_high_n_per_m'] / 1e3:.3g} | "
+                     f"{f['limit_low_n_per_m'] / 1e3:.3g} / {f['limit_high_n_per_m'] / 1e3:.3g} |")
     mc = rep.monte_carlo
     if mc:
         lims = np.array(mc["limits_n_per_m"]) / 1e3

@@ -72,7 +72,18 @@ def _high_frequency_match(cfg: DeviceConfig) -> float:
     return cfg.controller.nominal_time_constant_s * linearize(cfg).gain_rate_n_per_s_v
 
 
-RULES = {"high_frequency_match": _high_frequency_match}
+def _device_mass(cfg: DeviceConfig) -> float:
+    """m_hat = the device's moving mass m (kg): the paper's fd = fr + m a + b v."""
+    return cfg.mechanics.moving_mass_kg
+
+
+def _device_damping(cfg: DeviceConfig) -> float:
+    """b_hat = the device's viscous damping b (N s/m): the paper's fd = fr + m a + b v."""
+    return cfg.mechanics.viscous_damping_n_s_per_m
+
+
+RULES = {"high_frequency_match": _high_frequency_match, "device_mass": _device_mass,
+         "device_damping": _device_damping}
 
 
 @dataclass(frozen=True)
@@ -88,7 +99,10 @@ class Targets:
 
     def configure(self, base: DeviceConfig, values: dict[str, float]) -> DeviceConfig:
         """``base`` with the free ``values`` set, then the derived values by their rules."""
-        cfg = apply_values(base, values)
+        return self.derive(apply_values(base, values))
+
+    def derive(self, cfg: DeviceConfig) -> DeviceConfig:
+        """``cfg`` with the derived values set by their rules."""
         if self.derived:
             cfg = apply_values(cfg, {d.key: RULES[d.rule](cfg) for d in self.derived})
         return cfg

@@ -17,10 +17,11 @@ reproduce``, ``palpsim calibrate``, the Monte Carlo and the trainer's guard:
   (:mod:`palpsim.analysis.models`) linearised at the operating point the probe
   reaches in contact at that stiffness (generation force and piston position of
   the finger-wall equilibrium at the tap), found by a fixed-point iteration
-  K -> operating point(K) -> limit. Friction is left out of the linear loop: once
-  an oscillation is large enough to slide the platform, Coulomb friction's
-  describing-function damping 4 Fc / (pi A w) is small, so the large-perturbation
-  limit the probe measures is that of the frictionless loop at the contact point.
+  K -> operating point(K) -> limit. Friction is left out of the linear loop. It is
+  not negligible in the simulator: with the 2 mm tap friction raises the limit by
+  about a third against the frictionless simulator, while the large tap lowers the
+  frictionless limit by about a fifth against a small perturbation; the two partly
+  cancel (``palpsim calibrate`` reports the table, ``docs/calibration.md`` discusses it).
 """
 
 from __future__ import annotations
@@ -101,8 +102,14 @@ def simulated_stiffness_limits(cfgs: Sequence[DeviceConfig], scenario: Scenario 
     todo = np.nonzero(first_bad > 0)[0]
     for r in range(n_refine):
         if len(todo):
+            # brackets start on grid points, so midpoints are shared by many
+            # configurations: one batch (one shared wall) per distinct midpoint
             mid = 0.5 * (lo[todo] + hi[todo])
-            st, _ = _stable_many([cfgs[j] for j in todo], list(mid), sc)
+            st = np.zeros(len(todo), bool)
+            for k in np.unique(mid):
+                sel = np.nonzero(mid == k)[0]
+                st[sel], _ = _stable_many([cfgs[todo[i]] for i in sel], [float(k)] * len(sel),
+                                          sc)
             lo[todo] = np.where(st, mid, lo[todo])
             hi[todo] = np.where(st, hi[todo], mid)
         if progress is not None:

@@ -164,7 +164,7 @@ class ControllerParams(Params):
     plant_step_s: float = spec(1e-4, gt=0.0, le=0.01)
     nominal_time_constant_s: float = spec(0.0597, gt=0.0, le=10.0,
                                           doc="Tpn: calibrated, see docs/parameters.md")
-    nominal_gain_n_per_v: float = spec(86.45, gt=0.0, le=1e5,
+    nominal_gain_n_per_v: float = spec(86.42, gt=0.0, le=1e5,
                                        doc="Kpn = Tpn * Kp/Tp of the linearised plant")
     q_time_constant_s: float = spec(0.010, gt=0.0, le=10.0, doc="Tq of Q(s) = 1/(1+Tq s)")
     mass_compensation_kg: float = spec(0.12, ge=0.0, le=100.0, doc="m_hat, 0 = off")

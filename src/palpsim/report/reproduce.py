@@ -22,6 +22,7 @@ from ..experiments import registry
 from ..params import DeviceConfig, dumps_config, preset
 from . import figures
 
+
 def roles() -> dict[str, str]:
     """Experiment -> "fitted" (its figure calibrated the preset) or "predicted"
     (not used by the calibration), from the shipped calibration targets."""
