@@ -93,3 +93,33 @@ def test_the_fit_reproduces_the_shipped_preset_from_its_seed():
     assert cfg.controller.nominal_gain_n_per_v == pytest.approx(
         base.controller.nominal_gain_n_per_v, rel=r.std[key] / r.values[key])
     assert all(abs(x) <= 1.0 for x in r.scaled_residuals)  # every fit target within tolerance
+
+
+def test_monte_carlo_short_form():
+    """The Monte Carlo's short form: every target gets a fraction, every draw a limit."""
+    from palpsim.calibration.run import monte_carlo
+
+    t = load_targets()
+    mc = monte_carlo(preset(), t, n_draws=4, seed=1)
+    assert [f["id"] for f in mc["fractions"]] == [x.id for x in t.fit + t.predict]
+    assert all(0.0 <= f["fraction"] <= 1.0 for f in mc["fractions"])
+    assert len(mc["limits_n_per_m"]) == 4 and all(k > 0 for k in mc["limits_n_per_m"])
+    assert len(mc["draws"]) == 4
+    for row in mc["draws"]:  # every draw inside the assumed ranges
+        assert all(a.low <= v <= a.high for a, v in zip(t.assumed, row))
+
+
+def test_calibrate_command_writes_the_configuration_and_report(tmp_path):
+    from palpsim.cli import main
+    from palpsim.params import load_config
+
+    out = tmp_path / "cal"
+    assert main(["calibrate", "--out", str(out), "--draws", "0"]) == 0
+    cfg = load_config(out / "calibrated.toml")
+    base = preset()
+    assert cfg.controller.nominal_time_constant_s == pytest.approx(
+        base.controller.nominal_time_constant_s, rel=0.05)
+    text = (out / "report.md").read_text()
+    assert "## Fitted targets (Figs. 7-8)" in text
+    assert "## Predicted targets (Figs. 9-11, not used by the fit)" in text
+    assert "10 of 10 predicted targets hold." in text

@@ -55,9 +55,7 @@ def evaluate(cfgs: Sequence[DeviceConfig], targets: Sequence[Target]) -> np.ndar
     results = {}
     for e in exps:
         exp = registry.get(e)
-        mod = {"force_step": "force_step", "force_sine": "force_sine"}[e]
-        run_batch = __import__(f"palpsim.experiments.{mod}", fromlist=["run_batch"]).run_batch
-        results[e] = run_batch(exp.full(None), list(cfgs))
+        results[e] = exp.run_batch(exp.full(None), list(cfgs))
     out = np.empty((len(cfgs), sum(len(t.axes) for t in targets)))
     for j in range(len(cfgs)):
         col = 0

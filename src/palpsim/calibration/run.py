@@ -137,21 +137,21 @@ def monte_carlo(base: DeviceConfig, targets: Targets, n_draws: int, seed: int,
     Every experiment runs as one batch over the draws (variants innermost in the
     kernel); the stiffness verdicts come from the limit scan's grid points.
     """
-    from ..experiments import disturbance, force_sine, force_step, lump_trace, registry
+    from ..experiments import registry
     from ..experiments.limit import simulated_stiffness_limits
 
     cfgs, x = draw_assumed(base, targets, n_draws, seed)
-    mods = {"force_step": force_step, "force_sine": force_sine, "disturbance": disturbance,
-            "lump_trace": lump_trace, "collapse": lump_trace}
     rows = [[] for _ in cfgs]
-    names = [n for n in mods if any(t.experiment == n for t in targets.fit + targets.predict)]
+    names = [n for n, e in registry.EXPERIMENTS.items() if e.run_batch is not None
+             and any(t.experiment == n for t in targets.fit + targets.predict)]
     steps = 2 * len(names)  # the limit search costs about as much as the experiments
     for i, n in enumerate(names):
-        res = mods[n].run_batch(registry.get(n).full(None), cfgs)
-        for j, r in enumerate(res):
+        e = registry.get(n)
+        for j, r in enumerate(e.run_batch(e.full(None), cfgs)):
             rows[j] += list(r.rows)
         if progress is not None:
             progress((i + 1) / steps)
+
     def lim_progress(f):
         if progress is not None:
             progress((len(names) + f * len(names)) / steps)
