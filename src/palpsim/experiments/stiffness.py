@@ -9,10 +9,11 @@ paper: the force-displacement slope follows K = 1 and 2 N/mm with a small
 error from friction; K = 3 N/mm made the system unstable.
 
 Stability is not asserted: :func:`palpsim.experiments.detector.detect_oscillation`
-looks for a sustained oscillation of the platform position (encoder) above 3 Hz. The runs
-render stiffnesses above the controller's stability guard
-(``controller.max_stiffness_n_per_m``) on purpose, as the paper did; the guard
-is applied by the device layer, not by :func:`palpsim.simulate.run.simulate`.
+looks for a sustained oscillation of the platform position (encoder) above 3 Hz, after a
+firm tap of the finger in contact (``Scenario.tap_m``). The runs render stiffnesses above
+the trainer's stability guard on purpose, as the paper did; the guard is applied by the
+trainer and the device layer, not by :func:`palpsim.simulate.run.simulate`. The same
+press is the probe of the stiffness-limit search (:mod:`palpsim.experiments.limit`).
 """
 
 from __future__ import annotations
