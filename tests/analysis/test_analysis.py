@@ -188,3 +188,27 @@ def test_identify_cli_missing_file(tmp_path, capsys):
 
     assert main(["identify", str(tmp_path / "nope.h5")]) == 2
     assert "no such recording" in capsys.readouterr().err
+
+
+def test_force_loop_margins_match_a_brute_force_sweep(cfg):
+    """The preset force loop's margins from a dense numpy sweep of L(e^jwT), independent of
+    python-control's margin code (its polynomial default gave a negative gain margin)."""
+    from palpsim.analysis.models import force_loop, loop_transfer
+    from palpsim.analysis.stability import is_stable
+
+    loop = force_loop(cfg)
+    assert is_stable(loop)
+    lg = loop_transfer(loop.plant, loop.controller)
+    ts = loop.period_s
+    w = np.linspace(1e-3, math.pi / ts, 100001)[:-1]
+    big_l = np.squeeze(lg(np.exp(1j * w * ts)))
+    mag, ph = np.abs(big_l), np.angle(big_l)
+    gc = np.nonzero(np.diff(np.sign(mag - 1.0)))[0]
+    pc = np.nonzero((np.diff(np.sign(big_l.imag)) != 0) & (big_l.real[:-1] < 0))[0]
+    pm = min(180.0 + np.degrees(ph[i]) for i in gc)
+    gm = min(1.0 / mag[i] for i in pc)
+    m = margins(lg)
+    assert m.gain_margin > 1.0  # a stable loop has a positive gain margin in dB
+    assert m.gain_margin == pytest.approx(gm, rel=2e-3)
+    assert m.phase_margin_deg == pytest.approx(pm, abs=0.05)
+    assert m.stability_margin == pytest.approx(np.min(np.abs(1.0 + big_l)), rel=1e-3)

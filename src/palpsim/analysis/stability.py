@@ -102,11 +102,49 @@ class Margins:
             self.gain_margin > 0 else float("inf")
 
 
-def margins(loop_gain) -> Margins:
-    """Classical margins of a (discrete) loop gain L (negative feedback)."""
-    import control as ct
+MARGIN_GRID_POINTS = 4000
 
-    gm, pm, sm, wpc, wgc, _ = ct.stability_margins(loop_gain)
+
+def margins(loop_gain, n_points: int = MARGIN_GRID_POINTS) -> Margins:
+    """Classical margins of a discrete loop gain L (negative feedback), from its
+    frequency response.
+
+    python-control's default ``stability_margins`` works on the transfer-function
+    polynomials, which are badly conditioned for the 11-state sampled loop (it gave a
+    negative gain margin for a stable loop). Here L(e^{jwT}) is evaluated on a grid up
+    to the Nyquist frequency; every gain crossover (|L| = 1) and phase crossover
+    (Im L = 0 with Re L < 0) found on the grid is refined by bisection on the exact
+    response (python-control evaluates L), and the smallest margins are reported.
+    ``stability_margins`` on an FRD gives the same numbers but takes seconds.
+    """
+    from scipy.optimize import brentq, minimize_scalar
+
+    ts = float(loop_gain.dt)
+    if not ts > 0:
+        raise ParameterError("margins: the loop gain must be discrete (dt > 0)")
+
+    def resp(w):
+        return complex(np.squeeze(loop_gain(np.exp(1j * w * ts))))
+
+    w = np.linspace(1e-4 / ts, math.pi / ts, n_points)
+    big_l = np.squeeze(loop_gain(np.exp(1j * w * ts)))
+    mag = np.abs(big_l)
+    pm, wgc = math.inf, math.nan
+    for i in np.nonzero(np.diff(np.sign(mag - 1.0)))[0]:
+        wc = brentq(lambda x: abs(resp(x)) - 1.0, w[i], w[i + 1], xtol=1e-12)
+        p = 180.0 + math.degrees(np.angle(resp(wc)))
+        if abs(p) < abs(pm):
+            pm, wgc = p, wc
+    gm, wpc = math.inf, math.nan
+    for i in np.nonzero((np.diff(np.sign(big_l.imag)) != 0) & (big_l.real[:-1] < 0))[0]:
+        wc = brentq(lambda x: resp(x).imag, w[i], w[i + 1], xtol=1e-12)
+        g = 1.0 / abs(resp(wc))
+        if g < gm:
+            gm, wpc = g, wc
+    k = int(np.argmin(np.abs(1.0 + big_l)))
+    lo, hi = w[max(k - 1, 0)], w[min(k + 1, len(w) - 1)]
+    sm = float(minimize_scalar(lambda x: abs(1.0 + resp(x)), bounds=(lo, hi),
+                               method="bounded", options={"xatol": 1e-10}).fun)
     tohz = 1 / (2 * math.pi)
     return Margins(float(gm), float(pm), float(sm), float(wpc) * tohz, float(wgc) * tohz)
 
