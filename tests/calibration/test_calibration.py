@@ -122,4 +122,5 @@ def test_calibrate_command_writes_the_configuration_and_report(tmp_path):
     text = (out / "report.md").read_text()
     assert "## Fitted targets (Figs. 7-8)" in text
     assert "## Predicted targets (Figs. 9-11, not used by the fit)" in text
-    assert "10 of 10 predicted targets hold." in text
+    n = len(load_targets().predict)
+    assert f"{n} of {n} predicted targets hold." in text

@@ -44,3 +44,21 @@ def test_stiffness_limit_inside_the_paper_bracket_and_linear_agrees():
     # the scan found every grid point below the limit stable
     grid = list(sim.grid_n_per_m)
     assert all(sim.grid_stable[i, 0] for i, k in enumerate(grid) if k < sim.stable_n_per_m[0])
+
+
+def test_paper_values_come_only_from_the_targets(results):
+    """A row shows a paper value only where a target with a paper number exists, and its
+    verdict is that target's (looked up by experiment, metric and setting)."""
+    from palpsim.calibration.targets import paper_target
+
+    for res in results.values():
+        for r in res.rows:
+            t = paper_target(r.experiment, r.metric, r.setting)
+            if t is None:
+                assert r.paper_value is None and r.verdict == "n/a"
+            else:
+                assert r.verdict in ("agrees", "differs")
+                assert r.paper_value == (t.value if t.paper_number else None)
+    gain_1hz = next(r for r in results["force_sine"].rows
+                    if r.metric == "gain" and r.setting == "1 Hz")
+    assert gain_1hz.paper_value is None  # Fig. 8a shows tracking, the text gives no number

@@ -11,6 +11,7 @@ parameter paths that do not exist and empty ranges are refused.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,7 @@ class Target:
     setting: str | None = None
     axes: tuple[str, ...] = ("x",)
     check: str = "within_abs"
+    paper_number: bool = True  # False: the paper makes the claim without a number
 
 
 @dataclass(frozen=True)
@@ -203,6 +205,23 @@ def parse_targets(doc: dict, path: str = "") -> Targets:
         raise ParameterError(f"targets.seed: must be an integer >= 0, got {seed!r}")
     return Targets(doc.get("preset", "takaiwa2014"), seed, groups["fit"], groups["predict"],
                    tuple(free), tuple(assumed), tuple(derived), path)
+
+
+@functools.lru_cache(maxsize=1)
+def shipped_targets() -> Targets:
+    """The shipped targets file (parsed once)."""
+    return load_targets()
+
+
+def paper_target(experiment: str, metric: str, setting: str | None = None) -> Target | None:
+    """The shipped target for an experiment's metric (at a setting), or None: the paper
+    reports nothing about it. The one place the experiments' row verdicts come from."""
+    t = shipped_targets()
+    for x in t.fit + t.predict:
+        if x.experiment == experiment and x.metric == metric and (
+                x.setting is None or x.setting == setting):
+            return x
+    return None
 
 
 def load_targets(path: str | Path | None = None) -> Targets:

@@ -83,3 +83,27 @@ def within(value: float, paper: float, rel_tol: float) -> str:
 
 
 AXES = ("x", "y", "z")
+
+
+def paper_row(experiment: str, setting: str, axis: str, metric: str, value: Any, unit: str,
+              note: str = "") -> MetricRow:
+    """A metric row whose paper value and verdict come from the calibration targets.
+
+    The target (``calibration/targets/takaiwa2014.toml``) is looked up by experiment,
+    metric and setting; none: the paper says nothing (verdict ``n/a``). The verdict is
+    :func:`palpsim.calibration.verdicts.holds`, the same rule ``palpsim calibrate``
+    applies; the paper value is shown only where the paper gives a number.
+    """
+    from ..calibration.targets import paper_target
+    from ..calibration.verdicts import describe, holds
+
+    t = paper_target(experiment, metric, setting)
+    if t is None:
+        return MetricRow(experiment, setting, axis, metric, value, unit, None, "n/a",
+                         note or "not reported")
+    verdict = "agrees" if holds(t, [value]) else "differs"
+    text = f"paper: {t.source}; target {describe(t)}" + ("" if t.paper_number else
+                                                          " (the paper gives no number)")
+    return MetricRow(experiment, setting, axis, metric, value, unit,
+                     t.value if t.paper_number else None, verdict,
+                     text + (f"; {note}" if note else ""))

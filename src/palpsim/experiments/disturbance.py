@@ -18,14 +18,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..calibration.targets import paper_target
+from ..calibration.verdicts import describe, holds
 from ..operator import Sinusoid
 from ..params import DeviceConfig, ParameterError
 from ..simulate.run import SETTLE_S, simulate_batch
 from . import metrics as m
-from .base import AXES, MetricRow, Result, resolve_config
+from .base import AXES, MetricRow, Result, paper_row, resolve_config
 
 NAME = "disturbance"
-PAPER_RESIDUAL_BOUND_N = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,14 +86,11 @@ def run_batch(scenario: Scenario, cfgs, progress=None) -> list[Result]:
             rms[j][label] = m.residual_force_rms_n(fg, fd)
             peak = m.residual_force_peak_n(fg, fd)
             gpeak = m.residual_force_peak_n(fg, fr)
-            bound = "within" if peak <= PAPER_RESIDUAL_BOUND_N else "outside"
             rows[j] += [
                 MetricRow(NAME, label, AXES[ax], "residual_force_rms_n", rms[j][label], "N",
                           None, "n/a", ""),  # verdict filled below from the order over Tq
-                MetricRow(NAME, label, AXES[ax], "residual_force_peak_n", peak, "N",
-                          PAPER_RESIDUAL_BOUND_N,
-                          "agrees" if peak <= PAPER_RESIDUAL_BOUND_N else "differs",
-                          f"paper: within about +-2 N (Fig. 9a; {bound}); residual = fg - fd"),
+                paper_row(NAME, label, AXES[ax], "residual_force_peak_n", peak, "N",
+                          "residual = fg - fd"),
                 MetricRow(NAME, label, AXES[ax], "generation_force_peak_n", gpeak, "N",
                           None, "n/a", "fg - fr, includes the m a + b v compensation"),
             ]
@@ -101,9 +99,11 @@ def run_batch(scenario: Scenario, cfgs, progress=None) -> list[Result]:
     out = []
     for j in range(len(cfgs)):
         trend = residual_trend(scenario.q_time_constants_s, list(rms[j].values()))
-        note = ("paper: smaller Tq gives less residual (p. 531); here RMS over Tq "
+        target = paper_target(NAME, "residual_force_rms_n")
+        ok = holds(target, list(rms[j].items()))
+        note = (f"paper: {target.source}; target {describe(target)}; here RMS over Tq "
                 + ", ".join(f"{k}: {v:.3f} N" for k, v in rms[j].items()) + f" -> {trend}")
-        verdict = "agrees" if trend == "decreasing" else "differs"
+        verdict = "agrees" if ok else "differs"
         rj = [r if r.metric != "residual_force_rms_n" else
               MetricRow(r.experiment, r.setting, r.axis, r.metric, r.value, r.unit, None,
                         verdict, note) for r in rows[j]]

@@ -17,12 +17,9 @@ from ..operator import Hold
 from ..params import DeviceConfig, ParameterError
 from ..simulate.run import SETTLE_S, simulate_batch
 from . import metrics as m
-from .base import AXES, MetricRow, Result, resolve_config
+from .base import AXES, MetricRow, Result, paper_row, resolve_config
 
 NAME = "force_sine"
-PAPER_PHASE_LAG_3HZ_DEG = 50.0
-LAG_TOLERANCE_DEG = 10.0  # as the calibration target
-GAIN_TOLERANCE = 0.1
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,24 +88,6 @@ def measure(rec, scenario: Scenario, f: float) -> list[MetricRow]:
         r, y = w["reference_force_n"][:, ax], w["measured_force_n"][:, ax]
         g = m.gain(w.time_s, r, y, f)
         lag = m.phase_lag_deg(w.time_s, r, y, f)
-        if f == 3.0:
-            lag_paper = PAPER_PHASE_LAG_3HZ_DEG
-            lag_verdict = "agrees" if abs(lag - lag_paper) <= LAG_TOLERANCE_DEG else "differs"
-            lag_note = (f"paper: about 50 deg at 3 Hz (p. 531); tolerance "
-                        f"+-{LAG_TOLERANCE_DEG:g} deg")
-            g_paper, g_verdict, g_note = None, "n/a", "not reported"
-        elif f == 1.0:
-            lag_paper, lag_verdict = None, "n/a"
-            lag_note = "paper: tracks at 1 Hz (no phase given)"
-            g_paper = 1.0
-            g_verdict = "agrees" if abs(g - 1.0) <= GAIN_TOLERANCE else "differs"
-            g_note = f"paper: tracks at 1 Hz (Fig. 8a); tolerance +-{GAIN_TOLERANCE:g}"
-        else:
-            lag_paper, lag_verdict, lag_note = None, "n/a", "not in the paper"
-            g_paper, g_verdict, g_note = None, "n/a", "not in the paper"
-        rows += [
-            MetricRow(NAME, label, AXES[ax], "gain", g, "1", g_paper, g_verdict, g_note),
-            MetricRow(NAME, label, AXES[ax], "phase_lag_deg", lag, "deg", lag_paper,
-                      lag_verdict, lag_note),
-        ]
+        rows += [paper_row(NAME, label, AXES[ax], "gain", g, "1"),
+                 paper_row(NAME, label, AXES[ax], "phase_lag_deg", lag, "deg")]
     return rows

@@ -19,11 +19,9 @@ from ..operator import Hold
 from ..params import DeviceConfig, ParameterError
 from ..simulate.run import SETTLE_S, simulate_batch
 from . import metrics as m
-from .base import AXES, MetricRow, Result, resolve_config, within
+from .base import AXES, MetricRow, Result, paper_row, resolve_config
 
 NAME = "force_step"
-PAPER_RISE_TIME_S = 0.05
-RISE_TOLERANCE_REL = 0.2  # the calibration target's tolerance (0.01 s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,11 +90,8 @@ def measure(rec, scenario: Scenario, level: float) -> list[MetricRow]:
         args = (t, y, scenario.step_time_s, y0, level)
         t63 = m.time_to_63_s(*args)
         rows += [
-            MetricRow(NAME, label, AXES[ax], "time_to_63_s", t63, "s", PAPER_RISE_TIME_S,
-                      within(t63, PAPER_RISE_TIME_S, RISE_TOLERANCE_REL),
-                      "paper: 'the rising time of transient response is about 0.05 s' "
-                      "(p. 531), read as the time to 63 % (see the calibration targets); "
-                      f"tolerance +-{RISE_TOLERANCE_REL * 100:g} %"),
+            paper_row(NAME, label, AXES[ax], "time_to_63_s", t63, "s",
+                      "'rising time' read as the time to 63 % (see the calibration targets)"),
             MetricRow(NAME, label, AXES[ax], "rise_time_10_90_s", m.rise_time_10_90_s(*args),
                       "s", None, "n/a", "the 10-90 % rise, for reference"),
             MetricRow(NAME, label, AXES[ax], "overshoot_pct", m.overshoot_pct(*args), "%",

@@ -24,10 +24,9 @@ from ..simulate.run import SETTLE_S, simulate_batch
 from ..tissue.presets import PAPER_LUMP_RADIUS_M, paper_collapse, paper_lump
 from . import detector
 from . import metrics as m
-from .base import MetricRow, Result, resolve_config
+from .base import MetricRow, Result, paper_row, resolve_config
 
 CASES = {"lump": "lump_trace", "collapse": "collapse"}
-TRACES_SURFACE_MM = 1.0  # "traces the surface": mean distance from it below this
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,17 +100,14 @@ def measure(rec, scenario: Scenario, tissue) -> Result:
                                    skip_s=scenario.approach_s).stable
     err = m.radius_error_mm(p, c, radius)
     setting, axis = "Kn=2 N/mm" if scenario.case == "lump" else "Kn=2/1 N/mm", "x-y"
-    stab_note = ("paper: the trace is smooth (no number); unstable: sustained oscillation of "
-                 f"the encoder position on x or y, {detector.describe_criterion()}")
+    stab_note = ("unstable: sustained oscillation of the encoder position on x or y, "
+                 f"{detector.describe_criterion()}")
     rows = [
-        MetricRow(name, setting, axis, "radius_error_mm", err, "mm", None,
-                  "agrees" if err <= TRACES_SURFACE_MM else "differs",
-                  f"paper: the operator traces the surface (no number); 'agrees' if the mean "
-                  f"distance from the surface is <= {TRACES_SURFACE_MM:g} mm"),
+        paper_row(name, setting, axis, "radius_error_mm", err, "mm",
+                  "mean distance of the fingertip from the surface"),
         MetricRow(name, setting, axis, "max_penetration_mm",
                   m.max_penetration_mm(p, c, radius), "mm", None, "n/a", "not reported"),
-        MetricRow(name, setting, axis, "stable", bool(ok), "bool", None,
-                  "agrees" if ok else "differs", stab_note),
+        paper_row(name, setting, axis, "stable", bool(ok), "bool", stab_note),
     ]
     extras = {}
     if scenario.case == "collapse":
@@ -124,10 +120,7 @@ def measure(rec, scenario: Scenario, tissue) -> Result:
         ax = np.asarray(region.axis, float)[:2]
         soft = n @ (ax / np.linalg.norm(ax)) >= math.cos(region.half_angle_rad)
         ratio, ks, kh = m.felt_stiffness_ratio(depth, f_in, soft)
-        rows.append(MetricRow(name, setting, axis, "felt_stiffness_ratio", ratio, "1",
-                              None, "agrees" if ratio < 1.0 else "differs",
-                              f"paper: a collapse is felt (Fig. 11b; no number): 'agrees' if "
-                              f"the soft arc feels softer, ratio < 1; felt {ks / 1e3:.2f} vs "
-                              f"{kh / 1e3:.2f} N/mm (rendered 1 vs 2)"))
+        rows.append(paper_row(name, setting, axis, "felt_stiffness_ratio", ratio, "1",
+                              f"felt {ks / 1e3:.2f} vs {kh / 1e3:.2f} N/mm (rendered 1 vs 2)"))
         extras = {"k_soft_n_per_m": ks, "k_hard_n_per_m": kh}
     return Result(name, scenario, {setting: rec}, tuple(rows), {setting: tissue}, extras)

@@ -26,12 +26,10 @@ from ..simulate.run import simulate
 from ..tissue.presets import wall
 from . import detector
 from . import metrics as m
-from .base import AXES, MetricRow, Result, resolve_config, within
+from .base import AXES, Result, paper_row, resolve_config
 
 NAME = "stiffness"
 PAPER_DISPLACEMENT_OFFSET_M = 0.025  # paper displacement = x + 25 mm
-PAPER_STABLE = {1000.0: True, 2000.0: True, 3000.0: False}
-STIFFNESS_TOLERANCE_REL = 0.10  # the issue and the calibration targets: within 10 %
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,22 +124,10 @@ def run(scenario: Scenario = Scenario(), progress=None) -> Result:
         f = rec["force_sensor_n"][:, 0]
         k_meas = m.measured_stiffness_n_per_mm(x, f, scenario.wall_position_m)
         ok = is_stable(rec)
-        k_mm = k / 1e3
-        paper_ok = PAPER_STABLE.get(k)
-        if paper_ok:
-            kv = within(k_meas, k_mm, STIFFNESS_TOLERANCE_REL)
-            knote = ("paper: slope follows K (small error from friction); tolerance "
-                     f"+-{STIFFNESS_TOLERANCE_REL * 100:g} %")
-            if not ok:
-                knote += "; the run oscillates, so the slope is not a stiffness"
-        else:
-            kv, knote = "n/a", ("paper: unstable at 3 N/mm, no slope reported" if paper_ok is
-                                False else "not in the paper")
         rows += [
-            MetricRow(NAME, label, AXES[0], "measured_stiffness_n_per_mm", k_meas, "N/mm",
-                      k_mm if paper_ok else None, kv, knote),
-            MetricRow(NAME, label, AXES[0], "stable", bool(ok), "bool", paper_ok,
-                      "n/a" if paper_ok is None else ("agrees" if ok == paper_ok else "differs"),
+            paper_row(NAME, label, AXES[0], "measured_stiffness_n_per_mm", k_meas, "N/mm",
+                      "" if ok else "the run oscillates, so the slope is not a stiffness"),
+            paper_row(NAME, label, AXES[0], "stable", bool(ok), "bool",
                       "unstable: sustained oscillation of the encoder position, "
                       f"{detector.describe_criterion()}"),
         ]
