@@ -62,6 +62,7 @@ class CalibrationReport:
     oat: list[dict] = field(default_factory=list)
     oat_fixed: list[dict] = field(default_factory=list)
     elapsed_s: float = 0.0
+    seed: int = 0
 
 
 def predict_rows(cfg: DeviceConfig, targets: Targets, quick: bool = False) -> tuple[list, list]:
@@ -226,7 +227,7 @@ def calibrate(targets: Targets, n_draws: int = 500, seed: int | None = None,
     mc = monte_carlo(cfg, targets, n_draws, seed, progress=stage("monte carlo")) \
         if n_draws > 0 else {}
     return CalibrationReport(cfg, fr, fit_rows, pred_rows, vis, lin, sim, mc, probe, oat,
-                             oat_fixed, time.perf_counter() - t0)
+                             oat_fixed, time.perf_counter() - t0, seed)
 
 
 def _fmt(v) -> str:
@@ -250,7 +251,7 @@ def write_report(rep: CalibrationReport, targets: Targets, out_dir: str | Path) 
     lim_lin, lim_sim = rep.linear_limit_n_per_m / 1e3, rep.simulated_limit_n_per_m / 1e3
     agree_pct = abs(lim_lin - lim_sim) / lim_sim * 100 if lim_sim > 0 else math.inf
     doc = {
-        "targets": targets.path, "seed": targets.seed, "elapsed_s": round(rep.elapsed_s, 1),
+        "targets": targets.path, "seed": rep.seed, "elapsed_s": round(rep.elapsed_s, 1),
         "fitted": {k: {"value": fr.values[k], "std": fr.std[k], "identified": fr.identified[k]}
                    for k in fr.keys},
         "derived": {d.key: get_value(rep.config, d.key) for d in targets.derived},
@@ -269,7 +270,7 @@ def write_report(rep: CalibrationReport, targets: Targets, out_dir: str | Path) 
     if rep.monte_carlo:
         figs.append(_limit_figure(rep, out / "stiffness_limit_mc.png"))
     L = ["# palpsim calibrate", "",
-         f"Targets `{targets.path}`, seed {targets.seed}, {rep.elapsed_s:.0f} s. "
+         f"Targets `{targets.path}`, seed {rep.seed}, {rep.elapsed_s:.0f} s. "
          "Configuration written to `calibrated.toml`.", "",
          "## Fitted values (on the fit targets, Figs. 7-8)", "",
          "| parameter | value | 1-sigma | determined by the fit targets |", "|---|---|---|---|"]
