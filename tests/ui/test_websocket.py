@@ -198,9 +198,8 @@ def test_paper_lump_at_2_n_per_mm_is_accepted_when_the_limit_allows(server):
     from palpsim.analysis.stability import stiffness_limit
     from palpsim.params import preset
     k = stiffness_limit(preset())
-    if not k > 2000.0:
-        pytest.skip(f"stiffness_limit(preset()) = {k:.1f} N/m ({k / 1000:.3g} N/mm) <= 2 N/mm: "
-                    "the preset's paper lump is refused until the preset is recalibrated")
+    # the calibrated preset renders the paper's 2 N/mm lump (issue 11)
+    assert k > 2000.0, f"stiffness_limit(preset()) = {k:.1f} N/m: the paper's lump is refused"
 
     async def go():
         async with websockets.connect(server.ws_url) as ws:

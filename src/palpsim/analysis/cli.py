@@ -62,20 +62,23 @@ def cmd_analyze(args) -> int:
         raise ParameterError(f"--gain-ratio: must be >= 1, got {args.gain_ratio!r}")
     cfg = _load_cfg(args.config)
     res = analyze_config(cfg, args.gain_ratio, sweeps=not args.quick, zwidth=not args.quick)
-    from ..experiments.limit import simulated_stiffness_limit
-
-    sim = simulated_stiffness_limit(cfg)
-    res["simulated_max_stable_stiffness_n_per_mm"] = float(sim.limit_n_per_m[0]) / 1e3
-    res["simulated_stable_bracket_n_per_mm"] = [float(sim.stable_n_per_m[0]) / 1e3,
-                                               float(sim.unstable_n_per_m[0]) / 1e3]
-    lin, nl = res["max_stable_stiffness_n_per_mm"], res["simulated_max_stable_stiffness_n_per_mm"]
-    res["linear_vs_simulated_rel_diff"] = abs(lin - nl) / nl if nl > 0 else None
     if args.validate:
         from .validate import cross_validate
 
-        v = cross_validate(cfg)
+        v = cross_validate(cfg)  # the simulated limit with and without friction, once
         res["validation"] = v
         res["simulated_stiffness_n_per_mm"] = v["simulated_n_per_m"] / 1e3
+        k_sim, bracket = v["simulated_n_per_m"], v["simulated_bracket_n_per_m"]
+    else:
+        from ..experiments.limit import simulated_stiffness_limit
+
+        sim = simulated_stiffness_limit(cfg)
+        k_sim = float(sim.limit_n_per_m[0])
+        bracket = [float(sim.stable_n_per_m[0]), float(sim.unstable_n_per_m[0])]
+    res["simulated_max_stable_stiffness_n_per_mm"] = k_sim / 1e3
+    res["simulated_stable_bracket_n_per_mm"] = [b / 1e3 for b in bracket]
+    lin, nl = res["max_stable_stiffness_n_per_mm"], res["simulated_max_stable_stiffness_n_per_mm"]
+    res["linear_vs_simulated_rel_diff"] = abs(lin - nl) / nl if nl > 0 else None
     if args.recommend:
         res["recommendation"] = recommend(cfg, args.gain_ratio)
     if args.plots:

@@ -146,6 +146,18 @@ def _make(cls, table: dict, where: str, **extra):
         raise ParameterError(f"{where}: {e}") from None
 
 
+def _ranged(cls, doc: dict, table: str, base: DeviceConfig) -> list:
+    """The ``[[table]]`` entries as ``cls``: an existing parameter key and low < high."""
+    out = []
+    for i, entry in enumerate(doc.get(table, [])):
+        p = _make(cls, entry, f"targets.{table}[{i}]")
+        get_value(base, p.key)
+        if not p.low < p.high:
+            raise ParameterError(f"targets.{table}[{i}]: low must be < high")
+        out.append(p)
+    return out
+
+
 def parse_targets(doc: dict, path: str = "") -> Targets:
     """Validate a parsed targets document (see the module docstring)."""
     from ..params import preset as load_preset
@@ -174,22 +186,11 @@ def parse_targets(doc: dict, path: str = "") -> Targets:
         groups[g] = tuple(out)
     if not groups["fit"]:
         raise ParameterError("targets: no [[fit]] targets")
-    free = []
-    for i, f in enumerate(doc.get("free", [])):
-        p = _make(FreeParam, f, f"targets.free[{i}]")
-        get_value(base, p.key)
+    free = _ranged(FreeParam, doc, "free", base)
+    for i, p in enumerate(free):
         if p.kind not in KINDS:
             raise ParameterError(f"targets.free[{i}].kind: must be one of {KINDS}")
-        if not p.low < p.high:
-            raise ParameterError(f"targets.free[{i}]: low must be < high")
-        free.append(p)
-    assumed = []
-    for i, a in enumerate(doc.get("assumed", [])):
-        p = _make(AssumedParam, a, f"targets.assumed[{i}]")
-        get_value(base, p.key)
-        if not p.low < p.high:
-            raise ParameterError(f"targets.assumed[{i}]: low must be < high")
-        assumed.append(p)
+    assumed = _ranged(AssumedParam, doc, "assumed", base)
     derived = []
     for i, d in enumerate(doc.get("derived", [])):
         p = _make(DerivedParam, d, f"targets.derived[{i}]")

@@ -306,6 +306,19 @@ class Tissue:
                     f"{_label(i, lump)}: {lump.shape!r} lies outside the workspace "
                     f"({where} of half range {h:g} m)")
 
+    def stiffnesses(self) -> list[tuple[int, Lump, str, str, float]]:
+        """Every rendered stiffness: (lump index, lump, key, short name, value N/m) for each
+        lump's Kn, Kt and each soft region's Kn. The guards iterate over this one list."""
+        out = []
+        for i, lump in enumerate(self.lumps):
+            out += [(i, lump, "normal_stiffness_n_per_m", "Kn", lump.normal_stiffness_n_per_m),
+                    (i, lump, "tangential_stiffness_n_per_m", "Kt",
+                     lump.tangential_stiffness_n_per_m)]
+            out += [(i, lump, f"soft_regions[{j}].normal_stiffness_n_per_m",
+                     f"soft region {j} Kn", r.normal_stiffness_n_per_m)
+                    for j, r in enumerate(lump.soft_regions)]
+        return out
+
     def check_stiffness(self, max_stiffness_n_per_m: float,
                         override: bool = False) -> list[str]:
         """Stability guard: raise ParameterError if any Kn or Kt exceeds the limit.
@@ -325,16 +338,8 @@ class Tissue:
             One line per stiffness above the limit (empty if none).
         """
         k_max = _checks.number("max_stiffness_n_per_m", max_stiffness_n_per_m, gt=0.0)
-        problems = []
-        for i, lump in enumerate(self.lumps):
-            values = [("normal_stiffness_n_per_m", lump.normal_stiffness_n_per_m),
-                      ("tangential_stiffness_n_per_m", lump.tangential_stiffness_n_per_m)]
-            values += [(f"soft_regions[{j}].normal_stiffness_n_per_m",
-                        r.normal_stiffness_n_per_m) for j, r in enumerate(lump.soft_regions)]
-            for key, k in values:
-                if k > k_max:
-                    problems.append(f"{_label(i, lump)}.{key}: {k:g} N/m exceeds the "
-                                    f"stability limit {k_max:g} N/m")
+        problems = [f"{_label(i, lump)}.{key}: {k:g} N/m exceeds the stability limit "
+                    f"{k_max:g} N/m" for i, lump, key, _, k in self.stiffnesses() if k > k_max]
         if problems and not override:
             raise ParameterError(problems[0] + " (pass override=True to render it anyway)")
         return problems

@@ -83,18 +83,14 @@ class StiffnessGuard:
         if tissue is None:
             return []
         out = []
-        for i, lump in enumerate(tissue.lumps):
+        for i, lump, _, what, k in tissue.stiffnesses():
+            if k <= self.limit_n_per_m:
+                continue
             who = f"lump {lump.name!r}" if lump.name else f"lumps[{i}]"
-            values = [(f"{who} Kn", lump.normal_stiffness_n_per_m),
-                      (f"{who} Kt", lump.tangential_stiffness_n_per_m)]
-            values += [(f"{who} soft region {j} Kn", r.normal_stiffness_n_per_m)
-                       for j, r in enumerate(lump.soft_regions)]
-            for what, k in values:
-                if k > self.limit_n_per_m:
-                    ks, ls = _n_per_mm(k), _n_per_mm(self.limit_n_per_m)
-                    if ks == ls:  # e.g. 574 against 573.6 N/m: show the difference
-                        ks = _n_per_mm(k, 6)
-                    out.append(f"{what} = {ks} exceeds")
+            ks, ls = _n_per_mm(k), _n_per_mm(self.limit_n_per_m)
+            if ks == ls:  # e.g. 574 against 573.6 N/m: show the difference
+                ks = _n_per_mm(k, 6)
+            out.append(f"{who} {what} = {ks} exceeds")
         return out
 
     def check(self, tissue) -> None:
