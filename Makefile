@@ -18,7 +18,9 @@ $(STAMP): pyproject.toml | $(BIN)/python
 demo: $(STAMP)
 	$(BIN)/palpsim demo --out out/demo
 
+# the layer contracts (pyproject.toml [tool.importlinter]) first: an upward import fails fast
 test: $(STAMP) browser-deps web
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/python -m pytest
 
 # three.js for the browser trainer comes from the npm registry (package-lock.json pins it)

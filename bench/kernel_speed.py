@@ -2,7 +2,7 @@
 
     python bench/kernel_speed.py [--single-s 20] [--batch 1000] [--batch-s 1]
 
-The same measurements as ``palpsim bench`` (palpsim.simulate.bench), without
+The same measurements as ``palpsim bench`` (palpsim.bench), without
 the python-control comparison: the closed loop alone (inputs and noise
 prepared) and end to end (``simulate`` / ``simulate_batch``).
 """
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import argparse
 
+from palpsim.bench import _best_of, _time_closed_loop
 from palpsim.params import preset
-from palpsim.simulate.bench import _best_of, _time_closed_loop
 from palpsim.simulate.run import ClosedLoopRun, simulate, simulate_batch
 
 

@@ -3,7 +3,7 @@
 import json
 import sys
 
-from palpsim.runtime import rt_check
+from palpsim.assemble import rt_check
 
 if __name__ == "__main__":
     rate = float(sys.argv[1]) if len(sys.argv) > 1 else 1000.0

@@ -3,10 +3,12 @@ import subprocess
 import sys
 
 import h5py
+import numpy as np
+import pytest
 
+from palpsim.bench import run_benchmarks
 from palpsim.cli import main
 from palpsim.params import preset
-from palpsim.simulate.bench import run_benchmarks
 
 
 def run_cli(*args):
@@ -72,10 +74,35 @@ def test_bad_scenario_is_refused(tmp_path):
 def test_benchmark_agrees_and_reports_keys():
     res = run_benchmarks(preset(), n_variants=4, single_s=0.2, batch_s=0.05, reduced_s=0.3)
     for k in ("hifi_single_rtf", "hifi_batch_variant_s_per_s_per_core", "reduced_kernel_rtf",
-              "python_control_rtf", "reduced_vs_python_control_ratio"):
+              "python_control_rtf", "python_control_forced_response_rtf",
+              "reduced_vs_python_control_ratio"):
         assert res[k] > 0
     assert res["reduced_agree"], res["reduced_max_abs_difference_n"]
+    # the ratio is taken against python-control's faster call, forced_response
+    assert res["reduced_vs_python_control_ratio"] == pytest.approx(
+        res["reduced_kernel_rtf"] / res["python_control_forced_response_rtf"], rel=1e-12)
+    assert res["reduced_vs_python_control_input_output_ratio"] == pytest.approx(
+        res["reduced_kernel_rtf"] / res["python_control_rtf"], rel=1e-12)
     json.dumps(res)
+
+
+def test_python_control_paths_and_kernel_compute_the_same_loop():
+    """forced_response and input_output_response of the built loop, and palpsim's kernel,
+    give the same fg for a step and a sine demand (the comparison is like for like)."""
+    from palpsim.bench import reduced_loop_python_control, reduced_palpsim, run_python_control
+    from palpsim.plant.reduced import ReducedAxis
+
+    cfg = preset()
+    axis = ReducedAxis.from_config(cfg)
+    t = np.arange(400) * 1e-3
+    fd = np.stack([np.where(t >= 0.05, 1.0, 0.0), 2.0 * np.sin(2 * np.pi * 3.0 * t)], axis=1)
+    loop = reduced_loop_python_control(cfg, axis, 1e-3, 2)
+    fr = run_python_control(loop, t, fd, "forced_response")
+    io = run_python_control(loop, t, fd, "input_output_response")
+    ps = reduced_palpsim(cfg, axis, 1e-3, fd)
+    assert np.max(np.abs(fr)) > 0.5  # the loop responds: the comparison is not of zeros
+    np.testing.assert_allclose(io, fr, atol=1e-9)
+    np.testing.assert_allclose(ps, fr, atol=1e-9)
 
 
 def test_absurd_operator_force_is_refused(tmp_path):

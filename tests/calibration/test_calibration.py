@@ -8,9 +8,9 @@ import pytest
 
 from palpsim.calibration import load_targets
 from palpsim.calibration.fit import evaluate, fit, parameter_std
-from palpsim.calibration.targets import parse_targets
-from palpsim.calibration.verdicts import holds, target_value
 from palpsim.params import ParameterError, preset
+from palpsim.targets import parse_targets
+from palpsim.targets.verdicts import holds, target_value
 
 
 def test_shipped_targets_split_fit_and_predict():

@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import pytest
 
+from palpsim.analysis.stability import linear_stiffness_limit
 from palpsim.calibration import load_targets
 from palpsim.calibration.run import predict_rows
 from palpsim.experiments import registry
-from palpsim.experiments.limit import linear_stiffness_limit, simulated_stiffness_limit
+from palpsim.experiments.limit import simulated_stiffness_limit
 from palpsim.params import preset
 
 
@@ -49,7 +50,7 @@ def test_stiffness_limit_inside_the_paper_bracket_and_linear_agrees():
 def test_paper_values_come_only_from_the_targets(results):
     """A row shows a paper value only where a target with a paper number exists, and its
     verdict is that target's (looked up by experiment, metric and setting)."""
-    from palpsim.calibration.targets import paper_target
+    from palpsim.targets import paper_target
 
     for res in results.values():
         for r in res.rows:

@@ -5,13 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from palpsim.control.dob import (
-    CS_U_PREV,
-    N_CONTROL_STATE,
-    controller_consts,
-    dob_command,
-    dob_observe,
-)
+from palpsim.control.dob import controller_consts, dob_command, dob_observe
+from palpsim.layout import CS_U_PREV, N_CONTROL_STATE
 from palpsim.operator import Hold, Sinusoid
 from palpsim.params import preset
 from palpsim.simulate.run import simulate

@@ -8,18 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from palpsim.device.contract import (
-    ACCELERATION,
-    FORCE_SENSOR,
-    HEAD_PRESSURE,
-    POSITION,
-    ROD_PRESSURE,
-    Command,
-    Device,
-    DeviceError,
-    Measurement,
-)
+from palpsim.device.contract import Command, Device, DeviceError, Measurement
 from palpsim.device.safety import Fault, FaultCause, SafetyLimits, SafetySupervisor
+from palpsim.layout import ACCELERATION, FORCE_SENSOR, HEAD_PRESSURE, POSITION, ROD_PRESSURE
 from palpsim.params import DeviceConfig, ParameterError
 
 LIMITS = SafetyLimits()

@@ -5,13 +5,13 @@ import time
 
 import numpy as np
 import pytest
+from doubles import FallbackController, FallbackDevice
 
 from palpsim.device import protocol as p
 from palpsim.device.contract import Command, Device, DeviceError
 from palpsim.device.serial_backend import SerialDevice
 from palpsim.device.virtual_rig import RigServer, serve_pty, serve_tcp
 from palpsim.params import preset
-from palpsim.runtime._fallback import FallbackController, FallbackDevice
 from palpsim.runtime.control_loop import ControlLoop
 
 

@@ -4,9 +4,9 @@ acting on the simulated device in closed loop."""
 import numpy as np
 import pytest
 
+from palpsim.layout import IN_B, IN_F, IN_K, IN_X, N_INPUT
 from palpsim.operator import FollowPath, ForceRamp, Hold, Sinusoid, push_into, trace_circle
 from palpsim.params import ParameterError, preset
-from palpsim.simulate.kernel import IN_B, IN_F, IN_K, IN_X, N_INPUT
 from palpsim.simulate.run import simulate
 
 T = np.linspace(0.0, 4.0, 801)

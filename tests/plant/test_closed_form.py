@@ -1,13 +1,14 @@
 """Closed-form checks of the plant models and the reduced closed loop."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from palpsim.control.dob import N_CONTROL_STATE, controller_consts
-from palpsim.params import preset
-from palpsim.plant.hifi import (
+from palpsim.control.dob import controller_consts
+from palpsim.layout import (
+    N_CONTROL_STATE,
     PC_A1,
     PC_B,
     PC_CQ,
@@ -19,24 +20,28 @@ from palpsim.plant.hifi import (
     PC_RLAM,
     PC_RT,
     PC_V0,
+)
+from palpsim.params import preset
+from palpsim.plant.hifi import (
     chamber_dp1_dt,
     edge_flow_kg_per_s,
     equilibrium_head_pressure_pa,
     force_range_n,
     plant_consts,
 )
-from palpsim.plant.reduced import RP_KP, RP_KV, RP_TP, ReducedAxis, run_reduced_loop
+from palpsim.plant.reduced import ReducedAxis
+from palpsim.simulate.reduced import reduced_loop_matrices, run_reduced_loop
 
 
-def _reduced_loop(cfg, rp, fd, x0=0.0, substeps=20):
-    ts = cfg.controller.control_period_s
+def _reduced_loop(cfg, axis, fd, x0=0.0):
     n = len(fd)
     xs = np.zeros((3, 1))
     xs[1, 0] = x0
     cs = np.zeros((1, N_CONTROL_STATE, 1))
     rec = np.zeros((n, 3, 1))
-    run_reduced_loop(rp[:, None], controller_consts(cfg)[:, None], xs, cs, fd[:, None],
-                     np.zeros((n, 1)), n, substeps, ts, rec)
+    ad, bd = reduced_loop_matrices([axis], cfg.controller.control_period_s)
+    run_reduced_loop(ad, bd, controller_consts(cfg)[:, None], xs, cs, fd[:, None],
+                     np.zeros((n, 1)), n, rec)
     return rec[:, :, 0]
 
 
@@ -45,13 +50,11 @@ def test_dob_with_exact_nominal_plant_gives_first_order_response():
     DOB loop is exactly the nominal first-order lag: fg[k] = 1 - a^k for a unit step."""
     cfg = preset()
     ct = cfg.controller
-    axis = ReducedAxis.from_config(cfg)
-    rp = axis.consts()
-    rp[RP_TP] = ct.nominal_time_constant_s
-    rp[RP_KP] = ct.nominal_gain_n_per_v
-    rp[RP_KV] = 0.0
+    axis = dataclasses.replace(ReducedAxis.from_config(cfg),
+                               time_constant_s=ct.nominal_time_constant_s,
+                               gain_n_per_v=ct.nominal_gain_n_per_v, velocity_gain_n_s_per_m=0.0)
     n = 60
-    rec = _reduced_loop(cfg, rp, np.ones(n))
+    rec = _reduced_loop(cfg, axis, np.ones(n))
     a = math.exp(-ct.control_period_s / ct.nominal_time_constant_s)
     k = np.arange(n)
     np.testing.assert_allclose(rec[:, 0], 1.0 - a**k, atol=1e-9)
@@ -60,13 +63,11 @@ def test_dob_with_exact_nominal_plant_gives_first_order_response():
 def test_mechanics_damped_oscillation():
     """With no force (Kp = Kv = 0) the platform held by the finger is a damped oscillator."""
     cfg = preset()
-    axis = ReducedAxis.from_config(cfg)
-    rp = axis.consts()
-    rp[RP_KP] = 0.0
-    rp[RP_KV] = 0.0
+    axis = dataclasses.replace(ReducedAxis.from_config(cfg), gain_n_per_v=0.0,
+                               velocity_gain_n_s_per_m=0.0)
     n = 200
     x0 = 1e-3
-    rec = _reduced_loop(cfg, rp, np.zeros(n), x0=x0, substeps=50)
+    rec = _reduced_loop(cfg, axis, np.zeros(n), x0=x0)
     m, b = axis.mass_kg, axis.damping_n_s_per_m + axis.finger_damping_n_s_per_m
     k = axis.finger_stiffness_n_per_m
     wn = math.sqrt(k / m)

@@ -10,13 +10,15 @@ import math
 import numpy as np
 import pytest
 
-from palpsim.params import preset
-from palpsim.plant.hifi import (
+from palpsim.layout import (
     PC_B,
     PC_CQ,
     PC_INV_1MB,
     PC_LAM_SLOPE,
     PC_RLAM,
+)
+from palpsim.params import preset
+from palpsim.plant.hifi import (
     axis_derivative_c,
     consts_at,
     edge_flow_kg_per_s,

@@ -5,10 +5,10 @@ import signal
 
 import numpy as np
 import pytest
+from doubles import FallbackController, FallbackDevice
 
 from palpsim.device.contract import Command, DeviceError
 from palpsim.params import preset
-from palpsim.runtime._fallback import FallbackController, FallbackDevice
 from palpsim.runtime.bus import StateBus
 from palpsim.runtime.clock import SimClock
 from palpsim.runtime.control_loop import ControlLoop, bus_layout, recorder_channels

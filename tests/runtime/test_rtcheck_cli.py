@@ -5,11 +5,12 @@ import threading
 
 import pytest
 
+from palpsim.assemble import rt_check, run_backend
 from palpsim.cli import main
+from palpsim.device.sim import SimDevice
 from palpsim.device.virtual_rig import RigServer, serve_pty
 from palpsim.params import ParameterError, preset
-from palpsim.runtime import read_recording, rt_check, run_backend
-from palpsim.runtime.control_loop import make_device
+from palpsim.runtime import read_recording
 
 KEYS = ("p99_period_error_us", "p99_lateness_us", "missed_slots", "controller_step_us",
         "p50_period_error_us", "max_period_error_us", "p50_lateness_us", "max_lateness_us",
@@ -38,7 +39,7 @@ def test_run_sim_backend_with_recording(tmp_path):
 
 def test_run_serial_backend_against_virtual_rig(tmp_path):
     cfg = preset()
-    server = RigServer(make_device(cfg), cfg)
+    server = RigServer(SimDevice(cfg), cfg)
     stop, ready, port = threading.Event(), threading.Event(), []
     t = threading.Thread(target=serve_pty, args=(server, stop),
                          kwargs={"on_ready": lambda p: (port.append(p), ready.set())},

@@ -5,6 +5,7 @@ import time
 import pytest
 
 from palpsim.analysis.stability import stiffness_limit
+from palpsim.assemble import sim_system
 from palpsim.params import ParameterError, preset
 from palpsim.tissue import Tissue, paper_lump, save_tissue
 from palpsim.ui.guard import CAP, STABILITY, stiffness_guard
@@ -79,7 +80,7 @@ def test_refusal_names_the_stiffness_the_limit_and_why(cfg, k_stab):
 
 
 def test_session_finger_is_the_configuration_finger(cfg):
-    s = TrainerSession(cfg)
+    s = TrainerSession(sim_system(cfg, watchdog_s=2.0))
     op = cfg.operator
     assert (s.finger_mass_kg, s.finger_stiffness_n_per_m, s.finger_damping_n_s_per_m) == (
         op.finger_mass_kg, op.finger_stiffness_n_per_m, op.finger_damping_n_s_per_m)
@@ -96,14 +97,14 @@ def test_session_finger_is_the_configuration_finger(cfg):
 def test_session_follows_another_configuration(cfg):
     c = cfg.replace(operator=cfg.operator.replace(finger_damping_n_s_per_m=12.0,
                                                   finger_stiffness_n_per_m=250.0))
-    s = TrainerSession(c)
+    s = TrainerSession(sim_system(c, watchdog_s=2.0))
     assert s.finger_damping_n_s_per_m == 12.0 and s.finger_stiffness_n_per_m == 250.0
     assert s.guard.limit_n_per_m == pytest.approx(stiffness_guard(c).limit_n_per_m)
     assert "12 N s/m" in s.guard.source and "250 N/m" in s.guard.source
 
 
 def test_session_refuses_a_case_above_the_guard_and_keeps_running(cfg):
-    s = TrainerSession(cfg)
+    s = TrainerSession(sim_system(cfg, watchdog_s=2.0))
     lim = s.stiffness_limit_n_per_m
     assert lim == s.guard.limit_n_per_m == stiffness_guard(cfg).limit_n_per_m
     ok = _lump(0.5 * lim)
@@ -120,7 +121,7 @@ def test_session_refuses_a_case_above_the_guard_and_keeps_running(cfg):
 
 
 def test_build_app_refuses_a_case_file_above_the_guard(cfg, tmp_path):
-    from palpsim.ui.cli import build_app
+    from palpsim.ui.app import build_app
     c = _with_cap(cfg, 400.0)
     p = tmp_path / "stiff.toml"
     save_tissue(_lump(500.0), p)
@@ -139,7 +140,7 @@ def test_a_pointer_jump_to_the_edge_does_not_fault_the_light_finger(cfg):
     (an instant jump of the intent overshot to 23.04 mm > 23 mm and faulted)."""
     from palpsim.ui.session import FINGER_MAX_SPEED_M_PER_S
 
-    s = TrainerSession(cfg)
+    s = TrainerSession(sim_system(cfg, watchdog_s=2.0))
     s.set_tissue(None)
     s.start()
     try:

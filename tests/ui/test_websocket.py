@@ -221,6 +221,6 @@ def test_token_required_off_loopback():
     import pytest
 
     from palpsim.params import ParameterError
-    from palpsim.ui.cli import build_app
+    from palpsim.ui.app import build_app
     with pytest.raises(ParameterError, match="--token"):
         build_app(host="0.0.0.0")

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..experiments.stiffness import Scenario as ProbeScenario  # the stability probe's press
 from ..params import DeviceConfig, ParameterError
 from .models import ClosedLoop, build_loop, force_loop, loop_transfer
 
@@ -222,15 +223,43 @@ def stiffness_limit(cfg: DeviceConfig, **kw) -> float:
     """Largest stable lump stiffness (N/m) for the configuration (light finger in contact).
 
     Without keyword arguments: linearised at the contact operating point of the
-    stability probe (:func:`palpsim.experiments.limit.linear_stiffness_limit`), the
-    value ``palpsim analyze`` reports and the trainer's guard uses. With keyword
-    arguments (``force_n``, ``position_m``, controller overrides): at that point.
+    stability probe (:func:`linear_stiffness_limit`), the value ``palpsim analyze``
+    reports and the trainer's guard uses. With keyword arguments (``force_n``,
+    ``position_m``, controller overrides): at that point.
     """
     if not kw:
-        from ..experiments.limit import linear_stiffness_limit
-
         return linear_stiffness_limit(cfg)
     return max_stable_stiffness(build_loop(cfg, **kw))
+
+
+def contact_operating_point(cfg: DeviceConfig, k_n_per_m: float,
+                            scenario: ProbeScenario | None = None) -> tuple[float, float]:
+    """(generation force N, piston position m) of the probe in contact at the tap.
+
+    The finger's intended position at the tap time is held against the wall through
+    the finger stiffness: depth d = k_h (x_i - x_w) / (k_h + K), force -K d (the
+    device pushes back), position x_w + d.
+    """
+    sc = ProbeScenario() if scenario is None else scenario
+    kh = cfg.operator.finger_stiffness_n_per_m
+    tau = sc.tap_fraction
+    x_i = sc.start_m + sc.depth_m * (1.0 - abs(2.0 * tau - 1.0))
+    d = max(0.0, kh * (x_i - sc.wall_position_m) / (kh + k_n_per_m))
+    return -k_n_per_m * d, sc.wall_position_m + d
+
+
+def linear_stiffness_limit(cfg: DeviceConfig, scenario: ProbeScenario | None = None,
+                           k_start_n_per_m: float = 2000.0, max_iter: int = 6,
+                           rtol: float = 0.01) -> float:
+    """Linear limit (N/m) at the probe's contact operating point (fixed-point iteration)."""
+    k = float(k_start_n_per_m)
+    for _ in range(max_iter):
+        f, x = contact_operating_point(cfg, k, scenario)
+        k_new = max_stable_stiffness(build_loop(cfg, force_n=f, position_m=x))
+        if abs(k_new - k) <= rtol * max(k_new, 1.0):
+            return float(k_new)
+        k = k_new
+    return float(k)
 
 
 # --------------------------------------------------------------------- sweeps

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import time
 
+from ..experiments.limit import simulated_stiffness_limits
 from ..params import DeviceConfig
+from .stability import contact_operating_point, linear_stiffness_limit
 
 
 def without_friction(cfg: DeviceConfig) -> DeviceConfig:
@@ -22,12 +24,6 @@ def without_friction(cfg: DeviceConfig) -> DeviceConfig:
 
 def cross_validate(cfg: DeviceConfig) -> dict:
     """Linear vs simulated stiffness limits (N/m), with and without friction."""
-    from ..experiments.limit import (
-        contact_operating_point,
-        linear_stiffness_limit,
-        simulated_stiffness_limits,
-    )
-
     t0 = time.perf_counter()
     k_lin = linear_stiffness_limit(cfg)
     f, x = contact_operating_point(cfg, k_lin)

@@ -6,6 +6,6 @@ resulting configuration, bisect the stiffness limit on the nonlinear simulator,
 and run a Monte Carlo over the assumed values. See ``docs/calibration.md``.
 """
 
-from .targets import AssumedParam, FreeParam, Target, Targets, apply_values, load_targets
+from ..targets import AssumedParam, FreeParam, Target, Targets, apply_values, load_targets
 
 __all__ = ["AssumedParam", "FreeParam", "Target", "Targets", "apply_values", "load_targets"]

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..experiments import registry
 from ..params import DeviceConfig, ParameterError
-from .targets import Target, Targets, apply_values, get_value
+from ..targets import Target, Targets, apply_values, get_value
 
 FIT_EXPERIMENTS = ("force_step", "force_sine")
 

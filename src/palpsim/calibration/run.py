@@ -17,9 +17,9 @@ import numpy as np
 
 from ..params import DeviceConfig, dumps_config
 from ..params import preset as load_preset
+from ..targets import Targets, apply_values, get_value
+from ..targets.verdicts import describe, holds, target_value
 from .fit import FitResult, fit, visibility
-from .targets import Targets, apply_values, get_value
-from .verdicts import describe, holds, target_value
 
 # design values the fit targets might see (checked, not fitted): (key, low, high)
 DESIGN_CHECKS = (("controller.q_time_constant_s", 0.005, 0.02),
@@ -200,7 +200,8 @@ def monte_carlo(base: DeviceConfig, targets: Targets, n_draws: int, seed: int,
 def calibrate(targets: Targets, n_draws: int = 500, seed: int | None = None,
               progress: Callable[[str, float], None] | None = None) -> CalibrationReport:
     """The whole calibration (see the module doc); ``progress(stage, fraction)``."""
-    from ..experiments.limit import linear_stiffness_limit, simulated_stiffness_limit
+    from ..analysis.stability import linear_stiffness_limit
+    from ..experiments.limit import simulated_stiffness_limit
 
     t0 = time.perf_counter()
     seed = targets.seed if seed is None else int(seed)

@@ -4,20 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..device.contract import Command, Measurement
+from ..layout import CO_FD, CO_FG, CO_FR, CO_VEL, CO_VOLT, N_CONTROL_OUT, N_CONTROL_STATE
+from ..messages import Command, Measurement
 from ..params import DeviceConfig, ParameterError
 from ..tissue.kernel import empty_tables
-from .dob import (
-    CO_FD,
-    CO_FG,
-    CO_FR,
-    CO_VEL,
-    CO_VOLT,
-    N_CONTROL_OUT,
-    N_CONTROL_STATE,
-    controller_consts,
-    controller_tick,
-)
+from .dob import controller_consts, controller_tick
 
 
 class ForceController:

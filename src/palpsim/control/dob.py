@@ -26,27 +26,50 @@ import math
 import numpy as np
 
 from .._jit import inline_kernel, kernel
+from ..layout import (
+    ACCELERATION,
+    CC_A1,
+    CC_A2,
+    CC_A_NOM,
+    CC_ALPHA_V,
+    CC_AR,
+    CC_BHAT,
+    CC_BN,
+    CC_FD_MAX,
+    CC_FD_MIN,
+    CC_INV_BN,
+    CC_INV_KPN,
+    CC_INV_LSB,
+    CC_INV_TS,
+    CC_KPN,
+    CC_LSB,
+    CC_MHAT,
+    CC_PATM,
+    CC_Q,
+    CC_TS,
+    CC_VMAX,
+    CC_VMIN,
+    CC_VN,
+    CO_FD,
+    CO_FG,
+    CO_FR,
+    CO_VEL,
+    CO_VOLT,
+    CS_DHAT,
+    CS_FG_PREV,
+    CS_STARTED,
+    CS_U_PREV,
+    CS_VF,
+    CS_X_PREV,
+    HEAD_PRESSURE,
+    N_CONTROL_CONSTS,
+    POSITION,
+    ROD_PRESSURE,
+)
 from ..params import DeviceConfig
-from ..plant.hifi import force_range_n
+from ..plant.hifi import force_range_n, piston_force_n
 from ..plant.sensors import dac_output_v
 from ..tissue.kernel import reaction_force
-
-(CC_A1, CC_A2, CC_AR, CC_PATM, CC_A_NOM, CC_BN, CC_Q, CC_KPN, CC_VN, CC_MHAT, CC_BHAT,
- CC_ALPHA_V, CC_TS, CC_FD_MIN, CC_FD_MAX, CC_LSB, CC_VMIN, CC_VMAX,
- # reciprocals, so that a tick multiplies instead of dividing
- CC_INV_TS, CC_INV_BN, CC_INV_KPN, CC_INV_LSB) = range(22)
-N_CONTROL_CONSTS = 22
-
-# controller state per axis
-CS_FG_PREV, CS_U_PREV, CS_DHAT, CS_X_PREV, CS_VF, CS_STARTED = range(6)
-N_CONTROL_STATE = 6
-
-# controller outputs per axis
-CO_VOLT, CO_FG, CO_FD, CO_FR, CO_VEL = range(5)
-N_CONTROL_OUT = 5
-
-# measurement rows (same order as palpsim.device.contract)
-M_P1, M_P2, M_POS, M_ACC, M_FORCE = range(5)
 
 
 def controller_consts(cfg: DeviceConfig) -> np.ndarray:
@@ -124,9 +147,9 @@ def controller_ticks(cc, cs, j0, nj, meas, fr_ext, lumps, regions, tissue_out, o
         j = j0 + i
         # pass 1: forces and velocities from the sensors
         for ax in range(n_axes):
-            fg = meas[i, M_P1, ax] * cc[CC_A1, j] - meas[i, M_P2, ax] * cc[CC_A2, j] \
-                - cc[CC_PATM, j] * cc[CC_AR, j]
-            x = meas[i, M_POS, ax]
+            fg = piston_force_n(meas[i, HEAD_PRESSURE, ax], meas[i, ROD_PRESSURE, ax],
+                                cc[CC_A1, j], cc[CC_A2, j], cc[CC_PATM, j], cc[CC_AR, j])
+            x = meas[i, POSITION, ax]
             if cs[ax, CS_STARTED, j] == 0.0:
                 cs[ax, CS_X_PREV, j] = x
                 cs[ax, CS_VF, j] = 0.0
@@ -142,9 +165,9 @@ def controller_ticks(cc, cs, j0, nj, meas, fr_ext, lumps, regions, tissue_out, o
             out[i, CO_FG, ax] = fg
             out[i, CO_VEL, ax] = cs[ax, CS_VF, j]
         # stiffness rendering against the virtual tissue (Eq. 4-5)
-        px = meas[i, M_POS, 0]
-        py = meas[i, M_POS, 1] if n_axes > 1 else 0.0
-        pz = meas[i, M_POS, 2] if n_axes > 2 else 0.0
+        px = meas[i, POSITION, 0]
+        py = meas[i, POSITION, 1] if n_axes > 1 else 0.0
+        pz = meas[i, POSITION, 2] if n_axes > 2 else 0.0
         if lumps.shape[0] > 0:
             reaction_force(lumps, regions, px, py, pz, tissue_out)
         else:  # no tissue: no call
@@ -154,7 +177,7 @@ def controller_ticks(cc, cs, j0, nj, meas, fr_ext, lumps, regions, tissue_out, o
         # pass 2: demand and command
         for ax in range(n_axes):
             fr = tissue_out[ax] + fr_ext[i, ax]
-            fd = fr + cc[CC_MHAT, j] * meas[i, M_ACC, ax] + cc[CC_BHAT, j] * cs[ax, CS_VF, j]
+            fd = fr + cc[CC_MHAT, j] * meas[i, ACCELERATION, ax] + cc[CC_BHAT, j] * cs[ax, CS_VF, j]
             fd = min(max(fd, cc[CC_FD_MIN, j]), cc[CC_FD_MAX, j])
             u = dob_command(cc, cs, ax, j, fd)
             volt = dac_output_v(cc[CC_VN, j] + u, cc[CC_VMIN, j], cc[CC_VMAX, j],

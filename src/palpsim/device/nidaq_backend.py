@@ -18,16 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .contract import (
-    ACCELERATION,
-    FORCE_SENSOR,
-    HEAD_PRESSURE,
-    POSITION,
-    ROD_PRESSURE,
-    Command,
-    DeviceError,
-    Measurement,
-)
+from ..layout import ACCELERATION, FORCE_SENSOR, HEAD_PRESSURE, POSITION, ROD_PRESSURE
+from .contract import Command, DeviceError, Measurement
 
 __all__ = ["NidaqChannels", "NidaqDevice"]
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .contract import N_CHANNELS
+from ..layout import N_CHANNELS
 
 PROTOCOL_VERSION = 1
 SYNC = b"\xa5\x5a"

@@ -33,17 +33,9 @@ from typing import Any
 
 from palpsim.params import ParameterError
 
-from .contract import (
-    ACCELERATION,
-    FORCE_SENSOR,
-    HEAD_PRESSURE,
-    POSITION,
-    ROD_PRESSURE,
-    Command,
-    Device,
-    DeviceError,
-    Measurement,
-)
+from ..layout import ACCELERATION, FORCE_SENSOR, HEAD_PRESSURE, POSITION, ROD_PRESSURE
+from ..plant.hifi import piston_force_n
+from .contract import Command, Device, DeviceError, Measurement
 
 _ATM_PA = 101325.0
 _PAPER_HEAD_AREA_M2 = math.pi * 9.3e-3**2 / 4.0  # 9.3 mm bore
@@ -208,9 +200,10 @@ class SafetyLimits:
         return cls(**values)
 
     def generation_force_n(self, head_pressure_pa: float, rod_pressure_pa: float) -> float:
-        """fg = p1 A1 - p2 A2 - p_atm A_rod (N)."""
-        return (head_pressure_pa * self.head_area_m2 - rod_pressure_pa * self.annulus_area_m2
-                - self.atmospheric_pressure_pa * self.rod_area_m2)
+        """fg = p1 A1 - p2 A2 - p_atm A_rod (N), :func:`palpsim.plant.hifi.piston_force_n`."""
+        return piston_force_n(head_pressure_pa, rod_pressure_pa, self.head_area_m2,
+                              self.annulus_area_m2, self.atmospheric_pressure_pa,
+                              self.rod_area_m2)
 
 
 class SafetySupervisor:

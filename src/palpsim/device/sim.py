@@ -12,9 +12,21 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import kernel
-from ..control.dob import N_CONTROL_STATE, controller_consts
-from ..params import DeviceConfig, ParameterError
-from ..plant.hifi import (
+from ..control.dob import controller_consts
+from ..layout import (
+    IN_B,
+    IN_F,
+    IN_K,
+    IN_VOLT,
+    IN_X,
+    N_CONTROL_STATE,
+    N_INPUT,
+    N_NOISE,
+    N_REC,
+    NZ_ACC,
+    NZ_FORCE,
+    NZ_P1,
+    NZ_P2,
     PC_P2,
     X_ACC,
     X_P1,
@@ -22,34 +34,17 @@ from ..plant.hifi import (
     X_SPOOL,
     X_SPOOL_RATE,
     X_VEL,
-    axis_derivative,
-    generation_force_n,
-    plant_consts,
-    sensed_contact_force_n,
 )
+from ..params import DeviceConfig, ParameterError
+from ..plant.hifi import axis_derivative, generation_force_n, plant_consts, sensed_contact_force_n
 from ..plant.sensors import (
-    N_NOISE,
-    NZ_ACC,
-    NZ_FORCE,
-    NZ_P1,
-    NZ_P2,
     accel_reading_m_per_s2,
     encoder_reading_m,
     force_reading_n,
     pressure_reading_pa,
     sensor_consts,
 )
-from ..simulate.kernel import (
-    IN_B,
-    IN_F,
-    IN_K,
-    IN_VOLT,
-    IN_X,
-    N_INPUT,
-    N_REC,
-    run_closed_loop,
-    scratch,
-)
+from ..simulate.kernel import run_closed_loop, scratch
 from ..simulate.run import initial_state
 from ..tissue.kernel import empty_tables
 from .contract import Command, DeviceError, Measurement

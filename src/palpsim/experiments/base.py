@@ -89,13 +89,13 @@ def paper_row(experiment: str, setting: str, axis: str, metric: str, value: Any,
               note: str = "") -> MetricRow:
     """A metric row whose paper value and verdict come from the calibration targets.
 
-    The target (``calibration/targets/takaiwa2014.toml``) is looked up by experiment,
+    The target (``targets/takaiwa2014.toml``) is looked up by experiment,
     metric and setting; none: the paper says nothing (verdict ``n/a``). The verdict is
-    :func:`palpsim.calibration.verdicts.holds`, the same rule ``palpsim calibrate``
+    :func:`palpsim.targets.verdicts.holds`, the same rule ``palpsim calibrate``
     applies; the paper value is shown only where the paper gives a number.
     """
-    from ..calibration.targets import paper_target
-    from ..calibration.verdicts import describe, holds
+    from ..targets import paper_target
+    from ..targets.verdicts import describe, holds
 
     t = paper_target(experiment, metric, setting)
     if t is None:

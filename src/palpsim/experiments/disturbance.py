@@ -18,11 +18,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..calibration.targets import paper_target
-from ..calibration.verdicts import describe, holds
 from ..operator import Sinusoid
 from ..params import DeviceConfig, ParameterError
 from ..simulate.run import SETTLE_S, simulate_batch
+from ..targets import paper_target
+from ..targets.verdicts import describe, holds
 from . import metrics as m
 from .base import AXES, MetricRow, Result, paper_row, resolve_config
 

@@ -6,7 +6,7 @@ stays nearly constant) and the force reference steps from 0 to 1.0 N and to
 reference. The response measured is the generation force from the pressure
 sensors (``measured_force_n``: fg = p1 A1 - p2 A2), as on the rig. The paper's
 "rising time" is compared as the time to 63 % of the step (the reading that makes
-Figs. 7 and 8 one loop; see ``calibration/targets/takaiwa2014.toml``).
+Figs. 7 and 8 one loop; see ``targets/takaiwa2014.toml``).
 """
 
 from __future__ import annotations

@@ -13,7 +13,8 @@ reproduce``, ``palpsim calibrate``, the Monte Carlo and the trainer's guard:
   batch-kernel call per K for all configurations) and the limit is the first
   unstable grid point, refined by bisection between it and the stable point below
   it. Every K below the returned limit on the grid was found stable.
-* **Linear limit** (:func:`linear_stiffness_limit`): the sampled-data loop
+* **Linear limit** (:func:`palpsim.analysis.stability.linear_stiffness_limit`,
+  in the analysis layer above this one): the sampled-data loop
   (:mod:`palpsim.analysis.models`) linearised at the operating point the probe
   reaches in contact at that stiffness (generation force and piston position of
   the finger-wall equilibrium at the tap), found by a fixed-point iteration
@@ -122,36 +123,3 @@ def simulated_stiffness_limit(cfg: DeviceConfig, scenario: Scenario | None = Non
                               progress=None) -> SimulatedLimits:
     """:func:`simulated_stiffness_limits` of one configuration."""
     return simulated_stiffness_limits([cfg], scenario, progress=progress)
-
-
-def contact_operating_point(cfg: DeviceConfig, k_n_per_m: float,
-                            scenario: Scenario | None = None) -> tuple[float, float]:
-    """(generation force N, piston position m) of the probe in contact at the tap.
-
-    The finger's intended position at the tap time is held against the wall through
-    the finger stiffness: depth d = k_h (x_i - x_w) / (k_h + K), force -K d (the
-    device pushes back), position x_w + d.
-    """
-    sc = Scenario() if scenario is None else scenario
-    kh = cfg.operator.finger_stiffness_n_per_m
-    tau = sc.tap_fraction
-    x_i = sc.start_m + sc.depth_m * (1.0 - abs(2.0 * tau - 1.0))
-    d = max(0.0, kh * (x_i - sc.wall_position_m) / (kh + k_n_per_m))
-    return -k_n_per_m * d, sc.wall_position_m + d
-
-
-def linear_stiffness_limit(cfg: DeviceConfig, scenario: Scenario | None = None,
-                           k_start_n_per_m: float = 2000.0, max_iter: int = 6,
-                           rtol: float = 0.01) -> float:
-    """Linear limit (N/m) at the probe's contact operating point (fixed-point iteration)."""
-    from ..analysis.models import build_loop
-    from ..analysis.stability import max_stable_stiffness
-
-    k = float(k_start_n_per_m)
-    for _ in range(max_iter):
-        f, x = contact_operating_point(cfg, k, scenario)
-        k_new = max_stable_stiffness(build_loop(cfg, force_n=f, position_m=x))
-        if abs(k_new - k) <= rtol * max(k_new, 1.0):
-            return float(k_new)
-        k = k_new
-    return float(k)

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..layout import IN_B, IN_F, IN_K, IN_X, N_INPUT
 from ..params import OperatorParams, ParameterError
-from ..simulate.kernel import IN_B, IN_F, IN_K, IN_X, N_INPUT
 
 
 def _vec(v: Sequence[float] | float, n_axes: int) -> np.ndarray:

@@ -25,30 +25,75 @@ import math
 import numpy as np
 
 from .._jit import fsqrt, inline_kernel, kernel, select
+from ..layout import (
+    N_PLANT_CONSTS,
+    PC_2ZWN,
+    PC_A1,
+    PC_A2,
+    PC_A_IN,
+    PC_A_OUT,
+    PC_A_WORK,
+    PC_AR,
+    PC_B,
+    PC_C_STOP,
+    PC_CQ,
+    PC_DAMP,
+    PC_EPS,
+    PC_F_OFF,
+    PC_FC,
+    PC_FINGER_MASS,
+    PC_FS_MINUS_FC,
+    PC_HALF_STROKE,
+    PC_INV_1MB,
+    PC_INV_1MB2,
+    PC_INV_MASS,
+    PC_INV_TAU_ACC,
+    PC_INV_VS2,
+    PC_INV_VSPAN,
+    PC_K_STOP,
+    PC_LAM_SLOPE,
+    PC_NFC,
+    PC_NFS_MINUS_FC,
+    PC_NRQ_IN,
+    PC_NRQ_OUT,
+    PC_P2,
+    PC_PATM,
+    PC_PS,
+    PC_RLAM,
+    PC_RQ_IN,
+    PC_RQ_OUT,
+    PC_RT,
+    PC_SP_S3A,
+    PC_V0,
+    PC_V_MID,
+    PC_VEPS,
+    PC_VEPS2,
+    PC_VMIN_DEAD,
+    PC_VN,
+    PC_WN2,
+    PC_WORK_A1,
+)
 from ..params import DeviceConfig
 
-# ---- state rows per axis
-X_POS, X_VEL, X_P1, X_SPOOL, X_SPOOL_RATE, X_ACC = range(6)
-N_STATE = 6
-STATE_NAMES = ("position_m", "velocity_m_per_s", "head_pressure_pa", "spool_position",
-               "spool_rate_per_s", "accel_filtered_m_per_s2")
 
-# ---- folded plant constants (rows of the per-variant constant array)
-(PC_A1, PC_A2, PC_AR, PC_HALF_STROKE, PC_V0, PC_RT, PC_PS, PC_P2, PC_PATM, PC_CQ,
- PC_B, PC_RLAM, PC_LAM_SLOPE, PC_EPS, PC_WN2, PC_2ZWN, PC_A_IN, PC_A_OUT, PC_A_WORK,
- PC_INV_MASS, PC_DAMP, PC_FC, PC_FS_MINUS_FC, PC_INV_VS2, PC_VEPS2, PC_K_STOP, PC_C_STOP,
- PC_INV_TAU_ACC, PC_FINGER_MASS, PC_VN, PC_INV_VSPAN, PC_VMIN_DEAD, PC_INV_1MB,
- # products folded once so that the derivative does not recompute them
- PC_F_OFF, PC_RQ_IN, PC_WORK_A1, PC_INV_1MB2, PC_V_MID, PC_VEPS, PC_RQ_OUT, PC_NRQ_IN,
- PC_NRQ_OUT, PC_NFC, PC_NFS_MINUS_FC,
- # RK4 over one plant step h of the two linear sub-systems, in closed form
- # (see rk4_linear_coefficients): spool stage positions s2..s4 and update, as
- # s_i = a s0 + b sd0 + g s_cmd ...
- PC_SP_S3A, PC_SP_S3B, PC_SP_S3G, PC_SP_S4A, PC_SP_S4B, PC_SP_S4G,
- PC_SP_SA, PC_SP_SB, PC_SP_SG, PC_SP_DA, PC_SP_DB, PC_SP_DG,
- # ... and the accelerometer filter: af1 = r af0 + sum c_i acc_i
- PC_AF_R, PC_AF_C1, PC_AF_C2, PC_AF_C3, PC_AF_C4) = range(61)
-N_PLANT_CONSTS = 61
+@inline_kernel
+def piston_force_n(head_pressure_pa, rod_pressure_pa, head_area_m2, annulus_area_m2,
+                   atmospheric_pressure_pa, rod_area_m2):
+    """Generation force of the cylinder (N): fg = p1 A1 - p2 A2 - p_atm A_rod.
+
+    The one place this force balance is written: the plant, the controller's
+    force from the pressure sensors, the safety supervisor and the operating
+    points all call it. Compiled, and callable from Python on floats or arrays.
+    """
+    return (head_pressure_pa * head_area_m2 - rod_pressure_pa * annulus_area_m2
+            - atmospheric_pressure_pa * rod_area_m2)
+
+
+def _force_offset_n(cfg: DeviceConfig) -> float:
+    """p2 A2 + p_atm A_rod (N): what the head chamber must overcome at zero force."""
+    c, pn = cfg.cylinder, cfg.pneumatic
+    return -float(piston_force_n(0.0, pn.rod_pressure_pa, c.head_area_m2, c.annulus_area_m2,
+                                 pn.atmospheric_pressure_pa, c.rod_area_m2))
 
 
 def plant_consts(cfg: DeviceConfig) -> np.ndarray:
@@ -94,7 +139,7 @@ def plant_consts(cfg: DeviceConfig) -> np.ndarray:
     out[PC_VN] = v.neutral_voltage_v
     out[PC_INV_VSPAN] = 1.0 / (v.full_scale_voltage_v - v.neutral_voltage_v)
     out[PC_VMIN_DEAD] = 0.05 * max(c.dead_volume_m3 + pn.tube_volume_m3, 1e-9)
-    out[PC_F_OFF] = out[PC_P2] * out[PC_A2] + out[PC_PATM] * out[PC_AR]
+    out[PC_F_OFF] = _force_offset_n(cfg)
     # energy-weighted flow gains RT Cq a (filling, venting) and negated copies, so
     # that the derivative neither multiplies nor negates them per evaluation
     out[PC_RQ_IN] = out[PC_RT] * out[PC_CQ] * out[PC_A_IN]
@@ -253,8 +298,9 @@ def chamber_dp1_dt(pc, j, p1, s, x, v):
 
 @inline_kernel
 def generation_force_n(pc, j, p1):
-    """fg = p1 A1 - p2 A2 - p_atm A_rod (N)."""
-    return p1 * pc[PC_A1, j] - pc[PC_P2, j] * pc[PC_A2, j] - pc[PC_PATM, j] * pc[PC_AR, j]
+    """fg (N) at head pressure ``p1`` with the rod side at its regulated pressure."""
+    return piston_force_n(p1, pc[PC_P2, j], pc[PC_A1, j], pc[PC_A2, j], pc[PC_PATM, j],
+                          pc[PC_AR, j])
 
 
 @inline_kernel
@@ -371,14 +417,12 @@ def null_spool_positions(pc, p1):
 
 def equilibrium_head_pressure_pa(cfg: DeviceConfig, force_n: float = 0.0) -> float:
     """Head pressure that makes the generation force ``force_n``."""
-    c, pn = cfg.cylinder, cfg.pneumatic
-    return (force_n + pn.rod_pressure_pa * c.annulus_area_m2
-            + pn.atmospheric_pressure_pa * c.rod_area_m2) / c.head_area_m2
+    return (force_n + _force_offset_n(cfg)) / cfg.cylinder.head_area_m2
 
 
 def force_range_n(cfg: DeviceConfig) -> tuple[float, float]:
     """Generation force with the head chamber at atmosphere and at supply (N)."""
     c, pn = cfg.cylinder, cfg.pneumatic
-    off = pn.rod_pressure_pa * c.annulus_area_m2 + pn.atmospheric_pressure_pa * c.rod_area_m2
+    off = _force_offset_n(cfg)
     return (pn.atmospheric_pressure_pa * c.head_area_m2 - off,
             pn.supply_pressure_pa * c.head_area_m2 - off)

@@ -8,13 +8,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
+from ..layout import PC_A1, PC_INV_VSPAN, PC_VN
 from ..params import DeviceConfig
 from .hifi import (
-    PC_A1,
-    PC_INV_VSPAN,
-    PC_VN,
     chamber_dp1_dt,
     equilibrium_head_pressure_pa,
+    null_spool_positions,
     plant_consts,
 )
 
@@ -46,11 +47,9 @@ def linearize(cfg: DeviceConfig, force_n: float = 0.0, position_m: float = 0.0) 
     The spool is taken at its static position for the command (its ~100 Hz
     dynamics are not part of Eq. (1)).
     """
-    from ..simulate.run import null_spool
-
     pc = plant_consts(cfg)[:, None]
     p1 = equilibrium_head_pressure_pa(cfg, force_n)
-    s0 = null_spool(cfg, p1)
+    s0 = float(null_spool_positions(pc, np.array([p1]))[0])
 
     def f(p, s, v):
         return chamber_dp1_dt(pc, 0, p, s, position_m, v)

@@ -14,14 +14,18 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import inline_kernel
+from ..layout import (
+    N_NOISE,
+    N_SENSOR_CONSTS,
+    SC_ACC_BIAS,
+    SC_ACC_NOISE,
+    SC_ENC_RES,
+    SC_F_NOISE,
+    SC_INV_ENC_RES,
+    SC_P_MAX,
+    SC_P_NOISE,
+)
 from ..params import DeviceConfig
-
-(SC_P_NOISE, SC_P_MAX, SC_ENC_RES, SC_INV_ENC_RES, SC_ACC_NOISE, SC_ACC_BIAS,
- SC_F_NOISE) = range(7)
-N_SENSOR_CONSTS = 7
-# noise channels per axis
-NZ_P1, NZ_P2, NZ_ACC, NZ_FORCE = range(4)
-N_NOISE = 4
 
 
 def sensor_consts(cfg: DeviceConfig) -> np.ndarray:

@@ -26,7 +26,7 @@ from . import figures
 def roles() -> dict[str, str]:
     """Experiment -> "fitted" (its figure calibrated the preset) or "predicted"
     (not used by the calibration), from the shipped calibration targets."""
-    from ..calibration.targets import load_targets
+    from ..targets import load_targets
 
     t = load_targets()
     fit = {x.experiment for x in t.fit}

@@ -1,7 +1,8 @@
 """The haptic loop: device.read -> controller.step -> device.write, at a fixed rate.
 
 Knows only the Device contract and the controller contract
-(``step(meas, force_reference_n) -> Command``). A safety supervisor, if
+(``step(meas, force_reference_n) -> Command``); the caller builds the device,
+controller and supervisor and hands them in (:mod:`palpsim.assemble`). A safety supervisor, if
 given, *is* the device the loop talks to (it wraps the raw one) and is asked
 ``check_watchdog(now_s)`` every tick; once it reports ``faulted`` the loop
 stops. Every exit writes ``Command.safe`` straight to the raw device and
@@ -10,56 +11,25 @@ flushes the recording.
 
 from __future__ import annotations
 
-import importlib
 import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from ..device.contract import CHANNEL_NAMES, Command, Device, DeviceError
+from ..device.contract import Device, DeviceError
+from ..layout import CHANNEL_NAMES
+from ..messages import Command
 from .bus import StateBus
 from .clock import NS_PER_S, Clock
 from .loop import FixedRateLoop, LoopFault, LoopStats
 from .recorder import Recorder
 
-__all__ = ["ControlLoop", "make_controller", "make_device", "make_supervisor",
-           "bus_layout", "recorder_channels"]
+__all__ = ["ControlLoop", "bus_layout", "recorder_channels"]
 
 _UNITS = {"head_pressure_pa": "Pa", "rod_pressure_pa": "Pa", "position_m": "m",
           "acceleration_m_per_s2": "m/s^2", "force_sensor_n": "N"}
 _CONTROLLER_ARRAYS = (("force_n", "N"), ("force_demand_n", "N"), ("reference_force_n", "N"))
-
-
-def make_device(config, tissue=None, operator=None) -> Device:
-    """``palpsim.device.sim.SimDevice`` if it exists, else the runtime's stand-in."""
-    try:
-        sim = importlib.import_module("palpsim.device.sim")
-    except ImportError:
-        from ._fallback import FallbackDevice
-        return FallbackDevice(config)
-    kw = {k: v for k, v in (("tissue", tissue), ("operator", operator)) if v is not None}
-    return sim.SimDevice(config, **kw)
-
-
-def make_controller(config, tissue=None):
-    """``palpsim.control.ForceController`` if it exists, else the runtime's stand-in."""
-    try:
-        ctl = importlib.import_module("palpsim.control")
-        cls = ctl.ForceController
-    except (ImportError, AttributeError):
-        from ._fallback import FallbackController
-        return FallbackController(config, tissue=tissue)
-    return cls(config, tissue=tissue)
-
-
-def make_supervisor(device: Device, config):
-    """Wrap ``device`` in ``palpsim.device.safety.SafetySupervisor`` if available, else None."""
-    try:
-        safety = importlib.import_module("palpsim.device.safety")
-    except ImportError:
-        return None
-    return safety.SafetySupervisor(device, safety.SafetyLimits.from_config(config))
 
 
 def recorder_channels(n_axes: int, controller: Any = None) -> dict[str, tuple[tuple, str]]:

@@ -1,9 +1,10 @@
-"""rt-check: how well does this machine hold a control rate? And the ``run`` driver.
+"""Run wired parts at a fixed rate and summarise the timing: the core of ``rt-check`` and ``run``.
 
-``rt_check`` runs the real loop (MonotonicClock, SCHED_FIFO and CPU pinning
-when permitted) with the real controller against the simulated device, the
-safety supervisor and the state bus in between, exactly as ``palpsim run
---backend sim`` does, and returns the timing statistics.
+The runtime builds nothing: :func:`run_system` receives the raw device, the
+controller and the safety supervisor from its caller (:mod:`palpsim.assemble`
+wires them for the CLI and the trainer), runs the real loop (MonotonicClock,
+SCHED_FIFO and CPU pinning when permitted) with the state bus, and returns the
+timing statistics with the names of the three parts that ran.
 """
 
 from __future__ import annotations
@@ -12,21 +13,15 @@ import os
 from pathlib import Path
 from typing import Any
 
-from ..device.contract import Command
-from ..params import DeviceConfig, ParameterError, preset
+from ..device.contract import Device
+from ..messages import Command
+from ..params import DeviceConfig, ParameterError
 from .bus import StateBus
-from .control_loop import (
-    ControlLoop,
-    bus_layout,
-    make_controller,
-    make_device,
-    make_supervisor,
-    recorder_channels,
-)
+from .control_loop import ControlLoop, bus_layout, recorder_channels
 from .loop import LoopStats
 from .recorder import Recorder
 
-__all__ = ["config_for_rate", "open_backend", "rt_check", "run_backend", "warm_up"]
+__all__ = ["check_duration", "config_for_rate", "parts_named", "run_system", "warm_up"]
 
 
 def config_for_rate(config: DeviceConfig, rate_hz: float) -> DeviceConfig:
@@ -74,42 +69,56 @@ def _summary(stats: LoopStats, **extra: Any) -> dict:
     return out
 
 
-def rt_check(rate_hz: float, duration_s: float, config: DeviceConfig | None = None, *,
-             realtime: bool = True, record: str | Path | None = None) -> dict:
-    """Run the control loop at ``rate_hz`` for ``duration_s`` and report its timing.
+def check_duration(duration_s: float) -> float:
+    if not (isinstance(duration_s, (int, float)) and 0.0 < duration_s <= 3600.0):
+        raise ParameterError(f"duration_s: {duration_s!r} is out of range, allowed > 0 "
+                             "and <= 3600")
+    return float(duration_s)
+
+
+def parts_named(device: Any, controller: Any, supervisor: Any) -> dict[str, str | None]:
+    """The names every run summary carries: which device, controller and supervisor ran."""
+    return {"device": type(device).__name__, "controller": type(controller).__name__,
+            "supervisor": type(supervisor).__name__ if supervisor is not None else None}
+
+
+def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: Any,
+               duration_s: float, record: str | Path | None = None, **loop_kw: Any) -> dict:
+    """Run ``controller`` against ``device`` through ``supervisor`` for ``duration_s``.
 
     Parameters
     ----------
-    rate_hz : float
-        Control rate (Hz); the configuration's control period is replaced.
+    cfg : DeviceConfig
+        The configuration the parts were built from (period, recording attributes).
+    device : Device
+        The raw device; the safe command is written to it directly on every exit.
+    controller : object
+        ``step(meas, force_reference_n) -> Command``.
+    supervisor : Device
+        The safety supervisor wrapping ``device``. Required: a loop that drives
+        a device unsupervised is not something this function runs.
     duration_s : float
         Run length (s).
-    config : DeviceConfig, optional
-        Default ``palpsim.params.preset()``.
-    realtime : bool
-        Try SCHED_FIFO and CPU pinning (falls back silently, see ``notes``).
     record : path, optional
-        Also record the run to HDF5 (adds the recorder's cost to the loop).
+        Record the run to HDF5 (adds the recorder's cost to the loop).
+    **loop_kw
+        ``realtime``, ``max_lateness_s``, ``handle_signals`` for the loop.
 
     Returns
     -------
     dict
         ``p99_period_error_us``, ``p99_lateness_us``, ``missed_slots``,
         ``controller_step_us`` (p99) plus p50/max values, the stop reason,
-        fault, scheduling notes and which device/controller ran.
+        fault, scheduling notes and the names of the parts (``device``,
+        ``controller``, ``supervisor``).
     """
-    if not (isinstance(duration_s, (int, float)) and 0.0 < duration_s <= 3600.0):
-        raise ParameterError(f"duration_s: {duration_s!r} is out of range, allowed > 0 "
-                             "and <= 3600")
-    cfg = config_for_rate(config if config is not None else preset(), rate_hz)
-    dev = make_device(cfg)
-    ctl = make_controller(cfg)
-    sup = make_supervisor(dev, cfg)
-    stats, _ = _run(cfg, dev, ctl, sup, duration_s, record, realtime=realtime,
-                    max_lateness_s=None, handle_signals=True)
-    return _summary(stats, duration_s=duration_s, device=type(dev).__name__,
-                    controller=type(ctl).__name__,
-                    supervisor=type(sup).__name__ if sup is not None else None)
+    if supervisor is None:
+        raise ValueError("run_system: a supervisor is required (palpsim.assemble.build_system "
+                         "wraps the device in a SafetySupervisor)")
+    duration_s = check_duration(duration_s)
+    stats, _ = _run(cfg, device, controller, supervisor, duration_s, record, **loop_kw)
+    return _summary(stats, duration_s=duration_s, **parts_named(device, controller, supervisor),
+                    record=str(record) if record else None)
 
 
 def _run(cfg, dev, ctl, sup, duration_s, record, **loop_kw) -> tuple[LoopStats, ControlLoop]:
@@ -118,7 +127,7 @@ def _run(cfg, dev, ctl, sup, duration_s, record, **loop_kw) -> tuple[LoopStats, 
     if record is not None:
         rec = Recorder(record, recorder_channels(cfg.n_axes, ctl), sample_period_s=period,
                        flush_interval_s=0.25, config=cfg,
-                       attrs={"device": type(dev).__name__, "controller": type(ctl).__name__})
+                       attrs={k: v or "none" for k, v in parts_named(dev, ctl, sup).items()})
     bus = StateBus(bus_layout(cfg.n_axes), history=512,
                    history_decimation=max(1, round(0.01 / period)))
     io = sup if sup is not None else dev
@@ -155,37 +164,3 @@ def warm_up(dev, ctl, n_ticks: int = 3) -> None:
     reset = getattr(ctl, "reset", None)
     if reset is not None:
         reset()
-
-
-def open_backend(backend: str, cfg: DeviceConfig, port: str | None = None):
-    """The Device for ``run --backend``: ``sim``, ``serial`` (needs ``port``) or ``nidaq``."""
-    if backend == "sim":
-        return make_device(cfg)
-    if backend == "serial":
-        if not port:
-            raise ParameterError("--port: the serial backend needs a port (a device path, "
-                                 "a pty from 'palpsim virtual-rig --pty', or socket://HOST:PORT)")
-        from ..device.serial_backend import SerialDevice
-        return SerialDevice(port, cfg)
-    if backend == "nidaq":
-        from ..device.nidaq_backend import NidaqDevice
-        return NidaqDevice(cfg)
-    raise ParameterError(f"--backend: unknown backend {backend!r} (sim, serial, nidaq)")
-
-
-def run_backend(backend: str, duration_s: float, config: DeviceConfig | None = None, *,
-                port: str | None = None, record: str | Path | None = None,
-                realtime: bool = True) -> dict:
-    """The real-time loop (real controller, supervisor) against a backend; returns the summary.
-
-    Faults (device errors, watchdog, supervisor) end the run in the safe state
-    and are reported in the summary's ``fault``; the recording is closed.
-    """
-    cfg = config if config is not None else preset()
-    dev = open_backend(backend, cfg, port)
-    ctl = make_controller(cfg)
-    sup = make_supervisor(dev, cfg)
-    stats, _ = _run(cfg, dev, ctl, sup, duration_s, record, realtime=realtime,
-                    handle_signals=True)
-    return _summary(stats, duration_s=duration_s, backend=backend, device=type(dev).__name__,
-                    controller=type(ctl).__name__, record=str(record) if record else None)

@@ -28,7 +28,8 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import inline_kernel, kernel
-from ..control.dob import (
+from ..control.dob import controller_ticks
+from ..layout import (
     CC_INV_TS,
     CC_TS,
     CO_FD,
@@ -36,11 +37,21 @@ from ..control.dob import (
     CO_FR,
     CO_VEL,
     CO_VOLT,
+    IN_B,
+    IN_F,
+    IN_FREF,
+    IN_K,
+    IN_VOLT,
+    IN_X,
     N_CONTROL_OUT,
-    controller_ticks,
-)
-from ..plant.hifi import (
+    N_INPUT,
+    N_NOISE,
     N_PLANT_CONSTS,
+    N_REC,
+    NZ_ACC,
+    NZ_FORCE,
+    NZ_P1,
+    NZ_P2,
     PC_AF_C1,
     PC_AF_C2,
     PC_AF_C3,
@@ -59,12 +70,28 @@ from ..plant.hifi import (
     PC_SP_SA,
     PC_SP_SB,
     PC_SP_SG,
+    R_ACC_MEAS,
+    R_FD,
+    R_FG,
+    R_FG_MEAS,
+    R_FOP,
+    R_FR,
+    R_FSENS,
+    R_P1,
+    R_POS,
+    R_POS_MEAS,
+    R_SPOOL,
+    R_VEL,
+    R_VEL_EST,
+    R_VOLT,
     X_ACC,
     X_P1,
     X_POS,
     X_SPOOL,
     X_SPOOL_RATE,
     X_VEL,
+)
+from ..plant.hifi import (
     axis_derivative_c,
     axis_rates_c,
     consts_at,
@@ -73,33 +100,10 @@ from ..plant.hifi import (
     spool_command,
 )
 from ..plant.sensors import (
-    N_NOISE,
-    NZ_ACC,
-    NZ_FORCE,
-    NZ_P1,
-    NZ_P2,
     accel_reading_m_per_s2,
     encoder_reading_m,
     force_reading_n,
     pressure_reading_pa,
-)
-
-# operator / reference inputs per axis
-IN_X, IN_F, IN_K, IN_B, IN_FREF, IN_VOLT = range(6)
-N_INPUT = 6
-INPUT_NAMES = ("intent_position_m", "intent_force_n", "finger_stiffness_n_per_m",
-               "finger_damping_n_s_per_m", "force_reference_n", "voltage_override_v")
-
-# recorded channels per axis
-(R_POS, R_VEL, R_P1, R_FG, R_SPOOL, R_FG_MEAS, R_FD, R_FR, R_VOLT, R_FSENS, R_FOP,
- R_POS_MEAS, R_ACC_MEAS, R_VEL_EST) = range(14)
-N_REC = 14
-REC_CHANNELS = (
-    ("position_m", "m"), ("velocity_m_per_s", "m/s"), ("head_pressure_pa", "Pa"),
-    ("generation_force_n", "N"), ("spool_position", "1"), ("measured_force_n", "N"),
-    ("force_demand_n", "N"), ("reference_force_n", "N"), ("valve_voltage_v", "V"),
-    ("force_sensor_n", "N"), ("operator_force_n", "N"), ("encoder_position_m", "m"),
-    ("accelerometer_m_per_s2", "m/s^2"), ("velocity_estimate_m_per_s", "m/s"),
 )
 
 

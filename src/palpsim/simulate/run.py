@@ -13,20 +13,26 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from .. import __version__
-from ..control.dob import N_CONTROL_STATE, controller_consts
-from ..params import DeviceConfig, ParameterError, dumps_config
-from ..plant.hifi import (
+from ..control.dob import controller_consts
+from ..layout import (
+    IN_FREF,
+    IN_VOLT,
+    N_CONTROL_STATE,
+    N_INPUT,
+    N_NOISE,
+    N_REC,
     N_STATE,
     PC_A1,
     PC_F_OFF,
+    REC_CHANNELS,
     X_P1,
     X_POS,
     X_SPOOL,
-    null_spool_positions,
-    plant_consts,
 )
-from ..plant.sensors import N_NOISE, noise_block, sensor_consts
-from .kernel import IN_FREF, IN_VOLT, N_INPUT, N_REC, REC_CHANNELS, run_closed_loop, scratch
+from ..params import DeviceConfig, ParameterError, dumps_config
+from ..plant.hifi import null_spool_positions, plant_consts
+from ..plant.sensors import noise_block, sensor_consts
+from .kernel import run_closed_loop, scratch
 from .recording import Recording
 
 SETTLE_S = 0.5
@@ -41,11 +47,6 @@ def _packed_tissue(tissue):
 
         return empty_tables()
     return tissue.pack()
-
-
-def null_spool(cfg: DeviceConfig, p1_pa: float) -> float:
-    """Spool position (-1..1) at which the head chamber is in flow balance at p1."""
-    return float(null_spool_positions(plant_consts(cfg)[:, None], np.array([float(p1_pa)]))[0])
 
 
 def initial_state(cfg: DeviceConfig, position_m: np.ndarray, force_n: float = 0.0) -> np.ndarray:
@@ -278,5 +279,5 @@ def simulate_batch(cfgs: Sequence[DeviceConfig], duration_s: float, operator=Non
     return run.recording() if record else None
 
 
-__all__ = ["ClosedLoopRun", "simulate", "simulate_batch", "initial_state", "null_spool",
+__all__ = ["ClosedLoopRun", "simulate", "simulate_batch", "initial_state",
            "build_inputs", "N_NOISE"]

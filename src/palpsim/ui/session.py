@@ -16,15 +16,18 @@ import math
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..params import DeviceConfig, ParameterError
-from ..runtime import ControlLoop, Recorder, StateBus, make_controller, make_device, make_supervisor
+from ..params import ParameterError
+from ..runtime import ControlLoop, Recorder, StateBus
 from ..runtime.control_loop import bus_layout, recorder_channels
 from ..runtime.rtcheck import warm_up
 from .guard import StiffnessGuard, stiffness_guard
+
+if TYPE_CHECKING:
+    from ..assemble import System
 
 __all__ = ["TrainerSession"]
 
@@ -85,8 +88,10 @@ class TrainerSession:
 
     Parameters
     ----------
-    config : DeviceConfig
-        Device configuration (``controller.control_period_s`` sets the loop rate).
+    system : palpsim.assemble.System
+        The simulated device, controller and supervisor, wired by the caller
+        (:func:`palpsim.assemble.sim_system`); ``system.config``'s
+        ``controller.control_period_s`` sets the loop rate.
     tissue : palpsim.tissue.Tissue or None
         The case rendered at start.
     start_position_m : sequence of float, optional
@@ -113,9 +118,10 @@ class TrainerSession:
     (single attribute assignments, atomic under the GIL).
     """
 
-    def __init__(self, config: DeviceConfig, tissue=None, *,
+    def __init__(self, system: System, tissue=None, *,
                  start_position_m=(0.0, -0.018), max_lateness_s: float | None = None,
                  history_s: float = 10.0) -> None:
+        config = system.config
         self.config = config
         self.n_axes = config.n_axes
         self.period_s = config.controller.control_period_s
@@ -126,12 +132,12 @@ class TrainerSession:
         self.finger_mass_kg = float(op.finger_mass_kg)  # in the plant constants of the device
         self.finger_stiffness_n_per_m = float(op.finger_stiffness_n_per_m)
         self.finger_damping_n_s_per_m = float(op.finger_damping_n_s_per_m)
-        self.device = make_device(config)
-        self.controller = make_controller(config)
-        self.supervisor = self._make_supervisor(config)
-        lim = getattr(getattr(self.supervisor, "limits", None), "soft_limit_m", None)
-        soft = lim if lim is not None else self.half_range_m - _EDGE_MARGIN_M
-        self.finger_limit_m = max(1e-3, soft - _EDGE_MARGIN_M)
+        # wired by the caller (palpsim.assemble.sim_system): a SimDevice, because the
+        # trainer moves its simulated finger (set_intent) and resets it
+        self.device = system.device
+        self.controller = system.controller
+        self.supervisor = system.supervisor
+        self.finger_limit_m = max(1e-3, self.supervisor.limits.soft_limit_m - _EDGE_MARGIN_M)
         self.start_position_m = np.zeros(self.n_axes)
         self.start_position_m[:2] = self._clamp(np.asarray(start_position_m, float)[:2])
         decim = max(1, round(0.01 / self.period_s))
@@ -158,24 +164,6 @@ class TrainerSession:
             self.set_tissue(tissue)
             self._apply_tissue()
 
-    def _make_supervisor(self, config):
-        """The runtime's supervisor; for the simulated device with a relaxed watchdog.
-
-        The simulated plant only advances when written to, so a stalled
-        tick (the server sharing a small machine with a browser doing
-        software WebGL) harms nothing: the watchdog allows 2 s instead of
-        10 periods. Hardware backends keep the strict defaults.
-        """
-        if type(self.device).__name__ != "SimDevice":
-            return make_supervisor(self.device, config)
-        try:
-            from ..device.safety import SafetyLimits, SafetySupervisor
-        except ImportError:
-            return make_supervisor(self.device, config)
-        n = max(10, int(round(2.0 / config.controller.control_period_s)))
-        return SafetySupervisor(self.device, SafetyLimits.from_config(config,
-                                                                      max_missed_ticks=n))
-
     # -- lifecycle ----------------------------------------------------------------
     def start(self) -> None:
         """Start (or restart after a fault) the loop thread."""
@@ -184,7 +172,7 @@ class TrainerSession:
                 return
             self.fault = None
             self.stats = None
-            if self.supervisor is not None and getattr(self.supervisor, "faulted", False):
+            if self.supervisor.faulted:
                 self.supervisor.reset_fault()
             self.device.reset(self.start_position_m)
             self._finger = (float(self.start_position_m[0]), float(self.start_position_m[1]),
@@ -194,8 +182,7 @@ class TrainerSession:
             self.device.set_intent(position_m=self.start_position_m,
                                    stiffness_n_per_m=self.finger_stiffness_n_per_m,
                                    damping_n_s_per_m=self.finger_damping_n_s_per_m)
-            io = self.supervisor if self.supervisor is not None else self.device
-            io.open()
+            self.supervisor.open()
             warm_up(self.device, self.controller)
             self._loop = ControlLoop(self.device, self.controller, period_s=self.period_s,
                                      supervisor=self.supervisor, recorder=self._recorder,

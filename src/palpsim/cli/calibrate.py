@@ -25,9 +25,9 @@ def register(sub) -> None:
 def cmd_calibrate(args) -> int:
     from tqdm import tqdm
 
+    from ..calibration.run import calibrate, write_report
     from ..params import ParameterError
-    from .run import calibrate, write_report
-    from .targets import load_targets
+    from ..targets import load_targets
 
     if args.draws < 0:
         raise ParameterError(f"--draws: must be >= 0, got {args.draws}")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 
 def register(sub) -> None:
-    from .registry import EXPERIMENTS
+    from ..experiments.registry import EXPERIMENTS
 
     p = sub.add_parser("reproduce", help="run the paper's experiments and write the report "
                                          "(index.html, report.md, metrics.json, figures)")
@@ -21,9 +21,9 @@ def register(sub) -> None:
 
 
 def cmd_reproduce(args) -> int:
+    from ..experiments.registry import get
     from ..params import load_config
     from ..report.reproduce import run_with_progress_bar
-    from .registry import get
 
     if args.only:
         get(args.only)  # unknown name -> ParameterError before any work

@@ -11,7 +11,7 @@ import math
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-from .targets import Target
+from . import Target
 
 
 def _rows_for(target: Target, rows: Iterable) -> list:

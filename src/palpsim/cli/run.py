@@ -10,6 +10,7 @@ import sys
 import threading
 from pathlib import Path
 
+from ..assemble import BACKENDS
 from ..params import ParameterError, load_config, preset
 
 
@@ -43,19 +44,21 @@ def _print_summary(res: dict, as_json: bool) -> None:
     print(f"  controller    p50 {res['controller_step_us_p50']:8.1f}  p99 "
           f"{res['controller_step_us']:8.1f}  max {res['controller_step_us_max']:8.1f} us")
     print(f"  missed slots {res['missed_slots']} (resyncs {res['resyncs']})")
+    print(f"  ran: device {res['device']}, controller {res['controller']}, "
+          f"supervisor {res['supervisor']}")
     for n in res.get("notes", []):
         print(f"  note: {n}")
 
 
 def cmd_rt_check(args) -> int:
-    from .rtcheck import rt_check
+    from ..assemble import rt_check
     res = rt_check(args.rate, args.duration, _config(args))
     _print_summary(res, args.json)
     return 0 if res["fault"] is None else 1
 
 
 def cmd_replay(args) -> int:
-    from .recorder import replay
+    from ..runtime.recorder import replay
     src = Path(args.file)
     if not src.is_file():
         raise ParameterError(f"{src}: no such recording")
@@ -69,11 +72,11 @@ def cmd_replay(args) -> int:
 
 
 def cmd_virtual_rig(args) -> int:
+    from ..device.sim import SimDevice
     from ..device.virtual_rig import RigServer, serve_pty, serve_tcp
-    from .control_loop import make_device
 
     cfg = _config(args)
-    server = RigServer(make_device(cfg), cfg)
+    server = RigServer(SimDevice(cfg), cfg)
     stop = threading.Event()
     if args.port is not None:
         if not 0 <= args.port <= 65535:
@@ -100,8 +103,8 @@ def cmd_virtual_rig(args) -> int:
 
 
 def cmd_run(args) -> int:
+    from ..assemble import run_backend
     from ..device.contract import DeviceError
-    from .rtcheck import run_backend
     try:
         res = run_backend(args.backend, args.duration, _config(args), port=args.port,
                           record=args.record)
@@ -141,7 +144,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=cmd_virtual_rig)
 
     p = subparsers.add_parser("run", help="run the real-time loop against a backend")
-    p.add_argument("--backend", choices=("sim", "serial", "nidaq"), default="sim")
+    p.add_argument("--backend", choices=BACKENDS, default="sim")
     p.add_argument("--port", metavar="DEV", help="serial device, pty or socket://HOST:PORT")
     p.add_argument("--duration", type=_positive("--duration"), default=10.0, help="length (s)")
     p.add_argument("--record", metavar="FILE", help="record to this HDF5 file")

@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 from ..params import ParameterError, load_config, preset
+from ..ui.app import DEFAULT_HOST, DEFAULT_PORT, build_app
 
-__all__ = ["register", "cmd_serve", "build_app"]
-
-DEFAULT_HOST = "127.0.0.1"
-DEFAULT_PORT = 8765
+__all__ = ["register", "cmd_serve"]
 
 
 def register(subparsers) -> None:
@@ -32,55 +29,10 @@ def register(subparsers) -> None:
     p.set_defaults(func=cmd_serve)
 
 
-def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None,
-              case: str | Path | None = None, cases_dir: str | Path = "cases",
-              record_dir: str | Path = "out/trainer"):
-    """The session and the web app, validated; the loop starts with the server.
-
-    The stiffness guard is computed here, once, for ``config``
-    (:func:`palpsim.ui.guard.stiffness_guard`). A ``case`` above it is
-    refused (ParameterError with the limit and why); the default case (the
-    paper's lump) above it is not loaded: the trainer starts with no lump and
-    every tab is told why (``init.notices``).
-
-    Raises
-    ------
-    ParameterError
-        A non-loopback host without a token, a bad config or case, a case
-        above the stiffness guard.
-    NodeModulesMissing
-        three.js is not installed (``npm ci``).
-    """
-    from ..tissue import load_tissue, paper_lump
-    from .server import LOOPBACK_HOSTS, TrainerApp
-    from .session import TrainerSession
-
-    if host not in LOOPBACK_HOSTS and not token:
-        raise ParameterError(f"--host {host}: serving beyond this machine needs --token T "
-                             "(then open the printed URL, which carries ?token=T)")
-    cfg = config if config is not None else preset()
-    tissue = load_tissue(case) if case else None
-    session = TrainerSession(cfg)
-    notices = []
-    if tissue is not None:
-        try:
-            session.set_tissue(tissue)
-        except ParameterError as exc:
-            raise ParameterError(f"--case {case}: {exc}") from None
-    else:
-        try:
-            session.set_tissue(paper_lump())
-        except ParameterError as exc:  # refused before anything changed: no lump
-            notices.append(f"The default case (the paper's lump) was not loaded: {exc}. "
-                           "The trainer starts with no lump; add one below the limit.")
-    return TrainerApp(session, token=token, cases_dir=cases_dir, recordings_dir=record_dir,
-                      notices=notices)
-
-
 def cmd_serve(args) -> int:
     import uvicorn
 
-    from .server import NodeModulesMissing
+    from ..ui.server import NodeModulesMissing
 
     if not 0 < args.port < 65536:
         raise ParameterError(f"--port: {args.port} is not a TCP port")

@@ -1,25 +1,19 @@
-"""Stand-ins used only while ``palpsim.device.sim`` / ``palpsim.control`` are absent.
+"""Test doubles for the runtime tests: a crude device and controller, never used by palpsim.
 
-``rt_check`` and the runtime tests need *a* device and *a* controller; the
-real ones are preferred whenever they import (see ``make_device`` /
-``make_controller``). These follow the same contracts, allocate nothing per
-tick, and model Eq. (1)-(2) crudely: first-order generation force, mass and
-damping, pressures derived from fg = p1*A1 - p2*A2.
+The runtime tests need *a* device and *a* controller that do not compile
+numba kernels and whose behaviour is easy to reason about; palpsim itself
+has no stand-ins (a missing part fails at import). These follow the same
+contracts, allocate nothing per tick, and model Eq. (1)-(2) crudely:
+first-order generation force, mass and damping, pressures derived from
+fg = p1*A1 - p2*A2 (the rod term left out: a double, not the physics).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..device.contract import (
-    ACCELERATION,
-    FORCE_SENSOR,
-    HEAD_PRESSURE,
-    POSITION,
-    ROD_PRESSURE,
-    Command,
-    Measurement,
-)
+from palpsim.layout import ACCELERATION, FORCE_SENSOR, HEAD_PRESSURE, POSITION, ROD_PRESSURE
+from palpsim.messages import Command, Measurement
 
 
 class FallbackDevice:

@@ -1,6 +1,6 @@
 """The targets file: what the paper reports, what is free, what is assumed.
 
-A targets file (TOML, ``calibration/targets/<preset>.toml``) has ``[[fit]]`` and
+A targets file (TOML, ``targets/<preset>.toml``) has ``[[fit]]`` and
 ``[[predict]]`` tables (one result of the paper each, with its source, value,
 definition and tolerance), ``[[free]]`` tables (the parameters the fit may move,
 each a design choice or an assumed value, with a range and its reason) and
@@ -21,7 +21,7 @@ from ..params.io import read_toml
 
 CHECKS = ("at_most", "below", "within_rel", "equals", "decreasing_with_tq", "within_abs")
 KINDS = ("design", "assumed")
-DEFAULT_TARGETS = Path(__file__).parent / "targets" / "takaiwa2014.toml"
+DEFAULT_TARGETS = Path(__file__).parent / "takaiwa2014.toml"
 
 
 @dataclass(frozen=True)

@@ -12,8 +12,11 @@ Measured in one run:
   the ``*_end_to_end_*`` keys;
 - the reduced-model closed loop (Eq. 1-2 + DOB) at a 1 ms controller period,
   the idiomatic python-control way (exact ZOH plant, discrete DOB,
-  ``interconnect`` + ``input_output_response``) next to palpsim's kernel; the
-  two are compared sample by sample before their times are reported;
+  ``interconnect``, built once) run by its fastest call for a linear system
+  (``forced_response``) and by ``input_output_response``, next to palpsim's
+  kernel (the same exact ZOH plant); the three are compared sample by sample
+  before their times are reported, and the ratio is taken against the faster
+  python-control call;
 - the cold start of the CLI (import + loading the cached compiled kernels).
 """
 
@@ -26,10 +29,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..control.dob import N_CONTROL_STATE, controller_consts
-from ..params import DeviceConfig
-from ..plant.reduced import ReducedAxis, run_reduced_loop
-from .run import ClosedLoopRun, simulate, simulate_batch
+from .control.dob import controller_consts
+from .layout import N_CONTROL_STATE
+from .params import DeviceConfig
+from .plant.reduced import ReducedAxis
+from .simulate.reduced import reduced_loop_matrices, run_reduced_loop
+from .simulate.run import ClosedLoopRun, simulate, simulate_batch
 
 TARGETS = {"hifi_single_rtf": 1000.0, "hifi_batch_variant_s_per_s_per_core": 3000.0,
            "reduced_vs_python_control_ratio": 100.0}
@@ -63,51 +68,65 @@ def _time_closed_loop(make_run: Callable[[], ClosedLoopRun], repeat: int = 3,
     return min(walls), float(np.median(walls))
 
 
-def reduced_python_control(cfg: DeviceConfig, axis: ReducedAxis, period_s: float,
-                           t: np.ndarray, fd: np.ndarray):
-    """The reduced closed loop built and run with python-control. Returns fg (n_t, n_axes)."""
+def reduced_loop_python_control(cfg: DeviceConfig, axis: ReducedAxis, period_s: float,
+                                 n_axes: int):
+    """The reduced closed loop built the idiomatic python-control way, once.
+
+    The plant is discretised exactly (ZOH, ``c2d``); the DOB is the controller's
+    linear model (:class:`palpsim.analysis.models.ControllerModel`, no
+    compensation, no delay: the kernel's ``dob_observe`` / ``dob_command``) and
+    the two are joined by ``interconnect``. Inputs [fd0.., xi0..], outputs [fg0..].
+    """
     import control as ct
 
-    a, b, c, d = axis.state_space()
-    plant_c = ct.ss(a, b, c, d)
-    plant_d = ct.c2d(plant_c, period_s, method="zoh")
-    ct_c = cfg.controller
-    aa = np.exp(-period_s / ct_c.nominal_time_constant_s)
-    kpn = ct_c.nominal_gain_n_per_v
-    bn = kpn * (1 - aa)
-    q = np.exp(-period_s / ct_c.q_time_constant_s)
-    # DOB as implemented (palpsim.control.dob): x = [fg_prev, u_prev, d_hat], w = [fd, fg]
-    row_d = np.array([-(1 - q) * aa / bn, -(1 - q), q])
-    a_c = np.vstack([np.zeros(3), -row_d, row_d])
-    b_c = np.array([[0.0, 1.0], [1 / kpn, -(1 - q) / bn], [0.0, (1 - q) / bn]])
+    from .analysis.models import ControllerModel
+
+    plant_d = ct.c2d(ct.ss(*axis.state_space()), period_s, method="zoh")
+    dob = ControllerModel.from_config(cfg).replace(
+        period_s=period_s, mass_compensation_kg=0.0, damping_compensation_n_s_per_m=0.0,
+        extra_delay_samples=0)
+    a, b, c, d = dob.matrices()
     systems = []
-    n_axes = fd.shape[1]
     for ax in range(n_axes):
         systems.append(ct.ss(plant_d.A, plant_d.B, plant_d.C, plant_d.D, period_s,
                              inputs=[f"u{ax}", f"xi{ax}"], outputs=[f"fg{ax}", f"x{ax}"],
                              name=f"plant{ax}"))
-        systems.append(ct.ss(a_c, b_c, a_c[1:2], b_c[1:2], period_s,
-                             inputs=[f"fd{ax}", f"fg{ax}"], outputs=[f"u{ax}"], name=f"dob{ax}"))
+        systems.append(ct.ss(a, b, c[:1], d[:1], period_s,
+                             inputs=[f"fd{ax}", f"fg{ax}", f"x{ax}", f"a{ax}"],
+                             outputs=[f"u{ax}"], name=f"dob{ax}"))
     inputs = [f"fd{ax}" for ax in range(n_axes)] + [f"xi{ax}" for ax in range(n_axes)]
-    loop = ct.interconnect(systems, inputs=inputs, outputs=[f"fg{ax}" for ax in range(n_axes)],
-                           check_unused=False)
+    return ct.interconnect(systems, inputs=inputs,
+                           outputs=[f"fg{ax}" for ax in range(n_axes)], check_unused=False)
+
+
+def run_python_control(loop, t: np.ndarray, fd: np.ndarray, method: str) -> np.ndarray:
+    """fg (n_t, n_axes) of the python-control loop, by ``forced_response`` (its
+    fastest call for a linear system: one matrix recursion) or
+    ``input_output_response`` (its general nonlinear-system path)."""
+    import control as ct
+
+    n_axes = fd.shape[1]
     u = np.vstack([fd.T, np.zeros((n_axes, len(t)))])
-    resp = ct.input_output_response(loop, t, u)
+    if method == "forced_response":
+        resp = ct.forced_response(loop, t, u)
+    elif method == "input_output_response":
+        resp = ct.input_output_response(loop, t, u)
+    else:
+        raise ValueError(f"method: {method!r}")
     return np.atleast_2d(resp.outputs).T
 
 
-def reduced_palpsim(cfg: DeviceConfig, axis: ReducedAxis, period_s: float, fd: np.ndarray,
-                    substeps: int = 10) -> np.ndarray:
+def reduced_palpsim(cfg: DeviceConfig, axis: ReducedAxis, period_s: float,
+                    fd: np.ndarray) -> np.ndarray:
     """The same loop on palpsim's compiled reduced-model kernel. Returns fg (n_t, n_axes)."""
     n_axes = fd.shape[1]
-    c = cfg.replace(controller=cfg.controller.replace(control_period_s=period_s,
-                                                      plant_step_s=period_s / substeps))
-    rp = np.stack([axis.consts()] * n_axes, axis=1)
+    c = cfg.replace(controller=cfg.controller.replace(control_period_s=period_s))
+    ad, bd = reduced_loop_matrices([axis] * n_axes, period_s)
     cc = controller_consts(c)[:, None]
     xs = np.zeros((3, n_axes))
     cs = np.zeros((n_axes, N_CONTROL_STATE, 1))
     rec = np.zeros((len(fd), 3, n_axes))
-    run_reduced_loop(rp, cc, xs, cs, fd, np.zeros_like(fd), len(fd), substeps, period_s, rec)
+    run_reduced_loop(ad, bd, cc, xs, cs, fd, np.zeros_like(fd), len(fd), rec)
     return rec[:, 0, :]
 
 
@@ -154,20 +173,34 @@ def run_benchmarks(cfg: DeviceConfig, n_variants: int = 1000, single_s: float = 
     fd[:, 0] = np.where(t >= 0.1, 1.0, 0.0)
     if cfg.n_axes > 1:
         fd[:, 1] = 2.0 * np.sin(2 * np.pi * 1.0 * t)
-    fg_pc = reduced_python_control(cfg, axis, period, t, fd)
+    loop = reduced_loop_python_control(cfg, axis, period, cfg.n_axes)
+    fg_fr = run_python_control(loop, t, fd, "forced_response")
+    fg_io = run_python_control(loop, t, fd, "input_output_response")
     fg_ps = reduced_palpsim(cfg, axis, period, fd)
-    diff = float(np.max(np.abs(fg_pc - fg_ps)))
+    diff = float(np.max(np.abs(fg_fr - fg_ps)))
     res["reduced_max_abs_difference_n"] = diff
-    res["reduced_agree"] = bool(diff < 1e-6 * max(1.0, float(np.max(np.abs(fg_pc)))))
-    say(f"reduced model: python-control and palpsim differ by at most {diff:.2e} N")
-    wall_pc = _best_of(lambda: reduced_python_control(cfg, axis, period, t, fd), repeat=2)
+    res["python_control_paths_max_abs_difference_n"] = float(np.max(np.abs(fg_fr - fg_io)))
+    res["reduced_agree"] = bool(diff < 1e-6 * max(1.0, float(np.max(np.abs(fg_fr)))))
+    say(f"reduced model: python-control and palpsim differ by at most {diff:.2e} N "
+        f"(python-control's two paths by "
+        f"{res['python_control_paths_max_abs_difference_n']:.2e} N)")
+    # python-control's loop is built once, outside the timing (as the kernel's matrices)
+    wall_io = _best_of(lambda: run_python_control(loop, t, fd, "input_output_response"),
+                       repeat=2)
+    wall_fr = _best_of(lambda: run_python_control(loop, t, fd, "forced_response"), repeat=5)
     long_fd = np.tile(fd, (50, 1))
-    wall_ps = _best_of(lambda: reduced_palpsim(cfg, axis, period, long_fd))
-    res["python_control_rtf"] = reduced_s / wall_pc
+    wall_ps = _best_of(lambda: reduced_palpsim(cfg, axis, period, long_fd), repeat=5)
+    res["python_control_rtf"] = reduced_s / wall_io
+    res["python_control_forced_response_rtf"] = reduced_s / wall_fr
     res["reduced_kernel_rtf"] = 50 * reduced_s / wall_ps
-    res["reduced_vs_python_control_ratio"] = res["reduced_kernel_rtf"] / res["python_control_rtf"]
-    say(f"reduced model at 1 ms: python-control {res['python_control_rtf']:.2f}x real time, "
-        f"palpsim kernel {res['reduced_kernel_rtf']:.0f}x: ratio "
+    res["reduced_vs_python_control_ratio"] = (res["reduced_kernel_rtf"]
+                                              / res["python_control_forced_response_rtf"])
+    res["reduced_vs_python_control_input_output_ratio"] = (res["reduced_kernel_rtf"]
+                                                           / res["python_control_rtf"])
+    say(f"reduced model at 1 ms: python-control forced_response "
+        f"{res['python_control_forced_response_rtf']:.1f}x real time "
+        f"(input_output_response {res['python_control_rtf']:.2f}x), palpsim kernel "
+        f"{res['reduced_kernel_rtf']:.0f}x: ratio to the faster python-control call "
         f"{res['reduced_vs_python_control_ratio']:.0f}")
     # ---- CLI cold start with the compiled kernels cached
     code = ("import palpsim.cli, palpsim.simulate.run as r, palpsim.params as p;"

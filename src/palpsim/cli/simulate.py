@@ -41,8 +41,8 @@ def register(sub) -> None:
 def cmd_simulate(args) -> int:
     from ..params import ParameterError
     from ..report.figures import plot_recording
-    from .run import simulate
-    from .scenario import default_scenario, load_scenario
+    from ..simulate.run import simulate
+    from ..simulate.scenario import default_scenario, load_scenario
 
     cfg = _load_cfg(args)
     sc = load_scenario(args.scenario, cfg.n_axes) if args.scenario else default_scenario()
@@ -74,7 +74,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import run_benchmarks
+    from ..bench import run_benchmarks
 
     cfg = _load_cfg(args)
     res = run_benchmarks(cfg, n_variants=args.variants,

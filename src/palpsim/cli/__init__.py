@@ -1,8 +1,9 @@
 """palpsim's one command tree.
 
-Each area of the package contributes its subcommands through a ``register``
-function in its own ``cli`` module (listed in ``COMMAND_MODULES``), so the
-commands live next to the code they drive. Bad input never gives a traceback:
+Each command group is one module of this package with a ``register``
+function (listed in ``COMMAND_MODULES``). The command tree is the top layer:
+it parses arguments, wires parts (:mod:`palpsim.assemble`) and prints; the
+packages below never import it. Bad input never gives a traceback:
 ``ParameterError`` (and other user errors) become one line on stderr and a
 non-zero exit.
 """
@@ -13,16 +14,16 @@ import argparse
 import importlib
 import sys
 
-from . import __version__
-from .params import ParameterError
+from .. import __version__
+from ..params import ParameterError
 
 COMMAND_MODULES = [
-    "palpsim.analysis.cli",
-    "palpsim.simulate.cli",
-    "palpsim.runtime.cli",
-    "palpsim.experiments.cli",
-    "palpsim.calibration.cli",
-    "palpsim.ui.cli",
+    "palpsim.cli.analyze",
+    "palpsim.cli.simulate",
+    "palpsim.cli.run",
+    "palpsim.cli.reproduce",
+    "palpsim.cli.calibrate",
+    "palpsim.cli.serve",
 ]
 
 

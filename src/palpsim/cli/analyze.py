@@ -55,15 +55,15 @@ def _finite(x):
 
 
 def cmd_analyze(args) -> int:
+    from ..analysis.summary import analyze_config, recommend
     from ..params import ParameterError
-    from .summary import analyze_config, recommend
 
     if not (math.isfinite(args.gain_ratio) and args.gain_ratio >= 1.0):
         raise ParameterError(f"--gain-ratio: must be >= 1, got {args.gain_ratio!r}")
     cfg = _load_cfg(args.config)
     res = analyze_config(cfg, args.gain_ratio, sweeps=not args.quick, zwidth=not args.quick)
     if args.validate:
-        from .validate import cross_validate
+        from ..analysis.validate import cross_validate
 
         v = cross_validate(cfg)  # the simulated limit with and without friction, once
         res["validation"] = v
@@ -82,7 +82,7 @@ def cmd_analyze(args) -> int:
     if args.recommend:
         res["recommendation"] = recommend(cfg, args.gain_ratio)
     if args.plots:
-        from .plots import write_plots
+        from ..analysis.plots import write_plots
 
         res["plots"] = [str(p) for p in write_plots(res, args.plots)]
     if args.json:
@@ -111,7 +111,7 @@ def _print_text(res: dict) -> None:
       f"{res['net_device_damping_n_s_per_m']:g} N s/m: "
       f"{res['colgate_max_stiffness_net_damping_n_per_mm']:.2f} N/mm")
     if "sweeps" in res:
-        from .stability import SWEEPS
+        from ..analysis.stability import SWEEPS
 
         p("\nhow the limits move (one parameter at a time):")
         p(f"  {'parameter':34s} {'value':>8s} {'K_max N/mm':>11s} {'BW Hz':>7s} {'Tq_min ms':>10s}")
@@ -149,9 +149,9 @@ def _print_text(res: dict) -> None:
 
 
 def cmd_identify(args) -> int:
+    from ..analysis.identify import identified_toml, identify, make_test_recording
     from ..params import ParameterError, from_dict
     from ..params.sets import DeviceConfig
-    from .identify import identified_toml, identify, make_test_recording
 
     if args.make_test_recording:
         cfg = _load_cfg(args.config)

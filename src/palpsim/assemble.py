@@ -1,0 +1,116 @@
+"""Wiring: build a device, its controller and its safety supervisor, and hand them on.
+
+As Drake's ``DiagramBuilder`` connects systems that do not know each other,
+this module is the one place that names concrete parts: the simulated device
+or a hardware backend, :class:`palpsim.control.ForceController` and
+:class:`palpsim.device.safety.SafetySupervisor`. The runtime
+(:func:`palpsim.runtime.rtcheck.run_system`, :class:`palpsim.runtime.ControlLoop`)
+and the trainer receive them; they import no concrete device. Every part is
+imported at the top: a missing part fails loudly at import, there is no
+stand-in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .control import ForceController
+from .device.contract import Device
+from .device.safety import SafetyLimits, SafetySupervisor
+from .device.sim import SimDevice
+from .params import DeviceConfig, ParameterError, preset
+from .runtime.rtcheck import check_duration, config_for_rate, parts_named, run_system
+
+__all__ = ["BACKENDS", "System", "build_system", "open_device", "rt_check", "run_backend",
+           "sim_system"]
+
+BACKENDS = ("sim", "serial", "nidaq")
+
+
+@dataclass(frozen=True)
+class System:
+    """A wired system: the raw device, its controller and the supervisor around the device."""
+
+    config: DeviceConfig
+    device: Device
+    controller: ForceController
+    supervisor: SafetySupervisor
+
+    def names(self) -> dict[str, str | None]:
+        return parts_named(self.device, self.controller, self.supervisor)
+
+
+def build_system(config: DeviceConfig, device: Device, *,
+                 max_missed_ticks: int | None = None, tissue: Any = None) -> System:
+    """Wire ``device`` with a ForceController and a SafetySupervisor for ``config``.
+
+    ``max_missed_ticks`` overrides the supervisor's watchdog (ticks without a
+    command); ``tissue`` is rendered by the controller.
+    """
+    kw = {} if max_missed_ticks is None else {"max_missed_ticks": int(max_missed_ticks)}
+    supervisor = SafetySupervisor(device, SafetyLimits.from_config(config, **kw))
+    return System(config, device, ForceController(config, tissue=tissue), supervisor)
+
+
+def sim_system(config: DeviceConfig, *, watchdog_s: float | None = None) -> System:
+    """The simulated device wired as a rig would be.
+
+    ``watchdog_s`` relaxes the supervisor's watchdog for hosts where a tick may
+    stall (the trainer shares a small machine with a browser): the simulated
+    plant only advances when written to, so a stalled tick harms nothing.
+    Hardware keeps the strict default.
+    """
+    n = None
+    if watchdog_s is not None:
+        n = max(10, int(round(watchdog_s / config.controller.control_period_s)))
+    return build_system(config, SimDevice(config), max_missed_ticks=n)
+
+
+def open_device(backend: str, config: DeviceConfig, port: str | None = None) -> Device:
+    """The raw Device for ``run --backend``: ``sim``, ``serial`` (needs ``port``) or ``nidaq``."""
+    if backend == "sim":
+        return SimDevice(config)
+    if backend == "serial":
+        if not port:
+            raise ParameterError("--port: the serial backend needs a port (a device path, "
+                                 "a pty from 'palpsim virtual-rig --pty', or socket://HOST:PORT)")
+        from .device.serial_backend import SerialDevice  # pyserial is imported with it
+        return SerialDevice(port, config)
+    if backend == "nidaq":
+        from .device.nidaq_backend import NidaqDevice  # the vendor SDK is imported lazily
+        return NidaqDevice(config)
+    raise ParameterError(f"--backend: unknown backend {backend!r} ({', '.join(BACKENDS)})")
+
+
+def rt_check(rate_hz: float, duration_s: float, config: DeviceConfig | None = None, *,
+             realtime: bool = True, record: str | Path | None = None) -> dict:
+    """Run the control loop at ``rate_hz`` for ``duration_s`` and report its timing.
+
+    The real controller against the simulated device, the safety supervisor
+    and the state bus in between, exactly as ``palpsim run --backend sim``
+    does; the control period is replaced by ``1 / rate_hz``. See
+    :func:`palpsim.runtime.rtcheck.run_system` for the keys returned.
+    """
+    check_duration(duration_s)
+    cfg = config_for_rate(config if config is not None else preset(), rate_hz)
+    s = sim_system(cfg)
+    return run_system(cfg, s.device, s.controller, s.supervisor, duration_s, record,
+                      realtime=realtime, max_lateness_s=None, handle_signals=True)
+
+
+def run_backend(backend: str, duration_s: float, config: DeviceConfig | None = None, *,
+                port: str | None = None, record: str | Path | None = None,
+                realtime: bool = True) -> dict:
+    """The real-time loop (real controller, supervisor) against a backend; returns the summary.
+
+    Faults (device errors, watchdog, supervisor) end the run in the safe state
+    and are reported in the summary's ``fault``; the recording is closed.
+    """
+    cfg = config if config is not None else preset()
+    s = build_system(cfg, open_device(backend, cfg, port))
+    out = run_system(cfg, s.device, s.controller, s.supervisor, duration_s, record,
+                     realtime=realtime, handle_signals=True)
+    out["backend"] = backend
+    return out

@@ -1,0 +1,83 @@
+"""The array layouts every kernel shares, in one low module.
+
+Row indices of the folded constant vectors, the per-axis states, the kernel's
+inputs and recorded channels and the measurement rows, as MuJoCo's
+``mjmodel.h`` / ``mjdata.h`` are the one place every part reads its layouts
+from. ``plant``, ``control``, ``simulate``, ``operator`` and ``device`` all
+import them from here; none reads another's constants to build its own loop.
+This module imports nothing of palpsim.
+"""
+
+# ============================================================ plant (plant.hifi)
+# ---- state rows per axis
+X_POS, X_VEL, X_P1, X_SPOOL, X_SPOOL_RATE, X_ACC = range(6)
+N_STATE = 6
+STATE_NAMES = ("position_m", "velocity_m_per_s", "head_pressure_pa", "spool_position",
+               "spool_rate_per_s", "accel_filtered_m_per_s2")
+
+# ---- folded plant constants (rows of the per-variant constant array)
+(PC_A1, PC_A2, PC_AR, PC_HALF_STROKE, PC_V0, PC_RT, PC_PS, PC_P2, PC_PATM, PC_CQ,
+ PC_B, PC_RLAM, PC_LAM_SLOPE, PC_EPS, PC_WN2, PC_2ZWN, PC_A_IN, PC_A_OUT, PC_A_WORK,
+ PC_INV_MASS, PC_DAMP, PC_FC, PC_FS_MINUS_FC, PC_INV_VS2, PC_VEPS2, PC_K_STOP, PC_C_STOP,
+ PC_INV_TAU_ACC, PC_FINGER_MASS, PC_VN, PC_INV_VSPAN, PC_VMIN_DEAD, PC_INV_1MB,
+ # products folded once so that the derivative does not recompute them
+ PC_F_OFF, PC_RQ_IN, PC_WORK_A1, PC_INV_1MB2, PC_V_MID, PC_VEPS, PC_RQ_OUT, PC_NRQ_IN,
+ PC_NRQ_OUT, PC_NFC, PC_NFS_MINUS_FC,
+ # RK4 over one plant step h of the two linear sub-systems, in closed form
+ # (see rk4_linear_coefficients): spool stage positions s2..s4 and update, as
+ # s_i = a s0 + b sd0 + g s_cmd ...
+ PC_SP_S3A, PC_SP_S3B, PC_SP_S3G, PC_SP_S4A, PC_SP_S4B, PC_SP_S4G,
+ PC_SP_SA, PC_SP_SB, PC_SP_SG, PC_SP_DA, PC_SP_DB, PC_SP_DG,
+ # ... and the accelerometer filter: af1 = r af0 + sum c_i acc_i
+ PC_AF_R, PC_AF_C1, PC_AF_C2, PC_AF_C3, PC_AF_C4) = range(61)
+N_PLANT_CONSTS = 61
+
+# ========================================================= sensors (plant.sensors)
+(SC_P_NOISE, SC_P_MAX, SC_ENC_RES, SC_INV_ENC_RES, SC_ACC_NOISE, SC_ACC_BIAS,
+ SC_F_NOISE) = range(7)
+N_SENSOR_CONSTS = 7
+# noise channels per axis
+NZ_P1, NZ_P2, NZ_ACC, NZ_FORCE = range(4)
+N_NOISE = 4
+
+# ===================================================== controller (control.dob)
+(CC_A1, CC_A2, CC_AR, CC_PATM, CC_A_NOM, CC_BN, CC_Q, CC_KPN, CC_VN, CC_MHAT, CC_BHAT,
+ CC_ALPHA_V, CC_TS, CC_FD_MIN, CC_FD_MAX, CC_LSB, CC_VMIN, CC_VMAX,
+ # reciprocals, so that a tick multiplies instead of dividing
+ CC_INV_TS, CC_INV_BN, CC_INV_KPN, CC_INV_LSB) = range(22)
+N_CONTROL_CONSTS = 22
+
+# controller state per axis
+CS_FG_PREV, CS_U_PREV, CS_DHAT, CS_X_PREV, CS_VF, CS_STARTED = range(6)
+N_CONTROL_STATE = 6
+
+# controller outputs per axis
+CO_VOLT, CO_FG, CO_FD, CO_FR, CO_VEL = range(5)
+N_CONTROL_OUT = 5
+
+
+# ================================================ measurement rows (messages)
+# Row indices of Measurement.data (one column per axis).
+HEAD_PRESSURE, ROD_PRESSURE, POSITION, ACCELERATION, FORCE_SENSOR = range(5)
+N_CHANNELS = 5
+CHANNEL_NAMES = ("head_pressure_pa", "rod_pressure_pa", "position_m",
+                 "acceleration_m_per_s2", "force_sensor_n")
+
+# ================================================ kernel I/O (simulate.kernel)
+# operator / reference inputs per axis
+IN_X, IN_F, IN_K, IN_B, IN_FREF, IN_VOLT = range(6)
+N_INPUT = 6
+INPUT_NAMES = ("intent_position_m", "intent_force_n", "finger_stiffness_n_per_m",
+               "finger_damping_n_s_per_m", "force_reference_n", "voltage_override_v")
+
+# recorded channels per axis
+(R_POS, R_VEL, R_P1, R_FG, R_SPOOL, R_FG_MEAS, R_FD, R_FR, R_VOLT, R_FSENS, R_FOP,
+ R_POS_MEAS, R_ACC_MEAS, R_VEL_EST) = range(14)
+N_REC = 14
+REC_CHANNELS = (
+    ("position_m", "m"), ("velocity_m_per_s", "m/s"), ("head_pressure_pa", "Pa"),
+    ("generation_force_n", "N"), ("spool_position", "1"), ("measured_force_n", "N"),
+    ("force_demand_n", "N"), ("reference_force_n", "N"), ("valve_voltage_v", "V"),
+    ("force_sensor_n", "N"), ("operator_force_n", "N"), ("encoder_position_m", "m"),
+    ("accelerometer_m_per_s2", "m/s^2"), ("velocity_estimate_m_per_s", "m/s"),
+)

@@ -1,0 +1,62 @@
+"""The trainer's web app, wired: a simulated system, its session and the server."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..assemble import sim_system
+from ..params import ParameterError, preset
+from ..tissue import load_tissue, paper_lump
+from .server import LOOPBACK_HOSTS, TrainerApp
+from .session import TrainerSession
+
+__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "TRAINER_WATCHDOG_S", "build_app"]
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8765
+TRAINER_WATCHDOG_S = 2.0
+"""The supervisor's watchdog for the trainer's simulated device (s). The simulated
+plant only advances when written to, so a stalled tick (the server sharing a small
+machine with a browser doing software WebGL) harms nothing; hardware keeps the
+strict default of 10 periods."""
+
+
+def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None,
+              case: str | Path | None = None, cases_dir: str | Path = "cases",
+              record_dir: str | Path = "out/trainer"):
+    """The session and the web app, validated; the loop starts with the server.
+
+    The stiffness guard is computed here, once, for ``config``
+    (:func:`palpsim.ui.guard.stiffness_guard`). A ``case`` above it is
+    refused (ParameterError with the limit and why); the default case (the
+    paper's lump) above it is not loaded: the trainer starts with no lump and
+    every tab is told why (``init.notices``).
+
+    Raises
+    ------
+    ParameterError
+        A non-loopback host without a token, a bad config or case, a case
+        above the stiffness guard.
+    NodeModulesMissing
+        three.js is not installed (``npm ci``).
+    """
+    if host not in LOOPBACK_HOSTS and not token:
+        raise ParameterError(f"--host {host}: serving beyond this machine needs --token T "
+                             "(then open the printed URL, which carries ?token=T)")
+    cfg = config if config is not None else preset()
+    tissue = load_tissue(case) if case else None
+    session = TrainerSession(sim_system(cfg, watchdog_s=TRAINER_WATCHDOG_S))
+    notices = []
+    if tissue is not None:
+        try:
+            session.set_tissue(tissue)
+        except ParameterError as exc:
+            raise ParameterError(f"--case {case}: {exc}") from None
+    else:
+        try:
+            session.set_tissue(paper_lump())
+        except ParameterError as exc:  # refused before anything changed: no lump
+            notices.append(f"The default case (the paper's lump) was not loaded: {exc}. "
+                           "The trainer starts with no lump; add one below the limit.")
+    return TrainerApp(session, token=token, cases_dir=cases_dir, recordings_dir=record_dir,
+                      notices=notices)
