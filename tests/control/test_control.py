@@ -5,8 +5,10 @@ import math
 import numpy as np
 import pytest
 
+from palpsim.control import ForceController
 from palpsim.control.dob import controller_consts, dob_command, dob_observe
-from palpsim.layout import CS_U_PREV, N_CONTROL_STATE
+from palpsim.device.sim import SimDevice
+from palpsim.layout import CC_INV_KPN, CS_DHAT, CS_U_PREV, N_CONTROL_STATE
 from palpsim.operator import Hold, Sinusoid
 from palpsim.params import preset
 from palpsim.simulate.run import simulate
@@ -54,9 +56,10 @@ def test_dob_ramp_disturbance_leaves_bounded_error():
     assert abs(err.mean()) < 1.5  # N: the error the issue states as acceptable
 
 
-def test_unreachable_request_recovers_quickly():
-    """30 N cannot be generated (the cylinder gives <= 15 N): the reference is clamped and the
-    observer sees the applied command, so dropping to 2 N recovers within 0.15 s."""
+def test_unreachable_request_is_clamped_and_recovers_quickly():
+    """30 N cannot be generated (the cylinder gives <= 15 N): the demand is clamped to the
+    cylinder's range, so dropping to 2 N recovers within 0.15 s. (The valve does not
+    saturate here; the D/A saturation is the next test's.)"""
     cfg = preset()
 
     def ref(t):
@@ -101,3 +104,50 @@ def test_compensation_makes_the_platform_feel_lighter():
     # before the contact mode) leaves part of b at the identification's frequencies:
     # measured 0.66 b_off with the calibrated preset, 0.0 would be full compensation
     assert b_bc < 0.75 * b_off
+
+
+def _run_with_narrow_da(windup: bool):
+    """ForceController on the simulated device with the D/A narrowed to 5 +- 0.03 V,
+    12 N for 1 s then 2 N. ``windup`` = a broken variant whose observer is fed the
+    command it computed instead of the one the D/A applied."""
+    cfg = preset()
+    cfg = cfg.replace(dac=cfg.dac.replace(min_voltage_v=4.97, max_voltage_v=5.03))
+    dev, ctl = SimDevice(cfg), ForceController(cfg)
+    dev.open()
+    ts = cfg.controller.control_period_s
+    ref = np.zeros(cfg.n_axes)
+    t, volt, fg, u_prev = [], [], [], []
+    for k in range(int(round(1.6 / ts))):
+        ref[:] = 12.0 if k * ts < 1.0 else 2.0
+        cmd = ctl.step(dev.read(), ref)
+        if windup:
+            cc, cs = ctl._cc, ctl._cs
+            cs[:, CS_U_PREV, 0] = ctl.force_demand_n * cc[CC_INV_KPN, 0] - cs[:, CS_DHAT, 0]
+        t.append(k * ts)
+        volt.append(cmd.valve_voltage_v[0])
+        fg.append(ctl.force_n[0])
+        u_prev.append(ctl._cs[0, CS_U_PREV, 0])
+        dev.write(cmd)
+    return cfg, np.array(t), np.array(volt), np.array(fg), np.array(u_prev)
+
+
+def test_anti_windup_with_the_da_saturated():
+    """With the D/A saturated for a long stretch of the rise, the observer is fed the
+    applied (clipped) command: the force settles on the request without overshoot and
+    the command leaves the rail at the first tick after the request drops. A variant fed
+    the computed command winds up: it overshoots by more than 1 N and holds the rail."""
+    cfg, t, volt, fg, u_prev = _run_with_narrow_da(windup=False)
+    vmax, vmin, vn = cfg.dac.max_voltage_v, cfg.dac.min_voltage_v, cfg.valve.neutral_voltage_v
+    lsb = cfg.dac.lsb_v
+    rise = (t > 0.05) & (t < 1.0)
+    on_rail = np.abs(volt[rise] - vmax) <= lsb
+    assert on_rail.mean() > 0.2  # saturated: the case the anti-windup exists for
+    np.testing.assert_allclose(u_prev, volt - vn, atol=1e-12)  # the applied command
+    phase1 = (t > 0.8) & (t < 1.0)
+    assert np.all(np.abs(fg[phase1] - 12.0) < 0.1), fg[phase1]
+    first_after = int(np.searchsorted(t, 1.0))
+    assert volt[first_after] == pytest.approx(vmin, abs=lsb)
+
+    _, _, volt_w, fg_w, _ = _run_with_narrow_da(windup=True)
+    assert fg_w[phase1].max() > 13.0  # the broken variant overshoots ...
+    assert np.all(np.abs(volt_w[first_after:first_after + 10] - vmax) <= 0.02)  # ... and holds

@@ -1,5 +1,4 @@
 import contextlib
-import math
 
 import numpy as np
 import pytest
@@ -30,13 +29,27 @@ def test_device_contract(make_device):
             dev.write(Command(np.zeros(dev.n_axes + 1)))
 
 
-def test_read_has_no_ground_truth_and_truth_is_separate():
-    dev = SimDevice(preset(), Hold())
-    m = dev.read()
-    truth = dev.truth()
-    # the measurement is quantised / noisy, truth is exact
-    assert m.position_m[0] == pytest.approx(truth["position_m"][0], abs=1e-5)
-    assert m.head_pressure_pa[0] != truth["head_pressure_pa"][0]
+def test_read_is_the_sensors_and_truth_is_separate():
+    """A reading is what the rig's sensors give: the encoder quantised to its
+    resolution, the pressure with the configured noise; ground truth is exact."""
+    cfg = preset()
+    dev = SimDevice(cfg, Hold())
+    safe = Command.safe(dev.n_axes, dev.neutral_voltage_v)
+    res = cfg.sensors.encoder_resolution_m
+    dp, dx = [], []
+    for _ in range(400):
+        m = dev.read()
+        truth = dev.truth()
+        dp.append(m.head_pressure_pa - truth["head_pressure_pa"])
+        dx.append(m.position_m - truth["position_m"])
+        q = m.position_m / res
+        np.testing.assert_allclose(q, np.round(q), atol=1e-6)  # on the encoder's grid
+        dev.write(safe)
+    dp, dx = np.array(dp), np.array(dx)
+    assert np.all(np.abs(dx) <= res / 2 + 1e-12)  # quantisation, nothing more
+    sd = dp.std(axis=0)
+    np.testing.assert_allclose(sd, cfg.sensors.pressure_noise_pa, rtol=0.15)  # 400 draws
+    assert np.all(np.abs(dp.mean(axis=0)) < 4 * cfg.sensors.pressure_noise_pa / 20)
 
 
 def test_sim_device_with_controller_matches_kernel_simulation():
@@ -90,8 +103,8 @@ def test_controller_rejects_too_stiff_tissue():
 
     with pytest.raises(ParameterError):
         ForceController(cfg, Tissue([too]))
-    ForceController(cfg, Tissue([too]), override_stiffness_limit=True)
-    assert math.isfinite(cfg.controller.max_stiffness_n_per_m)
+    ctl = ForceController(cfg, Tissue([too]), override_stiffness_limit=True)
+    assert ctl.tissue.lumps[0].normal_stiffness_n_per_m == 10 * limit
 
 
 def test_nan_command_is_refused_not_read_as_closed_loop():

@@ -23,15 +23,28 @@ def check(result, settings):
 def test_force_step_smoke():
     res = force_step.run(force_step.Scenario(duration_s=0.8))
     check(res, ["1 N", "5 N"])
+    t63 = [r.value for r in res.rows if r.metric == "time_to_63_s"]
     rises = [r.value for r in res.rows if r.metric == "rise_time_10_90_s"]
-    assert len(rises) == 4 and all(0 < v < 0.3 for v in rises)
+    assert len(t63) == 4 and len(rises) == 4
+    # the calibrated preset's force loop: 63 % at 0.05 s (the fitted target, +-0.01 s);
+    # the 10-90 % rise of a near-first-order response is about 2.2 T (1.6-2.2 T with
+    # the small overshoot measured here)
+    assert all(abs(v - 0.05) < 0.005 for v in t63), t63
+    assert all(1.5 * a < b < 2.3 * a for a, b in zip(t63, rises)), (t63, rises)
 
 
 def test_force_sine_smoke():
     res = force_sine.run(force_sine.Scenario(duration_s=2.0, skip_s=1.0))
     check(res, ["1 Hz", "3 Hz"])
-    g = [r.value for r in res.rows if r.metric == "gain" and r.setting == "1 Hz"]
-    assert all(0.5 < v < 1.5 for v in g)
+    # a first-order lag with the loop's T = 0.05 s gives |G| = 1/sqrt(1 + (w T)^2) and a
+    # lag atan(w T): 0.954 / 17.4 deg at 1 Hz, 0.729 / 43.3 deg at 3 Hz; the loop is
+    # close to it (measured 0.967 / 17.9 deg and 0.776 / 48.5 deg)
+    for f_hz, gain, lag in ((1.0, 0.954, 17.4), (3.0, 0.729, 43.3)):
+        g = [r.value for r in res.rows if r.metric == "gain" and r.setting == f"{f_hz:g} Hz"]
+        ph = [r.value for r in res.rows
+              if r.metric == "phase_lag_deg" and r.setting == f"{f_hz:g} Hz"]
+        assert len(g) == 2 and all(abs(v - gain) < 0.06 for v in g), (f_hz, g)
+        assert len(ph) == 2 and all(abs(v - lag) < 7.0 for v in ph), (f_hz, ph)
 
 
 def test_disturbance_smoke_only_tq_changes():
