@@ -71,13 +71,15 @@ INPUT_NAMES = ("intent_position_m", "intent_force_n", "finger_stiffness_n_per_m"
                "finger_damping_n_s_per_m", "force_reference_n", "voltage_override_v")
 
 # recorded channels per axis
+# (names and units of the one recording schema, palpsim.recording.CHANNELS)
 (R_POS, R_VEL, R_P1, R_FG, R_SPOOL, R_FG_MEAS, R_FD, R_FR, R_VOLT, R_FSENS, R_FOP,
- R_POS_MEAS, R_ACC_MEAS, R_VEL_EST) = range(14)
-N_REC = 14
+ R_POS_MEAS, R_ACC_MEAS, R_VEL_EST, R_P1_MEAS, R_P2_MEAS) = range(16)
+N_REC = 16
 REC_CHANNELS = (
-    ("position_m", "m"), ("velocity_m_per_s", "m/s"), ("head_pressure_pa", "Pa"),
+    ("position_m", "m"), ("velocity_m_per_s", "m/s"), ("true_head_pressure_pa", "Pa"),
     ("generation_force_n", "N"), ("spool_position", "1"), ("measured_force_n", "N"),
     ("force_demand_n", "N"), ("reference_force_n", "N"), ("valve_voltage_v", "V"),
     ("force_sensor_n", "N"), ("operator_force_n", "N"), ("encoder_position_m", "m"),
     ("accelerometer_m_per_s2", "m/s^2"), ("velocity_estimate_m_per_s", "m/s"),
+    ("head_pressure_pa", "Pa"), ("rod_pressure_pa", "Pa"),
 )

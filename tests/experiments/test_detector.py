@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from palpsim.experiments import detector as d
-from palpsim.simulate.recording import Recording
+from palpsim.recording import Recording
 
 DT_S = 0.005
 T_S = np.arange(0.0, 4.0, DT_S)

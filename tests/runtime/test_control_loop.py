@@ -9,10 +9,11 @@ from doubles import FallbackController, FallbackDevice
 
 from palpsim.device.contract import Command, DeviceError
 from palpsim.params import preset
+from palpsim.recording import load_recording
 from palpsim.runtime.bus import StateBus
 from palpsim.runtime.clock import SimClock
 from palpsim.runtime.control_loop import ControlLoop, bus_layout, recorder_channels
-from palpsim.runtime.recorder import Recorder, read_recording
+from palpsim.runtime.recorder import Recorder
 
 CFG = preset()
 PERIOD = CFG.controller.control_period_s
@@ -73,8 +74,8 @@ def setup(tmp_path, **dev_kw):
 
 def assert_safe(dev, rec_path, n_rows):
     np.testing.assert_array_equal(dev.written[-1], Command.safe(2, 5.0).valve_voltage_v)
-    d = read_recording(rec_path)
-    assert len(d["time_s"]) == n_rows  # flushed although the chunk was not full
+    d = load_recording(rec_path)
+    assert len(d.time_s) == n_rows  # flushed although the chunk was not full
     return d
 
 
@@ -86,9 +87,11 @@ def test_normal_run_records_and_publishes(tmp_path):
     rec.close()
     assert stats.ticks == 100 and stats.stop_reason == "completed" and stats.fault is None
     d = assert_safe(dev, rec.path, 100)
-    np.testing.assert_allclose(np.diff(d["time_s"]), PERIOD)
+    np.testing.assert_allclose(np.diff(d.time_s), PERIOD)
     np.testing.assert_array_equal(d["reference_force_n"][-1], [1.0, 1.0])
-    assert d["units"]["head_pressure_pa"] == "Pa"
+    assert d.units["head_pressure_pa"] == "Pa" and d.units["encoder_position_m"] == "m"
+    # the measured force under the schema's name, equal to what the controller computed
+    np.testing.assert_array_equal(d["measured_force_n"][-1], ctl.force_n)
     snap = bus.read()
     assert snap["tick"] == 99 and snap["faulted"] == 0.0
     np.testing.assert_array_equal(snap["valve_voltage_v"], [5.0, 5.0])  # safe at the end
@@ -176,7 +179,7 @@ def test_safe_state_even_if_the_device_is_gone(tmp_path):
     stats = loop.run(duration_s=1.0)
     assert stats.stop_reason == "fault:device_error"
     assert any("safe command write failed" in n for n in stats.notes)
-    assert len(read_recording(rec.path)["time_s"]) == 0  # first write failed: no rows
+    assert len(load_recording(rec.path).time_s) == 0  # first write failed: no rows
     rec.close()
 
 

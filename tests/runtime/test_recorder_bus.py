@@ -9,14 +9,15 @@ import numpy as np
 import pytest
 
 from palpsim.params import preset
+from palpsim.recording import load_recording
 from palpsim.runtime.bus import StateBus
-from palpsim.runtime.recorder import Recorder, read_recording, replay
+from palpsim.runtime.recorder import Recorder, replay
 
 
 def test_round_trip_with_units_and_config(tmp_path):
     cfg = preset()
     path = tmp_path / "r.h5"
-    rec = Recorder(path, {"position_m": ((2,), "m"), "count": ((), "1")},
+    rec = Recorder(path, {"position_m": ((2,), "m"), "lateness_s": ((), "s")},
                    sample_period_s=1e-3, flush_interval_s=0.01, config=cfg,
                    attrs={"backend": "test"})
     assert rec.chunk_rows == 10
@@ -24,28 +25,54 @@ def test_round_trip_with_units_and_config(tmp_path):
         r = rec.begin_row()
         rec.buffer("time_s")[r] = i * 1e-3
         rec.buffer("position_m")[r] = (i, -i)
-        rec.buffer("count")[r] = i
+        rec.buffer("lateness_s")[r] = i
         rec.end_row()
     rec.close(final_attrs={"ticks": 25, "notes": ["a", "b"]})
-    d = read_recording(path)
-    np.testing.assert_array_equal(d["count"], np.arange(25))
+    d = load_recording(path)
+    np.testing.assert_array_equal(d["lateness_s"], np.arange(25))
     np.testing.assert_array_equal(d["position_m"][:, 1], -np.arange(25))
-    assert d["units"]["position_m"] == "m" and d["units"]["time_s"] == "s"
-    assert d["attrs"]["backend"] == "test" and d["attrs"]["ticks"] == 25
-    assert "control_period_s" in d["attrs"]["config_toml"]
-    assert d["attrs"]["palpsim_version"]
+    np.testing.assert_allclose(d.time_s, np.arange(25) * 1e-3)
+    assert d.units["position_m"] == "m"
+    assert d.meta["backend"] == "test" and d.meta["ticks"] == 25
+    assert "control_period_s" in d.meta["config_toml"]
+    assert d.meta["palpsim_version"] and d.meta["schema"] == "palpsim-recording/1"
+
+
+def test_a_channel_outside_the_schema_or_with_another_unit_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="not in the schema"):
+        Recorder(tmp_path / "a.h5", {"count": ((), "1")}, sample_period_s=1e-3)
+    with pytest.raises(ValueError, match="unit 'mm'"):
+        Recorder(tmp_path / "b.h5", {"position_m": ((2,), "mm")}, sample_period_s=1e-3)
+
+
+def test_simulator_and_runtime_recordings_share_names_units_and_reader(tmp_path):
+    """The same channel names (with the same units) come out of both writers, and
+    one reader reads both: a simulated run and a real-time loop run."""
+    from palpsim.assemble import run_backend
+    from palpsim.simulate.run import simulate
+
+    sim = simulate(preset(), 0.1, settle_s=0.0).save(tmp_path / "sim.h5")
+    run_backend("sim", 0.1, record=tmp_path / "rt.h5", realtime=False)
+    a, b = load_recording(sim), load_recording(tmp_path / "rt.h5")
+    common = {"encoder_position_m", "head_pressure_pa", "rod_pressure_pa",
+              "accelerometer_m_per_s2", "force_sensor_n", "measured_force_n",
+              "force_demand_n", "reference_force_n", "valve_voltage_v"}
+    assert common <= set(a.channels) and common <= set(b.channels)
+    assert all(a.units[c] == b.units[c] for c in common)
+    assert a.meta["schema"] == b.meta["schema"] and "config_toml" in a.meta | b.meta
+    assert a["encoder_position_m"].shape[1] == b["encoder_position_m"].shape[1] == 2
 
 
 WRITER = textwrap.dedent("""
     import sys
     from palpsim.runtime.recorder import Recorder
-    rec = Recorder(sys.argv[1], {"x": ((2,), "m")}, sample_period_s=1e-3,
+    rec = Recorder(sys.argv[1], {"position_m": ((2,), "m")}, sample_period_s=1e-3,
                    flush_interval_s=0.05)
     i = 0
     while True:
         r = rec.begin_row()
         rec.buffer("time_s")[r] = i * 1e-3
-        rec.buffer("x")[r] = (i, 2 * i)
+        rec.buffer("position_m")[r] = (i, 2 * i)
         rec.end_row()
         i += 1
         if rec.rows_written and rec._row == 0:
@@ -62,27 +89,27 @@ def test_kill_9_leaves_everything_up_to_the_last_flush_readable(tmp_path):
     finally:
         proc.kill()  # SIGKILL: no cleanup at all
         proc.wait(10)
-    d = read_recording(path)
-    n = len(d["time_s"])
+    d = load_recording(path)
+    n = len(d.time_s)
     assert n >= flushed[-1]  # nothing flushed is lost
-    np.testing.assert_array_equal(d["x"][:, 0], np.arange(n))
-    np.testing.assert_array_equal(d["x"][:, 1], 2 * np.arange(n))
-    assert not np.isnan(d["time_s"]).any()
+    np.testing.assert_array_equal(d["position_m"][:, 0], np.arange(n))
+    np.testing.assert_array_equal(d["position_m"][:, 1], 2 * np.arange(n))
+    assert not np.isnan(d.time_s).any()
 
 
 def test_replay_writes_a_png(tmp_path):
     path = tmp_path / "r.h5"
-    with Recorder(path, {"position_m": ((2,), "m"), "force_n": ((2,), "N")},
+    with Recorder(path, {"encoder_position_m": ((2,), "m"), "measured_force_n": ((2,), "N")},
                   sample_period_s=1e-3) as rec:
         for i in range(50):
-            rec.append(time_s=i * 1e-3, position_m=(i, i), force_n=(1, 2))
+            rec.append(time_s=i * 1e-3, encoder_position_m=(i, i), measured_force_n=(1, 2))
     out = replay(path, tmp_path / "r.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_read_missing_file():
     with pytest.raises(FileNotFoundError):
-        read_recording("/nonexistent/x.h5")
+        load_recording("/nonexistent/x.h5")
 
 
 def test_bus_latest_value_and_history():

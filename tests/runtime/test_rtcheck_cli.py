@@ -10,7 +10,7 @@ from palpsim.cli import main
 from palpsim.device.sim import SimDevice
 from palpsim.device.virtual_rig import RigServer, serve_pty
 from palpsim.params import ParameterError, preset
-from palpsim.runtime import read_recording
+from palpsim.recording import load_recording
 
 KEYS = ("p99_period_error_us", "p99_lateness_us", "missed_slots", "controller_step_us",
         "p50_period_error_us", "max_period_error_us", "p50_lateness_us", "max_lateness_us",
@@ -32,9 +32,13 @@ def test_rt_check_rejects_bad_rate():
 def test_run_sim_backend_with_recording(tmp_path):
     path = tmp_path / "run.h5"
     res = run_backend("sim", 0.2, port=None, record=path, realtime=False)
-    d = read_recording(path)
-    assert len(d["time_s"]) == res["ticks"] > 0
-    assert d["attrs"]["stats_stop_reason"] == "completed"
+    d = load_recording(path)
+    assert len(d.time_s) == res["ticks"] > 0
+    assert d.meta["stats_stop_reason"] == "completed"
+    assert (d.meta["device"], d.meta["controller"], d.meta["supervisor"]) == (
+        "SimDevice", "ForceController", "SafetySupervisor")
+    assert (res["device"], res["controller"], res["supervisor"]) == (
+        "SimDevice", "ForceController", "SafetySupervisor")
 
 
 def test_run_serial_backend_against_virtual_rig(tmp_path):

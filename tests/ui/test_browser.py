@@ -185,14 +185,14 @@ def test_second_tab_sees_the_same_session(page, browser, server):
 
 
 def test_recording_writes_runtime_hdf5(page, server):
-    from palpsim.runtime import read_recording
+    from palpsim.recording import load_recording
     page.click("#record")
     page.wait_for_function("window.__palpsim.lastState.recording", timeout=5000)
     page.wait_for_timeout(600)
     page.click("#record")
     page.wait_for_selector("#rec-info a", timeout=5000)
     name = page.locator("#rec-info a").inner_text().split()[-1]
-    rec = read_recording(server.recordings_dir / name)
-    assert len(rec["time_s"]) > 50
-    assert rec["position_m"].shape[1] == 2 and "reference_force_n" in rec
-    assert json.dumps(rec["units"])
+    rec = load_recording(server.recordings_dir / name)
+    assert len(rec.time_s) > 50
+    assert rec["encoder_position_m"].shape[1] == 2 and "reference_force_n" in rec
+    assert rec.units["measured_force_n"] == "N" and json.dumps(rec.units)

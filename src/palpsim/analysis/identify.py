@@ -130,7 +130,7 @@ def identify(rec, axis: int = 0, cutoff_hz: float = 15.0, skip_s: float = 0.2) -
 
     Parameters
     ----------
-    rec : :class:`palpsim.simulate.recording.Recording` (or anything with
+    rec : :class:`palpsim.recording.Recording` (or anything with
         ``time_s``, ``channels``, ``__getitem__`` and ``__contains__``) with the
         channels valve_voltage_v (V), measured_force_n or generation_force_n (N),
         encoder_position_m (m) and force_sensor_n (N)
@@ -281,7 +281,7 @@ def simulate_reduced_recording(plant, duration_s: float, period_s: float = 0.005
 
     from scipy.signal import cont2discrete
 
-    from ..simulate.recording import Recording
+    from ..recording import Recording
 
     p = dc_replace(plant, spool_natural_frequency_hz=0.0, accel_lag_s=0.0)
     a, b, c, d = p.matrices()

@@ -161,13 +161,13 @@ def cmd_identify(args) -> int:
         return 0
     if not args.recording:
         raise ParameterError("identify: give a RECORDING (or --make-test-recording FILE)")
-    from ..simulate.recording import Recording
+    from ..recording import load_recording
 
     path = Path(args.recording)
     if not path.exists():
         raise ParameterError(f"{path}: no such recording")
     try:
-        rec = Recording.load(path)
+        rec = load_recording(path)
     except OSError as exc:
         raise ParameterError(f"{path}: not a readable recording ({exc})") from None
     ident = identify(rec, axis=args.axis, cutoff_hz=args.cutoff)

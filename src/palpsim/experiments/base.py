@@ -56,7 +56,7 @@ class Result:
     ----------
     experiment : name (``force_step``, ``force_sine``, ...)
     scenario : the scenario that produced it
-    recordings : setting label -> :class:`~palpsim.simulate.recording.Recording`
+    recordings : setting label -> :class:`~palpsim.recording.Recording`
     rows : the metric rows
     tissues : setting label -> tissue rendered in that run (None: no tissue)
     extras : experiment-specific data for the report (e.g. a sensitivity table)

@@ -366,7 +366,7 @@ def recording_stable(rec, axes: int | Iterable[int], skip_s: float = 0.0,
 
     Parameters
     ----------
-    rec : :class:`palpsim.simulate.recording.Recording`
+    rec : :class:`palpsim.recording.Recording`
         With channel ``encoder_position_m`` of shape (n_samples, n_axes).
     axes : int or iterable of int
         Axes to check.

@@ -11,6 +11,7 @@ from typing import Any
 import tomli_w
 
 from ._base import ParameterError, Params
+from .schema import check_keys
 from .sets import DeviceConfig
 
 PRESET_DIR = Path(__file__).with_name("presets")
@@ -21,12 +22,10 @@ def from_dict(cls: type, data: dict[str, Any], where: str = "") -> Any:
     if not isinstance(data, dict):
         raise ParameterError(f"{where or cls.__name__}: expected a table, got {data!r}")
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    check_keys(data, fields, where)
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
         path = f"{where}.{key}" if where else key
-        if key not in fields:
-            allowed = ", ".join(sorted(fields))
-            raise ParameterError(f"{path}: unknown key (allowed here: {allowed})")
         f = fields[key]
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING \
             else f.default

@@ -9,7 +9,7 @@ metric next to the paper's value with a verdict and a note),
 
 from __future__ import annotations
 
-import html
+import functools
 import json
 import math
 import sys
@@ -31,16 +31,6 @@ def roles() -> dict[str, str]:
     t = load_targets()
     fit = {x.experiment for x in t.fit}
     return {name: ("fitted" if name in fit else "predicted") for name in registry.EXPERIMENTS}
-
-
-def differences(result) -> str:
-    """One generated sentence listing the rows of ``result`` that differ from the paper."""
-    bad = [r for r in result.rows if r.verdict == "differs"]
-    if not bad:
-        return ""
-    parts = [f"{r.setting} {r.axis} {r.metric} = {_fmt(r.value)} {r.unit} (paper "
-             f"{_fmt(r.paper_value)})" for r in bad]
-    return f"{len(bad)} row(s) differ from the paper: " + "; ".join(parts) + "."
 
 
 def _fmt(v: Any) -> str:
@@ -91,120 +81,75 @@ def make_figures(result, fig_dir: Path) -> list[tuple[Path, str]]:
     return out
 
 
-def _sensitivity_md(result) -> list[str]:
-    sens = result.extras.get("sensitivity") or []
-    if not sens:
-        return []
-    labels = list(sens[0]["stable"])
-    lines = ["", "Stability against the pressing speed (same parameters, same walls):", "",
-             "| press in+out (s) | intended speed (mm/s) | " + " | ".join(labels) + " |",
-             "|---|---|" + "---|" * len(labels)]
-    for s in sens:
-        lines.append(f"| {s['push_duration_s']:g} | {s['press_speed_mm_per_s']:.1f} | "
-                     + " | ".join("stable" if s["stable"][k] else "unstable" for k in labels)
-                     + " |")
-    return lines
+def _row_context(r) -> dict[str, str]:
+    return {"setting": r.setting, "axis": r.axis, "metric": r.metric, "value": _fmt(r.value),
+            "unit": r.unit, "paper": _fmt(r.paper_value), "verdict": r.verdict, "note": r.note}
 
 
-def _table_rows(result):
-    return [r.to_dict() for r in result.rows]
+def report_context(results, fig_paths, meta) -> dict[str, Any]:
+    """Everything the report templates print, formatted from the computed results.
+
+    The templates (``report/templates/*.j2``) hold the words; every number and
+    every verdict in them comes from here, so a sentence cannot contradict the
+    table next to it.
+    """
+    role = roles()
+    sections = []
+    for res in results:
+        exp = registry.get(res.experiment)
+        rows = [_row_context(r) for r in res.rows]
+        verdicts = [r.verdict for r in res.rows]
+        sens = res.extras.get("sensitivity") or []
+        labels = list(sens[0]["stable"]) if sens else []
+        sections.append({
+            "name": res.experiment, "figure": exp.figure, "title": exp.title,
+            "role": role[res.experiment],
+            "counts": {v: verdicts.count(v) for v in ("agrees", "differs", "n/a")},
+            "figures": [{"file": p.name, "caption": cap} for p, cap in fig_paths[res.experiment]],
+            "rows": rows,
+            "differs": [r for r in rows if r["verdict"] == "differs"],
+            "sensitivity": {"labels": labels, "lines": [
+                {"push": f"{s['push_duration_s']:g}", "speed": f"{s['press_speed_mm_per_s']:.1f}",
+                 "verdicts": ["stable" if s["stable"][k] else "unstable" for k in labels]}
+                for s in sens]} if sens else None,
+        })
+    return {"meta": meta, "sections": sections}
+
+
+@functools.cache
+def _templates():
+    import jinja2
+
+    return jinja2.Environment(
+        loader=jinja2.PackageLoader("palpsim.report", "templates"),
+        autoescape=jinja2.select_autoescape(enabled_extensions=("html.j2",),
+                                            default_for_string=False),
+        trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True,
+        undefined=jinja2.StrictUndefined)
+
+
+def render(template: str, context: dict[str, Any]) -> str:
+    """Render one of the report templates (``reproduce.md.j2``, ``reproduce.html.j2``)."""
+    return _templates().get_template(template).render(**context)
+
+
+def differences(result) -> str:
+    """The generated sentence listing the rows of ``result`` that differ from the paper
+    ("" if none): the same template the reports include."""
+    rows = [_row_context(r) for r in result.rows if r.verdict == "differs"]
+    if not rows:
+        return ""
+    return _templates().get_template("differs.j2").render(s={"differs": rows}).strip()
 
 
 def write_markdown(path: Path, results, fig_paths, meta) -> None:
-    lines = ["# palpsim: reproduction of Takaiwa et al. 2014", "",
-             f"palpsim {meta['palpsim_version']}; configuration `config.toml` "
-             f"(one parameter set for every experiment); mode: {meta['mode']}; "
-             f"run time {meta['elapsed_s']:.1f} s.", ""]
-    if meta["mode"] == "quick":
-        lines += ["**Quick mode**: shortened runs for a smoke check; the metrics are not "
-                  "comparable with the paper.", ""]
-    role = roles()
-    lines += ["One calibrated parameter set (`palpsim calibrate`): *fitted* experiments "
-              "calibrated its free design values, *predicted* ones were not used by the "
-              "calibration.", "",
-              "| experiment | role | agrees | differs | n/a |", "|---|---|---|---|---|"]
-    for res in results:
-        v = [r.verdict for r in res.rows]
-        lines.append(f"| {res.experiment} | {role[res.experiment]} | {v.count('agrees')} | "
-                     f"{v.count('differs')} | {v.count('n/a')} |")
-    for res in results:
-        exp = registry.get(res.experiment)
-        lines += ["", f"## {res.experiment} ({exp.figure}): {exp.title} "
-                  f"[{role[res.experiment]}]", ""]
-        for p, cap in fig_paths[res.experiment]:
-            lines += [f"![{cap}](figures/{p.name})", "", f"*{cap}*", ""]
-        lines += ["| setting | axis | metric | value | unit | paper | verdict | note |",
-                  "|---|---|---|---|---|---|---|---|"]
-        for r in res.rows:
-            lines.append(f"| {r.setting} | {r.axis} | {r.metric} | {_fmt(r.value)} | {r.unit} | "
-                         f"{_fmt(r.paper_value)} | {r.verdict} | {r.note} |")
-        lines += _sensitivity_md(res)
-        if any(r.verdict == "differs" for r in res.rows):
-            lines += ["", f"**Differs:** {differences(res)}"]
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    path.write_text(render("reproduce.md.j2", report_context(results, fig_paths, meta)),
+                    encoding="utf-8")
 
 
 def write_html(path: Path, results, fig_paths, meta) -> None:
-    e = html.escape
-    css = ("body{font-family:sans-serif;max-width:1150px;margin:auto;padding:1em}"
-           "table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #bbb;"
-           "padding:3px 6px;font-size:13px}.agrees{background:#d9f2d9}.differs{background:"
-           "#f8d7d7}.na{background:#eee}img{max-width:100%}figcaption{font-style:italic}")
-    h = [f"<!doctype html><html><head><meta charset='utf-8'><title>palpsim reproduce</title>"
-         f"<style>{css}</style></head><body>",
-         "<h1>palpsim: reproduction of Takaiwa et al. 2014</h1>",
-         f"<p>palpsim {e(meta['palpsim_version'])}; configuration "
-         f"<a href='config.toml'>config.toml</a> (one parameter set for every experiment); "
-         f"mode: {e(meta['mode'])}; run time {meta['elapsed_s']:.1f} s; "
-         f"<a href='metrics.json'>metrics.json</a>, <a href='report.md'>report.md</a>.</p>"]
-    if meta["mode"] == "quick":
-        h.append("<p><b>Quick mode</b>: shortened runs for a smoke check; the metrics are not "
-                 "comparable with the paper.</p>")
-    role = roles()
-    h.append("<p>One calibrated parameter set (<code>palpsim calibrate</code>): <i>fitted</i> "
-             "experiments calibrated its free design values, <i>predicted</i> ones were not "
-             "used by the calibration.</p>")
-    h.append("<table><tr><th>experiment</th><th>role</th><th>agrees</th><th>differs</th>"
-             "<th>n/a</th></tr>")
-    for res in results:
-        v = [r.verdict for r in res.rows]
-        h.append(f"<tr><td><a href='#{res.experiment}'>{res.experiment}</a></td>"
-                 f"<td>{role[res.experiment]}</td>"
-                 f"<td>{v.count('agrees')}</td><td>{v.count('differs')}</td>"
-                 f"<td>{v.count('n/a')}</td></tr>")
-    h.append("</table>")
-    for res in results:
-        exp = registry.get(res.experiment)
-        h.append(f"<h2 id='{res.experiment}'>{res.experiment} ({e(exp.figure)}): "
-                 f"{e(exp.title)} [{role[res.experiment]}]</h2>")
-        for p, cap in fig_paths[res.experiment]:
-            h.append(f"<figure><img src='figures/{e(p.name)}' alt='{e(cap)}'>"
-                     f"<figcaption>{e(cap)}</figcaption></figure>")
-        h.append("<table><tr><th>setting</th><th>axis</th><th>metric</th><th>value</th>"
-                 "<th>unit</th><th>paper</th><th>verdict</th><th>note</th></tr>")
-        for r in res.rows:
-            cls = "na" if r.verdict == "n/a" else r.verdict
-            h.append(f"<tr><td>{e(r.setting)}</td><td>{e(r.axis)}</td><td>{e(r.metric)}</td>"
-                     f"<td>{e(_fmt(r.value))}</td><td>{e(r.unit)}</td>"
-                     f"<td>{e(_fmt(r.paper_value))}</td><td class='{cls}'>{r.verdict}</td>"
-                     f"<td>{e(r.note)}</td></tr>")
-        h.append("</table>")
-        sens = res.extras.get("sensitivity") or []
-        if sens:
-            labels = list(sens[0]["stable"])
-            h.append("<p>Stability against the pressing speed (same parameters, same walls):"
-                     "</p><table><tr><th>press in+out (s)</th><th>intended speed (mm/s)</th>"
-                     + "".join(f"<th>{e(k)}</th>" for k in labels) + "</tr>")
-            for s in sens:
-                h.append(f"<tr><td>{s['push_duration_s']:g}</td>"
-                         f"<td>{s['press_speed_mm_per_s']:.1f}</td>"
-                         + "".join(f"<td>{'stable' if s['stable'][k] else 'unstable'}</td>"
-                                   for k in labels) + "</tr>")
-            h.append("</table>")
-        if any(r.verdict == "differs" for r in res.rows):
-            h.append(f"<p><b>Differs:</b> {e(differences(res))}</p>")
-    h.append("</body></html>")
-    path.write_text("\n".join(h) + "\n", encoding="utf-8")
+    path.write_text(render("reproduce.html.j2", report_context(results, fig_paths, meta)),
+                    encoding="utf-8")
 
 
 def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
@@ -249,7 +194,7 @@ def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
     doc = {"palpsim_version": __version__, "mode": meta["mode"],
            "experiments": names, "elapsed_s": round(meta["elapsed_s"], 3),
            "roles": {res.experiment: roles()[res.experiment] for res in results},
-           "rows": [row for res in results for row in _table_rows(res)],
+           "rows": [r.to_dict() for res in results for r in res.rows],
            "extras": {res.experiment: _jsonable(res.extras) for res in results if res.extras}}
     (out / "metrics.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
     write_markdown(out / "report.md", results, fig_paths, meta)

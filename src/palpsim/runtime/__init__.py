@@ -9,9 +9,9 @@ from .bus import StateBus
 from .clock import Clock, MonotonicClock, SimClock
 from .control_loop import ControlLoop
 from .loop import FixedRateLoop, LoopFault, LoopStats
-from .recorder import Recorder, read_recording, replay
+from .recorder import Recorder, replay
 from .rtcheck import run_system
 
 __all__ = ["Clock", "ControlLoop", "FixedRateLoop", "LoopFault", "LoopStats",
-           "MonotonicClock", "Recorder", "SimClock", "StateBus", "read_recording",
+           "MonotonicClock", "Recorder", "SimClock", "StateBus",
            "replay", "run_system"]

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from ..device.contract import Device, DeviceError
-from ..layout import CHANNEL_NAMES
 from ..messages import Command
+from ..recording import CHANNELS
 from .bus import StateBus
 from .clock import NS_PER_S, Clock
 from .loop import FixedRateLoop, LoopFault, LoopStats
@@ -27,21 +27,21 @@ from .recorder import Recorder
 
 __all__ = ["ControlLoop", "bus_layout", "recorder_channels"]
 
-_UNITS = {"head_pressure_pa": "Pa", "rod_pressure_pa": "Pa", "position_m": "m",
-          "acceleration_m_per_s2": "m/s^2", "force_sensor_n": "N"}
-_CONTROLLER_ARRAYS = (("force_n", "N"), ("force_demand_n", "N"), ("reference_force_n", "N"))
+# recorded names of the Measurement rows (palpsim.layout order) and of the controller's
+# arrays, in the one recording schema (palpsim.recording.CHANNELS: units from there)
+MEASUREMENT_CHANNELS = ("head_pressure_pa", "rod_pressure_pa", "encoder_position_m",
+                        "accelerometer_m_per_s2", "force_sensor_n")
+_CONTROLLER_ARRAYS = (("force_n", "measured_force_n"), ("force_demand_n", "force_demand_n"),
+                      ("reference_force_n", "reference_force_n"))
 
 
 def recorder_channels(n_axes: int, controller: Any = None) -> dict[str, tuple[tuple, str]]:
-    ch: dict[str, tuple[tuple, str]] = {"lateness_s": ((), "s")}
-    ch["device_time_s"] = ((), "s")
-    for name in CHANNEL_NAMES:
-        ch[name] = ((n_axes,), _UNITS[name])
-    ch["valve_voltage_v"] = ((n_axes,), "V")
-    for name, unit in _CONTROLLER_ARRAYS:
-        if controller is not None and hasattr(controller, name):
-            ch[name] = ((n_axes,), unit)
-    return ch
+    """``name -> (shape, unit)`` of what the loop records, in the recording schema."""
+    names = ["lateness_s", "device_time_s", *MEASUREMENT_CHANNELS, "valve_voltage_v"]
+    names += [rec for attr, rec in _CONTROLLER_ARRAYS
+              if controller is not None and hasattr(controller, attr)]
+    return {n: (() if n in ("lateness_s", "device_time_s") else (n_axes,), CHANNELS[n][0])
+            for n in names}
 
 
 def bus_layout(n_axes: int) -> dict[str, tuple]:
@@ -116,9 +116,9 @@ class ControlLoop:
         if rec is not None:
             rb_lat, rb_dev_t = rec.buffer("lateness_s"), rec.buffer("device_time_s")
             rb_t = rec.buffer("time_s")
-            rb_meas = [rec.buffer(n) for n in CHANNEL_NAMES]
+            rb_meas = [rec.buffer(n) for n in MEASUREMENT_CHANNELS]
             rb_u = rec.buffer("valve_voltage_v")
-            rb_ctl = [(rec.buffer(n), a) for (n, _), a in zip(_CONTROLLER_ARRAYS, arrays)
+            rb_ctl = [(rec.buffer(n), a) for (_, n), a in zip(_CONTROLLER_ARRAYS, arrays)
                       if a is not None and n in rec.channels]
         if bus is not None:
             bf = {k: bus.field(k) for k in bus.layout}

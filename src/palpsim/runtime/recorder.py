@@ -1,13 +1,14 @@
-"""Loss-free streaming of loop samples to HDF5, a reader, and a replay plot.
+"""Loss-free streaming of loop samples to HDF5 in the one recording schema, and a replay plot.
 
-Layout: one chunked, resizable dataset per channel (first axis = sample),
-``unit`` attribute on each; file attributes carry the configuration as TOML
-text, the palpsim version, the sample period and free-form extras.
+The file follows :mod:`palpsim.recording` (channel names and units from
+``CHANNELS``, the attributes of ``file_attrs``), as the simulator's
+``Recording.save`` does, and is read back by ``palpsim.recording.load_recording``.
+Layout: one chunked, resizable dataset per channel (first axis = sample).
 
 Crash safety: the file is written with ``libver="latest"`` in SWMR mode.
 Samples go into a preallocated staging buffer of ``flush_interval_s`` worth
 of rows; when it is full the rows are appended to every dataset and the file
-is flushed. After a ``kill -9`` the file opens (``read_recording`` uses
+is flushed. After a ``kill -9`` the file opens (``palpsim.recording.load_recording`` uses
 ``swmr=True``) with everything up to the last flush. Float datasets are
 filled with NaN, and the reader trims rows whose ``time_s`` is NaN and
 aligns all channels to the shortest, so a crash in the middle of an append
@@ -25,9 +26,9 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .. import __version__
+from ..recording import check_channel, file_attrs, load_recording
 
-__all__ = ["Recorder", "read_recording", "replay"]
+__all__ = ["Recorder", "replay"]
 
 TIME_CHANNEL = "time_s"
 
@@ -70,17 +71,15 @@ class Recorder:
         self.chunk_rows = max(1, int(math.ceil(flush_interval_s / sample_period_s - 1e-9)))
         chans = {TIME_CHANNEL: ((), "s")}
         chans.update({k: (tuple(v[0]), str(v[1])) for k, v in channels.items()})
+        for name, (_, unit) in chans.items():
+            check_channel(name, unit)
         self.channels = chans
         self._file = h5py.File(self.path, "w", libver="latest")
         f = self._file
-        f.attrs["palpsim_version"] = __version__
-        f.attrs["sample_period_s"] = float(sample_period_s)
-        f.attrs["flush_interval_s"] = float(flush_interval_s)
-        f.attrs["created_unix_s"] = time.time()
-        if config is not None:
-            from ..params import dumps_config
-            f.attrs["config_toml"] = dumps_config(config)
-        for k, v in (attrs or {}).items():
+        extra = {"sample_period_s": float(sample_period_s),
+                 "flush_interval_s": float(flush_interval_s), "created_unix_s": time.time(),
+                 **(attrs or {})}
+        for k, v in file_attrs(config, extra).items():
             f.attrs[k] = v
         self._ds: list[h5py.Dataset] = []
         self._buf: dict[str, np.ndarray] = {}
@@ -161,46 +160,6 @@ def _attr_value(v: Any) -> Any:
     return v
 
 
-def read_recording(path: str | Path) -> dict[str, Any]:
-    """Read a recording (complete, or cut short by a crash) into memory.
-
-    Returns
-    -------
-    dict
-        One array per channel (first axis = sample, all the same length),
-        plus ``"attrs"`` (file attributes) and ``"units"`` (channel -> unit).
-    """
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"{p}: no such recording")
-    try:
-        f = h5py.File(p, "r", swmr=True)  # also opens a file whose writer was killed
-    except OSError:
-        f = h5py.File(p, "r")
-    with f:
-        out: dict[str, Any] = {"attrs": {k: _py(v) for k, v in f.attrs.items()}, "units": {}}
-        for name, ds in f.items():
-            if isinstance(ds, h5py.Dataset):
-                out[name] = ds[()]
-                out["units"][name] = _py(ds.attrs.get("unit", ""))
-    names = [k for k in out if k not in ("attrs", "units")]
-    n = min((len(out[k]) for k in names), default=0)
-    if TIME_CHANNEL in out:
-        valid = np.flatnonzero(~np.isnan(out[TIME_CHANNEL][:n]))
-        n = int(valid[-1]) + 1 if valid.size else 0
-    for k in names:
-        out[k] = out[k][:n]
-    return out
-
-
-def _py(v: Any) -> Any:
-    if isinstance(v, bytes):
-        return v.decode()
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
-
-
 def replay(path: str | Path, out_png: str | Path) -> Path:
     """Plot a recording (positions, forces, pressures, valve voltage) to a PNG.
 
@@ -213,11 +172,11 @@ def replay(path: str | Path, out_png: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rec = read_recording(path)
-    t = rec.get(TIME_CHANNEL, np.zeros(0))
+    rec = load_recording(path)
+    t = rec.time_s
     panels = [
-        ("position", [("position_m", 1e3, "mm")]),
-        ("force", [("force_n", 1.0, "N"), ("reference_force_n", 1.0, "N"),
+        ("position", [("encoder_position_m", 1e3, "mm"), ("position_m", 1e3, "mm")]),
+        ("force", [("measured_force_n", 1.0, "N"), ("reference_force_n", 1.0, "N"),
                    ("force_sensor_n", 1.0, "N")]),
         ("pressure", [("head_pressure_pa", 1e-3, "kPa"), ("rod_pressure_pa", 1e-3, "kPa")]),
         ("valve", [("valve_voltage_v", 1.0, "V")]),
@@ -225,8 +184,7 @@ def replay(path: str | Path, out_png: str | Path) -> Path:
     panels = [(title, [c for c in chans if c[0] in rec]) for title, chans in panels]
     panels = [pc for pc in panels if pc[1]]
     if not panels:  # a generic recording: one panel per channel
-        panels = [(k, [(k, 1.0, rec["units"].get(k, ""))]) for k in rec
-                  if k not in ("attrs", "units", TIME_CHANNEL)]
+        panels = [(k, [(k, 1.0, rec.units.get(k, ""))]) for k in rec.channels]
     n = max(1, len(panels))
     fig, axes = plt.subplots(n, 1, sharex=True, figsize=(8, 2.2 * n), squeeze=False)
     for ax, (title, chans) in zip(axes[:, 0], panels):

@@ -30,6 +30,7 @@ import numpy as np
 from .._jit import inline_kernel, kernel
 from ..control.dob import controller_ticks
 from ..layout import (
+    ACCELERATION,
     CC_INV_TS,
     CC_TS,
     CO_FD,
@@ -37,6 +38,7 @@ from ..layout import (
     CO_FR,
     CO_VEL,
     CO_VOLT,
+    HEAD_PRESSURE,
     IN_B,
     IN_F,
     IN_FREF,
@@ -70,6 +72,7 @@ from ..layout import (
     PC_SP_SA,
     PC_SP_SB,
     PC_SP_SG,
+    POSITION,
     R_ACC_MEAS,
     R_FD,
     R_FG,
@@ -78,12 +81,15 @@ from ..layout import (
     R_FR,
     R_FSENS,
     R_P1,
+    R_P1_MEAS,
+    R_P2_MEAS,
     R_POS,
     R_POS_MEAS,
     R_SPOOL,
     R_VEL,
     R_VEL_EST,
     R_VOLT,
+    ROD_PRESSURE,
     X_ACC,
     X_P1,
     X_POS,
@@ -195,13 +201,13 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
                 for ax in range(n_axes):
                     i = ax * vb + jl
                     z = ax * N_NOISE
-                    meas[jl, 0, ax] = pressure_reading_pa(sc, j, blk[B_P1, i],
-                                                          noise[j, k, z + NZ_P1])
-                    meas[jl, 1, ax] = pressure_reading_pa(sc, j, pc[PC_P2, j],
-                                                          noise[j, k, z + NZ_P2])
-                    meas[jl, 2, ax] = encoder_reading_m(sc, j, blk[B_X, i])
-                    meas[jl, 3, ax] = accel_reading_m_per_s2(sc, j, blk[B_AF, i],
-                                                             noise[j, k, z + NZ_ACC])
+                    meas[jl, HEAD_PRESSURE, ax] = pressure_reading_pa(
+                        sc, j, blk[B_P1, i], noise[j, k, z + NZ_P1])
+                    meas[jl, ROD_PRESSURE, ax] = pressure_reading_pa(
+                        sc, j, pc[PC_P2, j], noise[j, k, z + NZ_P2])
+                    meas[jl, POSITION, ax] = encoder_reading_m(sc, j, blk[B_X, i])
+                    meas[jl, ACCELERATION, ax] = accel_reading_m_per_s2(
+                        sc, j, blk[B_AF, i], noise[j, k, z + NZ_ACC])
                     fr_ext[jl, ax] = inputs[k, ax * N_INPUT + IN_FREF, jin]
             controller_ticks(cc, cs, j0, nvb, meas, fr_ext, lumps, regions, tissue_out, ctl_out)
             for jl in range(nvb):
@@ -283,9 +289,11 @@ def _record(rec, r, blk, pc, sc, noise, k, j, jl, vb, meas, ctl_out, volt):
             sc, j, sensed_contact_force_n(pc, j, f_op, d[1]),
             noise[j, k, ax * N_NOISE + NZ_FORCE])
         rec[r, o + R_FOP, j] = f_op
-        rec[r, o + R_POS_MEAS, j] = meas[jl, 2, ax]
-        rec[r, o + R_ACC_MEAS, j] = meas[jl, 3, ax]
+        rec[r, o + R_POS_MEAS, j] = meas[jl, POSITION, ax]
+        rec[r, o + R_ACC_MEAS, j] = meas[jl, ACCELERATION, ax]
         rec[r, o + R_VEL_EST, j] = ctl_out[jl, CO_VEL, ax]
+        rec[r, o + R_P1_MEAS, j] = meas[jl, HEAD_PRESSURE, ax]
+        rec[r, o + R_P2_MEAS, j] = meas[jl, ROD_PRESSURE, ax]
 
 
 @inline_kernel

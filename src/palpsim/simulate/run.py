@@ -3,7 +3,7 @@
 This is the layer between a scenario (configuration, operator behaviour,
 tissue, reference) and the compiled kernel: it folds the parameters, builds
 the input and noise arrays, settles the device, and returns a
-:class:`~palpsim.simulate.recording.Recording`.
+:class:`~palpsim.recording.Recording`.
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ from ..layout import (
 from ..params import DeviceConfig, ParameterError, dumps_config
 from ..plant.hifi import null_spool_positions, plant_consts
 from ..plant.sensors import noise_block, sensor_consts
+from ..recording import Recording
 from .kernel import run_closed_loop, scratch
-from .recording import Recording
 
 SETTLE_S = 0.5
 """Settling time (s) before every experiment run: the device starts at rest."""

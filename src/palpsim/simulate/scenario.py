@@ -22,21 +22,84 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import Field
 
 from ..operator import ForceRamp, Hold, Sinusoid, push_into, trace_circle
 from ..params import ParameterError
+from ..params.schema import StrictModel, validate
+from ..tissue.schema import CaseSchema
 
-_OPERATORS: dict[str, tuple[Any, set[str]]] = {
-    "hold": (Hold, {"position_m", "grip"}),
-    "sinusoid": (Sinusoid, {"amplitude_m", "frequency_hz", "axis", "center_m", "fade_in_s"}),
-    "force_ramp": (ForceRamp, {"peak_force_n", "duration_s", "axis", "position_m"}),
-    "push_into": (push_into, {"axis", "start_m", "depth_m", "duration_s", "hold_s"}),
-    "trace_circle": (trace_circle, {"center_m", "radius_m", "period_s", "start_angle_rad",
-                                    "approach_s"}),
-}
+Axes = Annotated[list[float], Field(min_length=1, max_length=3)]
+"""One value per axis (m)."""
+AxisIndex = Annotated[int, Field(ge=0, le=2)]
+
+
+class HoldSchema(StrictModel):
+    kind: Literal["hold"]
+    position_m: Axes = [0.0, 0.0]
+    grip: bool = True
+
+
+class SinusoidSchema(StrictModel):
+    kind: Literal["sinusoid"]
+    amplitude_m: float = 0.015
+    frequency_hz: float = 1.0
+    axis: AxisIndex = 0
+    center_m: Axes = [0.0, 0.0]
+    fade_in_s: float = 0.5
+
+
+class ForceRampSchema(StrictModel):
+    kind: Literal["force_ramp"]
+    peak_force_n: float = 5.0
+    duration_s: float = 4.0
+    axis: AxisIndex = 0
+    position_m: Axes = [0.0, 0.0]
+
+
+class PushIntoSchema(StrictModel):
+    kind: Literal["push_into"]
+    axis: AxisIndex
+    start_m: float
+    depth_m: float
+    duration_s: Annotated[float, Field(gt=0.0)]
+    hold_s: Annotated[float, Field(ge=0.0)] = 0.5
+
+
+class TraceCircleSchema(StrictModel):
+    kind: Literal["trace_circle"]
+    center_m: Axes
+    radius_m: Annotated[float, Field(gt=0.0)]
+    period_s: Annotated[float, Field(gt=0.0)]
+    start_angle_rad: float = float(np.pi)
+    approach_s: Annotated[float, Field(ge=0.0)] = 1.0
+
+
+OperatorSchema = Annotated[HoldSchema | SinusoidSchema | ForceRampSchema | PushIntoSchema
+                           | TraceCircleSchema, Field(discriminator="kind")]
+
+_OPERATORS = {"hold": Hold, "sinusoid": Sinusoid, "force_ramp": ForceRamp,
+              "push_into": push_into, "trace_circle": trace_circle}
+
+
+class ReferenceSchema(StrictModel):
+    kind: Literal["none", "step", "sine"] = "none"
+    amplitude_n: float = 0.0
+    frequency_hz: float = 1.0
+    start_s: float = 0.0
+    axes: Annotated[list[AxisIndex], Field(max_length=3)] = [0, 1]
+
+
+class ScenarioSchema(StrictModel):
+    """A scenario file (see the module docstring): structure and types."""
+
+    duration_s: Annotated[float, Field(gt=0.0, le=3600.0)] = 8.0
+    operator: OperatorSchema = HoldSchema(kind="hold")
+    reference: ReferenceSchema = ReferenceSchema()
+    tissue: CaseSchema | None = None
 
 
 @dataclass(frozen=True)
@@ -73,62 +136,38 @@ class Scenario:
     reference: Reference
 
 
-def _strict(table: dict, allowed: set[str], where: str) -> None:
-    for k in table:
-        if k not in allowed:
-            allowed_s = ", ".join(sorted(allowed))
-            raise ParameterError(f"{where}.{k}: unknown key (allowed: {allowed_s})")
-
-
-def scenario_from_dict(d: dict, n_axes: int = 2) -> Scenario:
+def scenario_from_dict(d: Any, n_axes: int = 2) -> Scenario:
+    """Build a scenario from a parsed file; ParameterError naming the key on any problem."""
     from ..tissue import Tissue
 
-    _strict(d, {"duration_s", "operator", "reference", "tissue"}, "scenario")
-    dur = d.get("duration_s", 8.0)
-    if isinstance(dur, bool) or not isinstance(dur, (int, float)) or not 0 < dur <= 3600:
-        raise ParameterError(f"duration_s: must be a number in (0, 3600], got {dur!r}")
-    op_raw = d.get("operator", {"kind": "hold"})
-    if not isinstance(op_raw, dict):
-        raise ParameterError(f"operator: expected a table, got {op_raw!r}")
-    op_d = dict(op_raw)
-    kind = op_d.pop("kind", "hold")
-    if kind not in _OPERATORS:
-        raise ParameterError(f"operator.kind: unknown {kind!r} (known: {', '.join(_OPERATORS)})")
-    ctor, allowed = _OPERATORS[kind]
-    _strict(op_d, allowed, "operator")
-    for k, v in op_d.items():
-        if k.endswith("_m") and isinstance(v, list) and len(v) != n_axes:
+    s = validate(ScenarioSchema, d)
+    op = s.operator
+    kw = op.model_dump(exclude={"kind"})
+    for k, v in kw.items():
+        if isinstance(v, list) and len(v) != n_axes:
             raise ParameterError(f"operator.{k}: expected {n_axes} values (one per axis), "
                                  f"got {v!r}")
-        if k == "axis" and (isinstance(v, bool) or not isinstance(v, int)
-                            or not 0 <= v < n_axes):
+        if k == "axis" and not v < n_axes:
             raise ParameterError(f"operator.axis: expected an axis index 0..{n_axes - 1}, "
                                  f"got {v!r}")
+    if any(a >= n_axes for a in s.reference.axes):
+        raise ParameterError(f"reference.axes: expected axis indices 0..{n_axes - 1}, got "
+                             f"{s.reference.axes!r}")
     try:
-        operator = ctor(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in op_d.items()})
+        operator = _OPERATORS[op.kind](**{k: tuple(v) if isinstance(v, list) else v
+                                          for k, v in kw.items()})
     except (TypeError, ValueError) as exc:
         raise ParameterError(f"operator: {exc}") from None
-    ref_raw = d.get("reference", {})
-    if not isinstance(ref_raw, dict):
-        raise ParameterError(f"reference: expected a table, got {ref_raw!r}")
-    ref_d = dict(ref_raw)
-    _strict(ref_d, {"kind", "amplitude_n", "frequency_hz", "start_s", "axes"}, "reference")
-    if ref_d.get("kind", "none") not in ("none", "step", "sine"):
-        raise ParameterError(f"reference.kind: unknown {ref_d['kind']!r} (none, step, sine)")
-    for k in ("amplitude_n", "frequency_hz", "start_s"):
-        v = ref_d.get(k, 0.0)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-            raise ParameterError(f"reference.{k}: expected a finite number, got {v!r}")
-    if "axes" in ref_d:
-        axes = ref_d["axes"]
-        if not isinstance(axes, list) or not all(
-                isinstance(a, int) and not isinstance(a, bool) and 0 <= a < n_axes for a in axes):
-            raise ParameterError(f"reference.axes: expected a list of axis indices 0..{n_axes - 1},"
-                                 f" got {axes!r}")
-        ref_d["axes"] = tuple(axes)
-    reference = Reference(**ref_d)
-    tissue = Tissue.from_dict(d["tissue"]) if "tissue" in d else None
-    return Scenario(float(dur), operator, tissue, reference)
+    ref = s.reference
+    reference = Reference(ref.kind, ref.amplitude_n, ref.frequency_hz, ref.start_s,
+                          tuple(ref.axes))
+    tissue = None
+    if s.tissue is not None:
+        try:
+            tissue = Tissue.from_schema(s.tissue)
+        except ParameterError as exc:
+            raise ParameterError(f"tissue.{exc}") from None
+    return Scenario(float(s.duration_s), operator, tissue, reference)
 
 
 def load_scenario(path: str | Path, n_axes: int = 2) -> Scenario:

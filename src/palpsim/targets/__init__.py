@@ -18,6 +18,7 @@ from typing import Any
 
 from ..params import DeviceConfig, ParameterError
 from ..params.io import read_toml
+from ..params.schema import check_keys
 
 CHECKS = ("at_most", "below", "within_rel", "equals", "decreasing_with_tq", "within_abs")
 KINDS = ("design", "assumed")
@@ -135,11 +136,7 @@ def _fields(cls) -> set[str]:
 
 
 def _make(cls, table: dict, where: str, **extra):
-    allowed = _fields(cls) - set(extra)
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise ParameterError(f"{where}: unknown key(s) {', '.join(unknown)}; "
-                             f"allowed {', '.join(sorted(allowed))}")
+    check_keys(table, _fields(cls) - set(extra), where)
     try:
         return cls(**table, **extra)
     except TypeError as e:
@@ -162,10 +159,8 @@ def parse_targets(doc: dict, path: str = "") -> Targets:
     """Validate a parsed targets document (see the module docstring)."""
     from ..params import preset as load_preset
 
-    top = {"preset", "seed", "fit", "predict", "free", "assumed", "derived"}
-    unknown = sorted(set(doc) - top)
-    if unknown:
-        raise ParameterError(f"targets: unknown key(s) {', '.join(unknown)}")
+    check_keys(doc, ("preset", "seed", "fit", "predict", "free", "assumed", "derived"),
+               "targets")
     base = load_preset(doc.get("preset", "takaiwa2014"))
     groups = {}
     for g in ("fit", "predict"):

@@ -8,7 +8,6 @@ two bit-for-bit equal.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,8 +15,8 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from palpsim.params import ParameterError
-
+from ..params import ParameterError
+from ..params.schema import validate
 from . import _checks
 from .geometry import SHAPES, Shape
 from .kernel import (
@@ -34,6 +33,7 @@ from .kernel import (
     R_KN,
     R_LUMP,
 )
+from .schema import CaseSchema, LumpSchema
 
 DEFAULT_HALF_RANGE_M = 0.025
 """Half of the 50 mm stroke: x = 0 at mid-stroke, the workspace is |x|, |y| <= 25 mm."""
@@ -356,29 +356,21 @@ class Tissue:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Tissue:
-        """Build a tissue from a mapping; unknown or missing keys are ParameterErrors."""
-        _table("tissue", d, required=(), optional=("lumps", "allow_overlap", "description"))
-        lumps_d = d.get("lumps", [])
-        if not isinstance(lumps_d, list):
-            raise ParameterError(f"lumps: expected an array of tables, got {lumps_d!r}")
-        lumps = [_lump_from_dict(ld, f"lumps[{i}]") for i, ld in enumerate(lumps_d)]
-        return _prefixed("", cls, lumps=lumps, allow_overlap=d.get("allow_overlap", False),
-                         description=d.get("description", ""))
+    def from_dict(cls, d: Any) -> Tissue:
+        """Build a tissue from a mapping (a parsed TOML case, a trainer upload).
 
+        The structure is checked against :class:`palpsim.tissue.schema.CaseSchema`
+        (unknown or missing keys, wrong types, non-finite numbers), then the
+        ranges and the geometry by the classes built from it; every error is a
+        ParameterError naming the key path.
+        """
+        return cls.from_schema(validate(CaseSchema, d))
 
-def _table(where: str, d: Any, required: Sequence[str], optional: Sequence[str]) -> None:
-    if not isinstance(d, dict):
-        raise ParameterError(f"{where}: expected a table, got {d!r}")
-    allowed = (*required, *optional)
-    for key in d:
-        if key not in allowed:
-            prefix = "" if where == "tissue" else f"{where}."
-            raise ParameterError(f"{prefix}{key}: unknown key (allowed here: "
-                                 f"{', '.join(allowed)})")
-    for key in required:
-        if key not in d:
-            raise ParameterError(f"{where}.{key}: missing key")
+    @classmethod
+    def from_schema(cls, case: CaseSchema) -> Tissue:
+        """Build a tissue from a validated :class:`~palpsim.tissue.schema.CaseSchema`."""
+        lumps = [_lump_from_schema(lump, f"lumps[{i}]") for i, lump in enumerate(case.lumps)]
+        return cls(lumps=lumps, allow_overlap=case.allow_overlap, description=case.description)
 
 
 def _prefixed(where: str, build, *args, **kwargs):
@@ -386,35 +378,17 @@ def _prefixed(where: str, build, *args, **kwargs):
     try:
         return build(*args, **kwargs)
     except ParameterError as exc:
-        if not where:
-            raise
         raise ParameterError(f"{where}.{exc}") from None
 
 
-def _lump_from_dict(d: Any, where: str) -> Lump:
-    if not isinstance(d, dict):
-        raise ParameterError(f"{where}: expected a table, got {d!r}")
-    kind = d.get("shape")
-    if kind not in SHAPES:
-        raise ParameterError(f"{where}.shape: unknown or missing shape {kind!r} (known: "
-                             f"{', '.join(SHAPES)})")
-    shape_cls = SHAPES[kind]
-    _table(where, d, required=("shape", *shape_cls.keys, "normal_stiffness_n_per_m"),
-           optional=("tangential_stiffness_n_per_m", "soft_regions", "name"))
-    shape = _prefixed(where, shape_cls.from_params, d, where)
-    regions_d = d.get("soft_regions", [])
-    if not isinstance(regions_d, list):
-        raise ParameterError(f"{where}.soft_regions: expected an array of tables")
-    regions = []
-    for j, rd in enumerate(regions_d):
-        rw = f"{where}.soft_regions[{j}]"
-        _table(rw, rd, required=("axis", "half_angle_rad", "normal_stiffness_n_per_m"),
-               optional=())
-        regions.append(_prefixed(rw, SoftRegion, rd["axis"], rd["half_angle_rad"],
-                                 rd["normal_stiffness_n_per_m"]))
-    return _prefixed(where, Lump, shape, d["normal_stiffness_n_per_m"],
-                     d.get("tangential_stiffness_n_per_m", 0.0), tuple(regions),
-                     d.get("name", ""))
+def _lump_from_schema(d: LumpSchema, where: str) -> Lump:
+    params = d.model_dump(include=set(SHAPES[d.shape].keys))
+    shape = _prefixed(where, SHAPES[d.shape].from_params, params, where)
+    regions = tuple(_prefixed(f"{where}.soft_regions[{j}]", SoftRegion, r.axis,
+                              r.half_angle_rad, r.normal_stiffness_n_per_m)
+                    for j, r in enumerate(d.soft_regions))
+    return _prefixed(where, Lump, shape, d.normal_stiffness_n_per_m,
+                     d.tangential_stiffness_n_per_m, regions, d.name)
 
 
 def load_tissue(path: str | Path) -> Tissue:

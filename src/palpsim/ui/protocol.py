@@ -11,14 +11,18 @@ the validator is unit-tested on its own. SI units in every field
 from __future__ import annotations
 
 import json
-import math
-import re
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Annotated, Any, Literal
 
-__all__ = ["MAX_MESSAGE_CHARS", "MESSAGE_TYPES", "ProtocolError", "RateLimiter",
-           "parse_message", "CASE_NAME_RE"]
+from pydantic import Field, TypeAdapter
+
+from ..params import ParameterError
+from ..params.schema import StrictModel, validate
+from ..tissue.schema import CaseSchema
+
+__all__ = ["CASE_NAME_PATTERN", "MAX_MESSAGE_CHARS", "MESSAGE_TYPES", "Message",
+           "ProtocolError", "RateLimiter", "parse_message"]
 
 MAX_MESSAGE_CHARS = 64 * 1024
 """Largest accepted message (characters); a TOML case upload must fit."""
@@ -29,58 +33,84 @@ MAX_POSITION_M = 0.1
 MAX_PRESS_FORCE_N = 5.0
 """Largest pressing force of the virtual finger (N)."""
 
-MAX_LUMPS = 16
-MAX_SOFT_REGIONS = 8
 MAX_NESTING = 8
-CASE_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+"""Deepest nesting of arrays and objects in a message (a case needs 5)."""
+
+CASE_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+"""A saved case's name: letters, digits, '_', '-', '.', at most 64, no path."""
+
+Coordinate = Annotated[float, Field(ge=-MAX_POSITION_M, le=MAX_POSITION_M)]
+CaseName = Annotated[str, Field(pattern=CASE_NAME_PATTERN)]
 
 
 class ProtocolError(ValueError):
     """A client message that is malformed, out of range or unknown."""
 
 
+class Ping(StrictModel):
+    type: Literal["ping"]
+
+
+class Finger(StrictModel):
+    type: Literal["finger"]
+    position_m: Annotated[list[Coordinate], Field(min_length=2, max_length=2)]
+    press_force_n: Annotated[float, Field(ge=0.0, le=MAX_PRESS_FORCE_N)] | None = None
+
+
+class SetCase(StrictModel):
+    type: Literal["set_case"]
+    case: CaseSchema
+
+
+class LoadCaseToml(StrictModel):
+    type: Literal["load_case_toml"]
+    toml: Annotated[str, Field(max_length=MAX_MESSAGE_CHARS)]
+
+
+class GetCaseToml(StrictModel):
+    type: Literal["get_case_toml"]
+
+
+class SaveCase(StrictModel):
+    type: Literal["save_case"]
+    name: CaseName
+
+
+class LoadCase(StrictModel):
+    type: Literal["load_case"]
+    name: CaseName
+
+
+class ListCases(StrictModel):
+    type: Literal["list_cases"]
+
+
+class Record(StrictModel):
+    type: Literal["record"]
+    on: bool
+
+
+class Reset(StrictModel):
+    type: Literal["reset"]
+
+
+class ClientStats(StrictModel):
+    type: Literal["client_stats"]
+    fps: Annotated[float, Field(ge=0.0, le=1000.0)]
+
+
+_MESSAGES = (Ping, Finger, SetCase, LoadCaseToml, GetCaseToml, SaveCase, LoadCase, ListCases,
+             Record, Reset, ClientStats)
+Message = Annotated[Ping | Finger | SetCase | LoadCaseToml | GetCaseToml | SaveCase | LoadCase
+                    | ListCases | Record | Reset | ClientStats, Field(discriminator="type")]
+_ADAPTER = TypeAdapter(Message)
+MESSAGE_TYPES: tuple[str, ...] = tuple(m.model_fields["type"].annotation.__args__[0]
+                                       for m in _MESSAGES)
+"""Every message type a client may send."""
+
+
 def _reject_constant(name: str) -> float:
     raise ProtocolError(f"{name} is not allowed (numbers must be finite)")
-
-
-def _number(where: str, v: Any, lo: float, hi: float) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ProtocolError(f"{where}: expected a number, got {type(v).__name__}")
-    f = float(v)
-    if not math.isfinite(f):
-        raise ProtocolError(f"{where}: must be finite")
-    if not lo <= f <= hi:
-        raise ProtocolError(f"{where}: {f:g} is out of range [{lo:g}, {hi:g}]")
-    return f
-
-
-def _vec2(where: str, v: Any, limit: float) -> tuple[float, float]:
-    if not isinstance(v, list) or len(v) != 2:
-        raise ProtocolError(f"{where}: expected [x, y] (two numbers)")
-    return (_number(f"{where}[0]", v[0], -limit, limit),
-            _number(f"{where}[1]", v[1], -limit, limit))
-
-
-def _bool(where: str, v: Any) -> bool:
-    if not isinstance(v, bool):
-        raise ProtocolError(f"{where}: expected true or false, got {type(v).__name__}")
-    return v
-
-
-def _string(where: str, v: Any, max_len: int) -> str:
-    if not isinstance(v, str):
-        raise ProtocolError(f"{where}: expected a string, got {type(v).__name__}")
-    if len(v) > max_len:
-        raise ProtocolError(f"{where}: longer than {max_len} characters")
-    return v
-
-
-def _case_name(where: str, v: Any) -> str:
-    s = _string(where, v, 64)
-    if not CASE_NAME_RE.match(s) or ".." in s:
-        raise ProtocolError(f"{where}: {s!r} is not a valid case name (letters, digits, "
-                            "'_', '-', '.', at most 64, no path)")
-    return s
 
 
 def _depth(v: Any, d: int = 0) -> int:
@@ -91,63 +121,8 @@ def _depth(v: Any, d: int = 0) -> int:
     return d
 
 
-def _finite_tree(where: str, v: Any) -> None:
-    """Every number in a nested value must be finite and of sane magnitude."""
-    if isinstance(v, dict):
-        for k, x in v.items():
-            _finite_tree(f"{where}.{k}", x)
-    elif isinstance(v, list):
-        for i, x in enumerate(v):
-            _finite_tree(f"{where}[{i}]", x)
-    elif isinstance(v, (int, float)) and not isinstance(v, bool):
-        _number(where, v, -1e9, 1e9)
-    elif isinstance(v, str) and len(v) > 1000:
-        raise ProtocolError(f"{where}: string longer than 1000 characters")
-
-
-def _case(where: str, v: Any) -> dict:
-    """Shape checks before ``Tissue.from_dict`` (which checks the keys strictly)."""
-    if not isinstance(v, dict):
-        raise ProtocolError(f"{where}: expected an object (a tissue case)")
-    if _depth(v) > MAX_NESTING:
-        raise ProtocolError(f"{where}: nested too deeply")
-    lumps = v.get("lumps", [])
-    if not isinstance(lumps, list):
-        raise ProtocolError(f"{where}.lumps: expected an array")
-    if len(lumps) > MAX_LUMPS:
-        raise ProtocolError(f"{where}.lumps: at most {MAX_LUMPS} lumps")
-    for i, lump in enumerate(lumps):
-        if isinstance(lump, dict):
-            regions = lump.get("soft_regions", [])
-            if isinstance(regions, list) and len(regions) > MAX_SOFT_REGIONS:
-                raise ProtocolError(f"{where}.lumps[{i}].soft_regions: at most "
-                                    f"{MAX_SOFT_REGIONS}")
-    _finite_tree(where, v)
-    return v
-
-
-# type -> {field: (required, checker(where, value) -> value)}
-_Check = Callable[[str, Any], Any]
-MESSAGE_TYPES: dict[str, dict[str, tuple[bool, _Check]]] = {
-    "ping": {},
-    "finger": {
-        "position_m": (True, lambda w, v: _vec2(w, v, MAX_POSITION_M)),
-        "press_force_n": (False, lambda w, v: _number(w, v, 0.0, MAX_PRESS_FORCE_N)),
-    },
-    "set_case": {"case": (True, _case)},
-    "load_case_toml": {"toml": (True, lambda w, v: _string(w, v, MAX_MESSAGE_CHARS))},
-    "get_case_toml": {},
-    "save_case": {"name": (True, _case_name)},
-    "load_case": {"name": (True, _case_name)},
-    "list_cases": {},
-    "record": {"on": (True, _bool)},
-    "reset": {},
-    "client_stats": {"fps": (True, lambda w, v: _number(w, v, 0.0, 1000.0))},
-}
-
-
 def parse_message(text: Any) -> tuple[str, dict[str, Any]]:
-    """Parse and validate one client message.
+    """Parse and validate one client message against the :data:`Message` schema.
 
     Parameters
     ----------
@@ -158,13 +133,15 @@ def parse_message(text: Any) -> tuple[str, dict[str, Any]]:
     -------
     type : str
     fields : dict
-        The validated fields (numbers as floats, vectors as tuples).
+        The validated fields: numbers as floats, ``position_m`` as a tuple,
+        ``case`` as a :class:`~palpsim.tissue.schema.CaseSchema`.
 
     Raises
     ------
     ProtocolError
-        Not text, too long, not JSON, NaN/Infinity, not an object, unknown
-        type, unknown/missing field, wrong type or out of range.
+        Not text, too long, not JSON, NaN/Infinity, nested too deeply, not an
+        object, unknown type, unknown/missing field, wrong type or out of range;
+        one line naming the field.
     """
     if not isinstance(text, str):
         raise ProtocolError("expected a text frame with a JSON object")
@@ -178,24 +155,17 @@ def parse_message(text: Any) -> tuple[str, dict[str, Any]]:
         raise ProtocolError(f"not valid JSON ({str(exc)[:120]})") from None
     if not isinstance(obj, dict):
         raise ProtocolError("expected a JSON object with a \"type\"")
-    mtype = obj.get("type")
-    if not isinstance(mtype, str):
-        raise ProtocolError("missing or non-string \"type\"")
-    spec = MESSAGE_TYPES.get(mtype)
-    if spec is None:
-        shown = mtype if len(mtype) <= 40 else mtype[:40] + "..."
-        raise ProtocolError(f"unknown message type {shown!r}")
-    extra = sorted(k for k in obj if k != "type" and k not in spec)
-    if extra:
-        raise ProtocolError(f"{mtype}: unknown field(s) {', '.join(map(repr, extra[:5]))}")
-    fields: dict[str, Any] = {}
-    for name, (required, check) in spec.items():
-        if name not in obj:
-            if required:
-                raise ProtocolError(f"{mtype}: missing field {name!r}")
-            continue
-        fields[name] = check(f"{mtype}.{name}", obj[name])
-    return mtype, fields
+    if _depth(obj) > MAX_NESTING:
+        raise ProtocolError(f"nested too deeply (more than {MAX_NESTING} levels)")
+    try:
+        where = obj["type"] if obj.get("type") in MESSAGE_TYPES else ""
+        msg = validate(_ADAPTER, obj, where)
+    except ParameterError as exc:
+        raise ProtocolError(str(exc)) from None
+    fields = {name: getattr(msg, name) for name in type(msg).model_fields if name != "type"}
+    if "position_m" in fields:
+        fields["position_m"] = tuple(fields["position_m"])
+    return msg.type, fields
 
 
 class RateLimiter:

@@ -343,14 +343,14 @@ class TrainerApp:
             c.fps = f["fps"]
             return None
         if mtype == "set_case":
-            self._apply_case(self._tissue_from_dict(f["case"]), c)
+            self._apply_case(Tissue.from_schema(f["case"]), c)
             return None
         if mtype == "load_case_toml":
             try:
                 data = tomllib.loads(f["toml"])
             except tomllib.TOMLDecodeError as exc:
                 raise ParameterError(f"not valid TOML ({exc})") from None
-            self._apply_case(self._tissue_from_dict(data), c)
+            self._apply_case(Tissue.from_dict(data), c)
             return None
         if mtype == "get_case_toml":
             t = s.tissue if s.tissue is not None else Tissue()
@@ -381,15 +381,6 @@ class TrainerApp:
             await asyncio.to_thread(s.start)
             return {"type": "reset", "running": s.running}
         raise ProtocolError(f"unhandled message type {mtype!r}")  # pragma: no cover
-
-    @staticmethod
-    def _tissue_from_dict(d: dict) -> Tissue:
-        try:
-            return Tissue.from_dict(d)
-        except (TypeError, ValueError, KeyError) as exc:
-            if isinstance(exc, ParameterError):
-                raise
-            raise ParameterError(f"case: {exc}") from None
 
     def _apply_case(self, tissue: Tissue, origin: _Client) -> None:
         # the session checks the stiffness guard (ParameterError with the limit and why:
