@@ -66,3 +66,12 @@ def test_readme_layers_paragraph_is_the_contract():
     assert block, "README.md has no '<!-- layers -->' block"
     lines = [ln.split("#")[0].strip() for ln in block.group(1).splitlines()]
     assert [ln for ln in lines if ln] == _layers()
+
+
+def test_every_module_of_palpsim_is_in_a_layer():
+    """A new top-level module or package cannot escape the contract by not being listed."""
+    listed = {name.strip() for line in _layers() for name in line.split("|")}
+    pkg = ROOT / "src" / "palpsim"
+    present = {p.stem for p in pkg.glob("*.py") if p.name != "__init__.py"}
+    present |= {p.name for p in pkg.iterdir() if (p / "__init__.py").is_file()}
+    assert present == listed, (sorted(present - listed), sorted(listed - present))

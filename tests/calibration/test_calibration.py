@@ -124,3 +124,40 @@ def test_calibrate_command_writes_the_configuration_and_report(tmp_path):
     assert "## Predicted targets (Figs. 9-11, not used by the fit)" in text
     n = len(load_targets().predict)
     assert f"{n} of {n} predicted targets hold." in text
+
+
+def _synthetic_report(limit_n_per_m, mc_limits, fraction):
+    import numpy as np
+
+    from palpsim.calibration.fit import FitResult
+    from palpsim.calibration.run import CalibrationReport
+
+    key = "controller.nominal_time_constant_s"
+    fr = FitResult([key], {key: 0.0597}, {key: 0.004}, {key: True}, ["a"], np.zeros(1),
+                   np.zeros(1), 0.12, 100, 5, np.zeros((1, 1)))
+    mc = {"n_draws": len(mc_limits), "seed": 7, "limits_n_per_m": mc_limits,
+          "fractions": [{"id": "stable_2", "group": "predict", "fraction": fraction,
+                         "hangs_on": "mechanics.viscous_damping_n_s_per_m",
+                         "hangs_on_shift": -0.3}]}
+    return CalibrationReport(preset(), fr, [], [], [], 2370.0, limit_n_per_m, monte_carlo=mc,
+                             seed=7)
+
+
+def test_calibration_report_sentences_follow_the_numbers(tmp_path):
+    """The report's sentences are the template's words around computed values: the
+    verdict on the paper's bracket, the Monte Carlo summary and its aim follow them."""
+    from palpsim.calibration.run import write_report
+
+    t = load_targets()
+    lo, hi, source = t.stability_bracket_n_per_mm()
+    assert (lo, hi) == (2.0, 3.0) and "Fig. 10" in source  # from the targets, with source
+    write_report(_synthetic_report(2180.0, [2100.0, 2500.0, 3500.0], 0.95), t, tmp_path / "a")
+    a = (tmp_path / "a" / "report.md").read_text()
+    assert "simulator" in a and ": 2.18 N/mm." in a and "lies inside the paper's bracket (2, 3)" in a
+    assert "inside (2, 3) N/mm in 66.7 % of the draws" in a
+    assert "Every verdict holds in at least 90 % of the draws." in a
+    write_report(_synthetic_report(3400.0, [1500.0, 1600.0], 0.5), t, tmp_path / "b")
+    b = (tmp_path / "b" / "report.md").read_text()
+    assert ": 3.4 N/mm." in b and "lies outside the paper's bracket" in b
+    assert "inside (2, 3) N/mm in 0.0 % of the draws" in b
+    assert "Below 90 % of the draws: stable_2." in b and "| stable_2 | predict | 50.0 % |" in b

@@ -207,3 +207,19 @@ def _decode(raw):
     d = p.FrameDecoder()
     d.feed(raw)
     return list(d.frames())
+
+
+def test_virtual_rig_checks_the_host_protocol_version(cfg):
+    """HELLO of another protocol version is refused with a FAULT, never answered with
+    VERSION; the right version is answered."""
+    server = RigServer(FallbackDevice(cfg), cfg)
+    dec = p.FrameDecoder()
+    for b in server.receive(p.encode_frame(p.HELLO, 1, p.encode_hello(p.PROTOCOL_VERSION + 1))):
+        dec.feed(b)
+    (f,) = list(dec.frames())
+    assert f.type == p.FAULT and "protocol version" in p.decode_fault(f.payload)[1]
+    for b in server.receive(p.encode_frame(p.HELLO, 2, p.encode_hello())):
+        dec.feed(b)
+    (f,) = list(dec.frames())
+    assert f.type == p.VERSION and p.decode_version(f.payload).protocol_version == \
+        p.PROTOCOL_VERSION

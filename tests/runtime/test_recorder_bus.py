@@ -177,3 +177,15 @@ def test_bus_over_shared_memory():
     finally:
         shm.close()
         shm.unlink()
+
+
+def test_docs_list_exactly_the_schema():
+    """docs/recording.md's table is the schema's channels with their units."""
+    import re
+    from pathlib import Path
+
+    from palpsim.recording import CHANNELS
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "recording.md").read_text()
+    rows = dict(re.findall(r"^\| `(\w+)` \| ([^|]+) \|", text, re.M))
+    assert {k: v.strip() for k, v in rows.items()} == {k: u for k, (u, _, _) in CHANNELS.items()}

@@ -47,10 +47,6 @@ class Estimate:
     value: float
     ci95: float
 
-    @property
-    def relative_ci(self) -> float:
-        return abs(self.ci95 / self.value) if self.value else float("inf")
-
 
 @dataclass(frozen=True)
 class Identified:

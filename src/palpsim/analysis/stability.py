@@ -37,7 +37,7 @@ def max_stable_stiffness(loop: ClosedLoop, damping_n_s_per_m: float = 0.0,
     """
     if not is_stable(loop, 0.0, damping_n_s_per_m):
         return 0.0
-    grid = np.concatenate([np.geomspace(1.0, k_cap_n_per_m, 161)])
+    grid = np.geomspace(1.0, k_cap_n_per_m, 161)
     lo = 0.0
     hi = None
     for k in grid:
@@ -336,10 +336,3 @@ def z_width(cfg: DeviceConfig, damping_values_n_s_per_m=None, **kw) -> dict:
     b = np.asarray(damping_values_n_s_per_m, dtype=float)
     k = np.array([max_stable_stiffness(loop, float(x)) for x in b])
     return {"virtual_damping_n_s_per_m": b, "max_stable_stiffness_n_per_m": k}
-
-
-def stability_map(cfg: DeviceConfig, k_values, b_values, **kw) -> np.ndarray:
-    """Spectral radius on a (B, K) grid: shape (len(b_values), len(k_values))."""
-    loop = build_loop(cfg, **kw)
-    return np.array([[loop.spectral_radius(float(k), float(b)) for k in k_values]
-                     for b in b_values])

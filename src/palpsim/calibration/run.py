@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from .._templates import render as render_template
 from ..params import DeviceConfig, dumps_config
 from ..params import preset as load_preset
 from ..targets import Targets, apply_values, get_value
@@ -250,7 +251,6 @@ def write_report(rep: CalibrationReport, targets: Targets, out_dir: str | Path) 
     (out / "calibrated.toml").write_text(dumps_config(rep.config), encoding="utf-8")
     fr = rep.fit
     lim_lin, lim_sim = rep.linear_limit_n_per_m / 1e3, rep.simulated_limit_n_per_m / 1e3
-    agree_pct = abs(lim_lin - lim_sim) / lim_sim * 100 if lim_sim > 0 else math.inf
     doc = {
         "targets": targets.path, "seed": rep.seed, "elapsed_s": round(rep.elapsed_s, 1),
         "fitted": {k: {"value": fr.values[k], "std": fr.std[k], "identified": fr.identified[k]}
@@ -267,106 +267,92 @@ def write_report(rep: CalibrationReport, targets: Targets, out_dir: str | Path) 
     }
     (out / "calibration.json").write_text(json.dumps(doc, indent=1, default=_plain),
                                           encoding="utf-8")
-    figs = []
-    if rep.monte_carlo:
-        figs.append(_limit_figure(rep, out / "stiffness_limit_mc.png"))
-    L = ["# palpsim calibrate", "",
-         f"Targets `{targets.path}`, seed {rep.seed}, {rep.elapsed_s:.0f} s. "
-         "Configuration written to `calibrated.toml`.", "",
-         "## Fitted values (on the fit targets, Figs. 7-8)", "",
-         "| parameter | value | 1-sigma | determined by the fit targets |", "|---|---|---|---|"]
-    for k in fr.keys:
-        L.append(f"| `{k}` | {fr.values[k]:.5g} | {fr.std[k]:.2g} | "
-                 f"{'yes' if fr.identified[k] else 'no (unidentified)'} |")
-    for d in targets.derived:
-        L.append(f"| `{d.key}` | {get_value(rep.config, d.key):.5g} | (rule) | derived: "
-                 f"{d.rule} |")
-    L += ["", f"Cost (sum of squared residuals in tolerances): {fr.cost:.3g} over "
-          f"{len(fr.residual_labels)} residuals, {fr.n_evaluations} simulated "
-          "configurations.", "",
-          "## Fitted targets (Figs. 7-8)", "", "| target | rule | value | holds | source |",
-          "|---|---|---|---|---|"]
-    for r in rep.fit_rows:
-        L.append(f"| {r['id']} | {r['target']} | {_fmt(r['value'])} | "
-                 f"{'yes' if r['holds'] else 'NO'} | {r['source']} |")
-    L += ["", "## Predicted targets (Figs. 9-11, not used by the fit)", "",
-          "| target | rule | value | holds | source |", "|---|---|---|---|---|"]
-    for r in rep.predict_rows:
-        L.append(f"| {r['id']} | {r['target']} | {_fmt(r['value'])} | "
-                 f"{'yes' if r['holds'] else 'NO'} | {r['source']} |")
-    n_ok = sum(r["holds"] for r in rep.predict_rows)
-    L += ["", f"{n_ok} of {len(rep.predict_rows)} predicted targets hold.", "",
-          "## What the fit targets can see", "",
-          "Each value moved from low to high, the largest change of a fit target in units "
-          "of its tolerance (below 1: the fit targets do not determine it; it keeps its "
-          "assumed or design value).", "",
-          "| parameter | value | range | max shift (tolerances) | identified by the fit |",
-          "|---|---|---|---|---|"]
-    for v in rep.visibility:
-        L.append(f"| `{v['key']}` | {v['value']:.4g} | {v['low']:.3g} - {v['high']:.3g} | "
-                 f"{v['max_shift_tolerances']:.2f} | {'yes' if v['identified_by_fit'] else 'no'} |")
-    L += ["", "## Stiffness limit", "",
-          f"Nonlinear simulator (scan-then-refine, the stiffness experiment's press with its "
-          f"tap, `palpsim.experiments.detector`): {lim_sim:.3g} N/mm. Linear sampled-data "
-          f"loop at the probe's contact operating point: {lim_lin:.3g} N/mm. They differ by "
-          f"{agree_pct:.1f} %. The limit lies "
-          + ("inside" if 2.0 < lim_sim < 3.0 else "outside")
-          + " the paper's bracket (2, 3) N/mm."]
-    if rep.probe:
-        from ..experiments.stiffness import Scenario
-
-        L += ["", "How the simulated limit depends on the probe's tap (the default is "
-              f"{Scenario().tap_m * 1e3:g} mm) and on friction:", "",
-              "| tap (mm) | limit with friction (N/mm) | without friction (N/mm) |",
-              "|---|---|---|"]
-        for p in rep.probe:
-            L.append(f"| {p['tap_m'] * 1e3:g} | {p['limit_n_per_m'] / 1e3:.3g} | "
-                     f"{p['limit_without_friction_n_per_m'] / 1e3:.3g} |")
-        small = rep.probe[0]
-        L += ["", f"Without a tap, friction holds the pressed platform still up to "
-              f"{small['limit_n_per_m'] / 1e3:.3g} N/mm; the frictionless loop's own limit is "
-              f"{small['limit_without_friction_n_per_m'] / 1e3:.3g} N/mm. The linear analysis "
-              f"(no friction) gives {lim_lin:.3g} N/mm, "
-              f"{(lim_lin / (small['limit_without_friction_n_per_m'] / 1e3) - 1) * 100:+.0f} % "
-              "from that small-perturbation frictionless limit."]
-    if rep.oat:
-        L += ["", "Simulated limit (N/mm) with one assumed value at an end of its range. "
-              "*Derived follow*: Kpn, m_hat and b_hat follow the device by their rules (as "
-              "calibrating that device would set them); *controller kept*: the preset's "
-              "controller on the other device (a wrong identification).", "",
-              "| parameter | range | derived follow: low / high | controller kept: low / high |",
-              "|---|---|---|---|"]
-        for o, f in zip(rep.oat, rep.oat_fixed or rep.oat):
-            L.append(f"| `{o['key']}` | {o['low']:.3g} - {o['high']:.3g} | "
-                     f"{o['limit_low_n_per_m'] / 1e3:.3g} / {o['limit_high_n_per_m'] / 1e3:.3g} | "
-                     f"{f['limit_low_n_per_m'] / 1e3:.3g} / {f['limit_high_n_per_m'] / 1e3:.3g} |")
-    mc = rep.monte_carlo
-    if mc:
-        lims = np.array(mc["limits_n_per_m"]) / 1e3
-        inside = float(np.mean((lims > 2.0) & (lims < 3.0)))
-        L += ["", f"## Monte Carlo over the assumed values ({mc['n_draws']} draws, seed "
-              f"{mc['seed']})", "",
-              f"![stiffness limit distribution]({figs[0].name})", "",
-              f"Stiffness limit: median {np.median(lims):.3g} N/mm, 5-95 % "
-              f"{np.percentile(lims, 5):.3g}-{np.percentile(lims, 95):.3g} N/mm; inside "
-              f"(2, 3) N/mm in {inside * 100:.1f} % of the draws.", "",
-              "| target | group | holds in | fragile: hangs most on |", "|---|---|---|---|"]
-        for f in mc["fractions"]:
-            hang = (f"`{f['hangs_on']}` (failing draws shifted by "
-                    f"{f['hangs_on_shift'] * 100:+.0f} % of its range)") if "hangs_on" in f else "-"
-            L.append(f"| {f['id']} | {f['group']} | {f['fraction'] * 100:.1f} % | {hang} |")
-        low = [f["id"] for f in mc["fractions"] if f["fraction"] < 0.9]
-        L += ["", ("Every verdict holds in at least 90 % of the draws." if not low else
-                   f"Below 90 % of the draws: {', '.join(low)}.")]
-    L += ["", "## Ranges of the assumed values", "", "| parameter | range | reason |",
-          "|---|---|---|"]
-    for a in targets.assumed:
-        L.append(f"| `{a.key}` | {a.low:.3g} - {a.high:.3g} | {a.reason} |")
-    (out / "report.md").write_text("\n".join(L) + "\n", encoding="utf-8")
+    fig = _limit_figure(rep, targets, out / "stiffness_limit_mc.png") if rep.monte_carlo \
+        else None
+    text = render_template("palpsim.calibration", "report.md.j2",
+                           **report_context(rep, targets, fig))
+    (out / "report.md").write_text(text, encoding="utf-8")
     return doc
 
 
-def _limit_figure(rep: CalibrationReport, path: Path) -> Path:
+MC_AIM = 0.9
+"""The Monte Carlo aim: each verdict should hold in this share of the draws."""
+
+
+def report_context(rep: CalibrationReport, targets: Targets, figure: Path | None) -> dict:
+    """Every value ``report.md.j2`` prints, formatted from the computed report."""
+    fr, g = rep.fit, (lambda v, d=3: f"{v:.{d}g}")
+    lim_lin, lim_sim = rep.linear_limit_n_per_m / 1e3, rep.simulated_limit_n_per_m / 1e3
+    lo, hi, source = targets.stability_bracket_n_per_mm()
+    return {
+        "targets_path": targets.path, "seed": rep.seed, "elapsed": f"{rep.elapsed_s:.0f}",
+        "fitted": [{"key": k, "value": g(fr.values[k], 5), "std": g(fr.std[k], 2),
+                    "identified": fr.identified[k]} for k in fr.keys],
+        "derived": [{"key": d.key, "value": g(get_value(rep.config, d.key), 5), "rule": d.rule}
+                    for d in targets.derived],
+        "cost": g(fr.cost), "n_residuals": len(fr.residual_labels),
+        "n_evaluations": fr.n_evaluations,
+        "fit_rows": [{**r, "value": _fmt(r["value"])} for r in rep.fit_rows],
+        "predict_rows": [{**r, "value": _fmt(r["value"])} for r in rep.predict_rows],
+        "n_predict_hold": sum(r["holds"] for r in rep.predict_rows),
+        "visibility": [{"key": v["key"], "value": g(v["value"], 4), "low": g(v["low"]),
+                        "high": g(v["high"]), "shift": f"{v['max_shift_tolerances']:.2f}",
+                        "identified": v["identified_by_fit"]} for v in rep.visibility],
+        "lim_sim": g(lim_sim), "lim_lin": g(lim_lin),
+        "agree_pct": f"{abs(lim_lin - lim_sim) / lim_sim * 100:.1f}" if lim_sim > 0 else "inf",
+        "sim_inside": lo < lim_sim < hi,
+        "bracket": {"low": f"{lo:g}", "high": f"{hi:g}", "source": source},
+        "probe": _probe_context(rep, lim_lin), "oat": _oat_context(rep),
+        "mc": _mc_context(rep, figure, lo, hi),
+        "assumed": [{"key": a.key, "low": g(a.low), "high": g(a.high), "reason": a.reason}
+                    for a in targets.assumed],
+    }
+
+
+def _probe_context(rep: CalibrationReport, lim_lin: float) -> dict | None:
+    if not rep.probe:
+        return None
+    from ..experiments.stiffness import Scenario
+
+    rows = [{"tap_mm": f"{p['tap_m'] * 1e3:g}", "with_friction": f"{p['limit_n_per_m'] / 1e3:.3g}",
+             "without_friction": f"{p['limit_without_friction_n_per_m'] / 1e3:.3g}"}
+            for p in rep.probe]
+    small = rep.probe[0]["limit_without_friction_n_per_m"] / 1e3
+    return {"default_tap_mm": f"{Scenario().tap_m * 1e3:g}", "rows": rows,
+            "linear_vs_small": f"{(lim_lin / small - 1) * 100:+.0f}"}
+
+
+def _oat_context(rep: CalibrationReport) -> list[dict]:
+    def n_per_mm(x):
+        return f"{x / 1e3:.3g}"
+    return [{"key": o["key"], "low": f"{o['low']:.3g}", "high": f"{o['high']:.3g}",
+             "follow_low": n_per_mm(o["limit_low_n_per_m"]),
+             "follow_high": n_per_mm(o["limit_high_n_per_m"]),
+             "kept_low": n_per_mm(f["limit_low_n_per_m"]),
+             "kept_high": n_per_mm(f["limit_high_n_per_m"])}
+            for o, f in zip(rep.oat, rep.oat_fixed or rep.oat)]
+
+
+def _mc_context(rep: CalibrationReport, figure: Path | None, lo: float, hi: float) -> dict | None:
+    mc = rep.monte_carlo
+    if not mc:
+        return None
+    lims = np.array(mc["limits_n_per_m"]) / 1e3
+    fractions = []
+    for f in mc["fractions"]:
+        hang = (f"`{f['hangs_on']}` (failing draws shifted by "
+                f"{f['hangs_on_shift'] * 100:+.0f} % of its range)") if "hangs_on" in f else "-"
+        fractions.append({"id": f["id"], "group": f["group"],
+                          "pct": f"{f['fraction'] * 100:.1f}", "hang": hang})
+    return {"n_draws": mc["n_draws"], "seed": mc["seed"], "figure": figure.name,
+            "median": f"{np.median(lims):.3g}", "p5": f"{np.percentile(lims, 5):.3g}",
+            "p95": f"{np.percentile(lims, 95):.3g}",
+            "inside_pct": f"{np.mean((lims > lo) & (lims < hi)) * 100:.1f}",
+            "fractions": fractions, "aim_pct": f"{MC_AIM * 100:g}",
+            "low": [f["id"] for f in mc["fractions"] if f["fraction"] < MC_AIM]}
+
+
+def _limit_figure(rep: CalibrationReport, targets: Targets, path: Path) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -376,7 +362,9 @@ def _limit_figure(rep: CalibrationReport, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     finite = lims[np.isfinite(lims)]
     ax.hist(finite, bins=np.arange(0.0, 5.26, 0.125), color="#4a7ab5", edgecolor="white")
-    ax.axvspan(2.0, 3.0, color="#d9f2d9", zorder=0, label="paper: stable at 2, unstable at 3")
+    lo, hi, _ = targets.stability_bracket_n_per_mm()
+    ax.axvspan(lo, hi, color="#d9f2d9", zorder=0,
+               label=f"paper: stable at {lo:g}, unstable at {hi:g}")
     ax.axvline(rep.simulated_limit_n_per_m / 1e3, color="k", lw=1.5, label="calibrated preset")
     ax.set_xlabel("simulated stiffness limit [N/mm]")
     ax.set_ylabel("draws")

@@ -147,10 +147,6 @@ class SerialDevice:
             self._ser = None
 
     # -- helpers ----------------------------------------------------------------
-    def safe(self) -> None:
-        """Ask the firmware for its safe state (valves neutral, latched)."""
-        self._send(p.SAFE)
-
     def _send(self, msg_type: int, payload: bytes = b"") -> int:
         if self._ser is None:
             raise DeviceError(f"{self.port}: not open")

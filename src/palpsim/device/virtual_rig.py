@@ -104,6 +104,10 @@ class RigServer:
 
     def _handle(self, f: p.Frame, now_s: float) -> list[bytes | None]:
         if f.type == p.HELLO:
+            version = p.decode_hello(f.payload)
+            if version != p.PROTOCOL_VERSION:  # answered with a FAULT (bad command)
+                raise p.ProtocolError(f"host speaks protocol version {version}, this firmware "
+                                      f"speaks {p.PROTOCOL_VERSION}")
             info = p.VersionInfo(p.PROTOCOL_VERSION, self.n_axes, self.bits,
                                  p.period_us(self.period_s), self.firmware)
             return [self._frame(p.VERSION, p.encode_version(info))]

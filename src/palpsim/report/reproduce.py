@@ -9,7 +9,6 @@ metric next to the paper's value with a verdict and a note),
 
 from __future__ import annotations
 
-import functools
 import json
 import math
 import sys
@@ -18,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
+from .._templates import render as render_template
 from ..experiments import registry
 from ..params import DeviceConfig, dumps_config, preset
 from . import figures
@@ -116,21 +116,9 @@ def report_context(results, fig_paths, meta) -> dict[str, Any]:
     return {"meta": meta, "sections": sections}
 
 
-@functools.cache
-def _templates():
-    import jinja2
-
-    return jinja2.Environment(
-        loader=jinja2.PackageLoader("palpsim.report", "templates"),
-        autoescape=jinja2.select_autoescape(enabled_extensions=("html.j2",),
-                                            default_for_string=False),
-        trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True,
-        undefined=jinja2.StrictUndefined)
-
-
 def render(template: str, context: dict[str, Any]) -> str:
     """Render one of the report templates (``reproduce.md.j2``, ``reproduce.html.j2``)."""
-    return _templates().get_template(template).render(**context)
+    return render_template("palpsim.report", template, **context)
 
 
 def differences(result) -> str:
@@ -139,7 +127,7 @@ def differences(result) -> str:
     rows = [_row_context(r) for r in result.rows if r.verdict == "differs"]
     if not rows:
         return ""
-    return _templates().get_template("differs.j2").render(s={"differs": rows}).strip()
+    return render_template("palpsim.report", "differs.j2", s={"differs": rows}).strip()
 
 
 def write_markdown(path: Path, results, fig_paths, meta) -> None:

@@ -100,6 +100,20 @@ class Targets:
     derived: tuple[DerivedParam, ...] = ()
     path: str = ""
 
+    def stability_bracket_n_per_mm(self) -> tuple[float, float, str]:
+        """(largest K the paper renders stably, smallest K it finds unstable, their
+        sources), in N/mm, from the ``stiffness`` / ``stable`` targets."""
+        rows = [(float(x.setting.split("=")[1].split()[0]), bool(x.value), x.source)
+                for x in (*self.fit, *self.predict)
+                if x.experiment == "stiffness" and x.metric == "stable" and x.setting]
+        stable = [(k, s) for k, ok, s in rows if ok]
+        unstable = [(k, s) for k, ok, s in rows if not ok]
+        if not stable or not unstable:
+            raise ParameterError("targets: no stable and unstable stiffness targets to "
+                                 "bracket the limit")
+        (lo, s_lo), (hi, s_hi) = max(stable), min(unstable)
+        return lo, hi, f"{s_lo}; {s_hi}"
+
     def configure(self, base: DeviceConfig, values: dict[str, float]) -> DeviceConfig:
         """``base`` with the free ``values`` set, then the derived values by their rules."""
         return self.derive(apply_values(base, values))
