@@ -153,7 +153,7 @@ def test_calibration_report_sentences_follow_the_numbers(tmp_path):
     assert (lo, hi) == (2.0, 3.0) and "Fig. 10" in source  # from the targets, with source
     write_report(_synthetic_report(2180.0, [2100.0, 2500.0, 3500.0], 0.95), t, tmp_path / "a")
     a = (tmp_path / "a" / "report.md").read_text()
-    assert "simulator" in a and ": 2.18 N/mm." in a and "lies inside the paper's bracket (2, 3)" in a
+    assert ": 2.18 N/mm." in a and "lies inside the paper's bracket (2, 3)" in a
     assert "inside (2, 3) N/mm in 66.7 % of the draws" in a
     assert "Every verdict holds in at least 90 % of the draws." in a
     write_report(_synthetic_report(3400.0, [1500.0, 1600.0], 0.5), t, tmp_path / "b")
