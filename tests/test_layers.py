@@ -75,3 +75,21 @@ def test_every_module_of_palpsim_is_in_a_layer():
     present = {p.stem for p in pkg.glob("*.py") if p.name != "__init__.py"}
     present |= {p.name for p in pkg.iterdir() if (p / "__init__.py").is_file()}
     assert present == listed, (sorted(present - listed), sorted(listed - present))
+
+
+def test_the_ten_longest_functions_are_short_or_say_why():
+    """Each of the ten longest functions is under 60 lines, or the comment above it says
+    why it is not ('Longer than 60 lines ...')."""
+    import ast
+
+    found = []
+    for p in (ROOT / "src" / "palpsim").rglob("*.py"):
+        lines = p.read_text().splitlines()
+        for n in ast.walk(ast.parse("\n".join(lines))):
+            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                first = min([n.lineno] + [d.lineno for d in n.decorator_list])
+                above = "\n".join(lines[max(0, first - 6):first - 1])
+                found.append((n.end_lineno - n.lineno + 1, f"{p.name}:{n.name}",
+                              "Longer than 60 lines" in above))
+    longest = sorted(found, reverse=True)[:10]
+    assert [f for f in longest if f[0] >= 60 and not f[2]] == []

@@ -130,42 +130,45 @@ def reduced_palpsim(cfg: DeviceConfig, axis: ReducedAxis, period_s: float,
     return rec[:, 0, :]
 
 
-def run_benchmarks(cfg: DeviceConfig, n_variants: int = 1000, single_s: float = 20.0,
-                   batch_s: float = 1.0, reduced_s: float = 2.0,
-                   log: Callable[[str], None] | None = None) -> dict:
-    say = log or (lambda s: None)
-    res: dict = {"n_axes": cfg.n_axes, "control_period_s": cfg.controller.control_period_s,
-                 "plant_step_s": cfg.controller.plant_step_s}
-    # ---- high fidelity, one run (recording every tick, as simulate does)
+def bench_hifi_single(cfg: DeviceConfig, single_s: float, say) -> dict:
+    """The high-fidelity closed loop of one device, recording every tick (as simulate does)."""
     simulate(cfg, 0.05, settle_s=0.0)  # load the compiled kernel
     # The VM's host steals time in bursts: best of many short trials, median shown
     wall, wall_med = _time_closed_loop(lambda: ClosedLoopRun([cfg], single_s), repeat=15)
-    res["hifi_single_rtf"] = single_s / wall
-    res["hifi_single_rtf_median"] = single_s / wall_med
     wall_e2e = _best_of(lambda: simulate(cfg, single_s, settle_s=0.0), repeat=5)
-    res["hifi_single_end_to_end_rtf"] = single_s / wall_e2e
+    res = {"hifi_single_rtf": single_s / wall, "hifi_single_rtf_median": single_s / wall_med,
+           "hifi_single_end_to_end_rtf": single_s / wall_e2e}
     say(f"high-fidelity single run: {res['hifi_single_rtf']:.0f}x real time "
         f"({single_s:g} s simulated in {wall * 1e3:.1f} ms; median of 15 "
         f"{res['hifi_single_rtf_median']:.0f}x); end to end (simulate): "
         f"{res['hifi_single_end_to_end_rtf']:.0f}x")
-    # ---- high fidelity, batch of variants (moving mass spread +-20 %)
+    return res
+
+
+def bench_hifi_batch(cfg: DeviceConfig, n_variants: int, batch_s: float, say) -> dict:
+    """A batch of variants (moving mass spread +-20 %), no recording, on one core."""
     masses = np.linspace(0.8, 1.2, n_variants) * cfg.mechanics.moving_mass_kg
     cfgs = [cfg.replace(mechanics=cfg.mechanics.replace(moving_mass_kg=float(m)))
             for m in masses]
     simulate_batch(cfgs[:2], 0.02, record=False)
     wall, wall_med = _time_closed_loop(lambda: ClosedLoopRun(cfgs, batch_s, record=False),
                                        repeat=7)
-    res["hifi_batch_variants"] = n_variants
-    res["hifi_batch_variant_s_per_s_per_core"] = n_variants * batch_s / wall
-    res["hifi_batch_variant_s_per_s_per_core_median"] = n_variants * batch_s / wall_med
     wall_e2e = _best_of(lambda: simulate_batch(cfgs, batch_s, record=False), repeat=2)
-    res["hifi_batch_end_to_end_variant_s_per_s_per_core"] = n_variants * batch_s / wall_e2e
+    res = {"hifi_batch_variants": n_variants,
+           "hifi_batch_variant_s_per_s_per_core": n_variants * batch_s / wall,
+           "hifi_batch_variant_s_per_s_per_core_median": n_variants * batch_s / wall_med,
+           "hifi_batch_end_to_end_variant_s_per_s_per_core": n_variants * batch_s / wall_e2e}
     say(f"high-fidelity batch of {n_variants}: "
         f"{res['hifi_batch_variant_s_per_s_per_core']:.0f} variant-s per wall s per core "
         f"(median of 7 {res['hifi_batch_variant_s_per_s_per_core_median']:.0f}); "
         f"end to end (simulate_batch): "
         f"{res['hifi_batch_end_to_end_variant_s_per_s_per_core']:.0f}")
-    # ---- reduced model at 1 ms: python-control vs palpsim
+    return res
+
+
+def bench_reduced(cfg: DeviceConfig, reduced_s: float, say) -> dict:
+    """The reduced loop at 1 ms: python-control's two calls against palpsim's kernel,
+    compared sample by sample before they are timed."""
     period = 1e-3
     axis = ReducedAxis.from_config(cfg)
     t = np.arange(int(round(reduced_s / period))) * period
@@ -176,11 +179,10 @@ def run_benchmarks(cfg: DeviceConfig, n_variants: int = 1000, single_s: float = 
     loop = reduced_loop_python_control(cfg, axis, period, cfg.n_axes)
     fg_fr = run_python_control(loop, t, fd, "forced_response")
     fg_io = run_python_control(loop, t, fd, "input_output_response")
-    fg_ps = reduced_palpsim(cfg, axis, period, fd)
-    diff = float(np.max(np.abs(fg_fr - fg_ps)))
-    res["reduced_max_abs_difference_n"] = diff
-    res["python_control_paths_max_abs_difference_n"] = float(np.max(np.abs(fg_fr - fg_io)))
-    res["reduced_agree"] = bool(diff < 1e-6 * max(1.0, float(np.max(np.abs(fg_fr)))))
+    diff = float(np.max(np.abs(fg_fr - reduced_palpsim(cfg, axis, period, fd))))
+    res = {"reduced_max_abs_difference_n": diff,
+           "python_control_paths_max_abs_difference_n": float(np.max(np.abs(fg_fr - fg_io))),
+           "reduced_agree": bool(diff < 1e-6 * max(1.0, float(np.max(np.abs(fg_fr)))))}
     say(f"reduced model: python-control and palpsim differ by at most {diff:.2e} N "
         f"(python-control's two paths by "
         f"{res['python_control_paths_max_abs_difference_n']:.2e} N)")
@@ -202,14 +204,32 @@ def run_benchmarks(cfg: DeviceConfig, n_variants: int = 1000, single_s: float = 
         f"(input_output_response {res['python_control_rtf']:.2f}x), palpsim kernel "
         f"{res['reduced_kernel_rtf']:.0f}x: ratio to the faster python-control call "
         f"{res['reduced_vs_python_control_ratio']:.0f}")
-    # ---- CLI cold start with the compiled kernels cached
+    return res
+
+
+def bench_cold_start(say) -> dict:
+    """A new process: import palpsim and run 10 ms with the compiled kernels cached."""
     code = ("import palpsim.cli, palpsim.simulate.run as r, palpsim.params as p;"
             "r.simulate(p.preset(), 0.01, settle_s=0.0)")
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", code], check=True)
-    res["cli_cold_start_s"] = time.perf_counter() - t0
+    res = {"cli_cold_start_s": time.perf_counter() - t0}
     say(f"cold start (new process: import + cached kernels + 10 ms run): "
         f"{res['cli_cold_start_s']:.2f} s")
+    return res
+
+
+def run_benchmarks(cfg: DeviceConfig, n_variants: int = 1000, single_s: float = 20.0,
+                   batch_s: float = 1.0, reduced_s: float = 2.0,
+                   log: Callable[[str], None] | None = None) -> dict:
+    """Every measurement of the module doc, with the targets and whether they are met."""
+    say = log or (lambda s: None)
+    res: dict = {"n_axes": cfg.n_axes, "control_period_s": cfg.controller.control_period_s,
+                 "plant_step_s": cfg.controller.plant_step_s}
+    res.update(bench_hifi_single(cfg, single_s, say))
+    res.update(bench_hifi_batch(cfg, n_variants, batch_s, say))
+    res.update(bench_reduced(cfg, reduced_s, say))
+    res.update(bench_cold_start(say))
     res["targets"] = TARGETS
     res["targets_met"] = {k: bool(res[k] >= v) for k, v in TARGETS.items()}
     for k, ok in res["targets_met"].items():

@@ -139,6 +139,22 @@ def identify(rec, axis: int = 0, cutoff_hz: float = 15.0, skip_s: float = 0.2) -
     fs = 1.0 / ts
     if not 0 < cutoff_hz < 0.4 * fs:
         raise ParameterError(f"cutoff_hz: must be in (0, {0.4 * fs:g}) Hz, got {cutoff_hz!r}")
+    volt, fg, x, fsens = _excited_signals(rec, axis, force)
+    lf = lambda s: _butter_filtfilt(s, cutoff_hz, fs)  # noqa: E731
+    fgf, vf, xf, sf = lf(fg), lf(volt), lf(x), lf(fsens)
+    v = np.gradient(xf, ts)
+    k = int(round(skip_s / ts))
+    sl = slice(k, len(t) - k)
+    inflate = max(1.0, fs / (2.0 * cutoff_hz))
+    e1, r2a = _fit_eq1(fgf, vf, v, ts, sl, inflate)
+    e2, r2b = _fit_eq2(fgf, sf, v, ts, sl, inflate)
+    return Identified(*e1, *e2, axis=axis, n_samples=int(sl.stop - sl.start),
+                      force_channel=force, fit_r2_eq1=float(r2a), fit_r2_eq2=float(r2b))
+
+
+def _excited_signals(rec, axis: int, force: str) -> tuple[np.ndarray, ...]:
+    """(valve voltage, generation force, encoder position, force sensor) of one axis,
+    refused when the valve or the platform was not excited."""
     volt = np.asarray(rec["valve_voltage_v"])[:, axis].astype(float)
     fg = np.asarray(rec[force])[:, axis].astype(float)
     x = np.asarray(rec["encoder_position_m"])[:, axis].astype(float)
@@ -150,39 +166,39 @@ def identify(rec, axis: int = 0, cutoff_hz: float = 15.0, skip_s: float = 0.2) -
     if np.std(x) < 1e-6:
         raise ParameterError("recording: no excitation of the mechanics (encoder_position_m "
                              "is constant); Eq. (2) needs the platform to move")
-    lf = lambda s: _butter_filtfilt(s, cutoff_hz, fs)  # noqa: E731
-    fgf, vf, xf, sf = lf(fg), lf(volt), lf(x), lf(fsens)
+    return volt, fg, x, fsens
+
+
+def _fit_eq1(fgf, vf, v, ts, sl, inflate) -> tuple[list[Estimate], float]:
+    """Tp dfg/dt = -fg + Kp u - Kv v (Eq. 1) by least squares; intervals by the delta
+    method from the regression's (th0, th1, th2) to (Tp, Kp, Kv)."""
     dfg = np.gradient(fgf, ts)
-    v = np.gradient(xf, ts)
-    a = np.gradient(v, ts)
-    k = int(round(skip_s / ts))
-    sl = slice(k, len(t) - k)
-    inflate = max(1.0, fs / (2.0 * cutoff_hz))
-    one = np.ones(len(t))[sl]
-    # Eq. (1)
-    th, cov, r2a = _ols(np.column_stack([fgf[sl], vf[sl], v[sl], one]), dfg[sl], inflate,
-                        "Eq. (1)")
+    one = np.ones(len(fgf))[sl]
+    th, cov, r2 = _ols(np.column_stack([fgf[sl], vf[sl], v[sl], one]), dfg[sl], inflate,
+                       "Eq. (1)")
     tp = -1.0 / th[0]
     kp = th[1] * tp
     kv = -th[2] * tp
     if not (tp > 0 and math.isfinite(tp)):
         raise ParameterError(f"recording: Eq. (1) fit gives a non-physical Tp = {tp:.3g} s "
                              "(too little excitation or the loop was closed)")
-    # delta method: d(tp,kp,kv)/d(th0,th1,th2)
     jac = np.array([[1 / th[0] ** 2, 0, 0],
                     [th[1] / th[0] ** 2, -1 / th[0], 0],
                     [-th[2] / th[0] ** 2, 0, 1 / th[0]]])
     c1 = jac @ cov[:3, :3] @ jac.T
-    # Eq. (2)
+    return [Estimate(float(val), float(Z95 * math.sqrt(max(var, 0.0))))
+            for val, var in zip((tp, kp, kv), np.diag(c1))], r2
+
+
+def _fit_eq2(fgf, sf, v, ts, sl, inflate) -> tuple[list[Estimate], float]:
+    """fg + f_sensor = m a + b v + Fc sgn(v) (Eq. 2 with the finger's force) by least squares."""
+    a = np.gradient(v, ts)
+    one = np.ones(len(fgf))[sl]
     sgn = v / np.sqrt(v * v + FRICTION_SMOOTHING_M_PER_S ** 2)
-    th2, cov2, r2b = _ols(np.column_stack([a[sl], v[sl], sgn[sl], one]), (fgf + sf)[sl],
-                          inflate, "Eq. (2)")
-    e = [Estimate(float(val), float(Z95 * math.sqrt(max(var, 0.0))))
-         for val, var in zip((tp, kp, kv), np.diag(c1))]
-    e2 = [Estimate(float(th2[i]), float(Z95 * math.sqrt(max(cov2[i, i], 0.0))))
-          for i in range(3)]
-    return Identified(*e, *e2, axis=axis, n_samples=int(sl.stop - sl.start),
-                      force_channel=force, fit_r2_eq1=float(r2a), fit_r2_eq2=float(r2b))
+    th, cov, r2 = _ols(np.column_stack([a[sl], v[sl], sgn[sl], one]), (fgf + sf)[sl],
+                       inflate, "Eq. (2)")
+    return [Estimate(float(th[i]), float(Z95 * math.sqrt(max(cov[i, i], 0.0))))
+            for i in range(3)], r2
 
 
 def apply_identified(cfg: DeviceConfig, ident: Identified,

@@ -132,6 +132,47 @@ def one_at_a_time(cfg: DeviceConfig, targets: Targets, derived: bool = True) -> 
             for i, a in enumerate(targets.assumed)]
 
 
+def _stiffness_rows(lim, targets: Targets, j: int) -> list:
+    """The stiffness experiment's rows of draw ``j``, read off the limit scan's grid at
+    the stiffnesses the targets name (stable verdict, measured slope)."""
+    from ..experiments.base import MetricRow
+
+    grid = list(lim.grid_n_per_m)
+    out = []
+    for t in (*targets.fit, *targets.predict):
+        if t.experiment != "stiffness" or not t.setting:
+            continue
+        k = float(t.setting.split("=")[1].split()[0]) * 1e3  # "K=2 N/mm" -> 2000 N/m
+        if k not in grid:
+            continue
+        g = grid.index(k)
+        if t.metric == "stable":
+            out.append(MetricRow("stiffness", t.setting, "x", "stable",
+                                 bool(lim.grid_stable[g, j]), "bool", None, "n/a"))
+        elif t.metric == "measured_stiffness_n_per_mm":
+            out.append(MetricRow("stiffness", t.setting, "x", t.metric,
+                                 float(lim.grid_slope_n_per_mm[g, j]), "N/mm", None, "n/a"))
+    return out
+
+
+def _fractions(targets: Targets, rows: list[list], x: np.ndarray) -> list[dict]:
+    """Per target: the share of draws in which it holds and, where it fails, the assumed
+    value it hangs on most (the largest shift of that value's mean, in units of its
+    range, between failing and passing draws)."""
+    span = np.array([a.high - a.low for a in targets.assumed])
+    out = []
+    for t in (*targets.fit, *targets.predict):
+        h = np.array([holds(t, target_value(t, r)) for r in rows])
+        entry = {"id": t.id, "group": t.group, "fraction": float(h.mean())}
+        if h.mean() < 1.0:
+            d = (x[~h].mean(axis=0) - x[h].mean(axis=0)) / span if h.any() else np.zeros(len(span))
+            i = int(np.argmax(np.abs(d)))
+            entry["hangs_on"] = targets.assumed[i].key
+            entry["hangs_on_shift"] = float(d[i])
+        out.append(entry)
+    return out
+
+
 def monte_carlo(base: DeviceConfig, targets: Targets, n_draws: int, seed: int,
                 progress: Callable[[float], None] | None = None) -> dict[str, Any]:
     """Fraction of draws in which each paper verdict holds; the stiffness limit per draw.
@@ -160,39 +201,9 @@ def monte_carlo(base: DeviceConfig, targets: Targets, n_draws: int, seed: int,
 
     lim = simulated_stiffness_limits(cfgs, grid_n_per_m=MC_GRID_N_PER_M, n_refine=MC_REFINE,
                                      progress=lim_progress)
-    grid = list(lim.grid_n_per_m)
-    from ..experiments.base import MetricRow
-
     for j in range(len(cfgs)):
-        for k in (1000.0, 2000.0, 3000.0):
-            if k in grid:
-                st = bool(lim.grid_stable[grid.index(k), j])
-                rows[j].append(MetricRow("stiffness", f"K={k / 1e3:g} N/mm", "x", "stable", st,
-                                         "bool", None, "n/a"))
-        for k in (1000.0, 2000.0):
-            if k in grid:
-                rows[j].append(MetricRow("stiffness", f"K={k / 1e3:g} N/mm", "x",
-                                         "measured_stiffness_n_per_mm",
-                                         float(lim.grid_slope_n_per_mm[grid.index(k), j]),
-                                         "N/mm", None, "n/a"))
-    frac = []
-    holds_mat = np.zeros((len(cfgs), len(targets.fit) + len(targets.predict)), bool)
-    all_t = list(targets.fit) + list(targets.predict)
-    for ti, t in enumerate(all_t):
-        for j in range(len(cfgs)):
-            holds_mat[j, ti] = holds(t, target_value(t, rows[j]))
-    for ti, t in enumerate(all_t):
-        h = holds_mat[:, ti]
-        entry = {"id": t.id, "group": t.group, "fraction": float(h.mean())}
-        if h.mean() < 1.0:
-            # which assumed value the verdict hangs on: the largest shift of the
-            # parameter's mean (in units of its range) between failing and passing draws
-            span = np.array([a.high - a.low for a in targets.assumed])
-            d = (x[~h].mean(axis=0) - x[h].mean(axis=0)) / span if h.any() else np.zeros(len(span))
-            i = int(np.argmax(np.abs(d)))
-            entry["hangs_on"] = targets.assumed[i].key
-            entry["hangs_on_shift"] = float(d[i])
-        frac.append(entry)
+        rows[j] += _stiffness_rows(lim, targets, j)
+    frac = _fractions(targets, rows, x)
     return {"n_draws": n_draws, "seed": seed, "fractions": frac,
             "limits_n_per_m": [float(v) for v in lim.limit_n_per_m],
             "assumed_keys": [a.key for a in targets.assumed], "draws": x.tolist()}

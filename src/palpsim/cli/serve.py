@@ -46,7 +46,10 @@ def cmd_serve(args) -> int:
     shown = f"[{args.host}]" if ":" in args.host else args.host
     url = f"http://{shown}:{args.port}/" + (f"?token={args.token}" if args.token else "")
     print(f"palpsim trainer: {url}", flush=True)
-    print(f"  stiffness guard: {web.session.guard.source}", flush=True)
+    s = web.session
+    print(f"  ran by: device {type(s.device).__name__}, controller "
+          f"{type(s.controller).__name__}, supervisor {type(s.supervisor).__name__}", flush=True)
+    print(f"  stiffness guard: {s.guard.source}", flush=True)
     for n in web.notices:
         print(f"  note: {n}", flush=True)
     print("  (Ctrl-C to stop; the simulated device is left in the safe state)", flush=True)

@@ -122,6 +122,8 @@ def dob_command(cc, cs, ax, j, fd):
     return fd * cc[CC_INV_KPN, j] - cs[ax, CS_DHAT, j]
 
 
+# Longer than 60 lines because of its docstring (the parameter table): the code is
+# two short passes over the axes, inlined into the simulation kernel.
 @inline_kernel
 def controller_ticks(cc, cs, j0, nj, meas, fr_ext, lumps, regions, tissue_out, out):
     """One controller period for all axes of variants ``j0 .. j0 + nj - 1``.

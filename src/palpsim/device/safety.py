@@ -31,6 +31,8 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any
 
+import numpy as np
+
 from palpsim.params import ParameterError
 
 from ..layout import ACCELERATION, FORCE_SENSOR, HEAD_PRESSURE, POSITION, ROD_PRESSURE
@@ -363,26 +365,33 @@ class SafetySupervisor:
 
     def _check_measurement(self, m: Measurement) -> tuple[FaultCause, str] | None:
         """The first problem of the sample, in order NaN, range, jump, stroke, force."""
-        lim = self.limits
         d = m.data
-        n = self.n_axes
-        if d.shape[1] != n:
-            return FaultCause.SENSOR_RANGE, (f"measurement: {d.shape[1]} axes, expected {n}")
-        names = (("head_pressure_pa", HEAD_PRESSURE), ("rod_pressure_pa", ROD_PRESSURE),
-                 ("position_m", POSITION), ("acceleration_m_per_s2", ACCELERATION))
-        for name, row in names:
-            for i in range(n):
+        if d.shape[1] != self.n_axes:
+            return FaultCause.SENSOR_RANGE, (f"measurement: {d.shape[1]} axes, expected "
+                                             f"{self.n_axes}")
+        return (self._check_nan(d) or self._check_ranges(d) or self._check_jump(d)
+                or self._check_stroke(d) or self._check_force(d))
+
+    _SENSORS = (("head_pressure_pa", HEAD_PRESSURE), ("rod_pressure_pa", ROD_PRESSURE),
+                ("position_m", POSITION), ("acceleration_m_per_s2", ACCELERATION))
+
+    def _check_nan(self, d: np.ndarray) -> tuple[FaultCause, str] | None:
+        for name, row in self._SENSORS:  # the force sensor may be NaN: not fitted
+            for i in range(self.n_axes):
                 if math.isnan(d[row, i]):
                     return FaultCause.SENSOR_NAN, f"sensor: {name}[{i}] is NaN"
-        problem = None
-        for name, row in names[:2]:
-            for i in range(n):
+        return None
+
+    def _check_ranges(self, d: np.ndarray) -> tuple[FaultCause, str] | None:
+        lim = self.limits
+        for name, row in self._SENSORS[:2]:
+            for i in range(self.n_axes):
                 p = float(d[row, i])
                 if not lim.min_pressure_pa <= p <= lim.max_pressure_pa:
                     return FaultCause.SENSOR_RANGE, (
                         f"sensor: {name}[{i}] = {p:g} Pa outside "
                         f"[{lim.min_pressure_pa:g}, {lim.max_pressure_pa:g}] Pa")
-        for i in range(n):
+        for i in range(self.n_axes):
             x = float(d[POSITION, i])
             if not abs(x) <= lim.max_position_m:
                 return FaultCause.SENSOR_RANGE, (
@@ -395,31 +404,40 @@ class SafetySupervisor:
             f = float(d[FORCE_SENSOR, i])
             if math.isinf(f):  # NaN means "no force sensor": allowed
                 return FaultCause.SENSOR_RANGE, f"sensor: force_sensor_n[{i}] = {f!r}"
+        return None
+
+    def _check_jump(self, d: np.ndarray) -> tuple[FaultCause, str] | None:
         prev = self._prev_position_m
-        self._prev_position_m = [float(d[POSITION, i]) for i in range(n)]
+        self._prev_position_m = [float(d[POSITION, i]) for i in range(self.n_axes)]
         if prev is not None:
-            for i in range(n):
+            for i in range(self.n_axes):
                 jump = abs(self._prev_position_m[i] - prev[i])
-                if jump > lim.max_position_jump_m:
+                if jump > self.limits.max_position_jump_m:
                     return FaultCause.POSITION_JUMP, (
                         f"sensor: position_m[{i}] jumped {jump:g} m in one tick "
-                        f"(limit {lim.max_position_jump_m:g} m)")
-        for i in range(n):
+                        f"(limit {self.limits.max_position_jump_m:g} m)")
+        return None
+
+    def _check_stroke(self, d: np.ndarray) -> tuple[FaultCause, str] | None:
+        for i in range(self.n_axes):
             x = float(d[POSITION, i])
-            if abs(x) > lim.soft_limit_m:
+            if abs(x) > self.limits.soft_limit_m:
                 return FaultCause.STROKE_LIMIT, (
                     f"stroke: position_m[{i}] = {x:g} m beyond the soft limit "
-                    f"+-{lim.soft_limit_m:g} m")
-        over = False
-        for i in range(n):
+                    f"+-{self.limits.soft_limit_m:g} m")
+        return None
+
+    def _check_force(self, d: np.ndarray) -> tuple[FaultCause, str] | None:
+        """|fg| beyond the limit for ``force_limit_ticks`` consecutive reads."""
+        lim = self.limits
+        problem = None
+        for i in range(self.n_axes):
             fg = lim.generation_force_n(float(d[HEAD_PRESSURE, i]), float(d[ROD_PRESSURE, i]))
             if abs(fg) > lim.max_force_n:
-                over = True
-                problem = (FaultCause.FORCE_LIMIT,
-                           f"force: generation force fg[{i}] = {fg:.4g} N beyond "
-                           f"+-{lim.max_force_n:g} N")
+                problem = (FaultCause.FORCE_LIMIT, f"force: generation force fg[{i}] = "
+                           f"{fg:.4g} N beyond +-{lim.max_force_n:g} N")
                 break
-        self._over_force_ticks = self._over_force_ticks + 1 if over else 0
-        if over and self._over_force_ticks >= lim.force_limit_ticks:
+        self._over_force_ticks = self._over_force_ticks + 1 if problem else 0
+        if problem and self._over_force_ticks >= lim.force_limit_ticks:
             return problem
         return None

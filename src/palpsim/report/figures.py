@@ -42,6 +42,30 @@ def draw_tissue(ax, tissue, n: int = 361) -> None:
                 ax.axhline(p[1], color="k", lw=1.2, label="wall")
 
 
+def _style(ax, xlabel: str | None, ylabel: str, title: str | None = None,
+           legend: dict | None = None) -> None:
+    """Labels, a light grid and a small legend: the look of every panel."""
+    if xlabel:
+        ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    ax.grid(alpha=0.3)
+    if legend is not None:
+        ax.legend(fontsize=8, **legend)
+
+
+def _finish(fig, path: str | Path, title: str, dpi: int = 100) -> Path:
+    """Suptitle (if any), save, close."""
+    if title:
+        fig.suptitle(title)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def plot_recording(rec, path: str | Path, tissue=None, title: str = "") -> Path:
     """Time plots of force and position per axis, and the x-y trace with the tissue."""
     path = Path(path)
@@ -56,39 +80,19 @@ def plot_recording(rec, path: str | Path, tissue=None, title: str = "") -> Path:
         axf.plot(t, rec["generation_force_n"][:, a], label=f"{AXIS_NAMES[a]} axis: fg")
         axf.plot(t, rec["reference_force_n"][:, a], "--", lw=1, label=f"{AXIS_NAMES[a]}: fr")
         axp.plot(t, rec["position_m"][:, a] * 1e3, label=f"{AXIS_NAMES[a]} axis")
-    axf.set_ylabel("force [N]")
-    axf.legend(fontsize=8, ncol=2)
-    axf.grid(alpha=0.3)
-    axp.set_ylabel("displacement [mm]")
-    axp.set_xlabel("t [s]")
-    axp.legend(fontsize=8)
-    axp.grid(alpha=0.3)
+    _style(axf, None, "force [N]", legend={"ncol": 2})
+    _style(axp, "t [s]", "displacement [mm]", legend={})
     axxy = fig.add_subplot(gs[:, 1])
     if n >= 2:
         draw_tissue(axxy, tissue)
         axxy.plot(rec["position_m"][:, 0] * 1e3, rec["position_m"][:, 1] * 1e3, "b-", lw=1,
                   label="trajectory")
         axxy.set_aspect("equal")
-        axxy.set_xlabel("x [mm]")
-        axxy.set_ylabel("y [mm]")
-        axxy.legend(fontsize=8)
-        axxy.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+        _style(axxy, "x [mm]", "y [mm]", legend={})
+    return _finish(fig, path, title, dpi=110)
 
 
 # -- the paper's experiment figures (Fig. 7-11) -------------------------------------
-def _save(fig, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
 def plot_force_time(recs: dict, path: str | Path, title: str = "",
                     channel: str = "measured_force_n", t_range_s=None) -> Path:
     """Fig. 7 / Fig. 8 style: reference and the generation force of each axis over
@@ -102,14 +106,8 @@ def plot_force_time(recs: dict, path: str | Path, title: str = "",
         ax.plot(t[m], rec["reference_force_n"][m, 0], "k--", lw=1.2, label="reference")
         for a in range(rec.n_axes):
             ax.plot(t[m], rec[channel][m, a], lw=1.0, label=f"{AXIS_NAMES[a]} axis")
-        ax.set_title(label)
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("force [N]")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    if title:
-        fig.suptitle(title)
-    return _save(fig, path)
+        _style(ax, "t [s]", "force [N]", label, legend={})
+    return _finish(fig, path, title)
 
 
 def plot_disturbance(recs: dict, path: str | Path, axis: int = 0, title: str = "",
@@ -124,17 +122,10 @@ def plot_disturbance(recs: dict, path: str | Path, axis: int = 0, title: str = "
         res = rec["measured_force_n"][m, axis] - rec["force_demand_n"][m, axis]
         af.plot(t[m], res, lw=1.0, label=label)
         ap.plot(t[m], rec["encoder_position_m"][m, axis] * 1e3, lw=1.0, label=label)
-    af.set_ylabel("residual force fg - fd [N]")
-    af.set_title("(a) reaction force for moving finger")
-    af.grid(alpha=0.3)
-    af.legend(fontsize=8)
-    ap.set_ylabel(f"{AXIS_NAMES[axis]} displacement [mm]")
-    ap.set_xlabel("t [s]")
-    ap.set_title("(b) displacement of finger")
-    ap.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title)
-    return _save(fig, path)
+    _style(af, None, "residual force fg - fd [N]", "(a) reaction force for moving finger",
+           legend={})
+    _style(ap, "t [s]", f"{AXIS_NAMES[axis]} displacement [mm]", "(b) displacement of finger")
+    return _finish(fig, path, title)
 
 
 def plot_force_displacement(recs: dict, path: str | Path, offset_m: float = 0.025,
@@ -158,18 +149,10 @@ def plot_force_displacement(recs: dict, path: str | Path, offset_m: float = 0.02
                 dd = np.linspace(w, max(w, d_end), 20)
                 ad.plot(dd, k * (dd - w), ":", color=line.get_color(), lw=1.2)
         at.plot(rec.time_s, f, lw=0.8, color=line.get_color(), label=label)
-    ad.set_xlabel("displacement [mm]")
-    ad.set_ylabel("force [N]")
-    ad.set_title("force vs displacement (dotted: target K)")
-    ad.grid(alpha=0.3)
-    ad.legend(fontsize=8)
-    at.set_xlabel("t [s]")
-    at.set_ylabel("force sensor [N]")
-    at.set_title("force over time")
-    at.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title)
-    return _save(fig, path)
+    _style(ad, "displacement [mm]", "force [N]", "force vs displacement (dotted: target K)",
+           legend={})
+    _style(at, "t [s]", "force sensor [N]", "force over time")
+    return _finish(fig, path, title)
 
 
 def plot_trace(rec, path: str | Path, tissue=None, title: str = "",
@@ -180,10 +163,5 @@ def plot_trace(rec, path: str | Path, tissue=None, title: str = "",
     p = rec[channel]
     ax.plot(p[:, 0] * 1e3, p[:, 1] * 1e3, "b-", lw=0.9, label="trajectory")
     ax.set_aspect("equal")
-    ax.set_xlabel("x [mm]")
-    ax.set_ylabel("y [mm]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper right")
-    if title:
-        ax.set_title(title)
-    return _save(fig, path)
+    _style(ax, "x [mm]", "y [mm]", title or None, legend={"loc": "upper right"})
+    return _finish(fig, path, "")

@@ -101,6 +101,9 @@ class ControlLoop:
         self.safe_writes = 0
         self.safe_error: str | None = None
 
+    # Longer than 60 lines on purpose: ``tick`` is the 1 kHz path. It closes over
+    # buffers and bound methods resolved once here (recorder rows, bus fields, the
+    # supervisor's tick), so a slot does no attribute look-up or allocation.
     def run(self, *, duration_s: float | None = None,
             n_ticks: int | None = None) -> LoopStats:
         """Run until the duration, a fault, a signal or ``stop()``; device left safe."""

@@ -150,6 +150,10 @@ class FixedRateLoop:
         self._step_ns[self._slot] = ns
 
     # -- the loop ---------------------------------------------------------------
+    # Longer than 60 lines on purpose: this is the timed loop. Its deadline arithmetic,
+    # sleep-then-spin wait, statistics and signal/exception paths share local variables
+    # bound once before the first slot; split into methods, each slot would pay
+    # attribute look-ups and calls inside the period it measures.
     def run(self, tick: Callable[[int, float], None], *, duration_s: float | None = None,
             n_ticks: int | None = None,
             safe: Callable[[], None] | None = None) -> LoopStats:

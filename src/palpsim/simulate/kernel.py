@@ -154,6 +154,22 @@ N_B = N_PLANT_CONSTS + 15
 
 
 @inline_kernel
+def _stage(c, x, p, s_k, f_free, kh, bh, step, v0, v_prev, a_prev, q_prev):
+    """RK4 stage k >= 2 of one lane: the state at ``step`` along the previous stage's
+    rates (velocity v_prev, acceleration a_prev, dp1/dt q_prev) from the sub-step's
+    start (x, v0, p), the spool at its closed-form stage position ``s_k``.
+    Returns (v_k, a_k, q_k)."""
+    v_k = v0 + step * a_prev
+    a_k, q_k, _f = axis_rates_c(c, x + step * v_prev, v_k, p + step * q_prev, s_k, f_free,
+                                kh, bh)
+    return v_k, a_k, q_k
+
+
+# Longer than 60 lines on purpose: a compiled kernel whose loops over ticks, lanes
+# and sub-steps must stay in one function for LLVM to keep the block's state in
+# registers and vectorise the lane loop (a call boundary with arrays brings numba's
+# reference counting into the loop; see docs/simulation.md).
+@inline_kernel
 def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, substeps,
                     rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext, w):
     """All ticks of all variants, ``vb = w // n_axes`` variants at a time (lane =
@@ -355,24 +371,12 @@ def _rk4_block(blk, substeps, h, w):
             cb, xb, vb, pb, sb, db, eb, sb2, sb3, sb4, fb, dfb, kb, bb = _lane_start(blk, j, hh)
             a1a, q1a, _f = axis_rates_c(ca, xa, va, pa, sa, fa + dfa * f0, ka, ba)
             a1b, q1b, _f = axis_rates_c(cb, xb, vb, pb, sb, fb + dfb * f0, kb, bb)
-            v2a = va + hh * a1a
-            v2b = vb + hh * a1b
-            a2a, q2a, _f = axis_rates_c(ca, xa + hh * va, v2a, pa + hh * q1a, sa2,
-                                        fa + dfa * f1, ka, ba)
-            a2b, q2b, _f = axis_rates_c(cb, xb + hh * vb, v2b, pb + hh * q1b, sb2,
-                                        fb + dfb * f1, kb, bb)
-            v3a = va + hh * a2a
-            v3b = vb + hh * a2b
-            a3a, q3a, _f = axis_rates_c(ca, xa + hh * v2a, v3a, pa + hh * q2a, sa3,
-                                        fa + dfa * f1, ka, ba)
-            a3b, q3b, _f = axis_rates_c(cb, xb + hh * v2b, v3b, pb + hh * q2b, sb3,
-                                        fb + dfb * f1, kb, bb)
-            v4a = va + h * a3a
-            v4b = vb + h * a3b
-            a4a, q4a, _f = axis_rates_c(ca, xa + h * v3a, v4a, pa + h * q3a, sa4,
-                                        fa + dfa * f2, ka, ba)
-            a4b, q4b, _f = axis_rates_c(cb, xb + h * v3b, v4b, pb + h * q3b, sb4,
-                                        fb + dfb * f2, kb, bb)
+            v2a, a2a, q2a = _stage(ca, xa, pa, sa2, fa + dfa * f1, ka, ba, hh, va, va, a1a, q1a)
+            v2b, a2b, q2b = _stage(cb, xb, pb, sb2, fb + dfb * f1, kb, bb, hh, vb, vb, a1b, q1b)
+            v3a, a3a, q3a = _stage(ca, xa, pa, sa3, fa + dfa * f1, ka, ba, hh, va, v2a, a2a, q2a)
+            v3b, a3b, q3b = _stage(cb, xb, pb, sb3, fb + dfb * f1, kb, bb, hh, vb, v2b, a2b, q2b)
+            v4a, a4a, q4a = _stage(ca, xa, pa, sa4, fa + dfa * f2, ka, ba, h, va, v3a, a3a, q3a)
+            v4b, a4b, q4b = _stage(cb, xb, pb, sb4, fb + dfb * f2, kb, bb, h, vb, v3b, a3b, q3b)
             _lane_end(blk, i, ca, xa, va, pa, sa, da, ea, h6, v2a, v3a, v4a, a1a, a2a, a3a, a4a,
                       q1a, q2a, q3a, q4a)
             _lane_end(blk, j, cb, xb, vb, pb, sb, db, eb, h6, v2b, v3b, v4b, a1b, a2b, a3b, a4b,
