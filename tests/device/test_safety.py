@@ -101,6 +101,9 @@ def test_supervisor_is_a_device_and_passes_normal_traffic():
     (HEAD_PRESSURE, math.inf, FaultCause.SENSOR_RANGE),
     (POSITION, 0.5, FaultCause.SENSOR_RANGE),
     (FORCE_SENSOR, math.inf, FaultCause.SENSOR_RANGE),
+    (ACCELERATION, 2147.483647, FaultCause.SENSOR_RANGE),  # the int32 wire maximum
+    (ACCELERATION, 1e300, FaultCause.SENSOR_RANGE),
+    (ACCELERATION, -math.inf, FaultCause.SENSOR_RANGE),
     (HEAD_PRESSURE, P1_ZERO + 16.0 / LIMITS.head_area_m2, FaultCause.FORCE_LIMIT),
     (ROD_PRESSURE, P2 + 16.0 / LIMITS.annulus_area_m2, FaultCause.FORCE_LIMIT),
 ])
@@ -291,3 +294,40 @@ def test_limits_from_config():
 def test_limits_validation(kw, match):
     with pytest.raises(ParameterError, match=match):
         SafetyLimits(**kw)
+
+
+def test_acceleration_limit_from_config_is_finite_and_above_the_device_force():
+    """The default limit (50 g) lies above what the device's own force can cause and
+    below the wire maximum, also when built from a configuration."""
+    from palpsim.params import preset
+
+    cfg = preset()
+    lim = SafetyLimits.from_config(cfg)
+    own = 1.25 * cfg.controller.force_limit_n / cfg.mechanics.moving_mass_kg
+    assert own < lim.max_acceleration_m_per_s2 < 2147.0
+    dev, sup = make()
+    dev.m.data[ACCELERATION, 0] = 0.9 * lim.max_acceleration_m_per_s2
+    sup.read()
+    assert not sup.faulted
+
+
+@pytest.mark.parametrize("now", [math.nan, math.inf, -math.inf, "soon", None])
+def test_a_broken_time_stamp_faults_instead_of_disabling_the_watchdog(now):
+    dev, sup = make(watchdog_timeout_s=0.02)
+    sup.tick(0.0)
+    sup.read()
+    assert sup.tick(now)
+    fault = assert_safe(dev, sup, FaultCause.WATCHDOG)
+    assert "not a finite number" in fault.message
+
+
+@pytest.mark.parametrize("volts", [np.array([5.0 + 1j, 5.0]), np.array(["5", "5"]),
+                                   np.array([True, False])])
+def test_complex_string_or_bool_voltages_latch_command_invalid(volts):
+    dev, sup = make()
+    cmd = Command(np.zeros(2))
+    cmd.valve_voltage_v = volts  # bypassing the constructor's conversion
+    sup.write(cmd)
+    fault = assert_safe(dev, sup, FaultCause.COMMAND_INVALID)
+    assert "real numbers" in fault.message
+    assert all(w.dtype.kind == "f" for w in dev.writes)  # nothing but the safe command sent

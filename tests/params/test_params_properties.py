@@ -82,3 +82,11 @@ def test_toml_round_trip_is_exact(scale, which):
         return  # a cross-field rule refused it: not this test's subject
     back = from_dict(type(cfg), tomllib.loads(dumps_config(cfg)))
     assert back == cfg
+
+
+def test_a_huge_value_is_not_echoed_whole():
+    from palpsim.params.sets import DeviceConfig
+
+    with pytest.raises(ParameterError) as exc:
+        from_dict(DeviceConfig, {"mechanics": {"moving_mass_kg": "x" * 5_000_000}})
+    assert len(str(exc.value)) < 200 and "mechanics.moving_mass_kg" in str(exc.value)

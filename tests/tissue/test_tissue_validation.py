@@ -187,3 +187,49 @@ def test_presets_match_the_paper():
     assert w.force_n((0.02, 0.0))[0] == pytest.approx(-10.0)
     with pytest.raises(ParameterError, match="axis: must be 0, 1 or 2"):
         wall(0.0, 3)
+
+
+@pytest.mark.parametrize("mutate, match", [
+    (lambda d: d["lumps"][0].update(radius_m=1e308), r"lumps\[0\]\.radius_m: Input should be less"),
+    (lambda d: d["lumps"][0].update(center_m=[1e300, 0.0]), r"lumps\[0\]\.center_m\[0\]"),
+    (lambda d: d["lumps"][0].update(shape=["sphere"]), r"lumps\[0\]\.shape"),
+    (lambda d: d["lumps"][0].update(radius_m="r"), r"lumps\[0\]\.radius_m: Input should be"),
+    (lambda d: d["lumps"][0]["soft_regions"][0].update(axis=[1e-200, 0.0]),
+     r"lumps\[0\]\.soft_regions\[0\]\.axis: too short"),
+    (lambda d: d.update(lumps=d["lumps"] * 17), r"lumps: List should have at most 16"),
+    (lambda d: d["lumps"][0].update(normal_stiffness_n_per_m=1e300),
+     r"lumps\[0\]\.normal_stiffness_n_per_m: Input should be less"),
+    (lambda d: d["lumps"][0].update(name="x" * 10_000), r"lumps\[0\]\.name: String should have"),
+])
+def test_non_physical_cases_are_refused_by_every_path(mutate, match, tmp_path):
+    """One validation for every way a case arrives (a file, a scenario, an upload): sizes
+    beyond a metre, tiny directions, too many lumps and wrong types are one-line errors."""
+    d = paper_collapse().to_dict()
+    mutate(d)
+    with pytest.raises(ParameterError, match=match) as exc:
+        Tissue.from_dict(d)
+    assert len(str(exc.value)) < 300  # a short line, not the value echoed whole
+    path = tmp_path / "case.toml"
+    try:
+        path.write_text(__import__("tomli_w").dumps(d))
+    except (TypeError, ValueError):
+        return  # not representable in TOML
+    with pytest.raises(ParameterError, match=match):
+        load_tissue(path)
+
+
+def test_deep_nesting_fifo_and_huge_files_are_refused(tmp_path):
+    import os
+
+    deep = tmp_path / "deep.toml"
+    deep.write_text("x = " + "[" * 5000 + "]" * 5000 + "\n")
+    with pytest.raises(ParameterError, match="nested too deeply|not valid TOML"):
+        load_tissue(deep)
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    with pytest.raises(ParameterError, match="not a regular file"):
+        load_tissue(fifo)  # would block forever if opened
+    big = tmp_path / "big.toml"
+    big.write_text("# " + "x" * (2 << 20) + "\n")
+    with pytest.raises(ParameterError, match="bytes, more than"):
+        load_tissue(big)

@@ -224,3 +224,80 @@ def test_token_required_off_loopback():
     from palpsim.ui.app import build_app
     with pytest.raises(ParameterError, match="--token"):
         build_app(host="0.0.0.0")
+
+
+def _http(server, path, host=None):
+    import http.client
+
+    conn = http.client.HTTPConnection("127.0.0.1", server.port, timeout=10)
+    conn.putrequest("GET", path, skip_host=host is not None)
+    if host is not None:
+        conn.putheader("Host", host)
+    conn.endheaders()
+    r = conn.getresponse()
+    r.read()
+    conn.close()
+    return r.status
+
+
+def test_only_loopback_host_names_are_served_without_a_token(server):
+    """DNS rebinding: a page of another name that resolves to 127.0.0.1 gets nothing."""
+    assert _http(server, "/") == 200
+    assert _http(server, "/", host="attacker.test") == 403
+    assert _http(server, "/", host=f"localhost:{server.port}") == 200
+    assert _http(server, "/recordings/x.h5", host="attacker.test") == 403
+
+    async def go():
+        try:
+            async with websockets.connect(server.ws_url,
+                                          additional_headers={"Host": "attacker.test"}) as ws:
+                await ws.recv()
+        except (websockets.exceptions.InvalidStatus,
+                websockets.exceptions.ConnectionClosed) as exc:
+            return type(exc).__name__
+        return "accepted"
+    assert _run(go()) != "accepted"
+
+
+@pytest.mark.parametrize("name", ["a%00.h5", "x" * 300 + ".h5", "..%2Fserve.log",
+                                  "no-such.h5"])
+def test_odd_recording_names_are_404_not_500(server, name):
+    assert _http(server, "/recordings/" + name) == 404
+
+
+def test_reset_only_when_faulted_and_errors_name_no_internals(server):
+    async def go():
+        async with websockets.connect(server.ws_url) as ws:
+            await _until(ws, "init")
+            await ws.send('{"type": "reset"}')
+            reset = await _until(ws, "error")
+            await ws.send('{"type": "finger", "position_m": [' + "9" * 400 + ', 0]}')
+            big = await _until(ws, "error")
+            await ws.send('{"type": "set_case", "case": {"lumps": [{"shape": "halfspace", '
+                          '"point_m": [0, 0], "normal": [1e-200, 0], '
+                          '"normal_stiffness_n_per_m": 100}]}}')
+            tiny = await _until(ws, "error")
+            await ws.send('{"type": "ping"}')
+            await _until(ws, "pong")
+            return reset["message"], big["message"], tiny["message"]
+    reset, big, tiny = _run(go())
+    assert "not faulted" in reset
+    for msg in (big, tiny):
+        assert "Error" not in msg and "/" not in msg.replace("N/m", ""), msg
+    assert "too short" in tiny
+
+
+def test_recording_names_never_collide(server):
+    async def go():
+        names = []
+        async with websockets.connect(server.ws_url) as ws:
+            await _until(ws, "init")
+            for on in [True, False] * 5:
+                await ws.send(json.dumps({"type": "record", "on": on}))
+                m = await _until(ws, "recording")
+                if m["on"]:
+                    names.append(m["name"])
+        return names
+    names = _run(go())
+    assert len(names) == 5 and len(set(names)) == 5
+    assert all((server.recordings_dir / n).is_file() for n in names)

@@ -7,17 +7,13 @@ import math
 import sys
 from pathlib import Path
 
-
-def _load_cfg(path):
-    from ..params import load_config, preset
-
-    return load_config(path) if path else preset()
+from ._common import add_config_argument, config_of
 
 
 def register(sub) -> None:
     a = sub.add_parser("analyze", help="linear stability analysis of the force and "
                                        "stiffness loops (limits, margins, Z-width)")
-    a.add_argument("--config", metavar="FILE", help="configuration TOML (default: takaiwa2014)")
+    add_config_argument(a)
     a.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     a.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
     a.add_argument("--gain-ratio", type=float, default=2.0, metavar="R",
@@ -33,8 +29,7 @@ def register(sub) -> None:
                                         "recording and write a configuration TOML")
     i.add_argument("recording", nargs="?", metavar="RECORDING", help="recording (.h5)")
     i.add_argument("--out", metavar="FILE", help="write the identified configuration TOML")
-    i.add_argument("--config", metavar="FILE",
-                   help="base configuration (default: the recording's, else takaiwa2014)")
+    add_config_argument(i, "base configuration (default: the recording's, else takaiwa2014)")
     i.add_argument("--axis", type=int, default=0)
     i.add_argument("--cutoff", type=float, default=15.0, metavar="HZ",
                    help="low-pass corner before differentiating (default 15 Hz)")
@@ -60,7 +55,7 @@ def cmd_analyze(args) -> int:
 
     if not (math.isfinite(args.gain_ratio) and args.gain_ratio >= 1.0):
         raise ParameterError(f"--gain-ratio: must be >= 1, got {args.gain_ratio!r}")
-    cfg = _load_cfg(args.config)
+    cfg = config_of(args)
     res = analyze_config(cfg, args.gain_ratio, sweeps=not args.quick, zwidth=not args.quick)
     if args.validate:
         from ..analysis.validate import cross_validate
@@ -150,11 +145,10 @@ def _print_text(res: dict) -> None:
 
 def cmd_identify(args) -> int:
     from ..analysis.identify import identified_toml, identify, make_test_recording
-    from ..params import ParameterError, from_dict
-    from ..params.sets import DeviceConfig
+    from ..params import ParameterError, loads_config
 
     if args.make_test_recording:
-        cfg = _load_cfg(args.config)
+        cfg = config_of(args)
         path = Path(args.make_test_recording)
         make_test_recording(cfg, path=path)
         print(f"test recording (open-loop chirp, hand-moved platform): {path}")
@@ -168,17 +162,14 @@ def cmd_identify(args) -> int:
         raise ParameterError(f"{path}: no such recording")
     try:
         rec = load_recording(path)
-    except OSError as exc:
+    except (OSError, ValueError) as exc:
         raise ParameterError(f"{path}: not a readable recording ({exc})") from None
     ident = identify(rec, axis=args.axis, cutoff_hz=args.cutoff)
-    if args.config:
-        cfg = _load_cfg(args.config)
-    elif "config_toml" in rec.meta:
-        import tomllib
-
-        cfg = from_dict(DeviceConfig, tomllib.loads(rec.meta["config_toml"]))
+    # the base configuration: --config, else the recording's own, else the preset
+    if args.config or "config_toml" not in rec.meta:
+        cfg = config_of(args)
     else:
-        cfg = _load_cfg(None)
+        cfg = loads_config(rec.meta["config_toml"], f"{path}: config_toml")
     if args.out:
         Path(args.out).write_text(identified_toml(cfg, ident, source=str(path)))
     if args.json:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ._common import add_config_argument, config_of
+
 
 def register(sub) -> None:
     from ..experiments.registry import EXPERIMENTS
@@ -15,19 +17,17 @@ def register(sub) -> None:
                    help="shortened runs (smoke check; metrics not comparable with the paper)")
     p.add_argument("--only", metavar="NAME",
                    help=f"run one experiment: {', '.join(EXPERIMENTS)}")
-    p.add_argument("--config", metavar="FILE",
-                   help="configuration TOML for every experiment (default: takaiwa2014)")
+    add_config_argument(p, "configuration TOML for every experiment")
     p.set_defaults(func=cmd_reproduce)
 
 
 def cmd_reproduce(args) -> int:
     from ..experiments.registry import get
-    from ..params import load_config
     from ..report.reproduce import run_with_progress_bar
 
     if args.only:
         get(args.only)  # unknown name -> ParameterError before any work
-    cfg = load_config(args.config) if args.config else None
+    cfg = config_of(args)
     doc = run_with_progress_bar(Path(args.out), args.quick, args.only, cfg)
     rows = doc["rows"]
     v = [r["verdict"] for r in rows]

@@ -11,11 +11,8 @@ import threading
 from pathlib import Path
 
 from ..assemble import BACKENDS
-from ..params import ParameterError, load_config, preset
-
-
-def _config(args):
-    return load_config(args.config) if getattr(args, "config", None) else preset()
+from ..params import ParameterError
+from ._common import add_config_argument, config_of
 
 
 def _positive(name: str):
@@ -52,7 +49,7 @@ def _print_summary(res: dict, as_json: bool) -> None:
 
 def cmd_rt_check(args) -> int:
     from ..assemble import rt_check
-    res = rt_check(args.rate, args.duration, _config(args))
+    res = rt_check(args.rate, args.duration, config_of(args))
     _print_summary(res, args.json)
     return 0 if res["fault"] is None else 1
 
@@ -65,7 +62,7 @@ def cmd_replay(args) -> int:
     out = Path(args.out) if args.out else src.with_suffix(".png")
     try:
         replay(src, out)
-    except OSError as exc:
+    except (OSError, ValueError) as exc:
         raise ParameterError(f"{src}: not a readable recording ({exc})") from None
     print(out)
     return 0
@@ -75,7 +72,7 @@ def cmd_virtual_rig(args) -> int:
     from ..device.sim import SimDevice
     from ..device.virtual_rig import RigServer, serve_pty, serve_tcp
 
-    cfg = _config(args)
+    cfg = config_of(args)
     server = RigServer(SimDevice(cfg), cfg)
     stop = threading.Event()
     if args.port is not None:
@@ -106,7 +103,7 @@ def cmd_run(args) -> int:
     from ..assemble import run_backend
     from ..device.contract import DeviceError
     try:
-        res = run_backend(args.backend, args.duration, _config(args), port=args.port,
+        res = run_backend(args.backend, args.duration, config_of(args), port=args.port,
                           record=args.record)
     except DeviceError as exc:
         raise ParameterError(f"--backend {args.backend}: {exc}") from None
@@ -123,7 +120,7 @@ def register(subparsers) -> None:
     p.add_argument("--rate", type=_positive("--rate"), default=1000.0, help="rate (Hz)")
     p.add_argument("--duration", type=_positive("--duration"), default=5.0, help="length (s)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--config", metavar="FILE", help="configuration TOML")
+    add_config_argument(p)
     p.set_defaults(func=cmd_rt_check)
 
     p = subparsers.add_parser("replay", help="plot a recording to a PNG")
@@ -138,7 +135,7 @@ def register(subparsers) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal")
     g.add_argument("--port", type=int, metavar="N", help="serve on TCP 127.0.0.1:N (0 = any)")
-    p.add_argument("--config", metavar="FILE", help="configuration TOML")
+    add_config_argument(p)
     p.add_argument("--duration", type=_positive("--duration"), default=None,
                    help="stop after S seconds (default: until Ctrl-C)")
     p.set_defaults(func=cmd_virtual_rig)
@@ -148,6 +145,6 @@ def register(subparsers) -> None:
     p.add_argument("--port", metavar="DEV", help="serial device, pty or socket://HOST:PORT")
     p.add_argument("--duration", type=_positive("--duration"), default=10.0, help="length (s)")
     p.add_argument("--record", metavar="FILE", help="record to this HDF5 file")
-    p.add_argument("--config", metavar="FILE", help="configuration TOML")
+    add_config_argument(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=cmd_run)

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import sys
 
-from ..params import ParameterError, load_config, preset
+from ..params import ParameterError
 from ..ui.app import DEFAULT_HOST, DEFAULT_PORT, build_app
+from ._common import add_config_argument, config_of
 
 __all__ = ["register", "cmd_serve"]
 
@@ -21,7 +22,7 @@ def register(subparsers) -> None:
     p.add_argument("--token", default=None,
                    help="access token, required as ?token= on the page and the WebSocket "
                         "(mandatory when --host is not a loopback address)")
-    p.add_argument("--config", default=None, help="device configuration TOML")
+    add_config_argument(p, "device configuration TOML")
     p.add_argument("--case", default=None, help="tissue case TOML (default: the paper's lump)")
     p.add_argument("--cases-dir", default="cases", help="server-side case files (default cases/)")
     p.add_argument("--record-dir", default="out/trainer",
@@ -36,7 +37,7 @@ def cmd_serve(args) -> int:
 
     if not 0 < args.port < 65536:
         raise ParameterError(f"--port: {args.port} is not a TCP port")
-    cfg = load_config(args.config) if args.config else preset()
+    cfg = config_of(args)
     try:
         web = build_app(host=args.host, token=args.token, config=cfg, case=args.case,
                         cases_dir=args.cases_dir, record_dir=args.record_dir)

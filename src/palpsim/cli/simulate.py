@@ -6,16 +6,12 @@ import json
 import sys
 from pathlib import Path
 
-
-def _load_cfg(args):
-    from ..params import load_config, preset
-
-    return load_config(args.config) if getattr(args, "config", None) else preset()
+from ._common import add_config_argument, config_of
 
 
 def register(sub) -> None:
     p = sub.add_parser("simulate", help="run one closed-loop simulation on the simulated device")
-    p.add_argument("--config", metavar="FILE", help="configuration TOML (default: takaiwa2014)")
+    add_config_argument(p)
     p.add_argument("--scenario", metavar="FILE",
                    help="scenario TOML: operator, tissue, reference (default: trace the "
                         "paper's lump)")
@@ -27,14 +23,14 @@ def register(sub) -> None:
 
     b = sub.add_parser("bench", help="speed benchmark of the simulation kernels")
     b.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    b.add_argument("--config", metavar="FILE", help="configuration TOML (default: takaiwa2014)")
+    add_config_argument(b)
     b.add_argument("--variants", type=int, default=1000, help="batch size (default 1000)")
     b.set_defaults(func=cmd_bench)
 
     d = sub.add_parser("demo", help="the main job: reproduce the paper on the simulated device "
                                        "(README's make demo)")
     d.add_argument("--out", default="out/demo", metavar="DIR")
-    d.add_argument("--config", metavar="FILE", help="configuration TOML (default: takaiwa2014)")
+    add_config_argument(d)
     d.set_defaults(func=cmd_demo)
 
 
@@ -44,7 +40,7 @@ def cmd_simulate(args) -> int:
     from ..simulate.run import simulate
     from ..simulate.scenario import default_scenario, load_scenario
 
-    cfg = _load_cfg(args)
+    cfg = config_of(args)
     sc = load_scenario(args.scenario, cfg.n_axes) if args.scenario else default_scenario()
     duration = args.duration if args.duration is not None else sc.duration_s
     if not duration > 0:
@@ -76,7 +72,7 @@ def cmd_simulate(args) -> int:
 def cmd_bench(args) -> int:
     from ..bench import run_benchmarks
 
-    cfg = _load_cfg(args)
+    cfg = config_of(args)
     res = run_benchmarks(cfg, n_variants=args.variants,
                          log=None if args.json else (lambda s: print(s, flush=True)))
     if args.json:

@@ -110,7 +110,12 @@ class SafetyLimits:
     min_pressure_pa, max_pressure_pa : float
         Plausible absolute chamber pressure range (Pa); outside is SENSOR_RANGE.
     max_acceleration_m_per_s2 : float
-        Largest plausible |acceleration| (m/s^2); beyond is SENSOR_RANGE.
+        Largest plausible |acceleration| (m/s^2); beyond is SENSOR_RANGE. Default
+        50 g (490 m/s^2), the full scale of a typical MEMS accelerometer of such a
+        stage (assumed): the platform's own force (15 N on 0.12 kg) gives about
+        125 m/s^2, so a larger reading is a broken sensor or a garbled frame (the
+        int32 wire maximum reads 2147 m/s^2), and feeding it to the mass
+        compensation would drive the valve to its rail.
     max_position_jump_m : float
         Largest plausible encoder change between two reads (m); beyond is POSITION_JUMP.
     watchdog_timeout_s : float
@@ -129,7 +134,7 @@ class SafetyLimits:
     max_position_m: float = 0.030
     min_pressure_pa: float = 0.5 * _ATM_PA
     max_pressure_pa: float = 1.0e6
-    max_acceleration_m_per_s2: float = math.inf
+    max_acceleration_m_per_s2: float = 50.0 * 9.80665
     max_position_jump_m: float = 5e-3
     watchdog_timeout_s: float = 0.05
 
@@ -318,7 +323,15 @@ class SafetySupervisor:
 
         Call once per control period before ``read()``. Returns ``faulted``.
         """
-        self._now_s = float(now_s)
+        try:
+            t_s = float(now_s)
+        except (TypeError, ValueError):
+            t_s = math.nan
+        if not math.isfinite(t_s):  # a broken clock must not switch the watchdog off
+            self._trip(FaultCause.WATCHDOG, f"watchdog: time stamp {now_s!r} is not a "
+                                            "finite number")
+            return self.faulted
+        self._now_s = t_s
         if math.isnan(self._last_ok_read_s):
             self._last_ok_read_s = self._now_s  # the watchdog starts at the first tick
         self.check_watchdog(self._now_s)
@@ -353,6 +366,9 @@ class SafetySupervisor:
         if v is None or getattr(v, "shape", None) != (self.n_axes,):
             return (f"command: expected valve_voltage_v of shape ({self.n_axes},), got "
                     f"{getattr(v, 'shape', v)!r}")
+        if getattr(getattr(v, "dtype", None), "kind", "") not in ("f", "i", "u"):
+            return (f"command: valve_voltage_v must be real numbers, got dtype "
+                    f"{getattr(v, 'dtype', type(v).__name__)}")
         lim = self.limits
         for i in range(self.n_axes):
             u = float(v[i])

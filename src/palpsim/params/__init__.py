@@ -1,7 +1,7 @@
 """Typed parameter sets, presets, TOML load/save and validation."""
 
 from ._base import ParameterError
-from .io import dumps_config, from_dict, load_config, preset, save_config
+from .io import dumps_config, from_dict, load_config, loads_config, preset, save_config
 from .sets import (
     ControllerParams,
     CylinderParams,
@@ -17,5 +17,5 @@ from .sets import (
 __all__ = [
     "ParameterError", "ControllerParams", "CylinderParams", "DacParams", "DeviceConfig",
     "MechanicsParams", "OperatorParams", "PneumaticParams", "SensorParams", "ValveParams",
-    "dumps_config", "from_dict", "load_config", "preset", "save_config",
+    "dumps_config", "from_dict", "load_config", "loads_config", "preset", "save_config",
 ]

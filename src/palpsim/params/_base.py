@@ -14,14 +14,22 @@ class ParameterError(ValueError):
     """
 
 
+def short_repr(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters: an error line never echoes a huge value."""
+    r = repr(value) if not isinstance(value, (str, bytes, list, dict, tuple)) or \
+        len(value) < limit else repr(value[:limit] if not isinstance(value, dict) else "{...}")
+    return r if len(r) <= limit else r[:limit - 3] + "..."
+
+
 def check(name: str, value: Any, *, gt: float | None = None, ge: float | None = None,
           lt: float | None = None, le: float | None = None, integer: bool = False) -> None:
     """Raise ParameterError unless ``value`` is a finite number within the range."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(f"{name}: expected a number, got {type(value).__name__} {value!r}")
+        raise ParameterError(f"{name}: expected a number, got {type(value).__name__} "
+                             f"{short_repr(value)}")
     if integer and not isinstance(value, int):
         raise ParameterError(f"{name}: expected an integer, got {type(value).__name__} "
-                             f"{value!r}")
+                             f"{short_repr(value)}")
     if not math.isfinite(value):
         raise ParameterError(f"{name}: must be finite, got {value!r}")
     rules = []

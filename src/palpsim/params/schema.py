@@ -18,7 +18,7 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
 
-from ._base import ParameterError
+from ._base import ParameterError, short_repr
 
 __all__ = ["StrictModel", "check_keys", "error_path", "validate"]
 
@@ -30,7 +30,7 @@ def check_keys(table: Any, allowed: Iterable[str], where: str,
     """Raise ParameterError unless ``table`` is a mapping whose keys are all ``allowed``
     and include every ``required`` one. Messages name ``where.key``."""
     if not isinstance(table, Mapping):
-        raise ParameterError(f"{where or 'table'}: expected a table, got {table!r}")
+        raise ParameterError(f"{where or 'table'}: expected a table, got {short_repr(table)}")
     allowed = list(allowed)
     prefix = f"{where}." if where else ""
     for key in table:
@@ -81,12 +81,11 @@ def _describe(err: dict, data: Any, where: str) -> str:
     elif kind == "missing":
         msg = "missing key"
     elif kind == "list_type":
-        msg = f"expected an array, got {err.get('input')!r}"
+        msg = f"expected an array, got {short_repr(err.get('input'))}"
     elif kind in ("dict_type", "model_type"):
-        msg = f"expected a table, got {err.get('input')!r}"
+        msg = f"expected a table, got {short_repr(err.get('input'))}"
     elif "input" in err:
-        shown = repr(err["input"])
-        msg += f", got {shown if len(shown) <= 60 else shown[:57] + '...'}"
+        msg += f", got {short_repr(err['input'])}"
     return f"{full}: {msg}" if full else msg
 
 

@@ -40,10 +40,18 @@ def vector(name: str, value: Any, *, nonzero: bool = False) -> tuple[float, ...]
     return out
 
 
+MIN_DIRECTION_NORM = 1e-9
+"""Shortest vector accepted as a direction: below it the normalised components lose
+their meaning (and [1e-200, 0] squared underflows to a zero length)."""
+
+
 def unit(name: str, value: Any) -> tuple[float, ...]:
     """A nonzero vector scaled to unit length (same number of components)."""
     v = vector(name, value, nonzero=True)
-    n = math.sqrt(sum(c * c for c in v))
+    n = math.hypot(*v)  # no underflow of the squares for tiny components
+    if not n > MIN_DIRECTION_NORM:
+        raise ParameterError(f"{name}: too short to give a direction (length {n:.3g}, "
+                             f"needs > {MIN_DIRECTION_NORM:g}), got {list(value)!r}")
     return tuple(c / n for c in v)
 
 

@@ -15,8 +15,9 @@ import contextlib
 import hmac
 import json
 import math
+import re
+import sys
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
@@ -30,6 +31,7 @@ from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from ..params import ParameterError
+from ..params.io import parse_toml
 from ..tissue import Tissue, dumps_tissue, load_tissue, save_tissue
 from .protocol import MAX_MESSAGE_CHARS, ProtocolError, RateLimiter, parse_message
 from .session import TrainerSession
@@ -38,6 +40,11 @@ __all__ = ["TrainerApp", "find_node_modules", "NodeModulesMissing", "LOOPBACK_HO
 
 STATIC_DIR = Path(__file__).parent / "static"
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+RECORDING_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,120}\.h5$")
+"""What a recording served under /recordings/ may be called (the names the server gives)."""
+RESET_MIN_INTERVAL_S = 2.0
+"""Resets are accepted only while the loop is faulted or stopped, at most one per this
+many seconds over all clients: one client cannot keep the shared loop down."""
 NPM_HINT = "run `npm ci` in the repository root (it installs three.js into node_modules/)"
 
 
@@ -126,6 +133,8 @@ class TrainerApp:
         self.ui_rate_hz = float(ui_rate_hz)
         self.clients: set[_Client] = set()
         self._n_clients = 0
+        self._n_recordings = 0
+        self._last_reset_s = -math.inf
         self.loop_rate_hz = 0.0
         self.sent_states = 0
         self.app = Starlette(
@@ -162,6 +171,14 @@ class TrainerApp:
             return True
         return given is not None and hmac.compare_digest(given.encode(), self.token.encode())
 
+    def _host_ok(self, headers) -> bool:
+        """Without a token only loopback Host names are served: a page of another name
+        that resolves to 127.0.0.1 (DNS rebinding) passes the Origin check, not this."""
+        if self.token is not None:
+            return True
+        host = urlsplit("//" + headers.get("host", "")).hostname or ""
+        return host in LOOPBACK_HOSTS
+
     @staticmethod
     def _same_origin(ws: WebSocket) -> bool:
         """Browsers send Origin: refuse pages of other sites (cross-site WebSocket hijacking)."""
@@ -173,6 +190,8 @@ class TrainerApp:
 
     # -- HTTP -----------------------------------------------------------------------
     async def page(self, request: Request) -> Response:
+        if not self._host_ok(request.headers):
+            return HTMLResponse("<h1>403</h1><p>unknown host name</p>", status_code=403)
         if not self._token_ok(request.query_params.get("token")):
             return HTMLResponse("<h1>403</h1><p>this trainer needs ?token=...</p>",
                                 status_code=403)
@@ -180,11 +199,18 @@ class TrainerApp:
         return HTMLResponse(html, headers={"Cache-Control": "no-store"})
 
     async def recording_file(self, request: Request) -> Response:
-        if not self._token_ok(request.query_params.get("token")):
+        if not self._host_ok(request.headers) or \
+                not self._token_ok(request.query_params.get("token")):
             raise HTTPException(403)
         name = request.path_params["name"]
-        p = (self.recordings_dir / name).resolve()
-        if p.parent != self.recordings_dir.resolve() or p.suffix != ".h5" or not p.is_file():
+        if not RECORDING_NAME_RE.match(name):
+            raise HTTPException(404)
+        try:
+            p = (self.recordings_dir / name).resolve(strict=True)
+            ok = p.parent == self.recordings_dir.resolve() and p.is_file()
+        except (OSError, RuntimeError, ValueError):  # missing, a loop, a NUL byte
+            ok = False
+        if not ok:
             raise HTTPException(404)
         return FileResponse(p, filename=name)
 
@@ -279,7 +305,8 @@ class TrainerApp:
             c.post(msg)
 
     async def websocket(self, ws: WebSocket) -> None:
-        if not self._token_ok(ws.query_params.get("token")) or not self._same_origin(ws):
+        if not (self._host_ok(ws.headers) and self._token_ok(ws.query_params.get("token"))
+                and self._same_origin(ws)):
             await ws.close(code=1008)  # policy violation
             return
         await ws.accept()
@@ -326,8 +353,13 @@ class TrainerApp:
             if mtype in ("set_case", "load_case_toml", "load_case"):
                 c.post({"type": "case", "case": self._case_dict(), "origin": None})  # revert
             return
+        except OSError as exc:  # a file the server writes or reads: no path in the reply
+            c.post({"type": "error", "message": f"file error: {exc.strerror or 'I/O error'}"})
+            return
         except Exception as exc:  # noqa: BLE001 - never take the session down
-            c.post({"type": "error", "message": f"{type(exc).__name__}: {exc}"})
+            print(f"palpsim serve: {mtype}: {type(exc).__name__}: {exc}", file=sys.stderr)
+            c.post({"type": "error", "message": f"{mtype or 'message'}: internal error, the "
+                    "request was not carried out"})
             return
         if reply is not None:
             c.post(reply)
@@ -343,14 +375,12 @@ class TrainerApp:
             c.fps = f["fps"]
             return None
         if mtype == "set_case":
-            self._apply_case(Tissue.from_schema(f["case"]), c)
+            self._apply_case(await asyncio.to_thread(Tissue.from_schema, f["case"]), c)
             return None
         if mtype == "load_case_toml":
-            try:
-                data = tomllib.loads(f["toml"])
-            except tomllib.TOMLDecodeError as exc:
-                raise ParameterError(f"not valid TOML ({exc})") from None
-            self._apply_case(Tissue.from_dict(data), c)
+            data = parse_toml(f["toml"], "case")
+            # validation (overlap checks) runs off the event loop: other clients stay served
+            self._apply_case(await asyncio.to_thread(Tissue.from_dict, data), c)
             return None
         if mtype == "get_case_toml":
             t = s.tissue if s.tissue is not None else Tissue()
@@ -363,24 +393,43 @@ class TrainerApp:
         if mtype == "load_case":
             p = self.cases_dir / f"{f['name']}.toml"
             if not p.is_file():
-                raise ParameterError(f"no case named {f['name']!r} in {self.cases_dir}")
-            self._apply_case(load_tissue(p), c)
+                raise ParameterError(f"no case named {f['name']!r}")
+            try:
+                tissue = await asyncio.to_thread(load_tissue, p)
+            except ParameterError as exc:  # name the case, not the server's path
+                raise ParameterError(str(exc).replace(str(p), f"case {f['name']!r}")) from None
+            self._apply_case(tissue, c)
             return None
         if mtype == "list_cases":
             return {"type": "cases", "cases": self._list_cases()}
         if mtype == "record":
             if f["on"]:
-                name = time.strftime("trainer-%Y%m%d-%H%M%S") + f"-{c.id}.h5"
-                p = await asyncio.to_thread(s.start_recording, self.recordings_dir / name)
+                p = await asyncio.to_thread(s.start_recording, self._new_recording_path(c))
                 return {"type": "recording", "on": True, "path": str(p), "name": p.name}
             p = await asyncio.to_thread(s.stop_recording)
             return {"type": "recording", "on": False, "path": str(p) if p else None,
                     "name": p.name if p else None}
         if mtype == "reset":
+            now = time.monotonic()
+            if s.running and s.fault is None and not s.supervisor.faulted:
+                raise ProtocolError("reset: the loop is running and not faulted; nothing to "
+                                    "reset")
+            if now - self._last_reset_s < RESET_MIN_INTERVAL_S:
+                raise ProtocolError(f"reset: at most one every {RESET_MIN_INTERVAL_S:g} s")
+            self._last_reset_s = now
             await asyncio.to_thread(s.stop)
             await asyncio.to_thread(s.start)
             return {"type": "reset", "running": s.running}
         raise ProtocolError(f"unhandled message type {mtype!r}")  # pragma: no cover
+
+    def _new_recording_path(self, c: _Client) -> Path:
+        """A name no earlier recording has: time stamp, client and a counter."""
+        stamp = time.strftime("trainer-%Y%m%d-%H%M%S")
+        while True:
+            self._n_recordings += 1
+            p = self.recordings_dir / f"{stamp}-{c.id}-{self._n_recordings}.h5"
+            if not p.exists():
+                return p
 
     def _apply_case(self, tissue: Tissue, origin: _Client) -> None:
         # the session checks the stiffness guard (ParameterError with the limit and why:
