@@ -110,3 +110,82 @@ def test_absurd_operator_force_is_refused(tmp_path):
     sc.write_text('[operator]\nkind = "force_ramp"\npeak_force_n = -1e6\n')
     r = run_cli("simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "peak_force_n" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_every_import_inside_the_commands_resolves():
+    """Commands import their work lazily (a fast --help); a stale lazy import would only
+    fail when the command runs. Resolve every one of them here."""
+    import ast
+    import importlib
+    from pathlib import Path
+
+    import palpsim.cli
+
+    root = Path(palpsim.cli.__file__).parent
+    missing = []
+    for f in sorted(root.glob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                base = "palpsim.cli" if node.level == 1 else "palpsim"
+                mod = importlib.import_module(f"{base}.{node.module}" if node.module else base)
+                missing += [f"{f.name}: {node.module}.{a.name}" for a in node.names
+                            if not hasattr(mod, a.name)
+                            and importlib.util.find_spec(f"{mod.__name__}.{a.name}") is None]
+    assert missing == []
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", "--duration", "1e9"], ["simulate", "--duration", "1e-9"],
+    ["simulate", "--seed", "12345678901234567890123"], ["run", "--duration", "1e300"],
+    ["virtual-rig", "--duration", "1e10"], ["bench", "--variants", "-5"],
+    ["rt-check", "--rate", "nan"], ["calibrate", "--draws", "-1"], ["identify", "--axis", "9"],
+])
+def test_extreme_arguments_are_refused_before_any_work(args, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "palpsim.cli", *args], capture_output=True,
+                       text=True, cwd=tmp_path, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "out of range" in r.stderr or "expected" in r.stderr, r.stderr
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_output_paths_are_checked_before_any_work(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("keep me")
+    cases = [(["simulate", "--out", str(f), "--duration", "0.1"], "not a folder"),
+             (["reproduce", "--out", str(f), "--quick"], "not a folder"),
+             (["run", "--record", str(f), "--duration", "0.1"], "pass --force"),
+             (["run", "--record", str(tmp_path), "--duration", "0.1"], "is a folder"),
+             (["replay", str(tmp_path / "none.h5"), "--out", str(tmp_path)], "no such"),
+             (["identify", "--make-test-recording", str(tmp_path)], "is a folder")]
+    for args, needle in cases:
+        r = run_cli(*args)
+        assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, \
+            (args, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert f.read_text() == "keep me"  # never overwritten
+
+
+def test_run_with_a_device_that_does_not_open_leaves_no_file(tmp_path):
+    rec = tmp_path / "r.h5"
+    r = run_cli("run", "--backend", "serial", "--port", str(tmp_path / "no-such-tty"),
+                "--duration", "0.1", "--record", str(rec))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert not rec.exists()
+
+
+@pytest.mark.parametrize("text, key", [
+    ('[operator]\nkind = "hold"\nposition_m = [nan, 0.0]\n', "operator.position_m[0]"),
+    ('[operator]\nkind = "trace_circle"\ncenter_m = [0.0, 0.0]\nradius_m = 0.005\n'
+     'period_s = 0.0\n', "operator.period_s"),
+    ('[operator]\nkind = "sinusoid"\nfrequency_hz = inf\n', "operator.frequency_hz"),
+    ('[operator]\nkind = [1]\n', "operator"),
+    ('[[tissue.lumps]]\nshape = ["sphere"]\n', "tissue.lumps[0].shape"),
+    ('[[tissue.lumps]]\nshape = "sphere"\ncenter_m = [0.0, 0.0]\nradius_m = "r"\n'
+     'normal_stiffness_n_per_m = 1.0\n', "tissue.lumps[0].radius_m"),
+])
+def test_scenario_values_the_old_validators_missed(text, key, tmp_path):
+    sc = tmp_path / "s.toml"
+    sc.write_text(text)
+    r = run_cli("simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and key in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert "nan N" not in r.stdout

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import math
+import os
+from pathlib import Path
 
-from ..params import DeviceConfig, load_config, preset
+from ..params import DeviceConfig, ParameterError, load_config, preset
 
 
 def add_config_argument(p: argparse.ArgumentParser, what: str = "configuration TOML") -> None:
@@ -17,3 +20,58 @@ def config_of(args: argparse.Namespace) -> DeviceConfig:
     """The configuration ``--config`` names, or the preset."""
     path = getattr(args, "config", None)
     return load_config(path) if path else preset()
+
+
+def bounded(low: float, high: float, *, integer: bool = False,
+            low_open: bool = False):
+    """An argparse ``type``: a finite number in [low, high] (``(low, high]`` with
+    ``low_open``), an integer with ``integer``; refused before any work starts."""
+    def parse(text: str):
+        try:
+            v = int(text) if integer else float(text)
+        except ValueError:
+            kind = "an integer" if integer else "a number"
+            raise argparse.ArgumentTypeError(f"expected {kind}, got {text[:40]!r}") from None
+        ok = (low < v if low_open else low <= v) and v <= high
+        if not ok or (not integer and not math.isfinite(v)):
+            lo = f"({low:g}" if low_open else f"[{low:g}"
+            raise argparse.ArgumentTypeError(f"{text[:40]} is out of range, allowed "
+                                             f"{lo}, {high:g}]")
+        return v
+    return parse
+
+
+DURATION_S = (0.01, 3600.0)
+"""Run lengths a command accepts (s): at least 10 ms (two control periods of the
+preset), at most an hour (3.6 million rows at 1 kHz)."""
+SEED = (0, 2**63 - 1)
+"""Seeds of numpy's generators."""
+
+
+def output_file(path: str | None, option: str, *, force: bool = True) -> Path | None:
+    """Check an output file before any work: not a folder, its folder writable, and (with
+    ``force=False``) not already there. ParameterError naming ``option`` otherwise."""
+    if path is None:
+        return None
+    p = Path(path)
+    if p.is_dir():
+        raise ParameterError(f"{option} {p}: is a folder, not a file")
+    if p.exists() and not force:
+        raise ParameterError(f"{option} {p}: exists (pass --force to overwrite it)")
+    output_dir(str(p.parent) if str(p.parent) else ".", option)
+    return p
+
+
+def output_dir(path: str, option: str) -> Path:
+    """Create (if needed) and check a writable output folder before any work."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ParameterError(f"{option} {p}: exists and is not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError(f"{option} {p}: cannot create the folder ({exc.strerror})") \
+            from None
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise ParameterError(f"{option} {p}: the folder is not writable")
+    return p

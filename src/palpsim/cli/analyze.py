@@ -7,7 +7,7 @@ import math
 import sys
 from pathlib import Path
 
-from ._common import add_config_argument, config_of
+from ._common import add_config_argument, bounded, config_of, output_dir, output_file
 
 
 def register(sub) -> None:
@@ -16,7 +16,8 @@ def register(sub) -> None:
     add_config_argument(a)
     a.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     a.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
-    a.add_argument("--gain-ratio", type=float, default=2.0, metavar="R",
+    a.add_argument("--gain-ratio", type=bounded(1.0, 100.0, low_open=True),
+                   default=2.0, metavar="R",
                    help="robust Tq for plant gain Kp scaled in [1/R, R] (default 2)")
     a.add_argument("--validate", action="store_true",
                    help="bisect the stiffness limit on the nonlinear simulator too")
@@ -30,8 +31,9 @@ def register(sub) -> None:
     i.add_argument("recording", nargs="?", metavar="RECORDING", help="recording (.h5)")
     i.add_argument("--out", metavar="FILE", help="write the identified configuration TOML")
     add_config_argument(i, "base configuration (default: the recording's, else takaiwa2014)")
-    i.add_argument("--axis", type=int, default=0)
-    i.add_argument("--cutoff", type=float, default=15.0, metavar="HZ",
+    i.add_argument("--axis", type=bounded(0, 2, integer=True), default=0)
+    i.add_argument("--cutoff", type=bounded(0.0, 1000.0, low_open=True), default=15.0,
+                   metavar="HZ",
                    help="low-pass corner before differentiating (default 15 Hz)")
     i.add_argument("--make-test-recording", metavar="FILE",
                    help="simulate an open-loop chirp test into FILE (.h5) and stop")
@@ -50,6 +52,8 @@ def _finite(x):
 
 
 def cmd_analyze(args) -> int:
+    if args.plots:
+        output_dir(args.plots, "--plots")
     from ..analysis.summary import analyze_config, recommend
     from ..params import ParameterError
 
@@ -147,6 +151,8 @@ def cmd_identify(args) -> int:
     from ..analysis.identify import identified_toml, identify, make_test_recording
     from ..params import ParameterError, loads_config
 
+    output_file(args.out, "--out")
+    output_file(args.make_test_recording, "--make-test-recording")
     if args.make_test_recording:
         cfg = config_of(args)
         path = Path(args.make_test_recording)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from ._common import SEED, bounded, output_dir
+
 
 def register(sub) -> None:
     p = sub.add_parser("calibrate", help="fit the unstated design values on Figs. 7-8, predict "
@@ -15,9 +17,11 @@ def register(sub) -> None:
                    help="targets TOML (default: the shipped takaiwa2014 targets)")
     p.add_argument("--out", default="out/calibrate", metavar="DIR",
                    help="output folder (default out/calibrate)")
-    p.add_argument("--draws", type=int, default=500, metavar="N",
+    p.add_argument("--draws", type=bounded(0, 100_000, integer=True), default=500,
+                   metavar="N",
                    help="Monte Carlo draws over the assumed values (default 500; 0: none)")
-    p.add_argument("--seed", type=int, default=None, metavar="S",
+    p.add_argument("--seed", type=bounded(*SEED, integer=True), default=None,
+                   metavar="S",
                    help="seed of the search and the draws (default: the targets file's)")
     p.set_defaults(func=cmd_calibrate)
 
@@ -28,6 +32,8 @@ def cmd_calibrate(args) -> int:
     from ..calibration.run import calibrate, write_report
     from ..params import ParameterError
     from ..targets import load_targets
+
+    output_dir(args.out, "--out")
 
     if args.draws < 0:
         raise ParameterError(f"--draws: must be >= 0, got {args.draws}")

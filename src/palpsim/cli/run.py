@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
 import signal
 import sys
 import threading
@@ -12,20 +10,7 @@ from pathlib import Path
 
 from ..assemble import BACKENDS
 from ..params import ParameterError
-from ._common import add_config_argument, config_of
-
-
-def _positive(name: str):
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") \
-                from None
-        if not (v > 0.0 and math.isfinite(v)):
-            raise argparse.ArgumentTypeError(f"{name}: must be > 0, got {text!r}")
-        return v
-    return parse
+from ._common import DURATION_S, add_config_argument, bounded, config_of, output_file
 
 
 def _print_summary(res: dict, as_json: bool) -> None:
@@ -60,6 +45,7 @@ def cmd_replay(args) -> int:
     if not src.is_file():
         raise ParameterError(f"{src}: no such recording")
     out = Path(args.out) if args.out else src.with_suffix(".png")
+    output_file(str(out), "--out")
     try:
         replay(src, out)
     except (OSError, ValueError) as exc:
@@ -102,6 +88,7 @@ def cmd_virtual_rig(args) -> int:
 def cmd_run(args) -> int:
     from ..assemble import run_backend
     from ..device.contract import DeviceError
+    output_file(args.record, "--record", force=args.force)
     try:
         res = run_backend(args.backend, args.duration, config_of(args), port=args.port,
                           record=args.record)
@@ -117,8 +104,10 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("rt-check", help="measure the real-time loop on this machine",
                               description="Run the control loop (real controller, simulated "
                               "device) at a fixed rate and print its timing statistics.")
-    p.add_argument("--rate", type=_positive("--rate"), default=1000.0, help="rate (Hz)")
-    p.add_argument("--duration", type=_positive("--duration"), default=5.0, help="length (s)")
+    p.add_argument("--rate", type=bounded(0.0, 20_000.0, low_open=True), default=1000.0,
+                   help="rate (Hz)")
+    p.add_argument("--duration", type=bounded(*DURATION_S, low_open=True),
+                   default=5.0, help="length (s)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     add_config_argument(p)
     p.set_defaults(func=cmd_rt_check)
@@ -134,17 +123,21 @@ def register(subparsers) -> None:
                               "'palpsim run --backend serial --port ...'.")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal")
-    g.add_argument("--port", type=int, metavar="N", help="serve on TCP 127.0.0.1:N (0 = any)")
+    g.add_argument("--port", type=bounded(0, 65535, integer=True), metavar="N",
+                   help="serve on TCP 127.0.0.1:N (0 = any)")
     add_config_argument(p)
-    p.add_argument("--duration", type=_positive("--duration"), default=None,
+    p.add_argument("--duration", type=bounded(*DURATION_S, low_open=True),
+                   default=None,
                    help="stop after S seconds (default: until Ctrl-C)")
     p.set_defaults(func=cmd_virtual_rig)
 
     p = subparsers.add_parser("run", help="run the real-time loop against a backend")
     p.add_argument("--backend", choices=BACKENDS, default="sim")
     p.add_argument("--port", metavar="DEV", help="serial device, pty or socket://HOST:PORT")
-    p.add_argument("--duration", type=_positive("--duration"), default=10.0, help="length (s)")
-    p.add_argument("--record", metavar="FILE", help="record to this HDF5 file")
+    p.add_argument("--duration", type=bounded(*DURATION_S, low_open=True),
+                   default=10.0, help="length (s)")
+    p.add_argument("--record", metavar="FILE", help="record to this HDF5 file (new)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --record file")
     add_config_argument(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=cmd_run)

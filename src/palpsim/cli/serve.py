@@ -6,7 +6,7 @@ import sys
 
 from ..params import ParameterError
 from ..ui.app import DEFAULT_HOST, DEFAULT_PORT, build_app
-from ._common import add_config_argument, config_of
+from ._common import add_config_argument, bounded, config_of
 
 __all__ = ["register", "cmd_serve"]
 
@@ -18,7 +18,8 @@ def register(subparsers) -> None:
                     "editor, plots and recording. Bound to 127.0.0.1 unless --host is "
                     "given; any other address needs --token.")
     p.add_argument("--host", default=DEFAULT_HOST, help="bind address (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=DEFAULT_PORT, help="TCP port (default 8765)")
+    p.add_argument("--port", type=bounded(1, 65535, integer=True), default=DEFAULT_PORT,
+                   help="TCP port (default 8765)")
     p.add_argument("--token", default=None,
                    help="access token, required as ?token= on the page and the WebSocket "
                         "(mandatory when --host is not a loopback address)")

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from ._common import add_config_argument, config_of
+from ._common import DURATION_S, SEED, add_config_argument, bounded, config_of, output_dir
 
 
 def register(sub) -> None:
@@ -15,16 +15,18 @@ def register(sub) -> None:
     p.add_argument("--scenario", metavar="FILE",
                    help="scenario TOML: operator, tissue, reference (default: trace the "
                         "paper's lump)")
-    p.add_argument("--duration", type=float, metavar="S", help="override the scenario duration")
+    p.add_argument("--duration", type=bounded(*DURATION_S, low_open=True),
+                   metavar="S", help="override the scenario duration")
     p.add_argument("--out", default="out/simulate", metavar="DIR",
                    help="output folder (recording.h5, figure.png)")
-    p.add_argument("--seed", type=int, help="sensor noise seed")
+    p.add_argument("--seed", type=bounded(*SEED, integer=True), help="sensor noise seed")
     p.set_defaults(func=cmd_simulate)
 
     b = sub.add_parser("bench", help="speed benchmark of the simulation kernels")
     b.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     add_config_argument(b)
-    b.add_argument("--variants", type=int, default=1000, help="batch size (default 1000)")
+    b.add_argument("--variants", type=bounded(1, 100_000, integer=True), default=1000,
+                   help="batch size (default 1000)")
     b.set_defaults(func=cmd_bench)
 
     d = sub.add_parser("demo", help="the main job: reproduce the paper on the simulated device "
@@ -40,6 +42,7 @@ def cmd_simulate(args) -> int:
     from ..simulate.run import simulate
     from ..simulate.scenario import default_scenario, load_scenario
 
+    output_dir(args.out, "--out")
     cfg = config_of(args)
     sc = load_scenario(args.scenario, cfg.n_axes) if args.scenario else default_scenario()
     duration = args.duration if args.duration is not None else sc.duration_s
@@ -84,7 +87,7 @@ def cmd_demo(args) -> int:
     """The main job: reproduce the paper's experiments on the simulated device."""
     import argparse
 
-    from ..experiments.cli import cmd_reproduce
+    from .reproduce import cmd_reproduce
 
     ns = argparse.Namespace(out=args.out, quick=False, only=None, config=args.config)
     rc = cmd_reproduce(ns)

@@ -122,20 +122,22 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
 
 
 def _run(cfg, dev, ctl, sup, duration_s, record, **loop_kw) -> tuple[LoopStats, ControlLoop]:
+    """Open the device first, then create the recording: a device that does not open
+    leaves no file behind (nor an earlier one overwritten)."""
     period = cfg.controller.control_period_s
-    rec = None
-    if record is not None:
-        rec = Recorder(record, recorder_channels(cfg.n_axes, ctl), sample_period_s=period,
-                       flush_interval_s=0.25, config=cfg,
-                       attrs={k: v or "none" for k, v in parts_named(dev, ctl, sup).items()})
-    bus = StateBus(bus_layout(cfg.n_axes), history=512,
-                   history_decimation=max(1, round(0.01 / period)))
     io = sup if sup is not None else dev
-    loop = ControlLoop(dev, ctl, period_s=period, supervisor=sup, recorder=rec, bus=bus,
-                       cpu=_pick_cpu(), **loop_kw)
+    io.open()
+    rec = None
     stats = None
     try:
-        io.open()
+        if record is not None:
+            rec = Recorder(record, recorder_channels(cfg.n_axes, ctl), sample_period_s=period,
+                           flush_interval_s=0.25, config=cfg,
+                           attrs={k: v or "none" for k, v in parts_named(dev, ctl, sup).items()})
+        bus = StateBus(bus_layout(cfg.n_axes), history=512,
+                       history_decimation=max(1, round(0.01 / period)))
+        loop = ControlLoop(dev, ctl, period_s=period, supervisor=sup, recorder=rec, bus=bus,
+                           cpu=_pick_cpu(), **loop_kw)
         warm_up(dev, ctl)
         stats = loop.run(duration_s=duration_s)
     finally:
