@@ -90,3 +90,19 @@ def test_a_huge_value_is_not_echoed_whole():
     with pytest.raises(ParameterError) as exc:
         from_dict(DeviceConfig, {"mechanics": {"moving_mass_kg": "x" * 5_000_000}})
     assert len(str(exc.value)) < 200 and "mechanics.moving_mass_kg" in str(exc.value)
+
+
+def test_every_number_of_a_configuration_has_a_physical_range():
+    """No field is open-ended: 1e308 in any of them is refused with its name, never an
+    OverflowError somewhere in a command."""
+    cfg = preset()
+    for sec in dataclasses.fields(cfg):
+        sub = getattr(cfg, sec.name)
+        if not isinstance(sub, Params):
+            continue
+        for f in dataclasses.fields(sub):
+            rule = f.metadata.get("rule") or {}
+            assert ("le" in rule or "lt" in rule) and ("ge" in rule or "gt" in rule), \
+                f"{sec.name}.{f.name} has no range"
+            with pytest.raises(ParameterError, match=f.name):
+                _with(cfg, sec.name, f.name, 1e308)

@@ -57,3 +57,16 @@ def test_only_one_and_unknown_name(tmp_path, capsys):
     assert main(["reproduce", "--out", str(tmp_path / "x"), "--only", "nope"]) == 2
     err = capsys.readouterr().err
     assert "nope" in err and "lump_trace" in err and "Traceback" not in err
+
+
+def test_a_second_run_into_the_same_folder_is_refused(tmp_path, capsys):
+    """Two reproduce runs into one folder would mix their files: the second one is refused
+    at once while the first holds the folder."""
+    from palpsim.cli._common import exclusive
+
+    with exclusive(tmp_path, "--out"):
+        assert main(["reproduce", "--out", str(tmp_path), "--quick", "--only",
+                     "force_step"]) == 2
+    err = capsys.readouterr().err
+    assert "another palpsim run is writing" in err and "Traceback" not in err
+    assert not (tmp_path / "metrics.json").exists()

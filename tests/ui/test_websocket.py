@@ -301,3 +301,32 @@ def test_recording_names_never_collide(server):
     names = _run(go())
     assert len(names) == 5 and len(set(names)) == 5
     assert all((server.recordings_dir / n).is_file() for n in names)
+
+
+def test_connections_are_capped_and_the_server_stays_live(server):
+    from palpsim.ui.server import MAX_CLIENTS
+
+    async def go():
+        conns = []
+        try:
+            for _ in range(MAX_CLIENTS):
+                ws = await websockets.connect(server.ws_url)
+                await _until(ws, "init")
+                conns.append(ws)
+            try:
+                extra = await websockets.connect(server.ws_url)
+                await extra.recv()
+                refused = False
+            except (websockets.exceptions.ConnectionClosed,
+                    websockets.exceptions.InvalidStatus):
+                refused = True
+        finally:
+            for ws in conns:
+                await ws.close()
+        await asyncio.sleep(0.3)
+        async with websockets.connect(server.ws_url) as ws:  # a slot is free again
+            await _until(ws, "init")
+            await ws.send('{"type": "ping"}')
+            await _until(ws, "pong")
+        return refused
+    assert _run(go())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 from pathlib import Path
@@ -75,3 +76,24 @@ def output_dir(path: str, option: str) -> Path:
     if not os.access(p, os.W_OK | os.X_OK):
         raise ParameterError(f"{option} {p}: the folder is not writable")
     return p
+
+
+@contextlib.contextmanager
+def exclusive(folder: Path, option: str):
+    """Hold an exclusive lock on an output folder for a command's run: a second run
+    into the same folder is refused at once instead of mixing its files in."""
+    import fcntl
+
+    lock = folder / ".palpsim.lock"
+    with open(lock, "w") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise ParameterError(f"{option} {folder}: another palpsim run is writing into "
+                                 "this folder") from None
+        try:
+            yield folder
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+    with contextlib.suppress(OSError):
+        lock.unlink()

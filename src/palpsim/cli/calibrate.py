@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
-from ._common import SEED, bounded, output_dir
+from ._common import SEED, bounded, exclusive, output_dir
 
 
 def register(sub) -> None:
@@ -30,15 +29,9 @@ def cmd_calibrate(args) -> int:
     from tqdm import tqdm
 
     from ..calibration.run import calibrate, write_report
-    from ..params import ParameterError
     from ..targets import load_targets
 
-    output_dir(args.out, "--out")
-
-    if args.draws < 0:
-        raise ParameterError(f"--draws: must be >= 0, got {args.draws}")
-    if args.seed is not None and args.seed < 0:
-        raise ParameterError(f"--seed: must be >= 0, got {args.seed}")
+    out = output_dir(args.out, "--out")
     targets = load_targets(args.targets)
     bars = {}
 
@@ -53,11 +46,11 @@ def cmd_calibrate(args) -> int:
         b.n = round(100 * f, 1)
         b.refresh()
 
-    rep = calibrate(targets, args.draws, args.seed, progress)
-    for b in bars.values():
-        b.close()
-    doc = write_report(rep, targets, args.out)
-    out = Path(args.out)
+    with exclusive(out, "--out"):
+        rep = calibrate(targets, args.draws, args.seed, progress)
+        for b in bars.values():
+            b.close()
+        doc = write_report(rep, targets, out)
     for k, v in doc["fitted"].items():
         print(f"fitted {k} = {v['value']:.5g} +- {v['std']:.2g}"
               + ("" if v["identified"] else " (unidentified by the fit targets)"))

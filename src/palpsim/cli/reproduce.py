@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._common import add_config_argument, config_of, output_dir
+from ._common import add_config_argument, config_of, exclusive, output_dir
 
 
 def register(sub) -> None:
@@ -27,9 +27,10 @@ def cmd_reproduce(args) -> int:
 
     if args.only:
         get(args.only)  # unknown name -> ParameterError before any work
-    output_dir(args.out, "--out")
+    out = output_dir(args.out, "--out")
     cfg = config_of(args)
-    doc = run_with_progress_bar(Path(args.out), args.quick, args.only, cfg)
+    with exclusive(out, "--out"):
+        doc = run_with_progress_bar(out, args.quick, args.only, cfg)
     rows = doc["rows"]
     v = [r["verdict"] for r in rows]
     print(f"{len(rows)} metrics against the paper: {v.count('agrees')} agree, "

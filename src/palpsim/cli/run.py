@@ -30,6 +30,8 @@ def _print_summary(res: dict, as_json: bool) -> None:
           f"supervisor {res['supervisor']}")
     for n in res.get("notes", []):
         print(f"  note: {n}")
+    for n in res.get("not_checked", []):
+        print(f"  not checked: {n}")
 
 
 def cmd_rt_check(args) -> int:

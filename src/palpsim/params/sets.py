@@ -52,7 +52,7 @@ class PneumaticParams(Params):
     rod_pressure_pa: float = spec(ATM_PA + 200e3, gt=0.0, le=2e6)
     atmospheric_pressure_pa: float = spec(ATM_PA, gt=50e3, le=120e3)
     gas_temperature_k: float = spec(293.15, gt=200.0, le=400.0)
-    gas_constant_j_per_kg_k: float = spec(287.0, gt=0.0)
+    gas_constant_j_per_kg_k: float = spec(287.0, gt=0.0, le=5000.0)
     filling_exponent: float = spec(1.4, assumed=True, ge=1.0, le=1.4)
     venting_exponent: float = spec(1.0, assumed=True, ge=1.0, le=1.4)
     work_exponent: float = spec(1.2, assumed=True, ge=1.0, le=1.4)
@@ -75,10 +75,10 @@ class ValveParams(Params):
     underlap: float = spec(0.02, assumed=True, ge=0.0, le=0.5)
     spool_natural_frequency_hz: float = spec(100.0, assumed=True, gt=0.0, le=2000.0)
     spool_damping_ratio: float = spec(0.7, assumed=True, gt=0.0, le=5.0)
-    neutral_voltage_v: float = spec(5.0, gt=0.0)
-    full_scale_voltage_v: float = spec(10.0, gt=0.0)
-    reference_density_kg_per_m3: float = spec(1.185, gt=0.0)
-    reference_temperature_k: float = spec(293.15, gt=0.0)
+    neutral_voltage_v: float = spec(5.0, gt=0.0, le=100.0)
+    full_scale_voltage_v: float = spec(10.0, gt=0.0, le=100.0)
+    reference_density_kg_per_m3: float = spec(1.185, gt=0.0, le=100.0)
+    reference_temperature_k: float = spec(293.15, gt=0.0, le=1000.0)
 
     def validate(self) -> None:
         if not self.laminar_pressure_ratio > self.critical_pressure_ratio:
@@ -96,8 +96,8 @@ class DacParams(Params):
     """D/A converter driving the valve (12 bit over 0-10 V in the paper)."""
 
     bits: int = spec(12, integer=True, ge=1, le=24)
-    min_voltage_v: float = spec(0.0)
-    max_voltage_v: float = spec(10.0)
+    min_voltage_v: float = spec(0.0, ge=-100.0, le=100.0)
+    max_voltage_v: float = spec(10.0, ge=-100.0, le=100.0)
 
     def validate(self) -> None:
         if not self.max_voltage_v > self.min_voltage_v:
@@ -115,13 +115,13 @@ class SensorParams(Params):
     """Pressure sensors, wire encoder, accelerometer and optional force sensor."""
 
     pressure_noise_pa: float = spec(150.0, assumed=True, ge=0.0, le=1e5)
-    pressure_max_pa: float = spec(1.0e6, assumed=True, gt=0.0)
+    pressure_max_pa: float = spec(1.0e6, assumed=True, gt=0.0, le=1e8)
     encoder_resolution_m: float = spec(10e-6, assumed=True, gt=0.0, le=1e-3)
     accel_noise_m_per_s2: float = spec(0.05, assumed=True, ge=0.0, le=100.0)
     accel_bias_m_per_s2: float = spec(0.02, assumed=True, ge=-100.0, le=100.0)
     accel_lag_s: float = spec(1.0e-3, assumed=True, gt=0.0, le=0.1)
     force_sensor_noise_n: float = spec(0.01, assumed=True, ge=0.0, le=10.0)
-    seed: int = spec(2014, integer=True, ge=0)
+    seed: int = spec(2014, integer=True, ge=0, le=2**63 - 1)
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,10 +132,10 @@ class MechanicsParams(Params):
     viscous_damping_n_s_per_m: float = spec(10.0, assumed=True, ge=0.0, le=1e4)
     coulomb_friction_n: float = spec(0.05, assumed=True, ge=0.0, le=100.0)
     stribeck_friction_n: float = spec(0.08, assumed=True, ge=0.0, le=100.0)
-    stribeck_velocity_m_per_s: float = spec(5e-3, assumed=True, gt=0.0)
-    friction_smoothing_velocity_m_per_s: float = spec(1e-3, assumed=True, gt=0.0)
-    end_stop_stiffness_n_per_m: float = spec(2e5, assumed=True, gt=0.0)
-    end_stop_damping_n_s_per_m: float = spec(100.0, assumed=True, ge=0.0)
+    stribeck_velocity_m_per_s: float = spec(5e-3, assumed=True, gt=0.0, le=10.0)
+    friction_smoothing_velocity_m_per_s: float = spec(1e-3, assumed=True, gt=0.0, le=1.0)
+    end_stop_stiffness_n_per_m: float = spec(2e5, assumed=True, gt=0.0, le=1e9)
+    end_stop_damping_n_s_per_m: float = spec(100.0, assumed=True, ge=0.0, le=1e6)
 
     def validate(self) -> None:
         if self.stribeck_friction_n and self.stribeck_friction_n < self.coulomb_friction_n:

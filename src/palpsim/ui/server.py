@@ -42,6 +42,11 @@ STATIC_DIR = Path(__file__).parent / "static"
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 RECORDING_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,120}\.h5$")
 """What a recording served under /recordings/ may be called (the names the server gives)."""
+MAX_CLIENTS = 16
+"""Open WebSocket connections at most: a trainer is a few tabs; more are refused (1013)."""
+GLOBAL_RATE_PER_S, GLOBAL_BURST = 1000.0, 2000.0
+"""Messages per second over all connections together (each connection also has its own
+bucket): many connections cannot add up to a flood that starves the haptic loop."""
 RESET_MIN_INTERVAL_S = 2.0
 """Resets are accepted only while the loop is faulted or stopped, at most one per this
 many seconds over all clients: one client cannot keep the shared loop down."""
@@ -134,6 +139,7 @@ class TrainerApp:
         self.clients: set[_Client] = set()
         self._n_clients = 0
         self._n_recordings = 0
+        self._global_limiter = RateLimiter(GLOBAL_RATE_PER_S, GLOBAL_BURST)
         self._last_reset_s = -math.inf
         self.loop_rate_hz = 0.0
         self.sent_states = 0
@@ -309,6 +315,9 @@ class TrainerApp:
                 and self._same_origin(ws)):
             await ws.close(code=1008)  # policy violation
             return
+        if len(self.clients) >= MAX_CLIENTS:
+            await ws.close(code=1013)  # try again later
+            return
         await ws.accept()
         self._n_clients += 1
         c = _Client(ws, self._n_clients)
@@ -322,7 +331,7 @@ class TrainerApp:
                 if msg["type"] == "websocket.disconnect":
                     break
                 text = msg.get("text")
-                if not c.limiter.allow():
+                if not (c.limiter.allow() and self._global_limiter.allow()):
                     now = time.monotonic()
                     if now - c.last_rate_error >= 0.5:  # do not answer a flood with a flood
                         c.last_rate_error = now
