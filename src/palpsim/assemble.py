@@ -24,7 +24,7 @@ from .params import DeviceConfig, ParameterError, preset
 from .runtime.rtcheck import check_duration, config_for_rate, parts_named, run_system
 
 __all__ = ["BACKENDS", "System", "build_system", "open_device", "rt_check", "run_backend",
-           "sim_system"]
+           "sim_system", "STALL_TIMEOUT_S"]
 
 BACKENDS = ("sim", "serial", "nidaq")
 
@@ -100,17 +100,26 @@ def rt_check(rate_hz: float, duration_s: float, config: DeviceConfig | None = No
                       realtime=realtime, max_lateness_s=None, handle_signals=True)
 
 
+STALL_TIMEOUT_S = 1.0
+"""A run against a backend ends in the safe state when no tick finished for this long
+(a device call that blocks; see ``ControlLoop(stall_timeout_s=...)``)."""
+
+
 def run_backend(backend: str, duration_s: float, config: DeviceConfig | None = None, *,
                 port: str | None = None, record: str | Path | None = None,
-                realtime: bool = True) -> dict:
+                realtime: bool = True, stall_timeout_s: float | None = STALL_TIMEOUT_S,
+                on_stall=None) -> dict:
     """The real-time loop (real controller, supervisor) against a backend; returns the summary.
 
-    Faults (device errors, watchdog, supervisor) end the run in the safe state
-    and are reported in the summary's ``fault``; the recording is closed.
+    Faults (device errors, watchdog, supervisor, a stalled device) end the run in the
+    safe state and are reported in the summary's ``fault``; the recording is closed.
+    ``on_stall(message)`` is called from the stall watchdog's thread after the safe
+    command was written (the CLI ends the process there).
     """
     cfg = config if config is not None else preset()
     s = build_system(cfg, open_device(backend, cfg, port))
     out = run_system(cfg, s.device, s.controller, s.supervisor, duration_s, record,
-                     realtime=realtime, handle_signals=True)
+                     realtime=realtime, handle_signals=True, stall_timeout_s=stall_timeout_s,
+                     on_stall=on_stall)
     out["backend"] = backend
     return out

@@ -331,3 +331,48 @@ def test_complex_string_or_bool_voltages_latch_command_invalid(volts):
     fault = assert_safe(dev, sup, FaultCause.COMMAND_INVALID)
     assert "real numbers" in fault.message
     assert all(w.dtype.kind == "f" for w in dev.writes)  # nothing but the safe command sent
+
+
+def test_frozen_sensors_while_the_valve_is_driven_hard_fault():
+    """All sensors frozen while the valve alternates 0.1 <-> 9.9 V: SENSOR_STUCK after
+    ``stuck_reads`` samples (the probe ran 50 s of this and nothing was raised)."""
+    dev, sup = make(stuck_reads=20)
+    for k in range(19):
+        sup.read()
+        sup.write(Command(np.array([0.1, 9.9]) if k % 2 else np.array([9.9, 0.1])))
+    assert not sup.faulted
+    sup.read()
+    sup.read()
+    fault = assert_safe(dev, sup, FaultCause.SENSOR_STUCK)
+    assert "unchanged for" in fault.message
+
+
+def test_quiet_sensors_at_neutral_and_noisy_sensors_under_drive_do_not_fault():
+    dev, sup = make(stuck_reads=20)
+    for _ in range(100):  # frozen readings, valve at neutral: a quiet rig at rest
+        sup.read()
+        sup.write(Command(np.array([5.0, 5.0])))
+    assert not sup.faulted
+    rng = np.random.default_rng(0)
+    for _ in range(100):  # driven hard, readings change (sensor noise)
+        dev.m.data[HEAD_PRESSURE] = P1_ZERO + rng.normal(0, 150, 2)
+        sup.read()
+        sup.write(Command(np.array([9.0, 1.0])))
+    assert not sup.faulted
+
+
+def test_the_simulated_device_never_looks_stuck():
+    """The simulated device's sensors have noise: a long run driven hard never trips."""
+    from palpsim.device.sim import SimDevice
+    from palpsim.params import preset
+
+    cfg = preset()
+    sup = SafetySupervisor(SimDevice(cfg), SafetyLimits.from_config(cfg, stuck_reads=10,
+                                                                    soft_limit_margin_m=0.0))
+    sup.open()
+    for k in range(200):
+        sup.read()
+        sup.write(Command(np.array([7.0, 3.0]) if (k // 20) % 2 else np.array([3.0, 7.0])))
+        if sup.faulted:
+            break
+    assert sup.fault is None or sup.fault.cause is not FaultCause.SENSOR_STUCK, sup.fault

@@ -2,6 +2,8 @@
 
 import os
 import signal
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -194,3 +196,52 @@ def test_with_the_real_safety_supervisor(tmp_path):
     assert sup.faulted and sup.fault.cause.value == "device_error"
     assert_safe(dev, rec.path, 39)
     rec.close()
+
+
+class BlockingDevice(FallbackDevice):
+    """A device whose read() blocks (a DAQ call with no timeout) after some reads."""
+
+    def __init__(self, cfg, block_at):
+        super().__init__(cfg)
+        self.block_at, self.reads = block_at, 0
+        self.release = threading.Event()
+        self.blocked = threading.Event()
+        self.written = []
+
+    def read(self):
+        self.reads += 1
+        if self.reads == self.block_at:
+            self.blocked.set()
+            self.release.wait(30.0)
+        return super().read()
+
+    def write(self, command):
+        self.written.append(np.array(command.valve_voltage_v))
+        super().write(command)
+
+
+def test_a_blocking_device_ends_in_the_safe_state_from_outside_the_loop():
+    """read() blocks: the stall watchdog (another thread) writes the safe command to the
+    raw device and calls on_stall while the loop thread is still stuck; once the call
+    returns, the run ends as a fault. Without it, nothing would reach the valve."""
+    dev = BlockingDevice(CFG, block_at=20)
+    stalls = []
+    loop = ControlLoop(dev, FallbackController(CFG), period_s=PERIOD, handle_signals=False,
+                       realtime=False, max_lateness_s=None, stall_timeout_s=0.2,
+                       on_stall=stalls.append)
+    out = {}
+    t = threading.Thread(target=lambda: out.setdefault("stats", loop.run(duration_s=5.0)))
+    t.start()
+    assert dev.blocked.wait(10.0)
+    n_before = len(dev.written)
+    deadline = time.monotonic() + 5.0
+    while not stalls and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert stalls and "stalled" in stalls[0]  # reported while read() still blocks
+    assert len(dev.written) == n_before + 1
+    np.testing.assert_array_equal(dev.written[-1], Command.safe(2, 5.0).valve_voltage_v)
+    dev.release.set()
+    t.join(10.0)
+    stats = out["stats"]
+    assert stats.stop_reason == "fault:stalled" and "no tick finished" in stats.fault
+    np.testing.assert_array_equal(dev.written[-1], Command.safe(2, 5.0).valve_voltage_v)

@@ -37,7 +37,7 @@ def test_run_sim_backend_with_recording(tmp_path):
     assert d.meta["stats_stop_reason"] == "completed"
     assert (d.meta["device"], d.meta["controller"], d.meta["supervisor"]) == (
         "SimDevice", "ForceController", "SafetySupervisor")
-    assert any("stuck" in n for n in res["not_checked"])
+    assert res["not_checked"] == []  # the run has its stall watchdog
     assert (res["device"], res["controller"], res["supervisor"]) == (
         "SimDevice", "ForceController", "SafetySupervisor")
 

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 from ..assemble import BACKENDS
@@ -91,9 +93,17 @@ def cmd_run(args) -> int:
     from ..assemble import run_backend
     from ..device.contract import DeviceError
     output_file(args.record, "--record", force=args.force)
+
+    def end_stalled(message: str) -> None:
+        # the safe command is written; the blocked device call may never return
+        print(f"palpsim run: FAULT: {message}; the valves were set to neutral", file=sys.stderr,
+              flush=True)
+        time.sleep(0.5)  # a call that returns after all ends the run normally
+        os._exit(3)
+
     try:
         res = run_backend(args.backend, args.duration, config_of(args), port=args.port,
-                          record=args.record)
+                          record=args.record, on_stall=end_stalled)
     except DeviceError as exc:
         raise ParameterError(f"--backend {args.backend}: {exc}") from None
     _print_summary(res, args.json)

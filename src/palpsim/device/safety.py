@@ -53,6 +53,7 @@ class FaultCause(enum.Enum):
     FORCE_LIMIT = "force_limit"  # generation force from the pressures beyond max_force_n
     STROKE_LIMIT = "stroke_limit"  # |position| beyond the soft limit
     COMMAND_INVALID = "command_invalid"  # NaN, wrong shape or out-of-range valve voltage
+    SENSOR_STUCK = "sensor_stuck"  # readings frozen while the valve was driven hard
     WATCHDOG = "watchdog"  # no successful read for longer than watchdog_timeout_s
     DEVICE_ERROR = "device_error"  # the inner device raised DeviceError
 
@@ -120,6 +121,14 @@ class SafetyLimits:
         Largest plausible encoder change between two reads (m); beyond is POSITION_JUMP.
     watchdog_timeout_s : float
         Longest time (s) between successful reads, checked by ``tick(now_s)``.
+    stuck_reads : int
+        Consecutive bit-identical samples (every channel) after which, if the valve
+        was commanded at least ``stuck_command_v`` away from neutral meanwhile, the
+        sensors are taken as frozen (SENSOR_STUCK). Real sensors have noise and a
+        hard-driven valve moves the pressure within milliseconds: a sample that
+        repeats to the last bit is a dead DAQ or a replayed frame. 0 disables it.
+    stuck_command_v : float
+        The command deviation from neutral (V) the sensors must respond to.
     """
 
     head_area_m2: float = _PAPER_HEAD_AREA_M2
@@ -137,6 +146,8 @@ class SafetyLimits:
     max_acceleration_m_per_s2: float = 50.0 * 9.80665
     max_position_jump_m: float = 5e-3
     watchdog_timeout_s: float = 0.05
+    stuck_reads: int = 50
+    stuck_command_v: float = 2.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -154,6 +165,9 @@ class SafetyLimits:
             if not getattr(self, name) >= 0.0:
                 raise ParameterError(
                     f"SafetyLimits.{name}: must be >= 0, got {getattr(self, name)!r}")
+        if not (isinstance(self.stuck_reads, int) and self.stuck_reads >= 0):
+            raise ParameterError("SafetyLimits.stuck_reads: must be an integer >= 0, "
+                                 f"got {self.stuck_reads!r}")
         if not (isinstance(self.force_limit_ticks, int) and self.force_limit_ticks >= 1):
             raise ParameterError("SafetyLimits.force_limit_ticks: must be an integer >= 1, "
                                  f"got {self.force_limit_ticks!r}")
@@ -202,6 +216,8 @@ class SafetyLimits:
             min_pressure_pa=0.5 * cfg.pneumatic.atmospheric_pressure_pa,
             max_pressure_pa=cfg.sensors.pressure_max_pa,
             watchdog_timeout_s=max_missed_ticks * cfg.controller.control_period_s,
+            # frozen for 0.25 s (at least 10 samples) while driven hard
+            stuck_reads=max(10, int(round(0.25 / cfg.controller.control_period_s))),
         )
         values.update(overrides)
         return cls(**values)
@@ -245,6 +261,9 @@ class SafetySupervisor:
         self._last_ok_read_s = math.nan  # tick time of the last successful read
         self._prev_position_m: list[float] | None = None
         self._over_force_ticks = 0
+        self._last_sample: np.ndarray | None = None
+        self._same_reads = 0  # consecutive bit-identical samples
+        self._drive_v = 0.0  # largest |command - neutral| sent during that streak
 
     # -- status --------------------------------------------------------------
     @property
@@ -266,6 +285,7 @@ class SafetySupervisor:
         """
         fault, self.fault = self.fault, None
         self._prev_position_m = None
+        self._last_sample, self._same_reads, self._drive_v = None, 0, 0.0
         self._last_ok_read_s = math.nan
         self._over_force_ticks = 0
         return fault
@@ -287,7 +307,7 @@ class SafetySupervisor:
         except DeviceError as exc:
             self._trip(FaultCause.DEVICE_ERROR, f"read: {exc}")
             raise
-        problem = self._check_measurement(m)
+        problem = self._check_measurement(m) or self._check_stuck(m.data)
         if problem is None:
             self._last_ok_read_s = self._now_s
         elif self.fault is None:
@@ -303,6 +323,8 @@ class SafetySupervisor:
                 return
         else:
             command = self._safe
+        dev = float(np.max(np.abs(command.valve_voltage_v - self.neutral_voltage_v)))
+        self._drive_v = max(self._drive_v, dev)
         try:
             self.device.write(command)
         except DeviceError as exc:
@@ -390,6 +412,26 @@ class SafetySupervisor:
 
     _SENSORS = (("head_pressure_pa", HEAD_PRESSURE), ("rod_pressure_pa", ROD_PRESSURE),
                 ("position_m", POSITION), ("acceleration_m_per_s2", ACCELERATION))
+
+    def _check_stuck(self, d: np.ndarray) -> tuple[FaultCause, str] | None:
+        """Frozen sensors: ``stuck_reads`` bit-identical samples while the valve was
+        driven at least ``stuck_command_v`` from neutral."""
+        lim = self.limits
+        if lim.stuck_reads == 0:
+            return None
+        if self._last_sample is None or self._last_sample.shape != d.shape:
+            self._last_sample = d.copy()
+            return None
+        if np.array_equal(d, self._last_sample, equal_nan=True):
+            self._same_reads += 1
+        else:
+            np.copyto(self._last_sample, d)
+            self._same_reads, self._drive_v = 0, 0.0
+        if self._same_reads >= lim.stuck_reads and self._drive_v >= lim.stuck_command_v:
+            return FaultCause.SENSOR_STUCK, (
+                f"sensor: every reading unchanged for {self._same_reads} samples while the "
+                f"valve was driven {self._drive_v:.3g} V from neutral (stuck sensors or DAQ)")
+        return None
 
     def _check_nan(self, d: np.ndarray) -> tuple[FaultCause, str] | None:
         for name, row in self._SENSORS:  # the force sensor may be NaN: not fitted

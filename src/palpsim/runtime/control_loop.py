@@ -11,6 +11,7 @@ flushes the recording.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -76,6 +77,15 @@ class ControlLoop:
         ``reference(t_s, out)`` fills the force reference (N) for time ``t_s``.
     max_lateness_s : float, optional
         Lateness watchdog (s), default 5 periods; ``None`` = off.
+    stall_timeout_s : float, optional
+        Stall watchdog (s, wall time), off by default: a thread outside the loop
+        writes the safe command straight to the raw device when no tick has
+        finished for this long (a ``read()`` or ``write()`` that blocks), stops
+        the loop, and calls ``on_stall(message)``. The supervisor's own watchdog
+        cannot do this: it runs in the blocked thread.
+    on_stall : callable, optional
+        Called from the watchdog thread after the safe command (the CLI ends the
+        process there, since the blocked call may never return).
     **loop_kw
         ``realtime``, ``cpu``, ``handle_signals``, ``window`` for ``FixedRateLoop``.
     """
@@ -84,8 +94,14 @@ class ControlLoop:
                  clock: Clock | None = None, supervisor: Any = None,
                  recorder: Recorder | None = None, bus: StateBus | None = None,
                  reference: Callable[[float, np.ndarray], None] | None = None,
-                 max_lateness_s: float | None | str = "default", **loop_kw: Any) -> None:
+                 max_lateness_s: float | None | str = "default",
+                 stall_timeout_s: float | None = None,
+                 on_stall: Callable[[str], None] | None = None, **loop_kw: Any) -> None:
         self.device = device
+        self.stall_timeout_s = stall_timeout_s
+        self.on_stall = on_stall
+        self.stalled: str | None = None
+        self._progress_ns = 0
         self.io = supervisor if supervisor is not None else device
         self.supervisor = supervisor
         self.controller = controller
@@ -174,8 +190,18 @@ class ControlLoop:
                     bf["force_n"][:] = arrays[0]
                 bf["reference_force_n"][:] = ref if arrays[2] is None else arrays[2]
                 bus.publish()
+            self._progress_ns = time.monotonic_ns()
 
-        stats = loop.run(tick, duration_s=duration_s, n_ticks=n_ticks, safe=self._safe)
+        self._progress_ns = time.monotonic_ns()
+        watchdog = self._start_stall_watchdog()
+        try:
+            stats = loop.run(tick, duration_s=duration_s, n_ticks=n_ticks, safe=self._safe)
+        finally:
+            if watchdog is not None:
+                watchdog.set()
+        if self.stalled is not None:
+            stats.fault = self.stalled
+            stats.stop_reason = "fault:stalled"
         if sup is not None and getattr(sup, "faulted", False) and stats.fault is None:
             stats.fault = f"supervisor: {_fault_text(sup)}"
         if self.safe_error:
@@ -184,6 +210,31 @@ class ControlLoop:
 
     def stop(self, reason: str = "stopped") -> None:
         self.loop.stop(reason)
+
+    def _start_stall_watchdog(self) -> threading.Event | None:
+        """The stall watchdog thread (see ``stall_timeout_s``); returns its stop event."""
+        if self.stall_timeout_s is None:
+            return None
+        done = threading.Event()
+        limit_ns = int(self.stall_timeout_s * 1e9)
+
+        def watch() -> None:
+            while not done.wait(self.stall_timeout_s / 4):
+                quiet = time.monotonic_ns() - self._progress_ns
+                if quiet > limit_ns:
+                    self.stalled = (f"stalled: no tick finished for {quiet / 1e9:.3g} s "
+                                    f"(limit {self.stall_timeout_s:g} s): the device blocked")
+                    try:
+                        self.device.write(self.safe_command)  # straight to the raw device
+                        self.safe_writes += 1
+                    except Exception as exc:  # noqa: BLE001 - report, still stop
+                        self.safe_error = f"{type(exc).__name__}: {exc}"
+                    self.loop.stop("fault:stalled")
+                    if self.on_stall is not None:
+                        self.on_stall(self.stalled)
+                    return
+        threading.Thread(target=watch, name="palpsim-stall-watchdog", daemon=True).start()
+        return done
 
     def _safe(self) -> None:
         """Valves to neutral (straight to the raw device), then flush the recording."""

@@ -21,13 +21,11 @@ from .control_loop import ControlLoop, bus_layout, recorder_channels
 from .loop import LoopStats
 from .recorder import Recorder
 
-NOT_CHECKED = (
-    "a sensor stuck at a plausible value (readings frozen while the valve moves)",
-    "a device read() that blocks: the watchdog runs in the loop's own thread",
-)
-"""What the supervisor does not detect (yet), named in every run summary (docs/safety.md)."""
+BLOCKING_NOT_CHECKED = ("a device call that blocks: no stall watchdog in this run (the "
+                        "supervisor's own watchdog runs in the loop's thread)")
+"""Named in a run summary (``not_checked``) when the run has no stall watchdog."""
 
-__all__ = ["NOT_CHECKED", "check_duration", "config_for_rate", "parts_named", "run_system",
+__all__ = ["BLOCKING_NOT_CHECKED", "check_duration", "config_for_rate", "parts_named", "run_system",
            "warm_up"]
 
 
@@ -125,7 +123,8 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
     duration_s = check_duration(duration_s)
     stats, _ = _run(cfg, device, controller, supervisor, duration_s, record, **loop_kw)
     return _summary(stats, duration_s=duration_s, **parts_named(device, controller, supervisor),
-                    record=str(record) if record else None, not_checked=list(NOT_CHECKED))
+                    record=str(record) if record else None,
+                    not_checked=[] if loop_kw.get("stall_timeout_s") else [BLOCKING_NOT_CHECKED])
 
 
 def _run(cfg, dev, ctl, sup, duration_s, record, **loop_kw) -> tuple[LoopStats, ControlLoop]:
