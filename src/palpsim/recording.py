@@ -24,7 +24,8 @@ import numpy as np
 
 from . import __version__
 
-__all__ = ["CHANNELS", "SCHEMA", "Recording", "file_attrs", "load_recording"]
+__all__ = ["CHANNELS", "SCHEMA", "Recording", "RecordingSpaceError", "ensure_space",
+           "file_attrs", "load_recording"]
 
 SCHEMA = "palpsim-recording/1"
 
@@ -54,6 +55,31 @@ CHANNELS: dict[str, tuple[str, str, str]] = {
     "lateness_s": ("s", "runtime", "loop: tick start after its deadline"),
     "device_time_s": ("s", "runtime", "loop: the device's time stamp of the sample"),
 }
+
+
+class RecordingSpaceError(OSError):
+    """Not enough free disk space to write a recording safely.
+
+    Raised before HDF5 runs out of space: an HDF5 file that hits ENOSPC in the
+    middle of a write cannot be closed cleanly (and crashes the process at exit).
+    """
+
+
+SPACE_MARGIN_BYTES = 1 << 20
+"""Free space kept on the disk beyond what a write needs (HDF5 metadata, superblock)."""
+
+
+def ensure_space(path: str | Path, nbytes: int) -> None:
+    """RecordingSpaceError unless ``nbytes`` plus a margin fit on ``path``'s disk."""
+    import os
+
+    folder = Path(path).parent if not Path(path).is_dir() else Path(path)
+    st = os.statvfs(folder)
+    free = st.f_bavail * st.f_frsize
+    need = int(nbytes) + SPACE_MARGIN_BYTES
+    if free < need:
+        raise RecordingSpaceError(28, f"disk full: {free} bytes free on {folder}, "
+                                      f"{need} needed for the recording")
 
 
 def check_channel(name: str, unit: str) -> None:
@@ -125,6 +151,7 @@ class Recording:
         path.parent.mkdir(parents=True, exist_ok=True)
         for name in self.channels:
             check_channel(name, self.units.get(name, ""))
+        ensure_space(path, self.time_s.nbytes + sum(a.nbytes for a in self.channels.values()))
         with h5py.File(path, "w") as f:
             d = f.create_dataset("time_s", data=self.time_s)
             d.attrs["unit"] = "s"

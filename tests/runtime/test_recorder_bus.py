@@ -189,3 +189,37 @@ def test_docs_list_exactly_the_schema():
     text = (Path(__file__).resolve().parents[2] / "docs" / "recording.md").read_text()
     rows = dict(re.findall(r"^\| `(\w+)` \| ([^|]+) \|", text, re.M))
     assert {k: v.strip() for k, v in rows.items()} == {k: u for k, (u, _, _) in CHANNELS.items()}
+
+
+def test_a_full_disk_ends_the_recording_cleanly(tmp_path, monkeypatch):
+    """Free space runs out: the recorder stops before HDF5 meets ENOSPC (which leaves a
+    file that crashes the process at close), raises one OSError, and every row flushed
+    before stays readable."""
+    import os
+
+    from palpsim.recording import SPACE_MARGIN_BYTES, RecordingSpaceError
+
+    real = os.statvfs
+    free = {"bytes": 10 * SPACE_MARGIN_BYTES}
+
+    class Vfs:
+        def __init__(self, p):
+            st = real(p)
+            self.f_frsize = st.f_frsize
+            self.f_bavail = free["bytes"] // st.f_frsize
+
+    monkeypatch.setattr(os, "statvfs", Vfs)  # the environment: a disk filling up
+    path = tmp_path / "r.h5"
+    rec = Recorder(path, {"encoder_position_m": ((2,), "m")}, sample_period_s=1e-3,
+                   flush_interval_s=0.01)
+    with pytest.raises(RecordingSpaceError, match="disk full"):
+        for i in range(100_000):
+            rec.append(time_s=i * 1e-3, encoder_position_m=(i, -i))
+            if i == 55:
+                free["bytes"] = SPACE_MARGIN_BYTES  # the disk is (almost) full now
+    assert rec.closed
+    rec.close()  # harmless
+    monkeypatch.setattr(os, "statvfs", real)
+    d = load_recording(path)
+    assert 50 <= len(d.time_s) <= 60
+    np.testing.assert_array_equal(d["encoder_position_m"][:, 0], np.arange(len(d.time_s)))

@@ -53,6 +53,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ParameterError, UserError, FileNotFoundError, IsADirectoryError) as exc:
         print(f"palpsim {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a full disk, a vanished folder: one line, no traceback
+        print(f"palpsim {args.command}: error: {exc.strerror or exc}"
+              + (f" ({exc.filename})" if getattr(exc, "filename", None) else ""),
+              file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"palpsim {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -177,7 +177,10 @@ class ControlLoop:
                 rb_u[r] = cmd.valve_voltage_v
                 for buf, a in rb_ctl:
                     buf[r] = a
-                rec.end_row()
+                try:
+                    rec.end_row()
+                except OSError as exc:  # disk full (checked before HDF5 fails) or gone
+                    raise LoopFault("recorder", str(exc)) from exc
             if bus is not None:
                 bf["time_s"][...] = t_s
                 bf["tick"][...] = k
@@ -250,7 +253,10 @@ class ControlLoop:
                 self.bus.field("valve_voltage_v")[:] = self.safe_command.valve_voltage_v
                 self.bus.publish()
             if self.recorder is not None:
-                self.recorder.flush()
+                try:
+                    self.recorder.flush()
+                except OSError as exc:  # a full disk: the rows flushed before stay readable
+                    self.loop.stats.notes.append(f"recording ended early: {exc}")
 
 
 def _fault_text(sup: Any) -> str:

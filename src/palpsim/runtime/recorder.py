@@ -26,7 +26,13 @@ from typing import Any
 import h5py
 import numpy as np
 
-from ..recording import check_channel, file_attrs, load_recording
+from ..recording import (
+    RecordingSpaceError,
+    check_channel,
+    ensure_space,
+    file_attrs,
+    load_recording,
+)
 
 __all__ = ["Recorder", "replay"]
 
@@ -91,6 +97,7 @@ class Recorder:
             self._ds.append(ds)
             self._buf[name] = np.full((self.chunk_rows, *shape), np.nan)
         self._bufs = list(self._buf.values())
+        self._chunk_bytes = sum(b.nbytes for b in self._bufs)
         f.swmr_mode = True  # from here on the file is readable at every flush
         self._row = 0
         self.rows_written = 0
@@ -124,6 +131,13 @@ class Recorder:
 
     def _write_chunk(self) -> None:
         n, k = self.rows_written, self._row
+        try:  # before HDF5 meets a full disk: it cannot close such a file cleanly
+            ensure_space(self.path, 2 * self._chunk_bytes)
+        except RecordingSpaceError:
+            self._row = 0
+            self._file.close()  # what was flushed stays readable
+            self.closed = True
+            raise
         for ds, buf in zip(self._ds, self._bufs):
             ds.resize(n + k, axis=0)
             ds[n:n + k] = buf[:k]
