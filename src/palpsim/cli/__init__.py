@@ -31,8 +31,16 @@ class UserError(Exception):
     """An error caused by the user's input; printed as one line."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """Bad arguments are one line on stderr (``palpsim CMD: error: ...``), exit 2, like
+    every other refusal; ``-h`` shows the usage."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} -h)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="palpsim",
         description="Pneumatic haptic breast-palpation simulator (Takaiwa et al. 2014).")
     parser.add_argument("--version", action="version", version=f"palpsim {__version__}")
@@ -44,7 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # -h, --version, or a bad argument (one line printed)
+        return int(exc.code or 0)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

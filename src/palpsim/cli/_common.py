@@ -35,9 +35,9 @@ def bounded(low: float, high: float, *, integer: bool = False,
             raise argparse.ArgumentTypeError(f"expected {kind}, got {text[:40]!r}") from None
         ok = (low < v if low_open else low <= v) and v <= high
         if not ok or (not integer and not math.isfinite(v)):
-            lo = f"({low:g}" if low_open else f"[{low:g}"
+            lo_s, hi_s = (f"{low}", f"{high}") if integer else (f"{low:g}", f"{high:g}")
             raise argparse.ArgumentTypeError(f"{text[:40]} is out of range, allowed "
-                                             f"{lo}, {high:g}]")
+                                             f"{'(' if low_open else '['}{lo_s}, {hi_s}]")
         return v
     return parse
 

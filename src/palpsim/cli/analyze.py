@@ -16,7 +16,7 @@ def register(sub) -> None:
     add_config_argument(a)
     a.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     a.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
-    a.add_argument("--gain-ratio", type=bounded(1.0, 100.0, low_open=True),
+    a.add_argument("--gain-ratio", type=bounded(1.0, 100.0),
                    default=2.0, metavar="R",
                    help="robust Tq for plant gain Kp scaled in [1/R, R] (default 2)")
     a.add_argument("--validate", action="store_true",
@@ -55,10 +55,7 @@ def cmd_analyze(args) -> int:
     if args.plots:
         output_dir(args.plots, "--plots")
     from ..analysis.summary import analyze_config, recommend
-    from ..params import ParameterError
 
-    if not (math.isfinite(args.gain_ratio) and args.gain_ratio >= 1.0):
-        raise ParameterError(f"--gain-ratio: must be >= 1, got {args.gain_ratio!r}")
     cfg = config_of(args)
     res = analyze_config(cfg, args.gain_ratio, sweeps=not args.quick, zwidth=not args.quick)
     if args.validate:
