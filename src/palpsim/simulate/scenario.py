@@ -32,9 +32,16 @@ from ..params import ParameterError
 from ..params.schema import StrictModel, validate
 from ..tissue.schema import CaseSchema
 
-Axes = Annotated[list[float], Field(min_length=1, max_length=3)]
+Length = Annotated[float, Field(ge=-0.1, le=0.1)]
+"""A position or distance of the finger (m): the workspace is 50 mm across."""
+Axes = Annotated[list[Length], Field(min_length=1, max_length=3)]
 """One value per axis (m)."""
 AxisIndex = Annotated[int, Field(ge=0, le=2)]
+Frequency = Annotated[float, Field(gt=0.0, le=100.0)]
+"""A palpation or reference frequency (Hz): the force loop's bandwidth is a few Hz."""
+Duration = Annotated[float, Field(gt=0.0, le=3600.0)]
+Force = Annotated[float, Field(ge=-100.0, le=100.0)]
+"""A fingertip force (N): tens of newtons at most."""
 
 
 class HoldSchema(StrictModel):
@@ -45,17 +52,17 @@ class HoldSchema(StrictModel):
 
 class SinusoidSchema(StrictModel):
     kind: Literal["sinusoid"]
-    amplitude_m: float = 0.015
-    frequency_hz: float = 1.0
+    amplitude_m: Length = 0.015
+    frequency_hz: Frequency = 1.0
     axis: AxisIndex = 0
     center_m: Axes = [0.0, 0.0]
-    fade_in_s: float = 0.5
+    fade_in_s: Annotated[float, Field(ge=0.0, le=3600.0)] = 0.5
 
 
 class ForceRampSchema(StrictModel):
     kind: Literal["force_ramp"]
-    peak_force_n: float = 5.0
-    duration_s: float = 4.0
+    peak_force_n: Force = 5.0
+    duration_s: Duration = 4.0
     axis: AxisIndex = 0
     position_m: Axes = [0.0, 0.0]
 
@@ -63,19 +70,19 @@ class ForceRampSchema(StrictModel):
 class PushIntoSchema(StrictModel):
     kind: Literal["push_into"]
     axis: AxisIndex
-    start_m: float
-    depth_m: float
-    duration_s: Annotated[float, Field(gt=0.0)]
-    hold_s: Annotated[float, Field(ge=0.0)] = 0.5
+    start_m: Length
+    depth_m: Length
+    duration_s: Duration
+    hold_s: Annotated[float, Field(ge=0.0, le=3600.0)] = 0.5
 
 
 class TraceCircleSchema(StrictModel):
     kind: Literal["trace_circle"]
     center_m: Axes
-    radius_m: Annotated[float, Field(gt=0.0)]
-    period_s: Annotated[float, Field(gt=0.0)]
-    start_angle_rad: float = float(np.pi)
-    approach_s: Annotated[float, Field(ge=0.0)] = 1.0
+    radius_m: Annotated[float, Field(gt=0.0, le=0.1)]
+    period_s: Duration
+    start_angle_rad: Annotated[float, Field(ge=-100.0, le=100.0)] = float(np.pi)
+    approach_s: Annotated[float, Field(ge=0.0, le=3600.0)] = 1.0
 
 
 OperatorSchema = Annotated[HoldSchema | SinusoidSchema | ForceRampSchema | PushIntoSchema
@@ -87,9 +94,9 @@ _OPERATORS = {"hold": Hold, "sinusoid": Sinusoid, "force_ramp": ForceRamp,
 
 class ReferenceSchema(StrictModel):
     kind: Literal["none", "step", "sine"] = "none"
-    amplitude_n: float = 0.0
-    frequency_hz: float = 1.0
-    start_s: float = 0.0
+    amplitude_n: Force = 0.0
+    frequency_hz: Frequency = 1.0
+    start_s: Annotated[float, Field(ge=0.0, le=3600.0)] = 0.0
     axes: Annotated[list[AxisIndex], Field(max_length=3)] = [0, 1]
 
 
