@@ -79,7 +79,7 @@ def test_every_bad_configuration_is_refused_by_simulate(tmp_path, capsys):
     """All fields x all bad values through the cheapest command."""
     f, out = tmp_path / "c.toml", tmp_path / "out"
     tried = 0
-    for name, section, key, v in CONFIGS:
+    for _name, section, key, v in CONFIGS:
         if not _write_config(f, section, key, v):
             continue
         tried += 1
@@ -93,7 +93,7 @@ def test_every_command_refuses_bad_configurations_before_any_work(command, tmp_p
     """A seeded sample of the corpus through each command that reads --config."""
     rng = random.Random(13)
     f, out = tmp_path / "c.toml", tmp_path / "out"
-    for name, section, key, v in rng.sample(CONFIGS, 40):
+    for _name, section, key, v in rng.sample(CONFIGS, 40):
         if not _write_config(f, section, key, v):
             continue
         argv = [a.replace("{out}", str(out)) for a in command] + ["--config", str(f)]
