@@ -232,7 +232,7 @@ def test_a_blocking_device_ends_in_the_safe_state_from_outside_the_loop():
     out = {}
     t = threading.Thread(target=lambda: out.setdefault("stats", loop.run(duration_s=5.0)))
     t.start()
-    assert dev.blocked.wait(10.0)
+    assert dev.blocked.wait(10.0), out  # the loop reached the blocking read
     n_before = len(dev.written)
     deadline = time.monotonic() + 5.0
     while not stalls and time.monotonic() < deadline:

@@ -330,3 +330,42 @@ def test_connections_are_capped_and_the_server_stays_live(server):
             await _until(ws, "pong")
         return refused
     assert _run(go())
+
+
+def test_abuse_across_connections_keeps_the_loop_rate_and_the_server_live(server):
+    """A baseline of the loop rate, then 8 connections flooding (hostile, oversize and
+    reset messages) while a quiet client pings: the loop keeps its rate (within 20 % of
+    the baseline taken in this test) and the quiet client is answered within 1 s."""
+    async def rate(ws, seconds):
+        vals, t_end = [], asyncio.get_running_loop().time() + seconds
+        while asyncio.get_running_loop().time() < t_end:
+            m = json.loads(await ws.recv())
+            if m["type"] == "state" and m.get("loop_rate_hz"):
+                vals.append(m["loop_rate_hz"])
+        return sorted(vals)[len(vals) // 2] if vals else 0.0
+
+    async def flood(i):
+        msgs = ['{"type": "reset"}', '{"type": "finger", "position_m": [NaN, 0]}',
+                '{"type": "ping", "pad": "' + "x" * 60000 + '"}', '[' * 50 + ']' * 50,
+                '{"type": "finger", "position_m": [0.0, 0.0]}']
+        async with websockets.connect(server.ws_url, max_size=1 << 22) as ws:
+            for k in range(400):
+                await ws.send(msgs[(i + k) % len(msgs)])
+            await asyncio.sleep(0.5)
+
+    async def go():
+        async with websockets.connect(server.ws_url) as quiet:
+            await _until(quiet, "init")
+            base = await rate(quiet, 1.5)
+            floods = [asyncio.create_task(flood(i)) for i in range(8)]
+            await asyncio.sleep(0.3)
+            during = await rate(quiet, 1.5)
+            t0 = asyncio.get_running_loop().time()
+            await quiet.send('{"type": "ping"}')
+            await _until(quiet, "pong", timeout=5.0)
+            ping_s = asyncio.get_running_loop().time() - t0
+            await asyncio.gather(*floods)
+            return base, during, ping_s
+    base, during, ping_s = _run(go())
+    assert base > 0 and during >= 0.8 * base, (base, during)
+    assert ping_s < 1.0, ping_s

@@ -145,6 +145,8 @@ class ControlLoop:
         t_start_ns = clock.now_ns()
 
         def tick(k: int, t_s: float) -> None:
+            if not self._progress_ns:  # the stall watchdog counts from the first tick
+                self._progress_ns = time.monotonic_ns()
             try:
                 if sup is not None:
                     now_s = (clock.now_ns() - t_start_ns) / NS_PER_S
@@ -195,7 +197,7 @@ class ControlLoop:
                 bus.publish()
             self._progress_ns = time.monotonic_ns()
 
-        self._progress_ns = time.monotonic_ns()
+        self._progress_ns = 0  # set by the first tick: entering the loop (gc) is not a stall
         watchdog = self._start_stall_watchdog()
         try:
             stats = loop.run(tick, duration_s=duration_s, n_ticks=n_ticks, safe=self._safe)
@@ -223,8 +225,9 @@ class ControlLoop:
 
         def watch() -> None:
             while not done.wait(self.stall_timeout_s / 4):
-                quiet = time.monotonic_ns() - self._progress_ns
-                if quiet > limit_ns:
+                last = self._progress_ns
+                quiet = time.monotonic_ns() - last
+                if last and quiet > limit_ns:
                     self.stalled = (f"stalled: no tick finished for {quiet / 1e9:.3g} s "
                                     f"(limit {self.stall_timeout_s:g} s): the device blocked")
                     try:

@@ -44,7 +44,7 @@ RECORDING_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,120}\.h5$")
 """What a recording served under /recordings/ may be called (the names the server gives)."""
 MAX_CLIENTS = 16
 """Open WebSocket connections at most: a trainer is a few tabs; more are refused (1013)."""
-GLOBAL_RATE_PER_S, GLOBAL_BURST = 1000.0, 2000.0
+GLOBAL_RATE_PER_S, GLOBAL_BURST = 400.0, 800.0
 """Messages per second over all connections together (each connection also has its own
 bucket): many connections cannot add up to a flood that starves the haptic loop."""
 RESET_MIN_INTERVAL_S = 2.0
