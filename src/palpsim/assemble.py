@@ -5,9 +5,10 @@ this module is the one place that names concrete parts: the simulated device
 or a hardware backend, :class:`palpsim.control.ForceController` and
 :class:`palpsim.device.safety.SafetySupervisor`. The runtime
 (:func:`palpsim.runtime.rtcheck.run_system`, :class:`palpsim.runtime.ControlLoop`)
-and the trainer receive them; they import no concrete device. Every part is
-imported at the top: a missing part fails loudly at import, there is no
-stand-in.
+and the trainer receive them; they import no concrete device. The simulated
+device, the controller and the supervisor are imported at the top (a missing
+one fails loudly at import; there is no stand-in); the serial and NI-DAQmx
+backends when asked for, since they need pyserial or the vendor SDK.
 """
 
 from __future__ import annotations

@@ -376,3 +376,12 @@ def test_the_simulated_device_never_looks_stuck():
         if sup.faulted:
             break
     assert sup.fault is None or sup.fault.cause is not FaultCause.SENSOR_STUCK, sup.fault
+
+
+@pytest.mark.parametrize("now", [math.nan, math.inf, "later"])
+def test_check_watchdog_with_a_broken_time_stamp_faults_too(now):
+    dev, sup = make(watchdog_timeout_s=0.02)
+    sup.tick(0.0)
+    sup.read()
+    assert sup.check_watchdog(now)
+    assert "not a finite number" in assert_safe(dev, sup, FaultCause.WATCHDOG).message

@@ -27,10 +27,6 @@ COMMAND_MODULES = [
 ]
 
 
-class UserError(Exception):
-    """An error caused by the user's input; printed as one line."""
-
-
 class _Parser(argparse.ArgumentParser):
     """Bad arguments are one line on stderr (``palpsim CMD: error: ...``), exit 2, like
     every other refusal; ``-h`` shows the usage."""
@@ -61,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         rc = args.func(args)
-    except (ParameterError, UserError, FileNotFoundError, IsADirectoryError) as exc:
+    except (ParameterError, FileNotFoundError, IsADirectoryError) as exc:
         print(f"palpsim {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # a full disk, a vanished folder: one line, no traceback

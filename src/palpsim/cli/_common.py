@@ -43,7 +43,7 @@ def bounded(low: float, high: float, *, integer: bool = False,
 
 
 DURATION_S = (0.01, 3600.0)
-"""Run lengths a command accepts (s): at least 10 ms (two control periods of the
+"""Run lengths a command accepts (s): more than 10 ms (two control periods of the
 preset), at most an hour (3.6 million rows at 1 kHz)."""
 SEED = (0, 2**63 - 1)
 """Seeds of numpy's generators."""

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import sys
 
-from ..params import ParameterError
 from ..ui.app import DEFAULT_HOST, DEFAULT_PORT, build_app
-from ._common import add_config_argument, bounded, config_of
+from ._common import add_config_argument, bounded, config_of, output_dir
 
 __all__ = ["register", "cmd_serve"]
 
@@ -36,8 +35,8 @@ def cmd_serve(args) -> int:
 
     from ..ui.server import NodeModulesMissing
 
-    if not 0 < args.port < 65536:
-        raise ParameterError(f"--port: {args.port} is not a TCP port")
+    output_dir(args.record_dir, "--record-dir")
+    output_dir(args.cases_dir, "--cases-dir")
     cfg = config_of(args)
     try:
         web = build_app(host=args.host, token=args.token, config=cfg, case=args.case,

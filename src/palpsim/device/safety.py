@@ -364,6 +364,13 @@ class SafetySupervisor:
 
         Returns ``faulted``. Does not advance time (see :meth:`tick`).
         """
+        try:
+            finite = math.isfinite(float(now_s))
+        except (TypeError, ValueError):
+            finite = False
+        if self.fault is None and not finite:  # a broken clock must not disable it
+            self._trip(FaultCause.WATCHDOG, f"watchdog: time stamp {now_s!r} is not a "
+                                            "finite number")
         if self.fault is None and not math.isnan(self._last_ok_read_s):
             gap = now_s - self._last_ok_read_s
             if gap > self.limits.watchdog_timeout_s:

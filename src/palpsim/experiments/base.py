@@ -75,13 +75,6 @@ def resolve_config(cfg: DeviceConfig | None) -> DeviceConfig:
     return preset() if cfg is None else cfg
 
 
-def within(value: float, paper: float, rel_tol: float) -> str:
-    """Verdict of a number against the paper's, relative tolerance ``rel_tol``."""
-    if value is None or not math.isfinite(value):
-        return "differs"
-    return "agrees" if abs(value - paper) <= rel_tol * abs(paper) else "differs"
-
-
 AXES = ("x", "y", "z")
 
 

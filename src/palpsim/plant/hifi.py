@@ -81,9 +81,11 @@ def piston_force_n(head_pressure_pa, rod_pressure_pa, head_area_m2, annulus_area
                    atmospheric_pressure_pa, rod_area_m2):
     """Generation force of the cylinder (N): fg = p1 A1 - p2 A2 - p_atm A_rod.
 
-    The one place this force balance is written: the plant, the controller's
-    force from the pressure sensors, the safety supervisor and the operating
-    points all call it. Compiled, and callable from Python on floats or arrays.
+    The one definition of this force balance: the controller's force from the
+    pressure sensors, the safety supervisor and the operating points call it; the
+    plant's hot path uses its folded form A1 p1 - F_off, with the constant
+    F_off (``PC_F_OFF``) computed by this function. Compiled, and callable from
+    Python on floats or arrays.
     """
     return (head_pressure_pa * head_area_m2 - rod_pressure_pa * annulus_area_m2
             - atmospheric_pressure_pa * rod_area_m2)

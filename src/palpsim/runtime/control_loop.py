@@ -164,6 +164,8 @@ class ControlLoop:
                 t0 = perf()
                 cmd = ctl.step(meas, ref_arg)
                 loop.record_step_ns(perf() - t0)
+                if self.stalled is not None:  # the watchdog already set the valves safe
+                    raise LoopFault("stalled", self.stalled)
                 io.write(cmd)
             except DeviceError as exc:
                 raise LoopFault("device_error", str(exc)) from exc
@@ -198,12 +200,20 @@ class ControlLoop:
             self._progress_ns = time.monotonic_ns()
 
         self._progress_ns = 0  # set by the first tick: entering the loop (gc) is not a stall
+        self.stalled = None
         watchdog = self._start_stall_watchdog()
+
+        def safe() -> None:
+            if watchdog is not None:  # disarmed before the final safe write and flush
+                watchdog[0].set()
+                watchdog[1].join(1.0)
+            self._safe()
+
         try:
-            stats = loop.run(tick, duration_s=duration_s, n_ticks=n_ticks, safe=self._safe)
+            stats = loop.run(tick, duration_s=duration_s, n_ticks=n_ticks, safe=safe)
         finally:
             if watchdog is not None:
-                watchdog.set()
+                watchdog[0].set()
         if self.stalled is not None:
             stats.fault = self.stalled
             stats.stop_reason = "fault:stalled"
@@ -216,8 +226,8 @@ class ControlLoop:
     def stop(self, reason: str = "stopped") -> None:
         self.loop.stop(reason)
 
-    def _start_stall_watchdog(self) -> threading.Event | None:
-        """The stall watchdog thread (see ``stall_timeout_s``); returns its stop event."""
+    def _start_stall_watchdog(self) -> tuple[threading.Event, threading.Thread] | None:
+        """The stall watchdog thread (see ``stall_timeout_s``) and its stop event."""
         if self.stall_timeout_s is None:
             return None
         done = threading.Event()
@@ -239,8 +249,9 @@ class ControlLoop:
                     if self.on_stall is not None:
                         self.on_stall(self.stalled)
                     return
-        threading.Thread(target=watch, name="palpsim-stall-watchdog", daemon=True).start()
-        return done
+        th = threading.Thread(target=watch, name="palpsim-stall-watchdog", daemon=True)
+        th.start()
+        return done, th
 
     def _safe(self) -> None:
         """Valves to neutral (straight to the raw device), then flush the recording."""

@@ -190,6 +190,11 @@ class RateLimiter:
         self._t = clock()
         self.dropped = 0
 
+    @property
+    def tokens(self) -> float:
+        """Tokens left (messages that may be sent at once), as of the last ``allow``."""
+        return self._tokens
+
     def allow(self) -> bool:
         now = self._clock()
         self._tokens = min(self.burst, self._tokens + (now - self._t) * self.rate_per_s)

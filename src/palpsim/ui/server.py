@@ -140,6 +140,7 @@ class TrainerApp:
         self._n_clients = 0
         self._n_recordings = 0
         self._global_limiter = RateLimiter(GLOBAL_RATE_PER_S, GLOBAL_BURST)
+        self._accepting = 0
         self._last_reset_s = -math.inf
         self.loop_rate_hz = 0.0
         self.sent_states = 0
@@ -315,10 +316,14 @@ class TrainerApp:
                 and self._same_origin(ws)):
             await ws.close(code=1008)  # policy violation
             return
-        if len(self.clients) >= MAX_CLIENTS:
+        if len(self.clients) + self._accepting >= MAX_CLIENTS:
             await ws.close(code=1013)  # try again later
             return
-        await ws.accept()
+        self._accepting += 1  # the slot is taken before the await: no race past the cap
+        try:
+            await ws.accept()
+        finally:
+            self._accepting -= 1
         self._n_clients += 1
         c = _Client(ws, self._n_clients)
         self.clients.add(c)
@@ -331,13 +336,19 @@ class TrainerApp:
                 if msg["type"] == "websocket.disconnect":
                     break
                 text = msg.get("text")
-                if not (c.limiter.allow() and self._global_limiter.allow()):
+                # the global budget binds only clients spending more than half their own
+                # burst: a quiet client stays served while others flood
+                own = c.limiter.allow()
+                if not (own and (c.limiter.tokens >= c.limiter.burst / 2
+                                 or self._global_limiter.allow())):
                     now = time.monotonic()
                     if now - c.last_rate_error >= 0.5:  # do not answer a flood with a flood
                         c.last_rate_error = now
-                        c.post({"type": "error", "message": "rate limit: too many messages "
-                                f"(max {c.limiter.rate_per_s:g}/s); dropped "
-                                f"{c.limiter.dropped} so far"})
+                        which = (f"this connection's limit, {c.limiter.rate_per_s:g}/s" if not own
+                                 else f"the server's limit over all connections, "
+                                      f"{self._global_limiter.rate_per_s:g}/s")
+                        c.post({"type": "error", "message": f"rate limit: too many messages "
+                                f"({which}); dropped {c.limiter.dropped} so far"})
                     continue
                 if text is None:
                     c.post({"type": "error", "message": "expected a text frame with a JSON "
