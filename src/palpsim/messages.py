@@ -62,7 +62,11 @@ class Command:
     __slots__ = ("valve_voltage_v",)
 
     def __init__(self, valve_voltage_v: np.ndarray) -> None:
-        self.valve_voltage_v = np.asarray(valve_voltage_v, dtype=float)
+        a = np.asarray(valve_voltage_v)
+        # real numbers become float64; anything else (complex, strings, booleans) is kept
+        # as it is, so that the safety supervisor latches COMMAND_INVALID instead of a
+        # silent cast sending the real part (or a parse of a string) to the valve
+        self.valve_voltage_v = a.astype(float) if a.dtype.kind in ("f", "i", "u") else a
 
     @classmethod
     def safe(cls, n_axes: int, neutral_voltage_v: float = 5.0) -> Command:

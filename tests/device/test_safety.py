@@ -325,9 +325,7 @@ def test_a_broken_time_stamp_faults_instead_of_disabling_the_watchdog(now):
                                    np.array([True, False])])
 def test_complex_string_or_bool_voltages_latch_command_invalid(volts):
     dev, sup = make()
-    cmd = Command(np.zeros(2))
-    cmd.valve_voltage_v = volts  # bypassing the constructor's conversion
-    sup.write(cmd)
+    sup.write(Command(volts))  # the constructor does not cast them to real numbers
     fault = assert_safe(dev, sup, FaultCause.COMMAND_INVALID)
     assert "real numbers" in fault.message
     assert all(w.dtype.kind == "f" for w in dev.writes)  # nothing but the safe command sent
