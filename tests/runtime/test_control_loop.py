@@ -245,3 +245,29 @@ def test_a_blocking_device_ends_in_the_safe_state_from_outside_the_loop():
     stats = out["stats"]
     assert stats.stop_reason == "fault:stalled" and "no tick finished" in stats.fault
     np.testing.assert_array_equal(dev.written[-1], Command.safe(2, 5.0).valve_voltage_v)
+
+
+def test_a_device_that_blocks_on_its_first_read_ends_safe_during_warm_up():
+    dev = BlockingDevice(CFG, block_at=1)
+    stalls = []
+    loop = ControlLoop(dev, FallbackController(CFG), period_s=PERIOD, handle_signals=False,
+                       realtime=False, max_lateness_s=None, stall_timeout_s=0.2,
+                       on_stall=stalls.append)
+    out = {}
+
+    def warm():
+        try:
+            loop.warm_up(timeout_s=0.3)
+        except DeviceError as exc:
+            out["error"] = str(exc)
+    t = threading.Thread(target=warm)
+    t.start()
+    assert dev.blocked.wait(10.0)
+    deadline = time.monotonic() + 5.0
+    while not stalls and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert stalls, "the stall watchdog did not fire during the warm-up"
+    np.testing.assert_array_equal(dev.written[-1], Command.safe(2, 5.0).valve_voltage_v)
+    dev.release.set()
+    t.join(10.0)
+    assert "warm-up" in out.get("error", "")

@@ -26,7 +26,11 @@ from .clock import NS_PER_S, Clock
 from .loop import FixedRateLoop, LoopFault, LoopStats
 from .recorder import Recorder
 
-__all__ = ["ControlLoop", "bus_layout", "recorder_channels"]
+__all__ = ["ControlLoop", "bus_layout", "recorder_channels", "warm_up"]
+
+WARM_UP_TIMEOUT_S = 60.0
+"""How long the untimed warm-up may take before it counts as a stalled device (s): the
+first calls compile the kernels, which takes seconds on a cold cache."""
 
 # recorded names of the Measurement rows (palpsim.layout order) and of the controller's
 # arrays, in the one recording schema (palpsim.recording.CHANNELS: units from there)
@@ -34,6 +38,23 @@ MEASUREMENT_CHANNELS = ("head_pressure_pa", "rod_pressure_pa", "encoder_position
                         "accelerometer_m_per_s2", "force_sensor_n")
 _CONTROLLER_ARRAYS = (("force_n", "measured_force_n"), ("force_demand_n", "force_demand_n"),
                       ("reference_force_n", "reference_force_n"))
+
+
+def warm_up(dev, ctl, n_ticks: int = 3) -> None:
+    """A few untimed read/step/write cycles (valves at neutral) before the loop starts.
+
+    The first calls compile numba kernels and fill caches; inside the loop they
+    would be a late tick or a supervisor watchdog fault. The controller is reset
+    afterwards.
+    """
+    safe = Command.safe(dev.n_axes, dev.neutral_voltage_v)
+    for _ in range(n_ticks):
+        ctl.step(dev.read(), None)
+        dev.write(safe)
+    reset = getattr(ctl, "reset", None)
+    if reset is not None:
+        reset()
+
 
 
 def recorder_channels(n_axes: int, controller: Any = None) -> dict[str, tuple[tuple, str]]:
@@ -226,20 +247,39 @@ class ControlLoop:
     def stop(self, reason: str = "stopped") -> None:
         self.loop.stop(reason)
 
-    def _start_stall_watchdog(self) -> tuple[threading.Event, threading.Thread] | None:
+    def warm_up(self, n_ticks: int = 3, timeout_s: float = WARM_UP_TIMEOUT_S) -> None:
+        """:func:`warm_up` of the raw device and the controller, watched like the loop:
+        with a stall watchdog set, a device call that blocks here (the very first read)
+        also ends in the safe state (after ``timeout_s``: the first calls compile)."""
+        watchdog = None
+        if self.stall_timeout_s is not None:
+            self._progress_ns = time.monotonic_ns()
+            self.stalled = None
+            watchdog = self._start_stall_watchdog(max(timeout_s, self.stall_timeout_s))
+        try:
+            warm_up(self.device, self.controller, n_ticks)
+        finally:
+            if watchdog is not None:
+                watchdog[0].set()
+        if self.stalled is not None:
+            raise DeviceError(f"warm-up: {self.stalled}")
+
+    def _start_stall_watchdog(self, timeout_s: float | None = None
+                              ) -> tuple[threading.Event, threading.Thread] | None:
         """The stall watchdog thread (see ``stall_timeout_s``) and its stop event."""
-        if self.stall_timeout_s is None:
+        timeout_s = self.stall_timeout_s if timeout_s is None else timeout_s
+        if timeout_s is None:
             return None
         done = threading.Event()
-        limit_ns = int(self.stall_timeout_s * 1e9)
+        limit_ns = int(timeout_s * 1e9)
 
         def watch() -> None:
-            while not done.wait(self.stall_timeout_s / 4):
+            while not done.wait(min(timeout_s / 4, 0.25)):
                 last = self._progress_ns
                 quiet = time.monotonic_ns() - last
                 if last and quiet > limit_ns:
                     self.stalled = (f"stalled: no tick finished for {quiet / 1e9:.3g} s "
-                                    f"(limit {self.stall_timeout_s:g} s): the device blocked")
+                                    f"(limit {timeout_s:g} s): the device blocked")
                     try:
                         self.device.write(self.safe_command)  # straight to the raw device
                         self.safe_writes += 1

@@ -14,10 +14,9 @@ from pathlib import Path
 from typing import Any
 
 from ..device.contract import Device
-from ..messages import Command
 from ..params import DeviceConfig, ParameterError
 from .bus import StateBus
-from .control_loop import ControlLoop, bus_layout, recorder_channels
+from .control_loop import ControlLoop, bus_layout, recorder_channels, warm_up
 from .loop import LoopStats
 from .recorder import Recorder
 
@@ -25,8 +24,8 @@ BLOCKING_NOT_CHECKED = ("a device call that blocks: no stall watchdog in this ru
                         "supervisor's own watchdog runs in the loop's thread)")
 """Named in a run summary (``not_checked``) when the run has no stall watchdog."""
 
-__all__ = ["BLOCKING_NOT_CHECKED", "check_duration", "config_for_rate", "parts_named", "run_system",
-           "warm_up"]
+__all__ = ["BLOCKING_NOT_CHECKED", "check_duration", "config_for_rate", "parts_named",
+           "run_system", "warm_up"]
 
 
 def config_for_rate(config: DeviceConfig, rate_hz: float) -> DeviceConfig:
@@ -144,7 +143,7 @@ def _run(cfg, dev, ctl, sup, duration_s, record, **loop_kw) -> tuple[LoopStats, 
                        history_decimation=max(1, round(0.01 / period)))
         loop = ControlLoop(dev, ctl, period_s=period, supervisor=sup, recorder=rec, bus=bus,
                            cpu=_pick_cpu(), **loop_kw)
-        warm_up(dev, ctl)
+        loop.warm_up()  # under the stall watchdog: a first read that blocks ends safe
         stats = loop.run(duration_s=duration_s)
     finally:
         try:
@@ -156,19 +155,3 @@ def _run(cfg, dev, ctl, sup, duration_s, record, **loop_kw) -> tuple[LoopStats, 
                     or v == v}
                 rec.close(final_attrs={f"stats_{k}": v for k, v in final.items()})
     return stats, loop
-
-
-def warm_up(dev, ctl, n_ticks: int = 3) -> None:
-    """A few untimed read/step/write cycles (valves at neutral) before the loop starts.
-
-    The first calls compile numba kernels and fill caches; inside the loop they
-    would be a late tick or a supervisor watchdog fault. The controller is reset
-    afterwards.
-    """
-    safe = Command.safe(dev.n_axes, dev.neutral_voltage_v)
-    for _ in range(n_ticks):
-        ctl.step(dev.read(), None)
-        dev.write(safe)
-    reset = getattr(ctl, "reset", None)
-    if reset is not None:
-        reset()

@@ -22,8 +22,7 @@ import numpy as np
 
 from ..params import ParameterError
 from ..runtime import ControlLoop, Recorder, StateBus
-from ..runtime.control_loop import bus_layout, recorder_channels
-from ..runtime.rtcheck import warm_up
+from ..runtime.control_loop import bus_layout, recorder_channels, warm_up
 from .guard import StiffnessGuard, stiffness_guard
 
 if TYPE_CHECKING:
