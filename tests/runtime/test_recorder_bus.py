@@ -80,7 +80,7 @@ WRITER = textwrap.dedent("""
 """)
 
 
-def test_kill_9_leaves_everything_up_to_the_last_flush_readable(tmp_path):
+def test_kill_9_leaves_everything_up_to_the_last_flush_readable(tmp_path, capsys):
     path = tmp_path / "killed.h5"
     proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)],
                             stdout=subprocess.PIPE, text=True)
@@ -95,6 +95,14 @@ def test_kill_9_leaves_everything_up_to_the_last_flush_readable(tmp_path):
     np.testing.assert_array_equal(d["position_m"][:, 0], np.arange(n))
     np.testing.assert_array_equal(d["position_m"][:, 1], 2 * np.arange(n))
     assert not np.isnan(d.time_s).any()
+    # every reader opens it the same way: replay draws it, identify reads it (and then
+    # says what the recording lacks, not that it is unreadable)
+    from palpsim.cli import main
+
+    assert main(["replay", str(path), "--out", str(tmp_path / "k.png")]) == 0
+    assert main(["identify", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "not a readable recording" not in err and "Traceback" not in err, err
 
 
 def test_replay_writes_a_png(tmp_path):
