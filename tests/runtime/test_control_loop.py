@@ -220,23 +220,32 @@ class BlockingDevice(FallbackDevice):
         super().write(command)
 
 
+def _watched_loop(block_at):
+    """A ControlLoop with a 0.2 s stall watchdog on a device that blocks at read ``block_at``."""
+    dev, stalls = BlockingDevice(CFG, block_at=block_at), []
+    loop = ControlLoop(dev, FallbackController(CFG), period_s=PERIOD, handle_signals=False,
+                       realtime=False, max_lateness_s=None, stall_timeout_s=0.2,
+                       on_stall=stalls.append)
+    return dev, loop, stalls
+
+
+def _wait_for(items, timeout_s=5.0):
+    deadline = time.monotonic() + timeout_s
+    while not items and time.monotonic() < deadline:
+        time.sleep(0.02)
+
+
 def test_a_blocking_device_ends_in_the_safe_state_from_outside_the_loop():
     """read() blocks: the stall watchdog (another thread) writes the safe command to the
     raw device and calls on_stall while the loop thread is still stuck; once the call
     returns, the run ends as a fault. Without it, nothing would reach the valve."""
-    dev = BlockingDevice(CFG, block_at=20)
-    stalls = []
-    loop = ControlLoop(dev, FallbackController(CFG), period_s=PERIOD, handle_signals=False,
-                       realtime=False, max_lateness_s=None, stall_timeout_s=0.2,
-                       on_stall=stalls.append)
+    dev, loop, stalls = _watched_loop(block_at=20)
     out = {}
     t = threading.Thread(target=lambda: out.setdefault("stats", loop.run(duration_s=5.0)))
     t.start()
     assert dev.blocked.wait(10.0), out  # the loop reached the blocking read
     n_before = len(dev.written)
-    deadline = time.monotonic() + 5.0
-    while not stalls and time.monotonic() < deadline:
-        time.sleep(0.02)
+    _wait_for(stalls)
     assert stalls and "stalled" in stalls[0]  # reported while read() still blocks
     assert len(dev.written) == n_before + 1
     np.testing.assert_array_equal(dev.written[-1], Command.safe(2, 5.0).valve_voltage_v)
@@ -248,11 +257,7 @@ def test_a_blocking_device_ends_in_the_safe_state_from_outside_the_loop():
 
 
 def test_a_device_that_blocks_on_its_first_read_ends_safe_during_warm_up():
-    dev = BlockingDevice(CFG, block_at=1)
-    stalls = []
-    loop = ControlLoop(dev, FallbackController(CFG), period_s=PERIOD, handle_signals=False,
-                       realtime=False, max_lateness_s=None, stall_timeout_s=0.2,
-                       on_stall=stalls.append)
+    dev, loop, stalls = _watched_loop(block_at=1)
     out = {}
 
     def warm():
@@ -263,9 +268,7 @@ def test_a_device_that_blocks_on_its_first_read_ends_safe_during_warm_up():
     t = threading.Thread(target=warm)
     t.start()
     assert dev.blocked.wait(10.0)
-    deadline = time.monotonic() + 5.0
-    while not stalls and time.monotonic() < deadline:
-        time.sleep(0.02)
+    _wait_for(stalls)
     assert stalls, "the stall watchdog did not fire during the warm-up"
     np.testing.assert_array_equal(dev.written[-1], Command.safe(2, 5.0).valve_voltage_v)
     dev.release.set()

@@ -261,7 +261,8 @@ class SafetySupervisor:
         self._last_ok_read_s = math.nan  # tick time of the last successful read
         self._prev_position_m: list[float] | None = None
         self._over_force_ticks = 0
-        self._last_sample: np.ndarray | None = None
+        self._last_sample: list[float] | None = None
+        self._cmd_drive_v = 0.0
         self._same_reads = 0  # consecutive bit-identical samples
         self._drive_v = 0.0  # largest |command - neutral| sent during that streak
 
@@ -321,10 +322,10 @@ class SafetySupervisor:
             if problem is not None:
                 self._trip(FaultCause.COMMAND_INVALID, problem)  # sends the safe command
                 return
+            if self._cmd_drive_v > self._drive_v:  # for the frozen-sensor check
+                self._drive_v = self._cmd_drive_v
         else:
             command = self._safe
-        dev = float(np.max(np.abs(command.valve_voltage_v - self.neutral_voltage_v)))
-        self._drive_v = max(self._drive_v, dev)
         try:
             self.device.write(command)
         except DeviceError as exc:
@@ -345,13 +346,8 @@ class SafetySupervisor:
 
         Call once per control period before ``read()``. Returns ``faulted``.
         """
-        try:
-            t_s = float(now_s)
-        except (TypeError, ValueError):
-            t_s = math.nan
-        if not math.isfinite(t_s):  # a broken clock must not switch the watchdog off
-            self._trip(FaultCause.WATCHDOG, f"watchdog: time stamp {now_s!r} is not a "
-                                            "finite number")
+        t_s = self._finite_time(now_s)
+        if t_s is None:
             return self.faulted
         self._now_s = t_s
         if math.isnan(self._last_ok_read_s):
@@ -364,13 +360,8 @@ class SafetySupervisor:
 
         Returns ``faulted``. Does not advance time (see :meth:`tick`).
         """
-        try:
-            finite = math.isfinite(float(now_s))
-        except (TypeError, ValueError):
-            finite = False
-        if self.fault is None and not finite:  # a broken clock must not disable it
-            self._trip(FaultCause.WATCHDOG, f"watchdog: time stamp {now_s!r} is not a "
-                                            "finite number")
+        if self._finite_time(now_s) is None:
+            return self.faulted
         if self.fault is None and not math.isnan(self._last_ok_read_s):
             gap = now_s - self._last_ok_read_s
             if gap > self.limits.watchdog_timeout_s:
@@ -380,6 +371,19 @@ class SafetySupervisor:
         return self.faulted
 
     # -- internals -----------------------------------------------------------
+    def _finite_time(self, now_s: Any) -> float | None:
+        """``now_s`` as a float, or None after a WATCHDOG fault when it is not a finite
+        number: a broken clock must not switch the watchdog off."""
+        try:
+            t_s = float(now_s)
+        except (TypeError, ValueError):
+            t_s = math.nan
+        if math.isfinite(t_s):
+            return t_s
+        self._trip(FaultCause.WATCHDOG, f"watchdog: time stamp {now_s!r} is not a finite "
+                                        "number")
+        return None
+
     def _trip(self, cause: FaultCause, message: str) -> None:
         """Enter the safe state and latch the first fault."""
         sent = True
@@ -399,6 +403,7 @@ class SafetySupervisor:
             return (f"command: valve_voltage_v must be real numbers, got dtype "
                     f"{getattr(v, 'dtype', type(v).__name__)}")
         lim = self.limits
+        drive = 0.0
         for i in range(self.n_axes):
             u = float(v[i])
             if math.isnan(u):
@@ -406,6 +411,8 @@ class SafetySupervisor:
             if not lim.min_voltage_v <= u <= lim.max_voltage_v:
                 return (f"command: valve_voltage_v[{i}] = {u:g} V outside "
                         f"[{lim.min_voltage_v:g}, {lim.max_voltage_v:g}] V")
+            drive = max(drive, abs(u - self.neutral_voltage_v))
+        self._cmd_drive_v = drive  # largest |command - neutral| (V)
         return None
 
     def _check_measurement(self, m: Measurement) -> tuple[FaultCause, str] | None:
@@ -426,13 +433,12 @@ class SafetySupervisor:
         lim = self.limits
         if lim.stuck_reads == 0:
             return None
-        if self._last_sample is None or self._last_sample.shape != d.shape:
-            self._last_sample = d.copy()
-            return None
-        if np.array_equal(d, self._last_sample, equal_nan=True):
+        # plain floats, NaN (an absent force sensor) left out: a cheap exact comparison
+        sample = [x for x in d.ravel().tolist() if x == x]
+        if sample == self._last_sample:
             self._same_reads += 1
         else:
-            np.copyto(self._last_sample, d)
+            self._last_sample = sample
             self._same_reads, self._drive_v = 0, 0.0
         if self._same_reads >= lim.stuck_reads and self._drive_v >= lim.stuck_command_v:
             return FaultCause.SENSOR_STUCK, (

@@ -165,8 +165,10 @@ class ControlLoop:
         sup_tick = getattr(sup, "tick", None)
         t_start_ns = clock.now_ns()
 
+        watched = self.stall_timeout_s is not None  # no stall bookkeeping when it is off
+
         def tick(k: int, t_s: float) -> None:
-            if not self._progress_ns:  # the stall watchdog counts from the first tick
+            if watched and not self._progress_ns:  # the watchdog counts from the first tick
                 self._progress_ns = time.monotonic_ns()
             try:
                 if sup is not None:
@@ -185,7 +187,7 @@ class ControlLoop:
                 t0 = perf()
                 cmd = ctl.step(meas, ref_arg)
                 loop.record_step_ns(perf() - t0)
-                if self.stalled is not None:  # the watchdog already set the valves safe
+                if watched and self.stalled is not None:  # the watchdog set the valves safe
                     raise LoopFault("stalled", self.stalled)
                 io.write(cmd)
             except DeviceError as exc:
@@ -218,7 +220,8 @@ class ControlLoop:
                     bf["force_n"][:] = arrays[0]
                 bf["reference_force_n"][:] = ref if arrays[2] is None else arrays[2]
                 bus.publish()
-            self._progress_ns = time.monotonic_ns()
+            if watched:
+                self._progress_ns = time.monotonic_ns()
 
         self._progress_ns = 0  # set by the first tick: entering the loop (gc) is not a stall
         self.stalled = None
