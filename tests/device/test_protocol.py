@@ -138,3 +138,46 @@ def test_version_and_fault_round_trip():
     assert p.decode_fault(p.encode_fault(4, "e-stop")) == (4, "e-stop")
     with pytest.raises(p.ProtocolError):
         p.decode_measurement(b"\x00" * 5)
+
+
+def _frame_ending_in_sync_byte(msg_type=p.MEASUREMENT, payload=b"\x01\x02\x03"):
+    for seq in range(1, 1 << 16):
+        f = p.encode_frame(msg_type, seq, payload)
+        if f[-1] == p.SYNC[0]:
+            return f
+    raise AssertionError("no such frame")
+
+
+def test_a_frame_cut_by_its_last_byte_0xa5_does_not_hide_the_next():
+    """A frame missing its last byte (the CRC high byte, 0xA5) is completed by the next
+    frame's first sync byte and passes its CRC; the next frame must still be decoded."""
+    cut = _frame_ending_in_sync_byte()[:-1]
+    good = p.encode_frame(p.VERSION, 7, b"xyz")
+    d = p.FrameDecoder()
+    d.feed(cut + good)
+    assert [(f.type, f.seq) for f in d.frames()][-1] == (p.VERSION, 7)
+    # byte by byte as a serial line delivers it
+    d = p.FrameDecoder()
+    got = []
+    for b in cut + good:
+        d.feed(bytes([b]))
+        got += list(d.frames())
+    assert (got[-1].type, got[-1].seq) == (p.VERSION, 7)
+
+
+def test_a_whole_frame_ending_in_0xa5_is_followed_cleanly():
+    """The byte given back is not counted as garbage when it was only a CRC byte."""
+    whole = _frame_ending_in_sync_byte()
+    good = p.encode_frame(p.VERSION, 7, b"xyz")
+    for tail in (good, b"\x00" + good):
+        d = p.FrameDecoder()
+        d.feed(whole)
+        assert len(list(d.frames())) == 1 and d.pending == 0
+        d.feed(tail)
+        assert [f.type for f in d.frames()] == [p.VERSION]
+        assert d.garbage_bytes == len(tail) - len(good)
+
+
+def test_seq_newer_wraps():
+    assert p.seq_newer(1, 0) and p.seq_newer(0, 65535) and not p.seq_newer(5, 5)
+    assert not p.seq_newer(4, 5) and not p.seq_newer(0x8000, 0)

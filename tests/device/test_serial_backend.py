@@ -23,8 +23,8 @@ def cfg():
 class Rig:
     """Fake firmware on a pty in a thread; ``server.outgoing`` injects faults."""
 
-    def __init__(self, cfg, tcp=False, **kw):
-        self.device = FallbackDevice(cfg)
+    def __init__(self, cfg, tcp=False, device=None, **kw):
+        self.device = device if device is not None else FallbackDevice(cfg)
         self.server = RigServer(self.device, cfg, **kw)
         self.stop = threading.Event()
         ready = threading.Event()
@@ -38,7 +38,7 @@ class Rig:
         self.thread = threading.Thread(target=target, args=(self.server, self.stop),
                                        kwargs={"on_ready": on_ready}, daemon=True)
         self.thread.start()
-        assert ready.wait(5.0)
+        assert ready.wait(60.0)  # boot() compiles a simulated plant on a cold cache
 
     def close(self):
         self.stop.set()
@@ -223,3 +223,117 @@ def test_virtual_rig_checks_the_host_protocol_version(cfg):
     (f,) = list(dec.frames())
     assert f.type == p.VERSION and p.decode_version(f.payload).protocol_version == \
         p.PROTOCOL_VERSION
+
+
+# -- issue 14: what made serial over TCP fail, and the protocol's gaps ---------------
+def test_tcp_reads_are_not_held_back_by_nagle(cfg):
+    """With Nagle's algorithm on, each SAMPLE_REQUEST waits for the ACK of the previous
+    exchange (about 40 ms a read on Linux); with TCP_NODELAY a round trip to the local
+    virtual rig takes well under a millisecond. 50 reads in 0.5 s would be impossible with
+    Nagle on (50 x 40 ms = 2 s) and leave room for a slow host."""
+    r = Rig(cfg, tcp=True)
+    try:
+        dev = open_dev(r, cfg)
+        import socket
+        assert dev._sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) == 1
+        safe = Command.safe(2)
+        t0 = time.perf_counter()
+        for _ in range(50):
+            dev.read()
+            dev.write(safe)
+        elapsed = time.perf_counter() - t0
+        dev.close()
+        assert elapsed < 0.5, f"50 exchanges took {elapsed:.3f} s"
+    finally:
+        r.close()
+
+
+def test_reply_timeout_is_a_deadline(rig, cfg):
+    """No answer: read() gives up at its deadline, not at the deadline plus one more
+    blocking wait (the old read(1) waited a whole timeout again)."""
+    dev = open_dev(rig, cfg, timeout_s=0.08)
+    rig.server.outgoing = lambda raw, t: None if t == p.MEASUREMENT else raw
+    t0 = time.perf_counter()
+    with pytest.raises(DeviceError, match="no answer"):
+        dev.read()
+    took = time.perf_counter() - t0
+    assert 0.08 <= took < 0.14
+    dev.close()
+
+
+def test_default_reply_timeout_comes_from_the_rig_file_default(cfg):
+    from palpsim.params.rig import DEFAULT_REPLY_TIMEOUT_S
+    assert SerialDevice("/dev/null", cfg).timeout_s == DEFAULT_REPLY_TIMEOUT_S
+    with pytest.raises(DeviceError, match="reply timeout"):
+        SerialDevice("/dev/null", cfg, timeout_s=0.0)
+
+
+@pytest.mark.parametrize("bits", [17, 24])
+def test_dac_wider_than_the_protocol_is_refused_at_start_up(cfg, bits):
+    """The protocol carries counts as uint16: a wider D/A is a DeviceError when the device
+    is built, not a struct.error traceback at the first write."""
+    c = cfg.replace(dac=cfg.dac.replace(bits=bits))
+    with pytest.raises(DeviceError, match="uint16"):
+        SerialDevice("/dev/null", c)
+
+
+def test_firmware_ignores_a_replayed_command(cfg):
+    """An old COMMAND frame sent again (a duplicating link, a replay) is never applied."""
+    dev = FallbackDevice(cfg)
+    server = RigServer(dev, cfg)
+    server.receive(p.encode_frame(p.HELLO, 1, p.encode_hello()))
+    old = p.encode_frame(p.COMMAND, 2, p.encode_command([3000, 1000]))
+    server.receive(old)
+    server.receive(p.encode_frame(p.COMMAND, 3, p.encode_command([2048, 2048])))
+    assert server.last_counts == (2048, 2048) and server.commands == 2
+    server.receive(old)  # replayed
+    assert server.last_counts == (2048, 2048) and server.commands == 2
+    assert server.replayed_frames == 1
+    # the numbers wrap: 65535 -> 0 is newer
+    server.receive(p.encode_frame(p.HELLO, 65535, p.encode_hello()))
+    server.receive(p.encode_frame(p.COMMAND, 0, p.encode_command([2100, 2100])))
+    assert server.last_counts == (2100, 2100)
+
+
+def test_host_refuses_a_replayed_measurement(rig, cfg):
+    """A MEASUREMENT frame seen before (same firmware sequence number) is refused even when
+    it echoes the right request: the firmware's numbers must advance."""
+    dev = open_dev(rig, cfg)
+    dev.read()
+    last = {}
+
+    def replay_with_old_seq(raw, t):
+        if t != p.MEASUREMENT:
+            return raw
+        f = next(iter(_decode(raw)))
+        if "seq" not in last:
+            last["seq"] = f.seq
+            return raw
+        return p.encode_frame(t, last["seq"], f.payload)  # right payload, old number
+
+    rig.server.outgoing = replay_with_old_seq
+    dev.read()
+    with pytest.raises(DeviceError, match="replayed"):
+        dev.read()
+    assert dev.counters["late_frames"] == 1
+    dev.close()
+
+
+def test_twenty_runs_over_tcp_at_the_default_settings(cfg):
+    """The done-when of issue 14 in small: consecutive short loop runs against the virtual
+    rig over TCP, each opening, running 0.3 s at the configured rate and closing, all succeed
+    at the default reply timeout. (The full 20 x 2 s runs over `palpsim run` are measured
+    in the issue's closing note.)"""
+    from palpsim.assemble import build_system
+    from palpsim.device.sim import SimDevice
+    from palpsim.runtime.rtcheck import run_system
+
+    r = Rig(cfg, tcp=True, device=SimDevice(cfg))  # the simulated device behind it
+    try:
+        for i in range(20):
+            s = build_system(cfg, SerialDevice(r.port, cfg))
+            out = run_system(cfg, s.device, s.controller, s.supervisor, 0.3, None,
+                             realtime=True, handle_signals=False, stall_timeout_s=1.0)
+            assert out["fault"] is None, f"run {i}: {out['fault']}"
+    finally:
+        r.close()

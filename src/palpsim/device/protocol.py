@@ -34,6 +34,7 @@ HEADER = struct.Struct("<2sBBHH")
 HEADER_SIZE = HEADER.size  # 8
 CRC_SIZE = 2
 MAX_PAYLOAD = 512
+MAX_DAC_BITS = 16  # COMMAND carries uint16 counts
 
 # message types
 HELLO = 0x01          # host -> fw: protocol version the host speaks
@@ -84,6 +85,12 @@ class Frame:
         return MESSAGE_NAMES.get(self.type, f"0x{self.type:02x}")
 
 
+def seq_newer(seq: int, last: int) -> bool:
+    """Whether uint16 sequence number ``seq`` comes after ``last`` (serial-number
+    arithmetic, RFC 1982: newer by 1 .. 32767, so the wrap from 65535 to 0 is newer)."""
+    return 0 < ((seq - last) & 0xFFFF) < 0x8000
+
+
 def encode_frame(msg_type: int, seq: int, payload: bytes = b"",
                  version: int = PROTOCOL_VERSION) -> bytes:
     """Frame ``payload`` (sync, header, CRC)."""
@@ -104,10 +111,18 @@ class FrameDecoder:
     frame never swallows the good frame after it. ``pending`` is the number
     of buffered bytes of an incomplete frame (a "short" frame if the stream
     stops there).
+
+    One case needs more than skipping a byte: a frame cut short by its last
+    byte, when that byte was 0xA5, is completed by the first sync byte of the
+    next frame and passes its CRC (its content is intact: only the CRC's high
+    byte was lost, and 0xA5 stands in for it). The next frame would then start
+    at 0x5A and be lost. So a frame that ends in 0xA5 followed by 0x5A gives
+    its last byte back as the sync of the next frame.
     """
 
     def __init__(self) -> None:
         self._buf = bytearray()
+        self._shared_sync = False  # buf[0] is a byte given back by the frame before
         self.crc_errors = 0
         self.length_errors = 0
         self.version_errors = 0
@@ -120,10 +135,11 @@ class FrameDecoder:
 
     @property
     def pending(self) -> int:
-        return len(self._buf)
+        return len(self._buf) - (1 if self._shared_sync else 0)
 
     def clear(self) -> None:
         self._buf.clear()
+        self._shared_sync = False
 
     def feed(self, data: bytes | bytearray) -> None:
         self._buf += data
@@ -132,6 +148,10 @@ class FrameDecoder:
         """Yield every complete, valid frame in the buffer."""
         buf = self._buf
         while True:
+            if self._shared_sync and len(buf) >= 2:
+                self._shared_sync = False
+                if buf[1] != SYNC[1]:  # it was only the CRC byte: not garbage
+                    del buf[:1]
             i = buf.find(SYNC)
             if i < 0:
                 keep = 1 if buf[-1:] == SYNC[:1] else 0
@@ -161,7 +181,13 @@ class FrameDecoder:
                 del buf[:total]
                 continue
             payload = bytes(buf[HEADER_SIZE:total - CRC_SIZE])
-            del buf[:total]
+            if buf[total - 1] == SYNC[0] and (len(buf) == total
+                                             or buf[total] == SYNC[1]):
+                # the last byte may also be the sync of the next frame (see above)
+                del buf[:total - 1]
+                self._shared_sync = True
+            else:
+                del buf[:total]
             self.frames_ok += 1
             yield Frame(msg_type, seq, payload)
 

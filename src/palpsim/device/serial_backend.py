@@ -1,7 +1,8 @@
 """Serial microcontroller backend (pyserial) behind the Device contract.
 
-Each ``read()`` sends SAMPLE_REQUEST and waits (at most ``timeout_s``) for
-the MEASUREMENT that echoes its sequence number; each ``write()`` sends a
+Each ``read()`` sends SAMPLE_REQUEST and waits (at most ``timeout_s``, a
+deadline that no blocking call overruns) for the MEASUREMENT that echoes its
+sequence number; each ``write()`` sends a
 COMMAND in D/A counts. The backend is strict: a corrupted frame (CRC,
 length, version), a short frame still incomplete at the timeout, a late
 frame (echoing an older request or a non-increasing firmware time), a FAULT
@@ -12,15 +13,21 @@ instead and ``DeviceError`` raised. Protocol: docs/protocol.md.
 
 ``port`` is anything ``serial.serial_for_url`` opens: a device path
 (``/dev/ttyACM0``, a pty from ``palpsim virtual-rig --pty``) or
-``socket://127.0.0.1:PORT`` (``virtual-rig --port``).
+``socket://127.0.0.1:PORT`` (``virtual-rig --port``). Over TCP, Nagle's
+algorithm is switched off (``TCP_NODELAY``): with it each small request waits
+for the previous reply's ACK, about 40 ms per read.
 """
 
 from __future__ import annotations
 
+import os
+import select
+import socket
 import time
 
 import numpy as np
 
+from ..params.rig import DEFAULT_REPLY_TIMEOUT_S
 from . import protocol as p
 from .contract import Command, DeviceError, Measurement
 
@@ -40,7 +47,8 @@ class SerialDevice:
         Line rate (ignored by USB CDC and ptys). A measurement frame of two
         axes is 62 bytes: at 1 kHz use >= 1 Mbit/s or USB.
     timeout_s : float, optional
-        Longest wait for a reply (s); default: one control period, at least 10 ms.
+        Longest wait for a reply (s); default ``DEFAULT_REPLY_TIMEOUT_S`` (50 ms;
+        the rig file's ``[serial] reply_timeout_s``).
     hello_timeout_s : float
         Longest wait for VERSION at ``open`` (s).
     max_bad_frames : int
@@ -56,11 +64,15 @@ class SerialDevice:
         self.n_axes = int(config.n_axes)
         self.neutral_voltage_v = float(config.valve.neutral_voltage_v)
         self.baudrate = baudrate
-        self.timeout_s = timeout_s if timeout_s is not None else max(
-            config.controller.control_period_s, 10e-3)
+        self.timeout_s = float(timeout_s) if timeout_s is not None else DEFAULT_REPLY_TIMEOUT_S
+        if not 0 < self.timeout_s <= 1.0:
+            raise DeviceError(f"{port}: reply timeout must be in (0, 1] s, got {timeout_s!r}")
         self.hello_timeout_s = hello_timeout_s
         self.max_bad_frames = max_bad_frames
         self.bits = config.dac.bits
+        if self.bits > p.MAX_DAC_BITS:
+            raise DeviceError(f"{port}: dac.bits = {self.bits}, but the protocol carries D/A "
+                              f"counts as uint16 (at most {p.MAX_DAC_BITS} bits)")
         self.min_v, self.max_v = config.dac.min_voltage_v, config.dac.max_voltage_v
         self.version: p.VersionInfo | None = None
         self.counters = {"frames_ok": 0, "crc_errors": 0, "length_errors": 0,
@@ -68,8 +80,11 @@ class SerialDevice:
                          "late_frames": 0, "timeouts": 0, "unexpected": 0, "faults": 0,
                          "refused_commands": 0}
         self._ser = None
+        self._fd: int | None = None
+        self._sock: socket.socket | None = None
         self._dec = p.FrameDecoder()
         self._seq = 0
+        self._fw_seq: int | None = None
         self._meas = Measurement(self.n_axes)
         self._last_t_us = -1
         self._safe_counts = p.volts_to_counts(np.full(self.n_axes, self.neutral_voltage_v),
@@ -84,8 +99,10 @@ class SerialDevice:
                                               timeout=self.timeout_s, write_timeout=1.0)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise DeviceError(f"{self.port}: cannot open ({exc})") from None
+        self._attach_transport()
         self._ser.reset_input_buffer()
         self._dec.clear()
+        self._fw_seq = None
         seq = self._send(p.HELLO, p.encode_hello())
         f = self._await({p.VERSION}, seq=None, timeout_s=self.hello_timeout_s,
                         what=f"VERSION in answer to HELLO {seq}")
@@ -147,6 +164,54 @@ class SerialDevice:
             self._ser = None
 
     # -- helpers ----------------------------------------------------------------
+    def _attach_transport(self) -> None:
+        """Find what to wait on with a deadline: the TCP socket (Nagle off) or the
+        tty's file descriptor; other pyserial ports fall back to ``read`` with a
+        timeout cut to the time left."""
+        sock = getattr(self._ser, "_socket", None)
+        self._sock = self._fd = None
+        if isinstance(sock, socket.socket):
+            try:
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            except OSError as exc:
+                raise DeviceError(f"{self.port}: cannot set TCP_NODELAY ({exc})") from None
+            self._sock = sock
+            return
+        fd = getattr(self._ser, "fd", None)
+        if isinstance(fd, int) and fd >= 0:
+            self._fd = fd
+
+    def _receive(self, remaining_s: float) -> bytes:
+        """The bytes that arrive within ``remaining_s`` (at least one wait, never longer)."""
+        if self._sock is not None or self._fd is not None:
+            src = self._sock if self._sock is not None else self._fd
+            ready, _, _ = select.select([src], [], [], max(remaining_s, 0.0))
+            if not ready:
+                return b""
+            if self._sock is not None:
+                data = self._sock.recv(4096)
+                if not data:
+                    raise OSError("connection closed by the rig")
+                return data
+            try:
+                return os.read(self._fd, 4096)
+            except BlockingIOError:
+                return b""
+        ser = self._ser
+        ser.timeout = max(min(remaining_s, self.timeout_s), 1e-4)
+        n = ser.in_waiting
+        return ser.read(n if n else 1)
+
+    def _check_fw_seq(self, f: p.Frame, what: str) -> None:
+        """Firmware frames carry a sequence number that advances by one per frame: one
+        that does not advance is a replayed or duplicated frame."""
+        last = self._fw_seq
+        if last is not None and not p.seq_newer(f.seq, last):
+            self.counters["late_frames"] += 1
+            raise DeviceError(f"{self.port}: replayed frame (firmware sequence {f.seq} after "
+                              f"{last}) while waiting for {what}")
+        self._fw_seq = f.seq
+
     def _send(self, msg_type: int, payload: bytes = b"") -> int:
         if self._ser is None:
             raise DeviceError(f"{self.port}: not open")
@@ -168,10 +233,10 @@ class SerialDevice:
     def _await(self, types: set[int], *, seq: int | None, timeout_s: float, what: str):
         deadline = time.perf_counter() + timeout_s
         bad = 0
-        ser = self._ser
         while True:
             for f in self._dec.frames():
                 self.counters["frames_ok"] += 1
+                self._check_fw_seq(f, what)
                 if f.type == p.FAULT:
                     self.counters["faults"] += 1
                     try:
@@ -203,9 +268,8 @@ class SerialDevice:
                 raise DeviceError(f"{self.port}: no answer ({what}) within "
                                   f"{timeout_s * 1e3:.1f} ms")
             try:
-                n = ser.in_waiting
-                data = ser.read(n if n else 1)
-            except Exception as exc:  # noqa: BLE001
+                data = self._receive(remaining)
+            except Exception as exc:  # noqa: BLE001 - OSError, SerialException
                 raise DeviceError(f"{self.port}: read failed ({exc})") from None
             if data:
                 self._dec.feed(data)

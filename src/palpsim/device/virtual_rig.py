@@ -70,6 +70,8 @@ class RigServer:
         self.samples = 0
         self.bad_frames = 0
         self.faults_sent = 0
+        self.replayed_frames = 0
+        self._host_seq: int | None = None
         self.last_counts: tuple[int, ...] | None = None
         self._opened = False
 
@@ -108,6 +110,15 @@ class RigServer:
             if version != p.PROTOCOL_VERSION:  # answered with a FAULT (bad command)
                 raise p.ProtocolError(f"host speaks protocol version {version}, this firmware "
                                       f"speaks {p.PROTOCOL_VERSION}")
+            self._host_seq = f.seq  # a new session: its numbers count from here
+        elif self._host_seq is not None and not p.seq_newer(f.seq, self._host_seq):
+            # a replayed or duplicated frame (an old COMMAND applied late would move the
+            # valves to a stale value): never applied, counted
+            self.replayed_frames += 1
+            return []
+        else:
+            self._host_seq = f.seq
+        if f.type == p.HELLO:
             info = p.VersionInfo(p.PROTOCOL_VERSION, self.n_axes, self.bits,
                                  p.period_us(self.period_s), self.firmware)
             return [self._frame(p.VERSION, p.encode_version(info))]
