@@ -5,7 +5,7 @@ physics and the controller): ``palpsim commission`` writes one, ``palpsim run``,
 ``serve`` and ``rt-check`` read it with ``--rig FILE``. Sections::
 
     [serial]   port, baudrate, reply_timeout_s, hello_timeout_s
-    [nidaq]    channel map (one entry per axis) and linear sensor scales
+    [nidaq]    channel map (one entry per axis), linear sensor scales, timing
     [homing]   encoder offset per axis (m): position = raw - offset, so that
                x = 0 is mid-stroke, as everything downstream assumes
 
@@ -16,9 +16,9 @@ unknown keys are refused.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
-from pydantic import Field
+from pydantic import Field, ValidationInfo, field_validator
 
 from .schema import StrictModel, validate
 
@@ -44,7 +44,14 @@ class SerialSection(StrictModel):
 
 class NidaqSection(StrictModel):
     """NI-DAQmx channel map (one physical channel per axis) and linear scales:
-    SI = (volts - offset_v) * gain; the encoder counts X4 at ``encoder_m_per_tick``."""
+    SI = (volts - offset_v) * gain; the encoder counts X4 at ``encoder_m_per_tick``.
+
+    ``force_sensor`` is empty (no force sensor: NaN) or one channel per axis.
+    Timing: hardware-timed single point at the control rate when
+    ``hardware_timed`` is true or ``sample_clock_source`` names a terminal
+    (e.g. ``/Dev1/PFI0``; empty with ``hardware_timed``: the card's onboard
+    clock); otherwise on demand, the host loop supplying the timing.
+    """
 
     head_pressure: Channels = ["Dev1/ai0", "Dev1/ai1"]
     rod_pressure: Channels = ["Dev1/ai2", "Dev1/ai3"]
@@ -52,7 +59,9 @@ class NidaqSection(StrictModel):
     force_sensor: Channels = []
     encoder: Channels = ["Dev1/ctr0", "Dev1/ctr1"]
     valve: Channels = ["Dev1/ao0", "Dev1/ao1"]
-    sample_clock_source: Annotated[str, Field(max_length=64)] = ""
+    hardware_timed: bool = False
+    sample_clock_source: Annotated[str, Field(max_length=64, pattern=r"^[A-Za-z0-9_/.:-]*$")] = ""
+    ai_terminal_config: Literal["RSE", "NRSE", "DIFF", "PSEUDO_DIFF", "DEFAULT"] = "RSE"
     pressure_pa_per_v: Annotated[float, Field(gt=0.0, le=1e8)] = 100e3
     pressure_offset_v: Annotated[float, Field(ge=-10.0, le=10.0)] = 0.0
     atmospheric_pressure_pa: Annotated[float, Field(gt=50e3, le=120e3)] = 101325.0
@@ -63,6 +72,19 @@ class NidaqSection(StrictModel):
     encoder_m_per_tick: Annotated[float, Field(gt=0.0, le=1e-2)] = 10e-6
     ai_min_v: Annotated[float, Field(ge=-10.0, le=10.0)] = -10.0
     ai_max_v: Annotated[float, Field(ge=-10.0, le=10.0)] = 10.0
+
+    @field_validator("ai_max_v")
+    @classmethod
+    def _ai_range_is_a_range(cls, v: float, info: ValidationInfo) -> float:
+        lo = info.data.get("ai_min_v")
+        if lo is not None and not v > lo:
+            raise ValueError(f"must be > ai_min_v ({lo!r})")
+        return v
+
+    @property
+    def is_hardware_timed(self) -> bool:
+        """Whether the analog tasks run on a sample clock (see the class docstring)."""
+        return self.hardware_timed or bool(self.sample_clock_source)
 
 
 class HomingSection(StrictModel):
