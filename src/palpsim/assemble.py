@@ -18,14 +18,15 @@ from pathlib import Path
 from typing import Any
 
 from .control import ForceController
-from .device.contract import Device
+from .device.contract import Device, DeviceError
 from .device.safety import SafetyLimits, SafetySupervisor
 from .device.sim import SimDevice
 from .params import DeviceConfig, ParameterError, preset
+from .params.rig import RigConfig
 from .runtime.rtcheck import check_duration, config_for_rate, parts_named, run_system
 
-__all__ = ["BACKENDS", "System", "build_system", "open_device", "rt_check", "run_backend",
-           "sim_system", "STALL_TIMEOUT_S"]
+__all__ = ["BACKENDS", "System", "backend_system", "build_system", "open_device", "rt_check",
+           "run_backend", "sim_system", "STALL_TIMEOUT_S"]
 
 BACKENDS = ("sim", "serial", "nidaq")
 
@@ -69,20 +70,47 @@ def sim_system(config: DeviceConfig, *, watchdog_s: float | None = None) -> Syst
     return build_system(config, SimDevice(config), max_missed_ticks=n)
 
 
-def open_device(backend: str, config: DeviceConfig, port: str | None = None) -> Device:
-    """The raw Device for ``run --backend``: ``sim``, ``serial`` (needs ``port``) or ``nidaq``."""
+def open_device(backend: str, config: DeviceConfig, port: str | None = None, *,
+                rig: RigConfig | None = None, reply_timeout_s: float | None = None) -> Device:
+    """The raw Device for ``--backend``: ``sim``, ``serial`` or ``nidaq``.
+
+    ``rig`` (the rig file, :mod:`palpsim.params.rig`) gives the serial port and
+    timeouts, the NI-DAQmx channel map and scales, and the homing offsets;
+    ``port`` and ``reply_timeout_s`` (the command line) override the file.
+    """
+    rig = rig if rig is not None else RigConfig()
+    offsets = list(rig.homing.position_offset_m)  # the device checks one per axis
     if backend == "sim":
         return SimDevice(config)
     if backend == "serial":
+        port = port or rig.serial.port
         if not port:
             raise ParameterError("--port: the serial backend needs a port (a device path, "
-                                 "a pty from 'palpsim virtual-rig --pty', or socket://HOST:PORT)")
+                                 "a pty from 'palpsim virtual-rig --pty', or socket://HOST:PORT;"
+                                 " or [serial] port in the --rig file)")
         from .device.serial_backend import SerialDevice  # pyserial is imported with it
-        return SerialDevice(port, config)
+        timeout = reply_timeout_s if reply_timeout_s is not None else rig.serial.reply_timeout_s
+        try:
+            return SerialDevice(port, config, baudrate=rig.serial.baudrate, timeout_s=timeout,
+                                hello_timeout_s=rig.serial.hello_timeout_s,
+                                position_offset_m=offsets)
+        except DeviceError as exc:
+            raise ParameterError(str(exc)) from None
     if backend == "nidaq":
         from .device.nidaq_backend import NidaqDevice  # the vendor SDK is imported lazily
-        return NidaqDevice(config)
+        try:
+            return NidaqDevice(config, rig.nidaq, position_offset_m=offsets)
+        except DeviceError as exc:
+            raise ParameterError(str(exc)) from None
     raise ParameterError(f"--backend: unknown backend {backend!r} ({', '.join(BACKENDS)})")
+
+
+def backend_system(backend: str, config: DeviceConfig, *, port: str | None = None,
+                   rig: RigConfig | None = None, reply_timeout_s: float | None = None,
+                   tissue: Any = None, max_missed_ticks: int | None = None) -> System:
+    """``open_device`` wired with the controller (rendering ``tissue``) and the supervisor."""
+    dev = open_device(backend, config, port, rig=rig, reply_timeout_s=reply_timeout_s)
+    return build_system(config, dev, tissue=tissue, max_missed_ticks=max_missed_ticks)
 
 
 def rt_check(rate_hz: float, duration_s: float, config: DeviceConfig | None = None, *,
@@ -109,16 +137,19 @@ STALL_TIMEOUT_S = 1.0
 def run_backend(backend: str, duration_s: float, config: DeviceConfig | None = None, *,
                 port: str | None = None, record: str | Path | None = None,
                 realtime: bool = True, stall_timeout_s: float | None = STALL_TIMEOUT_S,
-                on_stall=None) -> dict:
+                on_stall=None, rig: RigConfig | None = None, tissue: Any = None,
+                reply_timeout_s: float | None = None) -> dict:
     """The real-time loop (real controller, supervisor) against a backend; returns the summary.
 
     Faults (device errors, watchdog, supervisor, a stalled device) end the run in the
     safe state and are reported in the summary's ``fault``; the recording is closed.
     ``on_stall(message)`` is called from the stall watchdog's thread after the safe
-    command was written (the CLI ends the process there).
+    command was written (the CLI ends the process there). ``tissue`` is rendered (the
+    caller has checked it against the stiffness guard).
     """
     cfg = config if config is not None else preset()
-    s = build_system(cfg, open_device(backend, cfg, port))
+    s = backend_system(backend, cfg, port=port, rig=rig, reply_timeout_s=reply_timeout_s,
+                       tissue=tissue)
     out = run_system(cfg, s.device, s.controller, s.supervisor, duration_s, record,
                      realtime=realtime, handle_signals=True, stall_timeout_s=stall_timeout_s,
                      on_stall=on_stall)

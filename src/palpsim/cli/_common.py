@@ -97,3 +97,52 @@ def exclusive(folder: Path, option: str):
             fcntl.flock(f, fcntl.LOCK_UN)
     with contextlib.suppress(OSError):
         lock.unlink()
+
+
+def add_backend_arguments(p: argparse.ArgumentParser, *, default: str = "sim",
+                          backends: tuple[str, ...] | None = None,
+                          port_flag: str = "--port") -> None:
+    """``--backend``, ``--port``, ``--rig FILE`` and ``--reply-timeout S``: which device
+    to drive and how to reach it (one set of options for run, serve and commission;
+    ``serve`` calls the port ``--device-port``, its ``--port`` is the web server's)."""
+    from ..assemble import BACKENDS
+
+    p.add_argument("--backend", choices=backends or BACKENDS, default=default,
+                   help=f"device to drive (default {default})")
+    p.add_argument(port_flag, dest="device_port", metavar="DEV",
+                   help="serial device, pty or socket://HOST:PORT (overrides [serial] port "
+                   "of --rig)")
+    p.add_argument("--rig", metavar="FILE", help="rig file: [serial], [nidaq] channel map "
+                   "and scales, [homing] offsets (written by 'palpsim commission')")
+    p.add_argument("--reply-timeout", type=bounded(0.0, 1.0, low_open=True), metavar="S",
+                   default=None, help="serial: longest wait for a reply (s; default "
+                   "[serial] reply_timeout_s of --rig, else 0.05)")
+
+
+def backend_of(args: argparse.Namespace) -> dict:
+    """The keyword arguments of :func:`palpsim.assemble.backend_system` from the options."""
+    from ..params.rig import load_rig
+
+    return {"port": args.device_port, "rig": load_rig(args.rig),
+            "reply_timeout_s": args.reply_timeout}
+
+
+def add_case_argument(p: argparse.ArgumentParser, default_text: str) -> None:
+    p.add_argument("--case", metavar="FILE", default=None,
+                   help=f"tissue case TOML to render ({default_text})")
+
+
+def checked_case(path: str | None, config: DeviceConfig):
+    """The tissue of ``--case`` checked against the configuration's stiffness guard (the
+    trainer's guard, :func:`palpsim.ui.guard.stiffness_guard`), or None."""
+    if not path:
+        return None
+    from ..tissue import load_tissue
+    from ..ui.guard import stiffness_guard
+
+    tissue = load_tissue(path)
+    try:
+        stiffness_guard(config).check(tissue)
+    except ParameterError as exc:
+        raise ParameterError(f"--case {path}: {exc}") from None
+    return tissue

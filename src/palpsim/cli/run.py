@@ -10,9 +10,18 @@ import threading
 import time
 from pathlib import Path
 
-from ..assemble import BACKENDS
 from ..params import ParameterError
-from ._common import DURATION_S, add_config_argument, bounded, config_of, output_file
+from ._common import (
+    DURATION_S,
+    add_backend_arguments,
+    add_case_argument,
+    add_config_argument,
+    backend_of,
+    bounded,
+    checked_case,
+    config_of,
+    output_file,
+)
 
 
 def _print_summary(res: dict, as_json: bool) -> None:
@@ -36,11 +45,31 @@ def _print_summary(res: dict, as_json: bool) -> None:
         print(f"  not checked: {n}")
 
 
+EXIT_COMPLETED, EXIT_FAULT, EXIT_STALLED = 0, 1, 3
+"""Exit codes of ``run`` and ``rt-check`` (docs/runtime.md): 0 the run completed its
+duration; 1 a fault ended it (device error, supervisor, watchdog, recording); 2 refused
+before it started (bad input, device not found); 3 a device call blocked (stall
+watchdog); 128 + N cut short by signal N (130 SIGINT, 143 SIGTERM)."""
+
+
+def exit_code(res: dict) -> int:
+    """The exit code of a run summary (see :data:`EXIT_COMPLETED`)."""
+    reason = str(res.get("stop_reason") or "")
+    if reason in ("SIGINT", "SIGTERM", "SIGHUP"):
+        return 128 + int(getattr(signal, reason))
+    if reason == "fault:stalled":
+        return EXIT_STALLED
+    if res.get("fault") is not None or reason != "completed":
+        return EXIT_FAULT
+    return EXIT_COMPLETED
+
+
 def cmd_rt_check(args) -> int:
     from ..assemble import rt_check
-    res = rt_check(args.rate, args.duration, config_of(args))
+    output_file(args.record, "--record", force=args.force)
+    res = rt_check(args.rate, args.duration, config_of(args), record=args.record)
     _print_summary(res, args.json)
-    return 0 if res["fault"] is None else 1
+    return exit_code(res)
 
 
 def cmd_replay(args) -> int:
@@ -99,17 +128,19 @@ def cmd_run(args) -> int:
         print(f"palpsim run: FAULT: {message}; the valves were set to neutral", file=sys.stderr,
               flush=True)
         time.sleep(0.5)  # a call that returns after all ends the run normally
-        os._exit(3)
+        os._exit(EXIT_STALLED)
 
+    cfg = config_of(args)
+    tissue = checked_case(args.case, cfg)
     try:
-        res = run_backend(args.backend, args.duration, config_of(args), port=args.port,
-                          record=args.record, on_stall=end_stalled)
+        res = run_backend(args.backend, args.duration, cfg, record=args.record,
+                          on_stall=end_stalled, tissue=tissue, **backend_of(args))
     except DeviceError as exc:
         raise ParameterError(f"--backend {args.backend}: {exc}") from None
     _print_summary(res, args.json)
     if args.record:
         print(f"recorded to {args.record}")
-    return 0 if res["fault"] is None else 1
+    return exit_code(res)
 
 
 def register(subparsers) -> None:
@@ -121,6 +152,9 @@ def register(subparsers) -> None:
     p.add_argument("--duration", type=bounded(*DURATION_S, low_open=True),
                    default=5.0, help="length (s)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--record", metavar="FILE", help="record the run to this HDF5 file (new): "
+                   "measures the loop with the recorder in it")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --record file")
     add_config_argument(p)
     p.set_defaults(func=cmd_rt_check)
 
@@ -143,9 +177,13 @@ def register(subparsers) -> None:
                    help="stop after S seconds (default: until Ctrl-C)")
     p.set_defaults(func=cmd_virtual_rig)
 
-    p = subparsers.add_parser("run", help="run the real-time loop against a backend")
-    p.add_argument("--backend", choices=BACKENDS, default="sim")
-    p.add_argument("--port", metavar="DEV", help="serial device, pty or socket://HOST:PORT")
+    p = subparsers.add_parser("run", help="run the real-time loop against a backend",
+                              description="The haptic loop (controller, safety supervisor, "
+                              "stiffness rendering of --case) against the simulated device or "
+                              "a rig. Exit codes: 0 completed, 1 fault, 2 refused, 3 device "
+                              "blocked, 128+N cut short by signal N (docs/runtime.md).")
+    add_backend_arguments(p)
+    add_case_argument(p, "default: no lump, force reference 0")
     p.add_argument("--duration", type=bounded(*DURATION_S, low_open=True),
                    default=10.0, help="length (s)")
     p.add_argument("--record", metavar="FILE", help="record to this HDF5 file (new)")

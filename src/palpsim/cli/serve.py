@@ -5,17 +5,26 @@ from __future__ import annotations
 import sys
 
 from ..ui.app import DEFAULT_HOST, DEFAULT_PORT, build_app
-from ._common import add_config_argument, bounded, config_of, output_dir
+from ._common import (
+    add_backend_arguments,
+    add_config_argument,
+    backend_of,
+    bounded,
+    config_of,
+    output_dir,
+)
 
 __all__ = ["register", "cmd_serve"]
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "serve", help="browser palpation trainer (closed loop on the simulated device)",
+        "serve", help="browser palpation trainer (closed loop on the simulated device or a rig)",
         description="Start the local web trainer: live 3-D view, virtual finger, case "
                     "editor, plots and recording. Bound to 127.0.0.1 unless --host is "
-                    "given; any other address needs --token.")
+                    "given; any other address needs --token. With --backend serial|nidaq "
+                    "the same loop, supervisor and stiffness guard drive the rig, and the "
+                    "trainee's own finger moves the platform.")
     p.add_argument("--host", default=DEFAULT_HOST, help="bind address (default 127.0.0.1)")
     p.add_argument("--port", type=bounded(1, 65535, integer=True), default=DEFAULT_PORT,
                    help="TCP port (default 8765)")
@@ -24,6 +33,7 @@ def register(subparsers) -> None:
                         "(mandatory when --host is not a loopback address)")
     add_config_argument(p, "device configuration TOML")
     p.add_argument("--case", default=None, help="tissue case TOML (default: the paper's lump)")
+    add_backend_arguments(p, port_flag="--device-port")
     p.add_argument("--cases-dir", default="cases", help="server-side case files (default cases/)")
     p.add_argument("--record-dir", default="out/trainer",
                    help="where recordings go (default out/trainer/)")
@@ -40,7 +50,8 @@ def cmd_serve(args) -> int:
     cfg = config_of(args)
     try:
         web = build_app(host=args.host, token=args.token, config=cfg, case=args.case,
-                        cases_dir=args.cases_dir, record_dir=args.record_dir)
+                        cases_dir=args.cases_dir, record_dir=args.record_dir,
+                        backend=args.backend, **backend_of(args))
     except NodeModulesMissing as exc:
         print(f"palpsim serve: error: {exc}", file=sys.stderr)
         return 2
@@ -53,7 +64,8 @@ def cmd_serve(args) -> int:
     print(f"  stiffness guard: {s.guard.source}", flush=True)
     for n in web.notices:
         print(f"  note: {n}", flush=True)
-    print("  (Ctrl-C to stop; the simulated device is left in the safe state)", flush=True)
+    print(f"  (Ctrl-C to stop; the {'simulated device' if args.backend == 'sim' else 'rig'} "
+          "is left in the safe state)", flush=True)
     uvicorn.run(web.app, host=args.host, port=args.port, log_level="warning",
                 ws_max_size=1 << 20, ws_ping_interval=20.0)
     return 0

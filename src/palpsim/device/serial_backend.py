@@ -27,6 +27,7 @@ import time
 
 import numpy as np
 
+from ..layout import POSITION
 from ..params.rig import DEFAULT_REPLY_TIMEOUT_S
 from . import protocol as p
 from .contract import Command, DeviceError, Measurement
@@ -54,11 +55,14 @@ class SerialDevice:
     max_bad_frames : int
         Corrupted frames tolerated within one ``read`` before it fails
         (0 = strict).
+    position_offset_m : sequence of float, optional
+        Homing offset per axis (m, the rig file's ``[homing]``): the reported
+        position is the firmware's minus this, so that x = 0 is mid-stroke.
     """
 
     def __init__(self, port: str, config, *, baudrate: int = 1_000_000,
                  timeout_s: float | None = None, hello_timeout_s: float = 1.0,
-                 max_bad_frames: int = 0) -> None:
+                 max_bad_frames: int = 0, position_offset_m=()) -> None:
         self.port = port
         self.config = config
         self.n_axes = int(config.n_axes)
@@ -74,6 +78,12 @@ class SerialDevice:
             raise DeviceError(f"{port}: dac.bits = {self.bits}, but the protocol carries D/A "
                               f"counts as uint16 (at most {p.MAX_DAC_BITS} bits)")
         self.min_v, self.max_v = config.dac.min_voltage_v, config.dac.max_voltage_v
+        off = np.asarray(list(position_offset_m), dtype=float)
+        if off.size and (off.shape != (self.n_axes,) or not np.all(np.isfinite(off))):
+            raise DeviceError(f"{port}: position_offset_m needs {self.n_axes} finite values "
+                              f"(one per axis), got {list(position_offset_m)!r}")
+        self.position_offset_m = off if off.size else np.zeros(self.n_axes)
+        self._homed = bool(off.size and np.any(off != 0.0))
         self.version: p.VersionInfo | None = None
         self.counters = {"frames_ok": 0, "crc_errors": 0, "length_errors": 0,
                          "version_errors": 0, "malformed": 0, "short_frames": 0,
@@ -94,6 +104,8 @@ class SerialDevice:
     def open(self) -> None:
         import serial  # pyserial
 
+        if self._ser is not None:  # re-opened (a restarted loop): start a fresh session
+            self.close()
         try:
             self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate,
                                               timeout=self.timeout_s, write_timeout=1.0)
@@ -135,6 +147,8 @@ class SerialDevice:
                               f"after {self._last_t_us} us)")
         self._last_t_us = t_us
         p.wire_to_si(wire, self._meas.data)
+        if self._homed:
+            self._meas.data[POSITION] -= self.position_offset_m
         self._meas.time_s = t_us * 1e-6
         return self._meas
 

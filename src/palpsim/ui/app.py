@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..assemble import sim_system
+from ..assemble import STALL_TIMEOUT_S, backend_system, sim_system
 from ..params import ParameterError, preset
 from ..tissue import load_tissue, paper_lump
 from .server import LOOPBACK_HOSTS, TrainerApp
@@ -23,7 +23,7 @@ strict default of 10 periods."""
 
 def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None,
               case: str | Path | None = None, cases_dir: str | Path = "cases",
-              record_dir: str | Path = "out/trainer"):
+              record_dir: str | Path = "out/trainer", backend: str = "sim", **backend_kw):
     """The session and the web app, validated; the loop starts with the server.
 
     The stiffness guard is computed here, once, for ``config``
@@ -31,6 +31,11 @@ def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None
     refused (ParameterError with the limit and why); the default case (the
     paper's lump) above it is not loaded: the trainer starts with no lump and
     every tab is told why (``init.notices``).
+
+    ``backend`` other than ``sim`` drives a rig (``backend_kw``: ``port``, ``rig``,
+    ``reply_timeout_s`` as for :func:`palpsim.assemble.backend_system`) with the same
+    session, supervisor (strict watchdog) and stiffness guard; the trainee's finger is
+    real there, and a stall watchdog ends the loop safe if the device blocks.
 
     Raises
     ------
@@ -45,7 +50,11 @@ def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None
                              "(then open the printed URL, which carries ?token=T)")
     cfg = config if config is not None else preset()
     tissue = load_tissue(case) if case else None
-    session = TrainerSession(sim_system(cfg, watchdog_s=TRAINER_WATCHDOG_S))
+    if backend == "sim":
+        session = TrainerSession(sim_system(cfg, watchdog_s=TRAINER_WATCHDOG_S))
+    else:
+        session = TrainerSession(backend_system(backend, cfg, **backend_kw),
+                                 stall_timeout_s=STALL_TIMEOUT_S)
     notices = []
     if tissue is not None:
         try:

@@ -292,6 +292,10 @@ class TrainerApp:
                            "force_limit_n": cfg.controller.force_limit_n,
                            "max_message_chars": MAX_MESSAGE_CHARS,
                            "ui_rate_hz": self.ui_rate_hz},
+                "device": {"name": type(s.device).__name__,
+                           "simulated": s.simulated_finger,
+                           "controller": type(s.controller).__name__,
+                           "supervisor": type(s.supervisor).__name__},
                 "case": self._case_dict(), "cases": self._list_cases(),
                 "notices": list(self.notices),
                 "token_required": self.token is not None}

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..params import ParameterError
 from ..runtime import ControlLoop, Recorder, StateBus
-from ..runtime.control_loop import bus_layout, recorder_channels, warm_up
+from ..runtime.control_loop import bus_layout, recorder_channels
 from .guard import StiffnessGuard, stiffness_guard
 
 if TYPE_CHECKING:
@@ -101,6 +101,9 @@ class TrainerSession:
         device (a late slot is skipped, never caught up in a burst).
     history_s : float
         Seconds of decimated history kept on the bus for plots.
+    stall_timeout_s : float or None
+        Stall watchdog of the loop (s; see ``ControlLoop``): set for a rig, where a
+        blocked device call must still end in the safe state.
 
     Attributes
     ----------
@@ -119,7 +122,7 @@ class TrainerSession:
 
     def __init__(self, system: System, tissue=None, *,
                  start_position_m=(0.0, -0.018), max_lateness_s: float | None = None,
-                 history_s: float = 10.0) -> None:
+                 history_s: float = 10.0, stall_timeout_s: float | None = None) -> None:
         config = system.config
         self.config = config
         self.n_axes = config.n_axes
@@ -131,9 +134,13 @@ class TrainerSession:
         self.finger_mass_kg = float(op.finger_mass_kg)  # in the plant constants of the device
         self.finger_stiffness_n_per_m = float(op.finger_stiffness_n_per_m)
         self.finger_damping_n_s_per_m = float(op.finger_damping_n_s_per_m)
-        # wired by the caller (palpsim.assemble.sim_system): a SimDevice, because the
-        # trainer moves its simulated finger (set_intent) and resets it
+        # wired by the caller (palpsim.assemble): a SimDevice, whose simulated finger the
+        # pointer moves (set_intent) and which restarts at the start point (reset); or a
+        # rig, where the finger is the trainee's own and the pointer moves nothing
         self.device = system.device
+        self.simulated_finger = all(callable(getattr(system.device, m, None))
+                                    for m in ("set_intent", "reset"))
+        self.stall_timeout_s = stall_timeout_s
         self.controller = system.controller
         self.supervisor = system.supervisor
         self.finger_limit_m = max(1e-3, self.supervisor.limits.soft_limit_m - _EDGE_MARGIN_M)
@@ -173,21 +180,23 @@ class TrainerSession:
             self.stats = None
             if self.supervisor.faulted:
                 self.supervisor.reset_fault()
-            self.device.reset(self.start_position_m)
+            if self.simulated_finger:
+                self.device.reset(self.start_position_m)
             self._finger = (float(self.start_position_m[0]), float(self.start_position_m[1]),
                             0.0)
             self._applied_finger = None
             self._intent[:2] = self.start_position_m[:2]
-            self.device.set_intent(position_m=self.start_position_m,
-                                   stiffness_n_per_m=self.finger_stiffness_n_per_m,
-                                   damping_n_s_per_m=self.finger_damping_n_s_per_m)
+            if self.simulated_finger:
+                self.device.set_intent(position_m=self.start_position_m,
+                                       stiffness_n_per_m=self.finger_stiffness_n_per_m,
+                                       damping_n_s_per_m=self.finger_damping_n_s_per_m)
             self.supervisor.open()
-            warm_up(self.device, self.controller)
             self._loop = ControlLoop(self.device, self.controller, period_s=self.period_s,
                                      supervisor=self.supervisor, recorder=self._recorder,
                                      bus=self.bus, reference=self._apply_mail,
                                      max_lateness_s=self.max_lateness_s,
-                                     handle_signals=False)
+                                     handle_signals=False, stall_timeout_s=self.stall_timeout_s)
+            self._loop.warm_up()
             self._thread = threading.Thread(target=self._run, name="palpsim-haptic-loop",
                                             daemon=True)
             self.runs += 1
@@ -345,7 +354,8 @@ class TrainerSession:
             self._press[0], self._press[1] = s * dx, s * dy
         else:
             self._press[:] = 0.0
-        self.device.set_intent(position_m=self._intent, force_n=self._press)
+        if self.simulated_finger:
+            self.device.set_intent(position_m=self._intent, force_n=self._press)
         ref[:] = 0.0
 
     # -- reading ------------------------------------------------------------------

@@ -33,7 +33,7 @@ S.send = send;
 function onMessage(m) {
   switch (m.type) {
     case "state": S.lastState = m; S.statesReceived++; onState(m); break;
-    case "init": S.init = m; setCase(m.case); fillCaseList(m.cases); showLimit(m.config); showNotices(m.notices); break;
+    case "init": S.init = m; setCase(m.case); fillCaseList(m.cases); showLimit(m.config); showNotices(m.notices); showDevice(m.device); break;
     case "hello": S.clientId = m.client; break;
     case "case": setCase(m.case, m.origin === S.clientId); break;
     case "cases": fillCaseList(m.cases); if (m.saved) note(`saved ${m.saved}`); break;
@@ -302,6 +302,15 @@ function showLimit(cfg) {
   document.getElementById("limit").textContent =
     `Stiffness guard: Kn, Kt <= ${(cfg.stiffness_limit_n_per_m / 1000).toFixed(3)} N/mm, the ${g.source}. ` +
     `Stiffer lumps are refused.`;
+}
+function showDevice(d) {
+  // which device the loop drives: the simulated device (the pointer moves a virtual
+  // finger) or a rig (the trainee's own finger moves the platform)
+  const el = document.getElementById("device");
+  if (!d) { el.textContent = ""; return; }
+  el.textContent = d.simulated ? `driving: ${d.name} (simulated; the pointer is the finger)`
+                               : `driving: ${d.name} (rig; your finger moves the platform)`;
+  el.dataset.simulated = String(d.simulated);
 }
 function showNotices(list) {
   // server notices (e.g. the default case was refused): shown, not counted as errors
