@@ -65,18 +65,22 @@ def test_simulator_and_runtime_recordings_share_names_units_and_reader(tmp_path)
 
 WRITER = textwrap.dedent("""
     import sys
+    import time
     from palpsim.runtime.recorder import Recorder
     rec = Recorder(sys.argv[1], {"position_m": ((2,), "m")}, sample_period_s=1e-3,
                    flush_interval_s=0.05)
-    i = 0
+    i = last = 0
     while True:
         r = rec.begin_row()
         rec.buffer("time_s")[r] = i * 1e-3
         rec.buffer("position_m")[r] = (i, 2 * i)
         rec.end_row()
         i += 1
-        if rec.rows_written and rec._row == 0:
-            print(rec.rows_written, flush=True)  # a flush has completed
+        if i % 50 == 0:
+            time.sleep(0.05)  # about real time, so the writer never falls a ring behind
+        if rec.rows_written != last:
+            last = rec.rows_written
+            print(last, flush=True)  # a flush has completed
 """)
 
 
@@ -230,4 +234,39 @@ def test_a_full_disk_ends_the_recording_cleanly(tmp_path, monkeypatch):
     monkeypatch.setattr(os, "statvfs", real)
     d = load_recording(path)
     assert 50 <= len(d.time_s) <= 60
+    np.testing.assert_array_equal(d["encoder_position_m"][:, 0], np.arange(len(d.time_s)))
+
+
+def test_the_loop_never_waits_for_a_stalled_writer(tmp_path):
+    """The writer process is frozen (SIGSTOP: a disk that hangs): end_row keeps returning
+    without waiting, until the ring is full; then it raises RecordingOverrun (the loop
+    stops safe) instead of overwriting rows not yet written. What was written before the
+    stall is in the file."""
+    import os
+    import signal
+
+    from palpsim.runtime.recorder import RecordingOverrun
+
+    path = tmp_path / "stalled.h5"
+    rec = Recorder(path, {"encoder_position_m": ((2,), "m")}, sample_period_s=1e-3,
+                   flush_interval_s=0.01, buffer_s=0.05)
+    assert rec.ring_rows == 50
+    for i in range(20):
+        rec.append(time_s=i * 1e-3, encoder_position_m=(i, -i))
+    rec.flush()
+    assert rec.rows_written == 20
+    os.kill(rec._proc.pid, signal.SIGSTOP)
+    try:
+        n = 20
+        with pytest.raises(RecordingOverrun, match="ring is full"):
+            for n in range(20, 200):
+                rec.append(time_s=n * 1e-3, encoder_position_m=(n, -n))
+        # the ring holds 50 rows: the 20 written free their slots, so the producer got
+        # exactly one ring ahead of the writer (to a chunk) before refusing
+        assert 20 + 50 - 10 <= n < 20 + 50
+    finally:
+        os.kill(rec._proc.pid, signal.SIGCONT)
+    rec.close()
+    d = load_recording(path)
+    assert len(d.time_s) >= 20
     np.testing.assert_array_equal(d["encoder_position_m"][:, 0], np.arange(len(d.time_s)))
