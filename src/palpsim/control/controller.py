@@ -36,7 +36,10 @@ class ForceController:
         self._out = np.zeros((N_CONTROL_OUT, self.n_axes))
         self._tissue_out = np.zeros(3)
         self._zero_ref = np.zeros(self.n_axes)
-        self._cmd = Command(np.full(self.n_axes, config.valve.neutral_voltage_v))
+        self._out[CO_VOLT] = config.valve.neutral_voltage_v
+        self._cmd = Command(self._out[CO_VOLT])
+        # the command *is* the tick's voltage row (a view): no copy per step
+        self._cmd.valve_voltage_v = self._out[CO_VOLT]
         self._safe = Command.safe(self.n_axes, config.valve.neutral_voltage_v)
         self.override_stiffness_limit = override_stiffness_limit
         self.set_tissue(tissue)
@@ -57,13 +60,15 @@ class ForceController:
 
     def step(self, meas: Measurement, force_reference_n: np.ndarray | None = None) -> Command:
         """One controller period: measurement in, valve command out."""
-        ref = self._zero_ref if force_reference_n is None else force_reference_n
-        if ref.shape != (self.n_axes,):
-            raise ParameterError(f"force_reference_n: expected shape ({self.n_axes},), "
-                                 f"got {ref.shape}")
+        if force_reference_n is None:
+            ref = self._zero_ref
+        else:
+            ref = force_reference_n
+            if ref.shape != (self.n_axes,):
+                raise ParameterError(f"force_reference_n: expected shape ({self.n_axes},), "
+                                     f"got {ref.shape}")
         controller_tick(self._cc, self._cs, 0, meas.data, ref, self._lumps, self._regions,
                         self._tissue_out, self._out)
-        self._cmd.valve_voltage_v[:] = self._out[CO_VOLT]
         return self._cmd
 
     def safe_command(self) -> Command:
