@@ -8,7 +8,7 @@ from ..layout import CO_FD, CO_FG, CO_FR, CO_VEL, CO_VOLT, N_CONTROL_OUT, N_CONT
 from ..messages import Command, Measurement
 from ..params import DeviceConfig, ParameterError
 from ..tissue.kernel import empty_tables
-from .dob import controller_consts, controller_tick
+from .dob import WS_HEADER, controller_consts, controller_tick_packed, workspace_size
 
 
 class ForceController:
@@ -31,18 +31,40 @@ class ForceController:
                  override_stiffness_limit: bool = False) -> None:
         self.config = config
         self.n_axes = config.n_axes
-        self._cc = controller_consts(config)[:, None]
-        self._cs = np.zeros((self.n_axes, N_CONTROL_STATE, 1))
-        self._out = np.zeros((N_CONTROL_OUT, self.n_axes))
-        self._tissue_out = np.zeros(3)
+        self._consts = controller_consts(config)
         self._zero_ref = np.zeros(self.n_axes)
-        self._out[CO_VOLT] = config.valve.neutral_voltage_v
-        self._cmd = Command(self._out[CO_VOLT])
-        # the command *is* the tick's voltage row (a view): no copy per step
-        self._cmd.valve_voltage_v = self._out[CO_VOLT]
+        self._cmd = Command(np.full(self.n_axes, config.valve.neutral_voltage_v))
         self._safe = Command.safe(self.n_axes, config.valve.neutral_voltage_v)
+        self._ws = None
         self.override_stiffness_limit = override_stiffness_limit
         self.set_tissue(tissue)
+
+    def _pack(self, lumps: np.ndarray, regions: np.ndarray) -> None:
+        """One workspace for the compiled tick (``controller_tick_packed``): the constants,
+        the state (kept across a repack), the outputs and the tissue tables; the
+        attributes below are views into it, and the command's voltage is the output row."""
+        n, n_cc = self.n_axes, len(self._consts)
+        ws = np.zeros(workspace_size(n_cc, n, N_CONTROL_STATE, N_CONTROL_OUT, len(lumps),
+                                     len(regions)))
+        ws[:6] = (n_cc, n, N_CONTROL_STATE, N_CONTROL_OUT, len(lumps), len(regions))
+        views, o = [], WS_HEADER
+        for shape in ((n_cc, 1), (n, N_CONTROL_STATE, 1), (3,), (N_CONTROL_OUT, n),
+                      lumps.shape, regions.shape):
+            size = int(np.prod(shape))
+            views.append(ws[o:o + size].reshape(shape))
+            o += size
+        cc, cs, tout, out, lv, rv = views
+        cc[:, 0] = self._consts
+        if self._ws is not None:
+            cs[:] = self._cs
+            out[:] = self._out
+        else:
+            out[CO_VOLT] = self.config.valve.neutral_voltage_v
+        lv[:], rv[:] = lumps, regions
+        self._ws, self._cc, self._cs, self._tissue_out, self._out = ws, cc, cs, tout, out
+        self._lumps, self._regions = lv, rv
+        # the command *is* the tick's voltage row (a view): no copy per step
+        self._cmd.valve_voltage_v = out[CO_VOLT]
 
     def set_tissue(self, tissue) -> None:
         """Change the rendered tissue (validated against the stability guard)."""
@@ -50,9 +72,9 @@ class ForceController:
             tissue.check_stiffness(self.config.controller.max_stiffness_n_per_m,
                                    override=self.override_stiffness_limit)
             tissue.validate_workspace(self.config.cylinder.stroke_m / 2, self.n_axes)
-            self._lumps, self._regions = tissue.pack()
+            self._pack(*tissue.pack())
         else:
-            self._lumps, self._regions = empty_tables()
+            self._pack(*empty_tables())
         self.tissue = tissue
 
     def reset(self) -> None:
@@ -67,8 +89,7 @@ class ForceController:
             if ref.shape != (self.n_axes,):
                 raise ParameterError(f"force_reference_n: expected shape ({self.n_axes},), "
                                      f"got {ref.shape}")
-        controller_tick(self._cc, self._cs, 0, meas.data, ref, self._lumps, self._regions,
-                        self._tissue_out, self._out)
+        controller_tick_packed(self._ws, meas.data, ref)
         return self._cmd
 
     def safe_command(self) -> Command:

@@ -69,7 +69,7 @@ from ..layout import (
 from ..params import DeviceConfig
 from ..plant.hifi import force_range_n, piston_force_n
 from ..plant.sensors import dac_output_v
-from ..tissue.kernel import reaction_force
+from ..tissue.kernel import NL, NR, reaction_force
 
 
 def controller_consts(cfg: DeviceConfig) -> np.ndarray:
@@ -199,3 +199,39 @@ def controller_tick(cc, cs, j, meas, fr_ext, lumps, regions, tissue_out, out):
     controller_ticks(cc, cs, j, 1, meas.reshape((1, meas.shape[0], meas.shape[1])),
                      fr_ext.reshape((1, fr_ext.shape[0])), lumps, regions, tissue_out,
                      out.reshape((1, out.shape[0], out.shape[1])))
+
+
+WS_HEADER = 8
+"""Slots at the front of a packed workspace: n_cc, n_axes, n_state, n_out, n_lumps,
+n_regions (as floats), two spare."""
+
+
+def workspace_size(n_cc: int, n_axes: int, n_state: int, n_out: int, n_lumps: int,
+                   n_regions: int) -> int:
+    return WS_HEADER + n_cc + n_axes * n_state + 3 + n_out * n_axes + n_lumps * NL \
+        + n_regions * NR
+
+
+@kernel
+def controller_tick_packed(ws, meas, fr_ext):
+    """:func:`controller_tick` with every array of the controller in one workspace ``ws``
+    (1-D float64: header, cc, cs, tissue_out, out, lumps, regions, in that order; see
+    :class:`palpsim.control.ForceController`). A Python call unboxes each array argument
+    (about 0.5-1 us each when the caches are cold, as they are at a 1 kHz tick after the
+    loop slept): three arguments instead of nine make the step several times cheaper."""
+    n_cc, n_axes, n_state = int(ws[0]), int(ws[1]), int(ws[2])
+    n_out, n_l, n_r = int(ws[3]), int(ws[4]), int(ws[5])
+    o = WS_HEADER
+    cc = ws[o:o + n_cc].reshape((n_cc, 1))
+    o += n_cc
+    cs = ws[o:o + n_axes * n_state].reshape((n_axes, n_state, 1))
+    o += n_axes * n_state
+    tissue_out = ws[o:o + 3]
+    o += 3
+    out = ws[o:o + n_out * n_axes].reshape((1, n_out, n_axes))
+    o += n_out * n_axes
+    lumps = ws[o:o + n_l * NL].reshape((n_l, NL))
+    o += n_l * NL
+    regions = ws[o:o + n_r * NR].reshape((n_r, NR))
+    controller_ticks(cc, cs, 0, 1, meas.reshape((1, meas.shape[0], meas.shape[1])),
+                     fr_ext.reshape((1, fr_ext.shape[0])), lumps, regions, tissue_out, out)

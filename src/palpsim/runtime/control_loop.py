@@ -28,9 +28,11 @@ from .recorder import Recorder
 
 __all__ = ["ControlLoop", "bus_layout", "recorder_channels", "warm_up"]
 
-WARM_UP_TIMEOUT_S = 60.0
+WARM_UP_TIMEOUT_S = 300.0
 """How long the untimed warm-up may take before it counts as a stalled device (s): the
-first calls compile the kernels, which takes seconds on a cold cache."""
+first calls compile the kernels, which took 78 s for the simulated device on a cold
+cache on a busy 2-core host. The warm-up writes only the safe command, so a long limit
+here leaves the valves at neutral while it waits."""
 
 # recorded names of the Measurement rows (palpsim.layout order) and of the controller's
 # arrays, in the one recording schema (palpsim.recording.CHANNELS: units from there)
