@@ -25,8 +25,8 @@ from .params import DeviceConfig, ParameterError, preset
 from .params.rig import RigConfig
 from .runtime.rtcheck import check_duration, config_for_rate, parts_named, run_system
 
-__all__ = ["BACKENDS", "System", "backend_system", "build_system", "open_device", "rt_check",
-           "run_backend", "sim_system", "STALL_TIMEOUT_S"]
+__all__ = ["BACKENDS", "System", "backend_system", "build_system", "free_platform",
+           "open_device", "rt_check", "run_backend", "sim_system", "STALL_TIMEOUT_S"]
 
 BACKENDS = ("sim", "serial", "nidaq")
 
@@ -54,6 +54,15 @@ def build_system(config: DeviceConfig, device: Device, *,
     kw = {} if max_missed_ticks is None else {"max_missed_ticks": int(max_missed_ticks)}
     supervisor = SafetySupervisor(device, SafetyLimits.from_config(config, **kw))
     return System(config, device, ForceController(config, tissue=tissue), supervisor)
+
+
+def free_platform(config: DeviceConfig) -> DeviceConfig:
+    """``config`` with no finger on the simulated platform (operator mass, stiffness and
+    damping zero): the rig as commissioning finds it, hands off. Only the simulated
+    device reads the operator section; the controller does not."""
+    op = config.operator.replace(finger_mass_kg=0.0, finger_stiffness_n_per_m=0.0,
+                                 finger_damping_n_s_per_m=0.0)
+    return config.replace(operator=op)
 
 
 def sim_system(config: DeviceConfig, *, watchdog_s: float | None = None) -> System:

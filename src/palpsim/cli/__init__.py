@@ -24,6 +24,7 @@ COMMAND_MODULES = [
     "palpsim.cli.reproduce",
     "palpsim.cli.calibrate",
     "palpsim.cli.serve",
+    "palpsim.cli.commission",
 ]
 
 

@@ -92,7 +92,11 @@ def cmd_virtual_rig(args) -> int:
     from ..device.virtual_rig import RigServer, serve_pty, serve_tcp
 
     cfg = config_of(args)
-    server = RigServer(SimDevice(cfg), cfg)
+    if args.free_platform:
+        from ..assemble import free_platform
+        server = RigServer(SimDevice(free_platform(cfg)), cfg)
+    else:
+        server = RigServer(SimDevice(cfg), cfg)
     stop = threading.Event()
     if args.port is not None:
         if not 0 <= args.port <= 65535:
@@ -175,6 +179,9 @@ def register(subparsers) -> None:
     p.add_argument("--duration", type=bounded(*DURATION_S, low_open=True),
                    default=None,
                    help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--free-platform", action="store_true",
+                   help="no finger on the simulated platform (hands off, as for "
+                   "'palpsim commission'); default: the configuration's finger holds it")
     p.set_defaults(func=cmd_virtual_rig)
 
     p = subparsers.add_parser("run", help="run the real-time loop against a backend",

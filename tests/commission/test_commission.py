@@ -1,0 +1,101 @@
+"""palpsim commission against the virtual rig, over a pty and over TCP (issue 14)."""
+
+import json
+import threading
+
+import numpy as np
+import pytest
+
+from palpsim.assemble import free_platform
+from palpsim.cli import main
+from palpsim.device.sim import SimDevice
+from palpsim.device.virtual_rig import RigServer, serve_pty, serve_tcp
+from palpsim.params import load_config, preset
+from palpsim.params.rig import load_rig
+from palpsim.plant.linearize import linearize
+
+SWEEP_S = "8"  # a shorter sweep than the default 20 s: wider intervals, a shorter test
+
+
+class VirtualRig:
+    """The simulated device, hands off (no finger), behind the rig protocol."""
+
+    def __init__(self, cfg, transport: str) -> None:
+        self.server = RigServer(SimDevice(free_platform(cfg)), cfg)
+        self.stop = threading.Event()
+        ready, got = threading.Event(), []
+        target = serve_tcp if transport == "tcp" else serve_pty
+
+        def on_ready(x):
+            got.append(f"socket://127.0.0.1:{x}" if transport == "tcp" else x)
+            ready.set()
+
+        self.thread = threading.Thread(target=target, args=(self.server, self.stop),
+                                       kwargs={"on_ready": on_ready}, daemon=True)
+        self.thread.start()
+        assert ready.wait(300), "the virtual rig did not start (kernel compilation?)"
+        self.port = got[0]
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(5)
+
+
+@pytest.mark.parametrize("transport", ["pty", "tcp"])
+def test_commission_against_the_virtual_rig(transport, tmp_path, capsys):
+    cfg = preset()
+    rig = VirtualRig(cfg, transport)
+    out = tmp_path / "com"
+    try:
+        rc = main(["commission", "--backend", "serial", "--port", rig.port, "--out", str(out),
+                   "--sweep", SWEEP_S])
+    finally:
+        rig.close()
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    state = json.loads((out / "commission.json").read_text())
+    assert all("error" not in state[s] for s in ("sensors", "homing", "identify", "analyze",
+                                                   "check"))
+    # sensors: signs and the accelerometer's axis as the simulated rig has them
+    for a in state["sensors"]["axes"]:
+        assert a["force_sign_ok"] and a["position_sign_ok"] and a["accelerometer_axis_ok"]
+        assert a["accelerometer_sign_ok"]
+    assert state["sensors"]["force_sensor_fitted"] is False
+    # homing: the simulated stroke is 50 mm about x = 0 (end stops give a few um)
+    h = load_rig(out / "rig.toml").homing
+    np.testing.assert_allclose(h.stroke_found_m, [0.05, 0.05], atol=2e-4)
+    np.testing.assert_allclose(h.position_offset_m, [0.0, 0.0], atol=2e-4)
+    # identification: the simulator's linearisation lies within the reported intervals
+    lin = linearize(cfg)
+    truth = {"time_constant_s": lin.time_constant_s, "gain_n_per_v": lin.gain_n_per_v,
+             "velocity_gain_n_s_per_m": lin.velocity_gain_n_s_per_m}
+    for ax in state["identify"]["axes"]:
+        for k, v in truth.items():
+            e = ax[k]
+            assert abs(e["value"] - v) <= e["ci95"], (transport, ax["axis"], k, e, v)
+    # the written configuration loads and carries the identified and recommended values
+    c = load_config(out / "config.toml")
+    rec = state["analyze"]["recommendation"]
+    assert c.controller.q_time_constant_s == pytest.approx(rec["q_time_constant_s"])
+    assert c.controller.max_stiffness_n_per_m == pytest.approx(
+        rec["max_stiffness_n_per_mm"] * 1e3)
+    # the closed-loop check with it is stable, the wall felt near its stiffness
+    chk = state["check"]
+    assert chk["stable"]
+    assert chk["felt_stiffness_n_per_m"] == pytest.approx(chk["wall_stiffness_n_per_m"],
+                                                          rel=0.25)
+    report = (out / "report.md").read_text()
+    assert "Steps done: sensors, homing, identify, analyze, check." in report
+
+
+def test_a_step_runs_alone_and_needs_what_it_builds_on(tmp_path, capsys):
+    """--step check before identify: refused with what to run; sensors alone works and a
+    re-run keeps earlier results."""
+    out = tmp_path / "com"
+    assert main(["commission", "--backend", "sim", "--out", str(out), "--step", "check"]) == 1
+    assert "run the identify step first" in capsys.readouterr().out
+    assert main(["commission", "--backend", "sim", "--out", str(out), "--step", "sensors"]) == 0
+    assert main(["commission", "--backend", "sim", "--out", str(out), "--step", "homing"]) == 0
+    state = json.loads((out / "commission.json").read_text())
+    assert "sensors" in state and "homing" in state and "error" in state["check"]
+    assert "Steps done: sensors, homing." in (out / "report.md").read_text()
