@@ -295,7 +295,21 @@ def _start_writer(spec: _Spec):
     return proc, parent
 
 
+def _stay_out_of_the_loops_way() -> None:
+    """Lower the writer's priority and keep it off the CPU the loop pins itself to (the
+    highest-numbered one, ``palpsim.runtime.rtcheck``): its HDF5 work then never shares
+    a core with the tick."""
+    try:
+        os.nice(10)
+        cpus = sorted(os.sched_getaffinity(0))
+        if len(cpus) > 1:
+            os.sched_setaffinity(0, cpus[:-1])
+    except (AttributeError, OSError):  # not Linux, or not permitted: best effort
+        pass
+
+
 def _writer_main(spec: _Spec, conn) -> None:  # runs in the writer process
+    _stay_out_of_the_loops_way()
     shm = shared_memory.SharedMemory(name=spec.shm_name)  # the parent unlinks it
     hdr, rings = _views(shm.buf, spec.channels, spec.offsets, spec.ring_rows)
     try:
