@@ -28,7 +28,7 @@ def tcp_rig():
                          kwargs={"on_ready": lambda p: (port.append(p), ready.set())},
                          daemon=True)
     t.start()
-    assert ready.wait(120)
+    assert ready.wait(300)  # boot() compiles the simulated plant (cold cache: minutes)
     yield server, f"socket://127.0.0.1:{port[0]}"
     stop.set()
     t.join(5)
@@ -146,3 +146,30 @@ def test_sigterm_cuts_a_run_short_with_143(tmp_path):
     assert "stop: SIGTERM" in out
     d = load_recording(rec)
     assert d.meta["stats_stop_reason"] == "SIGTERM" and len(d.time_s) > 0
+
+
+def test_the_trainer_drives_a_rig_and_says_so(tcp_rig, tmp_path):
+    """`serve --backend serial`: the trainer's session runs the same loop, supervisor and
+    guard against the rig; init names the device; the pointer moves nothing on a rig."""
+    from palpsim.ui.app import build_app
+
+    server, port = tcp_rig
+    web = build_app(config=preset(), cases_dir=tmp_path / "cases",
+                    record_dir=tmp_path / "rec", backend="serial", port=port)
+    s = web.session
+    assert not s.simulated_finger and s.stall_timeout_s is not None
+    dev = web._init_message()["device"]
+    assert dev == {"name": "SerialDevice", "simulated": False,
+                   "controller": "ForceController", "supervisor": "SafetySupervisor"}
+    before = server.commands
+    s.start()
+    try:
+        time.sleep(1.0)
+        s.set_finger((0.01, 0.0))  # accepted, moves nothing: there is no simulated finger
+        time.sleep(0.3)
+        snap = s.snapshot()
+        assert s.running and s.fault is None, s.fault
+        assert snap["tick"] > 50 and server.commands - before > 50
+    finally:
+        s.stop()
+    assert not s.running
