@@ -466,3 +466,21 @@ def test_open_read_write_neutral_close_on_a_real_card(cfg):
     finally:
         dev.close()
     dev.close()
+
+
+def test_the_rig_file_reaches_the_nidaq_device_through_open_device(card, cfg, tmp_path):
+    """`--rig FILE` -> palpsim.assemble.open_device: the [nidaq] channel map and the
+    [homing] offsets are what the device opens and reports with."""
+    from palpsim.assemble import open_device
+    from palpsim.params.rig import dumps_rig, load_rig, loads_rig
+
+    f = tmp_path / "rig.toml"
+    f.write_text(dumps_rig(loads_rig({"nidaq": MAP.model_dump(),
+                                      "homing": {"position_offset_m": [0.012, -0.004]}})))
+    dev = open_device("nidaq", cfg, rig=load_rig(f))
+    dev.open()
+    card.encoder_ticks.update({"Dev2/ctr2": 4800, "Dev2/ctr3": -1600})
+    np.testing.assert_allclose(dev.read().position_m, [0.0, -1600 * 2.5e-6 + 0.004],
+                               atol=1e-15)
+    assert dev.channels == MAP
+    dev.close()
