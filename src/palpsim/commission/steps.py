@@ -42,8 +42,12 @@ HOLD_BANDWIDTH_HZ = 1.5
 """Sensor check: crossover of the position hold (Hz)."""
 CHECK_FORCE_N = 1.0
 """Closed-loop check: the force step pressing the platform into the virtual wall (N)."""
-CHECK_WALL_FRACTION = 0.5
-"""Closed-loop check: the wall's stiffness as a fraction of the stiffness guard."""
+CHECK_WALL_FRACTION = 0.25
+"""Closed-loop check: the wall's stiffness as a fraction of the stiffness guard. The
+check runs hands off, and the guard counts on the configured finger's mass and damping:
+without them the linear limit is about half as high (1.07 against 2.33 N/mm for the
+preset's identified model, computed with a finger of 1 g, 1 mN/m), so a quarter of the
+guard is at most half of what applies here."""
 
 
 class CommissionError(ParameterError):
