@@ -109,8 +109,10 @@ class _PulsedHold:
 
 class _Homing:
     """The force controller with a speed loop on top: every axis moves at +speed for the
-    first ``half_ticks`` ticks and at -speed after, the force reference clipped to
-    +-``force_n``, so that the platform rests against each end stop in turn."""
+    first ``half_ticks`` ticks and at -speed for the next ``half_ticks``, the force
+    reference clipped to +-``force_n``, so that the platform rests against each end stop
+    in turn; then a position loop brings it back to the midpoint of the two ends (the
+    largest and smallest positions seen), so the next step starts at mid-stroke."""
 
     def __init__(self, cfg: DeviceConfig, half_ticks: int, speed_m_per_s: float,
                  force_n: float) -> None:
@@ -119,7 +121,7 @@ class _Homing:
         self._half = half_ticks
         self._speed, self._force = speed_m_per_s, force_n
         self._ref = np.zeros(self.n_axes)
-        self._k = 0
+        self.reset()
 
     force_n = property(lambda self: self._fc.force_n)
     force_demand_n = property(lambda self: self._fc.force_demand_n)
@@ -128,12 +130,21 @@ class _Homing:
     def reset(self) -> None:
         self._fc.reset()
         self._k = 0
+        self._hi = np.full(self.n_axes, -np.inf)
+        self._lo = np.full(self.n_axes, np.inf)
 
     def step(self, meas, force_reference_n=None) -> Command:
-        target = self._speed if self._k < self._half else -self._speed
         v = self._fc.velocity_estimate_m_per_s
-        np.clip(HOMING_DAMPING_N_S_PER_M * (target - v), -self._force, self._force,
-                out=self._ref)
+        x = meas.position_m
+        np.maximum(self._hi, x, out=self._hi)
+        np.minimum(self._lo, x, out=self._lo)
+        if self._k < 2 * self._half:
+            target = self._speed if self._k < self._half else -self._speed
+            self._ref[:] = HOMING_DAMPING_N_S_PER_M * (target - v)
+        else:  # back to the middle: a spring of force_n per 10 mm, damped
+            mid = 0.5 * (self._hi + self._lo)
+            self._ref[:] = 100.0 * self._force * (mid - x) - HOMING_DAMPING_N_S_PER_M * 0.4 * v
+        np.clip(self._ref, -self._force, self._force, out=self._ref)
         self._k += 1
         return self._fc.step(meas, self._ref)
 
@@ -221,13 +232,13 @@ class Commissioning:
         half_s = cfg.cylinder.stroke_m / HOMING_SPEED_M_PER_S + 1.0
         half = int(round(half_s / ts))
         ctl = _Homing(cfg, half, HOMING_SPEED_M_PER_S, HOMING_FORCE_N)
-        rec = self._run("homing", ctl, 2 * half * ts, homed=False,
+        centre_s = 2.0
+        rec = self._run("homing", ctl, 2 * half * ts + centre_s, homed=False,
                         max_force_n=3 * HOMING_FORCE_N)
         x = np.asarray(rec["encoder_position_m"])
         t = np.asarray(rec.time_s)
-        tail = int(round(0.3 / ts))
         hi = np.median(x[(t >= half_s - 0.3) & (t < half_s)], axis=0)
-        lo = np.median(x[-tail:], axis=0)
+        lo = np.median(x[(t >= 2 * half_s - 0.3) & (t < 2 * half_s)], axis=0)
         stroke = hi - lo
         mid = (hi + lo) / 2
         if np.any(stroke < 0.5 * cfg.cylinder.stroke_m):
@@ -239,6 +250,7 @@ class Commissioning:
             position_offset_m=[float(v) for v in mid], stroke_found_m=[float(v) for v in stroke])})
         return {"position_offset_m": [float(v) for v in mid],
                 "stroke_found_m": [float(v) for v in stroke],
+                "end_position_m": (x[-1] - mid).tolist(),
                 "upper_end_m": hi.tolist(), "lower_end_m": lo.tolist(),
                 "configured_stroke_m": cfg.cylinder.stroke_m}
 

@@ -11,6 +11,7 @@ flushes the recording.
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from collections.abc import Callable
@@ -256,6 +257,12 @@ class ControlLoop:
         """:func:`warm_up` of the raw device and the controller, watched like the loop:
         with a stall watchdog set, a device call that blocks here (the very first read)
         also ends in the safe state (after ``timeout_s``: the first calls compile)."""
+        # the loop's start collects and freezes the heap (no GC pause in a tick); done here,
+        # before the warm-up's last command, that full collection (half a second in a big
+        # process) cannot open a gap in which the rig's firmware watchdog fires; the
+        # loop's own collection then only sees what came after
+        gc.collect()
+        gc.freeze()
         watchdog = None
         if self.stall_timeout_s is not None:
             self._progress_ns = time.monotonic_ns()
