@@ -1,4 +1,5 @@
-"""palpsim.analysis: closed-form cases, simulation cross-check, identification, CLI."""
+"""palpsim.analysis: closed-form cases, simulation cross-check, CLI (identification:
+test_identify.py)."""
 
 from __future__ import annotations
 
@@ -9,12 +10,10 @@ import control as ct
 import numpy as np
 import pytest
 
-from palpsim.analysis.identify import identify, make_test_recording, simulate_reduced_recording
 from palpsim.analysis.models import ControllerModel, PlantModel, closed_loop
 from palpsim.analysis.stability import bandwidth_hz, margins, max_stable_stiffness
 from palpsim.analysis.validate import cross_validate
-from palpsim.params import ParameterError, load_config, preset
-from palpsim.plant.linearize import linearize
+from palpsim.params import preset
 
 TS = 0.005
 
@@ -90,62 +89,6 @@ def test_cross_validation_within_15_percent(cfg):
     assert lo < hi
 
 
-# --------------------------------------------------------------- identification
-def test_identify_reduced_round_trip():
-    p = PlantModel(0.18, 250.0, 80.0, 0.15, 8.0, 0.1, 3000.0, 30.0)
-    rec = simulate_reduced_recording(p, 12.0, seed=3)
-    r = identify(rec)
-    truth = {"time_constant_s": 0.18, "gain_n_per_v": 250.0, "velocity_gain_n_s_per_m": 80.0,
-             "moving_mass_kg": 0.15, "viscous_damping_n_s_per_m": 8.0}
-    for name, val in truth.items():
-        e = getattr(r, name)
-        assert e.value == pytest.approx(val, rel=0.05), name
-        assert 0 < e.ci95 < 0.1 * abs(val), name
-
-
-def test_identify_high_fidelity_matches_linearize(cfg):
-    rec = make_test_recording(cfg, duration_s=10.0)
-    r = identify(rec)
-    lin = linearize(cfg)
-    assert r.time_constant_s.value == pytest.approx(lin.time_constant_s, rel=0.08)
-    assert r.gain_n_per_v.value == pytest.approx(lin.gain_n_per_v, rel=0.05)
-    assert r.velocity_gain_n_s_per_m.value == pytest.approx(lin.velocity_gain_n_s_per_m,
-                                                            rel=0.08)
-    assert r.viscous_damping_n_s_per_m.value == pytest.approx(
-        cfg.mechanics.viscous_damping_n_s_per_m, rel=0.1)
-
-
-def _rec():
-    p = PlantModel(0.2, 300.0, 100.0, 0.12, 10.0, 0.1, 3000.0, 30.0)
-    return simulate_reduced_recording(p, 4.0)
-
-
-def test_bad_recording_missing_channel():
-    rec = _rec()
-    del rec.channels["force_sensor_n"]
-    with pytest.raises(ParameterError, match="missing channel.*force_sensor_n"):
-        identify(rec)
-
-
-def test_bad_recording_nan():
-    rec = _rec()
-    rec.channels["valve_voltage_v"][10, 0] = np.nan
-    with pytest.raises(ParameterError, match="valve_voltage_v.*NaN"):
-        identify(rec)
-
-
-def test_bad_recording_too_short():
-    with pytest.raises(ParameterError, match="too few samples"):
-        identify(_rec().window(0.0, 0.5))
-
-
-def test_bad_recording_no_excitation():
-    rec = _rec()
-    rec.channels["valve_voltage_v"][:] = 5.0
-    with pytest.raises(ParameterError, match="no excitation"):
-        identify(rec)
-
-
 # ----------------------------------------------------------------------- CLI
 def test_analyze_json_schema(capsys):
     from palpsim.cli import main
@@ -166,28 +109,6 @@ def test_analyze_bad_gain_ratio(capsys):
 
     assert main(["analyze", "--gain-ratio", "0.5"]) == 2
     assert "gain-ratio" in capsys.readouterr().err
-
-
-def test_identify_cli_round_trip(tmp_path, capsys):
-    from palpsim.cli import main
-
-    rec = tmp_path / "chirp.h5"
-    assert main(["identify", "--make-test-recording", str(rec)]) == 0
-    out = tmp_path / "identified.toml"
-    assert main(["identify", str(rec), "--out", str(out)]) == 0
-    cfg = load_config(out)
-    lin = linearize(preset())
-    assert cfg.controller.nominal_gain_n_per_v == pytest.approx(
-        cfg.controller.nominal_time_constant_s * lin.gain_n_per_v / lin.time_constant_s,
-        rel=0.08)
-    assert "time_constant_s" in out.read_text()
-
-
-def test_identify_cli_missing_file(tmp_path, capsys):
-    from palpsim.cli import main
-
-    assert main(["identify", str(tmp_path / "nope.h5")]) == 2
-    assert "no such recording" in capsys.readouterr().err
 
 
 def test_force_loop_margins_match_a_brute_force_sweep(cfg):

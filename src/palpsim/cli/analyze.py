@@ -28,15 +28,29 @@ def register(sub) -> None:
 
     i = sub.add_parser("identify", help="fit Eq. (1)-(2) (Tp, Kp, Kv, m, b) to an open-loop "
                                         "recording and write a configuration TOML")
-    i.add_argument("recording", nargs="?", metavar="RECORDING", help="recording (.h5)")
+    i.add_argument("recording", nargs="?", metavar="RECORDING",
+                   help="recording (.h5): an Excitation run (palpsim run --record, "
+                        "commissioning) or a chirp test with a hand on a force sensor")
     i.add_argument("--out", metavar="FILE", help="write the identified configuration TOML")
     add_config_argument(i, "base configuration (default: the recording's, else takaiwa2014)")
     i.add_argument("--axis", type=bounded(0, 2, integer=True), default=0)
-    i.add_argument("--cutoff", type=bounded(0.0, 1000.0, low_open=True), default=15.0,
+    i.add_argument("--free-platform", action="store_true",
+                   help="nothing touched the platform (no hand, no force sensor): the load "
+                        "in Eq. (2) is zero; say so, it is never guessed from a NaN sensor")
+    i.add_argument("--start", type=bounded(0.0, 1e6), default=None, metavar="S",
+                   help="fit from time_s = S (default: the recording's excitation_start_s, "
+                        "else the first sample)")
+    i.add_argument("--cutoff", type=bounded(0.0, 1000.0, low_open=True), default=None,
                    metavar="HZ",
-                   help="low-pass corner before differentiating (default 15 Hz)")
-    i.add_argument("--make-test-recording", metavar="FILE",
-                   help="simulate an open-loop chirp test into FILE (.h5) and stop")
+                   help="low-pass corner before differentiating (default 1.25 x the "
+                        "excitation's stop frequency, else 15 Hz)")
+    g = i.add_mutually_exclusive_group()
+    g.add_argument("--make-test-recording", metavar="FILE",
+                   help="simulate an open-loop chirp test, hand on a force sensor, into FILE "
+                        "(.h5) and stop")
+    g.add_argument("--make-excitation-recording", metavar="FILE",
+                   help="run the Excitation on the simulated device, free platform, through "
+                        "the real-time loop into FILE (.h5) and stop")
     i.add_argument("--json", action="store_true")
     i.set_defaults(func=cmd_identify)
 
@@ -145,19 +159,17 @@ def _print_text(res: dict) -> None:
 
 
 def cmd_identify(args) -> int:
-    from ..analysis.identify import identified_toml, identify, make_test_recording
+    from ..analysis.identify import estimate_lines, identified_toml, identify
     from ..params import ParameterError, loads_config
 
     output_file(args.out, "--out")
     output_file(args.make_test_recording, "--make-test-recording")
-    if args.make_test_recording:
-        cfg = config_of(args)
-        path = Path(args.make_test_recording)
-        make_test_recording(cfg, path=path)
-        print(f"test recording (open-loop chirp, hand-moved platform): {path}")
-        return 0
+    output_file(args.make_excitation_recording, "--make-excitation-recording")
+    if args.make_test_recording or args.make_excitation_recording:
+        return _make_identification_recording(args)
     if not args.recording:
-        raise ParameterError("identify: give a RECORDING (or --make-test-recording FILE)")
+        raise ParameterError("identify: give a RECORDING (or --make-test-recording FILE, "
+                             "--make-excitation-recording FILE)")
     from ..recording import load_recording
 
     path = Path(args.recording)
@@ -167,24 +179,47 @@ def cmd_identify(args) -> int:
         rec = load_recording(path)
     except (OSError, ValueError) as exc:
         raise ParameterError(f"{path}: not a readable recording ({exc})") from None
-    ident = identify(rec, axis=args.axis, cutoff_hz=args.cutoff)
-    # the base configuration: --config, else the recording's own, else the preset
+    # the base configuration: --config, else the recording's own, else the preset; its
+    # valve's spool model refers the recorded command to the spool
     if args.config or "config_toml" not in rec.meta:
         cfg = config_of(args)
     else:
         cfg = loads_config(rec.meta["config_toml"], f"{path}: config_toml")
+    ident = identify(rec, axis=args.axis, cutoff_hz=args.cutoff, start_s=args.start,
+                     free_platform=args.free_platform,
+                     spool_natural_frequency_hz=cfg.valve.spool_natural_frequency_hz,
+                     spool_damping_ratio=cfg.valve.spool_damping_ratio)
     if args.out:
         Path(args.out).write_text(identified_toml(cfg, ident, source=str(path)))
     if args.json:
-        json.dump(ident.to_dict(), sys.stdout, indent=1)
+        json.dump(_finite(ident.to_dict()), sys.stdout, indent=1)
         print()
         return 0
-    for name, unit in (("time_constant_s", "s"), ("gain_n_per_v", "N/V"),
-                       ("velocity_gain_n_s_per_m", "N s/m"), ("moving_mass_kg", "kg"),
-                       ("viscous_damping_n_s_per_m", "N s/m"), ("coulomb_friction_n", "N")):
-        e = getattr(ident, name)
-        print(f"{name:28s} {e.value:10.4g} +- {e.ci95:.2g} {unit} (95 %)")
+    test = "free platform" if ident.free_platform else "load through the force sensor"
+    print(f"axis {ident.axis}, {ident.n_samples} samples at {ident.sample_period_s * 1e3:g} ms "
+          f"from t = {ident.start_s:g} s ({test}; filter {ident.cutoff_hz:g} Hz)")
+    for line in estimate_lines(ident):
+        print(line)
     print(f"fit R^2: Eq. (1) {ident.fit_r2_eq1:.4f}, Eq. (2) {ident.fit_r2_eq2:.4f}")
+    for note in ident.notes:
+        print(f"note: {note}")
     if args.out:
         print(f"configuration: {args.out}")
+    return 0
+
+
+def _make_identification_recording(args) -> int:
+    from ..analysis.identify import make_excitation_recording, make_test_recording
+
+    cfg = config_of(args)
+    if args.make_test_recording:
+        path = Path(args.make_test_recording)
+        make_test_recording(cfg, path=path)
+        print(f"test recording (open-loop chirp, hand-moved platform on a force sensor): {path}")
+        return 0
+    path = Path(args.make_excitation_recording)
+    rec = make_excitation_recording(cfg, path)
+    print(f"excitation recording (open-loop chirp on axis 0, free platform, "
+          f"{rec.time_s[-1] + rec.time_s[1] - rec.time_s[0]:.0f} s): {path}; identify it "
+          f"with: palpsim identify {path} --free-platform")
     return 0
