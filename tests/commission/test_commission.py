@@ -1,54 +1,46 @@
 """palpsim commission against the virtual rig, over a pty and over TCP (issue 14)."""
 
 import json
-import threading
+import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
-from palpsim.assemble import free_platform
 from palpsim.cli import main
-from palpsim.device.sim import SimDevice
-from palpsim.device.virtual_rig import RigServer, serve_pty, serve_tcp
 from palpsim.params import load_config, preset
 from palpsim.params.rig import load_rig
 from palpsim.plant.linearize import linearize
 
-SWEEP_S = "8"  # a shorter sweep than the default 20 s: wider intervals, a shorter test
-
 
 class VirtualRig:
-    """The simulated device, hands off (no finger), behind the rig protocol."""
+    """``palpsim virtual-rig --free-platform`` in its own process, as a user runs it (in a
+    thread of the test process the simulated plant would share the GIL with the loop)."""
 
-    def __init__(self, cfg, transport: str) -> None:
-        self.server = RigServer(SimDevice(free_platform(cfg)), cfg)
-        self.stop = threading.Event()
-        ready, got = threading.Event(), []
-        target = serve_tcp if transport == "tcp" else serve_pty
-
-        def on_ready(x):
-            got.append(f"socket://127.0.0.1:{x}" if transport == "tcp" else x)
-            ready.set()
-
-        self.thread = threading.Thread(target=target, args=(self.server, self.stop),
-                                       kwargs={"on_ready": on_ready}, daemon=True)
-        self.thread.start()
-        assert ready.wait(300), "the virtual rig did not start (kernel compilation?)"
-        self.port = got[0]
+    def __init__(self, transport: str, tmp_path) -> None:
+        args = ["--port", "0"] if transport == "tcp" else ["--pty"]
+        self.log = tmp_path / "virtual-rig.log"
+        self.proc = subprocess.Popen([sys.executable, "-m", "palpsim.cli", "virtual-rig",
+                                      "--free-platform", *args], stdout=subprocess.PIPE,
+                                     stderr=open(self.log, "w"), text=True)
+        line = self.proc.stdout.readline()  # "virtual rig on ...", after boot (compiles)
+        m = re.search(r"virtual rig on (\S+)", line)
+        assert m, (line, self.log.read_text())
+        self.port = m.group(1)
 
     def close(self) -> None:
-        self.stop.set()
-        self.thread.join(5)
+        self.proc.terminate()
+        self.proc.wait(10)
 
 
 @pytest.mark.parametrize("transport", ["pty", "tcp"])
 def test_commission_against_the_virtual_rig(transport, tmp_path, capsys):
     cfg = preset()
-    rig = VirtualRig(cfg, transport)
+    rig = VirtualRig(transport, tmp_path)
     out = tmp_path / "com"
     try:
-        rc = main(["commission", "--backend", "serial", "--port", rig.port, "--out", str(out),
-                   "--sweep", SWEEP_S])
+        rc = main(["commission", "--backend", "serial", "--port", rig.port, "--out", str(out)])
     finally:
         rig.close()
     text = capsys.readouterr().out

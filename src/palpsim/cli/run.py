@@ -142,8 +142,8 @@ def cmd_run(args) -> int:
     except DeviceError as exc:
         raise ParameterError(f"--backend {args.backend}: {exc}") from None
     _print_summary(res, args.json)
-    if args.record:
-        print(f"recorded to {args.record}")
+    if args.record:  # on stderr: stdout stays one JSON document with --json
+        print(f"recorded to {args.record}", file=sys.stderr)
     return exit_code(res)
 
 

@@ -160,8 +160,8 @@ class Commissioning:
     out_dir: Path
     port: str | None = None
     reply_timeout_s: float | None = None
-    sweep_s: float = 20.0
-    amplitude_v: float = 0.003
+    sweep_s: float | None = None  # None: the Excitation's default
+    amplitude_v: float | None = None
     progress: Callable[[str], None] = print
     state: dict[str, Any] = field(default_factory=dict)
 
@@ -203,10 +203,14 @@ class Commissioning:
                               reply_timeout_s=self.reply_timeout_s)
         sup = SafetySupervisor(dev, self._limits(cfg, homed, **limit_kw))
         path = self.out_dir / f"{name}.h5"
-        kw: dict[str, Any] = {}
+        # no lateness watchdog: these runs are slow and at low force, the supervisor's
+        # watchdog (no successful read for 10 periods) and the stall watchdog stay on, and
+        # a late tick on a busy host (a 26-39 ms stall was seen here) would end a 35 s
+        # identification for nothing; identify refuses a recording with missed slots
+        kw: dict[str, Any] = {"max_lateness_s": None}
         if self.backend == "sim":  # a dry run: the simulated device on a simulated clock
-            from ..runtime.clock import SimClock
-            kw = {"clock": SimClock(), "max_lateness_s": None}
+            from ..analysis.identify import PacedSimClock
+            kw["clock"] = PacedSimClock()
         self.progress(f"  {name}: {duration_s:.1f} s on {type(dev).__name__} -> {path.name}")
         s = run_system(cfg, dev, controller, sup, duration_s, path, realtime=True,
                        handle_signals=True, stall_timeout_s=STALL_TIMEOUT_S, **kw)
@@ -261,7 +265,9 @@ class Commissioning:
         out: dict[str, Any] = {"axes": []}
         idents = []
         for axis in range(cfg.n_axes):
-            exc = Excitation(cfg, axis, amplitude_v=self.amplitude_v, sweep_s=self.sweep_s)
+            kw = {k: v for k, v in (("amplitude_v", self.amplitude_v),
+                                    ("sweep_s", self.sweep_s)) if v is not None}
+            exc = Excitation(cfg, axis, **kw)
             name = f"identify_axis{axis}"
             self._run(name, exc, exc.duration_for_sweeps_s(1.0), homed=True)
             annotate_recording(self.out_dir / f"{name}.h5", exc.recording_attrs())
@@ -316,7 +322,13 @@ class Commissioning:
         step.k = 0
         ctl.step = step  # an instance attribute: the loop calls it like the method
         rec = self._run("check", ctl, dur_s, homed=True, cfg=cfg)
-        verdict = recording_stable(rec, range(cfg.n_axes), skip_s=step_at_s)
+        rec = _on_device_time(rec)
+        try:
+            verdict = recording_stable(rec, range(cfg.n_axes), skip_s=step_at_s)
+        except ValueError as exc:  # slots the device skipped too: no uniform time base
+            raise CommissionError(f"check: cannot judge stability ({exc}: the device's "
+                                  "own time stamps have gaps); re-run on a quieter host") \
+                from None
         x = np.asarray(rec["encoder_position_m"])[:, 0]
         t = np.asarray(rec.time_s)
         settled = t >= dur_s - 1.0
@@ -374,6 +386,19 @@ def run_steps(c: Commissioning, steps: list[str]) -> list[Path]:
 
 
 # -- helpers ------------------------------------------------------------------------
+def _on_device_time(rec):
+    """The recording on the device's time stamps: a loop tick that came late (a missed
+    slot on the host) is no gap in the plant's time when the device advances once per
+    command, as the virtual rig and firmware in lock step do; a device that kept running
+    shows the gap in its own time stamps, and the detector then refuses the record."""
+    from dataclasses import replace
+
+    if "device_time_s" not in rec:
+        return rec
+    t = np.asarray(rec["device_time_s"], float)
+    return replace(rec, time_s=t - t[0] + float(rec.time_s[0]))
+
+
 def _mm(a) -> str:
     return ", ".join(f"{v * 1e3:.1f}" for v in np.atleast_1d(a))
 
