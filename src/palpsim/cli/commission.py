@@ -25,11 +25,12 @@ def register(subparsers) -> None:
                    help="results folder (default out/commission)")
     p.add_argument("--step", action="append", choices=STEPS, metavar="STEP",
                    help=f"run only this step (repeatable; default all: {' '.join(STEPS)})")
-    p.add_argument("--sweep", type=bounded(2.0, 600.0), default=20.0, metavar="S",
-                   help="identification: duration of the chirp's sweep (s, default 20)")
-    p.add_argument("--amplitude", type=bounded(0.0, 0.1, low_open=True), default=0.003,
+    p.add_argument("--sweep", type=bounded(2.0, 600.0), default=None, metavar="S",
+                   help="identification: duration of the chirp's sweep (s, default that of "
+                   "palpsim.control.Excitation, 30)")
+    p.add_argument("--amplitude", type=bounded(0.0, 0.1, low_open=True), default=None,
                    metavar="V", help="identification: chirp amplitude around the valve "
-                   "null (V, default 0.003)")
+                   "null (V, default that of palpsim.control.Excitation, 0.006)")
     p.set_defaults(func=cmd_commission)
 
 
