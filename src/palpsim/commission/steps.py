@@ -240,9 +240,11 @@ class Commissioning:
         rec = self._run("homing", ctl, 2 * half * ts + centre_s, homed=False,
                         max_force_n=3 * HOMING_FORCE_N)
         x = np.asarray(rec["encoder_position_m"])
-        t = np.asarray(rec.time_s)
-        hi = np.median(x[(t >= half_s - 0.3) & (t < half_s)], axis=0)
-        lo = np.median(x[(t >= 2 * half_s - 0.3) & (t < 2 * half_s)], axis=0)
+        # one row per tick the controller ran (a slot the host missed has no row), so the
+        # ends of the two phases are rows half and 2 half, whatever the loop's time says
+        tail = int(round(0.3 / ts))
+        hi = np.median(x[half - tail:half], axis=0)
+        lo = np.median(x[2 * half - tail:2 * half], axis=0)
         stroke = hi - lo
         mid = (hi + lo) / 2
         if np.any(stroke < 0.5 * cfg.cylinder.stroke_m):
