@@ -151,3 +151,29 @@ def test_anti_windup_with_the_da_saturated():
     _, _, volt_w, fg_w, _ = _run_with_narrow_da(windup=True)
     assert fg_w[phase1].max() > 13.0  # the broken variant overshoots ...
     assert np.all(np.abs(volt_w[first_after:first_after + 10] - vmax) <= 0.02)  # ... and holds
+
+
+def test_a_new_tissue_keeps_the_arrays_a_running_loop_holds():
+    """The trainer changes the case while the loop runs; the loop bound force_n, the
+    reference and the command once: after set_tissue they must still be the live arrays
+    (a reallocated workspace froze the trainer's force readout and its lump)."""
+    from palpsim.device.sim import SimDevice
+    from palpsim.tissue import paper_lump
+
+    cfg = preset()
+    ctl = ForceController(cfg)
+    dev = SimDevice(cfg)
+    dev.open()
+    held_force, held_ref = ctl.force_n, ctl.reference_force_n
+    cmd = ctl.step(dev.read())
+    assert not np.any(held_ref)
+    ctl.set_tissue(paper_lump())  # the platform is at the centre, inside the lump
+    cmd2 = ctl.step(dev.read())
+    assert cmd2 is cmd
+    assert np.shares_memory(held_ref, ctl.reference_force_n)
+    assert np.shares_memory(held_force, ctl.force_n)
+    assert np.shares_memory(cmd.valve_voltage_v, ctl._out)
+    # the platform starts inside the lump: the held reference shows its reaction force
+    # (which then pushes the platform out)
+    assert np.any(held_ref != 0.0)
+    np.testing.assert_array_equal(held_ref, ctl.reference_force_n)

@@ -8,7 +8,13 @@ from ..layout import CO_FD, CO_FG, CO_FR, CO_VEL, CO_VOLT, N_CONTROL_OUT, N_CONT
 from ..messages import Command, Measurement
 from ..params import DeviceConfig, ParameterError
 from ..tissue.kernel import empty_tables
+from ..tissue.schema import MAX_LUMPS, MAX_SOFT_REGIONS
 from .dob import WS_HEADER, controller_consts, controller_tick_packed, workspace_size
+
+TISSUE_ROWS = (MAX_LUMPS, MAX_LUMPS * MAX_SOFT_REGIONS)
+"""The tissue tables are padded to this many rows (ignored rows cost a type check per
+tick), so a new case is written into the workspace in place: a loop that holds
+``force_n`` or the command keeps reading the live arrays."""
 
 
 class ForceController:
@@ -72,9 +78,17 @@ class ForceController:
             tissue.check_stiffness(self.config.controller.max_stiffness_n_per_m,
                                    override=self.override_stiffness_limit)
             tissue.validate_workspace(self.config.cylinder.stroke_m / 2, self.n_axes)
-            self._pack(*tissue.pack())
+            lumps, regions = tissue.pack(*TISSUE_ROWS)
         else:
-            self._pack(*empty_tables())
+            lumps, regions = (np.zeros((n, t.shape[1])) for n, t in
+                              zip(TISSUE_ROWS, empty_tables()))  # all rows ignored
+        if self._ws is not None and lumps.shape == self._lumps.shape \
+                and regions.shape == self._regions.shape:
+            # in place: the views a running loop holds (force_n, the command) stay valid
+            self._lumps[:] = lumps
+            self._regions[:] = regions
+        else:  # first call, or a tissue beyond the padded size: a new workspace
+            self._pack(lumps, regions)
         self.tissue = tissue
 
     def reset(self) -> None:
