@@ -194,7 +194,11 @@ class Commissioning:
 
     def _run(self, name: str, controller, duration_s: float, *, homed: bool,
              cfg: DeviceConfig | None = None, **limit_kw) -> Any:
+        """Run ``controller`` for ``duration_s`` worth of ticks (the steps count ticks: a
+        slot the host misses has no row, so the run goes on until every tick ran, up to
+        1.5 times the duration)."""
         cfg = cfg if cfg is not None else self.config
+        n_ticks = int(round(duration_s / cfg.controller.control_period_s))
         rig = self.rig if homed else self.rig.model_copy(update={"homing": HomingSection()})
         if self.backend == "sim":  # the simulated rig, hands off
             dev = open_device("sim", free_platform(cfg))
@@ -212,8 +216,9 @@ class Commissioning:
             from ..analysis.identify import PacedSimClock
             kw["clock"] = PacedSimClock()
         self.progress(f"  {name}: {duration_s:.1f} s on {type(dev).__name__} -> {path.name}")
-        s = run_system(cfg, dev, controller, sup, duration_s, path, realtime=True,
-                       handle_signals=True, stall_timeout_s=STALL_TIMEOUT_S, **kw)
+        s = run_system(cfg, dev, controller, sup, 1.5 * duration_s + 1.0, path,
+                       n_ticks=n_ticks, realtime=True, handle_signals=True,
+                       stall_timeout_s=STALL_TIMEOUT_S, **kw)
         if s["fault"] is not None or s["stop_reason"] != "completed":
             raise CommissionError(f"{name}: the run ended early ({s['stop_reason']}: "
                                   f"{s['fault']}); the valves were set to neutral")

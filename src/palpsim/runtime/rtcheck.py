@@ -87,7 +87,8 @@ def parts_named(device: Any, controller: Any, supervisor: Any) -> dict[str, str 
 
 
 def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: Any,
-               duration_s: float, record: str | Path | None = None, **loop_kw: Any) -> dict:
+               duration_s: float, record: str | Path | None = None, *,
+               n_ticks: int | None = None, **loop_kw: Any) -> dict:
     """Run ``controller`` against ``device`` through ``supervisor`` for ``duration_s``.
 
     Parameters
@@ -105,6 +106,10 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
         Run length (s).
     record : path, optional
         Record the run to HDF5 (adds the recorder's cost to the loop).
+    n_ticks : int, optional
+        End after this many ticks ran, or at ``duration_s``, whichever comes first
+        (a scripted test that counts ticks, as commissioning does, is not cut short
+        by slots a busy host missed).
     **loop_kw
         ``realtime``, ``max_lateness_s``, ``handle_signals`` for the loop.
 
@@ -120,13 +125,15 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
         raise ValueError("run_system: a supervisor is required (palpsim.assemble.build_system "
                          "wraps the device in a SafetySupervisor)")
     duration_s = check_duration(duration_s)
-    stats, _ = _run(cfg, device, controller, supervisor, duration_s, record, **loop_kw)
+    stats, _ = _run(cfg, device, controller, supervisor, duration_s, record, n_ticks,
+                    **loop_kw)
     return _summary(stats, duration_s=duration_s, **parts_named(device, controller, supervisor),
                     record=str(record) if record else None,
                     not_checked=[] if loop_kw.get("stall_timeout_s") else [BLOCKING_NOT_CHECKED])
 
 
-def _run(cfg, dev, ctl, sup, duration_s, record, **loop_kw) -> tuple[LoopStats, ControlLoop]:
+def _run(cfg, dev, ctl, sup, duration_s, record, n_ticks=None,
+         **loop_kw) -> tuple[LoopStats, ControlLoop]:
     """Open the device first, then create the recording: a device that does not open
     leaves no file behind (nor an earlier one overwritten)."""
     period = cfg.controller.control_period_s
@@ -144,7 +151,7 @@ def _run(cfg, dev, ctl, sup, duration_s, record, **loop_kw) -> tuple[LoopStats, 
         loop = ControlLoop(dev, ctl, period_s=period, supervisor=sup, recorder=rec, bus=bus,
                            cpu=_pick_cpu(), **loop_kw)
         loop.warm_up()  # under the stall watchdog: a first read that blocks ends safe
-        stats = loop.run(duration_s=duration_s)
+        stats = loop.run(duration_s=duration_s, n_ticks=n_ticks)
     finally:
         try:
             io.close()
