@@ -10,6 +10,9 @@ fg = p1*A1 - p2*A2 (the rod term left out: a double, not the physics).
 
 from __future__ import annotations
 
+import contextlib
+import threading
+
 import numpy as np
 
 from palpsim.layout import ACCELERATION, FORCE_SENSOR, HEAD_PRESSURE, POSITION, ROD_PRESSURE
@@ -120,3 +123,24 @@ class FallbackController:
         u += self._neutral_v
         np.clip(u, self._lo_v, self._hi_v, out=u)
         return self._cmd
+
+
+@contextlib.contextmanager
+def served(server, transport: str = "pty", ready_timeout_s: float = 300.0):
+    """Serve a :class:`palpsim.device.virtual_rig.RigServer` on a pty or on a local TCP port
+    from a thread; yields the port the serial backend opens (a pty path or socket://...).
+    ``boot()`` compiles the simulated plant first: on a cold cache that takes minutes."""
+    from palpsim.device.virtual_rig import serve_pty, serve_tcp
+
+    stop, ready, got = threading.Event(), threading.Event(), []
+    target = serve_tcp if transport == "tcp" else serve_pty
+    t = threading.Thread(target=target, args=(server, stop),
+                         kwargs={"on_ready": lambda p: (got.append(p), ready.set())},
+                         daemon=True)
+    t.start()
+    try:
+        assert ready.wait(ready_timeout_s), "the virtual rig did not start"
+        yield f"socket://127.0.0.1:{got[0]}" if transport == "tcp" else got[0]
+    finally:
+        stop.set()
+        t.join(5)

@@ -21,7 +21,7 @@ from .control import ForceController
 from .device.contract import Device, DeviceError
 from .device.safety import SafetyLimits, SafetySupervisor
 from .device.sim import SimDevice
-from .params import DeviceConfig, ParameterError, preset
+from .params import DeviceConfig, ParameterError, free_platform, preset
 from .params.rig import RigConfig
 from .runtime.rtcheck import check_duration, config_for_rate, parts_named, run_system
 
@@ -54,15 +54,6 @@ def build_system(config: DeviceConfig, device: Device, *,
     kw = {} if max_missed_ticks is None else {"max_missed_ticks": int(max_missed_ticks)}
     supervisor = SafetySupervisor(device, SafetyLimits.from_config(config, **kw))
     return System(config, device, ForceController(config, tissue=tissue), supervisor)
-
-
-def free_platform(config: DeviceConfig) -> DeviceConfig:
-    """``config`` with no finger on the simulated platform (operator mass, stiffness and
-    damping zero): the rig as commissioning finds it, hands off. Only the simulated
-    device reads the operator section; the controller does not."""
-    op = config.operator.replace(finger_mass_kg=0.0, finger_stiffness_n_per_m=0.0,
-                                 finger_damping_n_s_per_m=0.0)
-    return config.replace(operator=op)
 
 
 def sim_system(config: DeviceConfig, *, watchdog_s: float | None = None) -> System:

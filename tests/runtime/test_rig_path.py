@@ -3,17 +3,17 @@
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
+from doubles import served
 
 from palpsim.assemble import open_device
 from palpsim.cli import main
 from palpsim.cli.run import exit_code
 from palpsim.device.sim import SimDevice
-from palpsim.device.virtual_rig import RigServer, serve_tcp
+from palpsim.device.virtual_rig import RigServer
 from palpsim.params import ParameterError, preset
 from palpsim.params.rig import RigConfig, dumps_rig, load_rig, loads_rig
 from palpsim.recording import load_recording
@@ -23,15 +23,8 @@ from palpsim.recording import load_recording
 def tcp_rig():
     cfg = preset()
     server = RigServer(SimDevice(cfg), cfg)
-    stop, ready, port = threading.Event(), threading.Event(), []
-    t = threading.Thread(target=serve_tcp, args=(server, stop),
-                         kwargs={"on_ready": lambda p: (port.append(p), ready.set())},
-                         daemon=True)
-    t.start()
-    assert ready.wait(300)  # boot() compiles the simulated plant (cold cache: minutes)
-    yield server, f"socket://127.0.0.1:{port[0]}"
-    stop.set()
-    t.join(5)
+    with served(server, "tcp") as port:
+        yield server, port
 
 
 def test_rig_file_round_trip_and_strictness(tmp_path):

@@ -1,14 +1,14 @@
 """rt_check, run_backend and the CLI: behaviour only (no timing thresholds)."""
 
 import json
-import threading
 
 import pytest
+from doubles import served
 
 from palpsim.assemble import rt_check, run_backend
 from palpsim.cli import main
 from palpsim.device.sim import SimDevice
-from palpsim.device.virtual_rig import RigServer, serve_pty
+from palpsim.device.virtual_rig import RigServer
 from palpsim.params import ParameterError, preset
 from palpsim.recording import load_recording
 
@@ -45,17 +45,8 @@ def test_run_sim_backend_with_recording(tmp_path):
 def test_run_serial_backend_against_virtual_rig(tmp_path):
     cfg = preset()
     server = RigServer(SimDevice(cfg), cfg)
-    stop, ready, port = threading.Event(), threading.Event(), []
-    t = threading.Thread(target=serve_pty, args=(server, stop),
-                         kwargs={"on_ready": lambda p: (port.append(p), ready.set())},
-                         daemon=True)
-    t.start()
-    try:
-        assert ready.wait(60)
-        res = run_backend("serial", 0.3, cfg, port=port[0], realtime=False)
-    finally:
-        stop.set()
-        t.join(5)
+    with served(server, "pty", ready_timeout_s=60) as port:
+        res = run_backend("serial", 0.3, cfg, port=port, realtime=False)
     assert res["device"] == "SerialDevice"
     assert server.commands >= res["ticks"] > 0 and server.bad_frames == 0
 

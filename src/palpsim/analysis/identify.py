@@ -852,6 +852,7 @@ def make_excitation_recording(cfg: DeviceConfig, path: str | Path,
     from ..control.excitation import Excitation
     from ..device.safety import SafetyLimits, SafetySupervisor
     from ..device.sim import SimDevice
+    from ..params import free_platform as without_finger  # identify() has a flag of that name
     from ..recording import load_recording
     from ..runtime.rtcheck import run_system
 
@@ -860,9 +861,7 @@ def make_excitation_recording(cfg: DeviceConfig, path: str | Path,
         raise ParameterError("excitation: built for another control period or axis count "
                              "than the configuration")
     duration = exc.duration_for_sweeps_s(1.0) if duration_s is None else duration_s
-    op = cfg.operator.replace(finger_mass_kg=0.0, finger_stiffness_n_per_m=0.0,
-                              finger_damping_n_s_per_m=0.0)
-    dev = SimDevice(cfg.replace(operator=op), seed=seed)
+    dev = SimDevice(without_finger(cfg), seed=seed)
     sup = SafetySupervisor(dev, SafetyLimits.from_config(cfg))
     kw = {"clock": PacedSimClock(speedup), "max_lateness_s": None} if simulated_clock else {}
     summary = run_system(cfg, dev, exc, sup, duration, path, realtime=False, **kw)

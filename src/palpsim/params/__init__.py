@@ -12,10 +12,12 @@ from .sets import (
     PneumaticParams,
     SensorParams,
     ValveParams,
+    free_platform,
 )
 
 __all__ = [
     "ParameterError", "ControllerParams", "CylinderParams", "DacParams", "DeviceConfig",
     "MechanicsParams", "OperatorParams", "PneumaticParams", "SensorParams", "ValveParams",
-    "dumps_config", "from_dict", "load_config", "loads_config", "preset", "save_config",
+    "dumps_config", "free_platform", "from_dict", "load_config", "loads_config", "preset",
+    "save_config",
 ]

@@ -207,3 +207,12 @@ class DeviceConfig(Params):
             raise ParameterError(
                 f"valve.neutral_voltage_v: {self.valve.neutral_voltage_v!r} must lie within "
                 f"the D/A range [{self.dac.min_voltage_v!r}, {self.dac.max_voltage_v!r}]")
+
+
+def free_platform(config: DeviceConfig) -> DeviceConfig:
+    """``config`` with no finger on the simulated platform (operator mass, stiffness and
+    damping zero): the rig as commissioning finds it, hands off. Only the simulated
+    device reads the operator section; the controller does not."""
+    op = config.operator.replace(finger_mass_kg=0.0, finger_stiffness_n_per_m=0.0,
+                                 finger_damping_n_s_per_m=0.0)
+    return config.replace(operator=op)

@@ -270,6 +270,9 @@ class ControlLoop:
             watchdog = self._start_stall_watchdog(max(timeout_s, self.stall_timeout_s))
         try:
             warm_up(self.device, self.controller, n_ticks)
+        except BaseException:
+            gc.unfreeze()  # no loop will run to undo the freeze
+            raise
         finally:
             if watchdog is not None:
                 watchdog[0].set()
