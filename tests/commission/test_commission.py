@@ -91,3 +91,60 @@ def test_a_step_runs_alone_and_needs_what_it_builds_on(tmp_path, capsys):
     state = json.loads((out / "commission.json").read_text())
     assert "sensors" in state and "homing" in state and "error" in state["check"]
     assert "Steps done: sensors, homing." in (out / "report.md").read_text()
+
+
+def _stall_first_runs(monkeypatch, n_stalls):
+    """run_system as the steps call it, except that the first ``n_stalls`` runs end the
+    way a host stall ends them: the supervisor's watchdog trips (no read for 1 s)."""
+    from palpsim.commission import steps
+
+    real, calls = steps.run_system, []
+
+    def run_system(cfg, dev, ctl, sup, *a, **kw):
+        calls.append(1)
+        if len(calls) <= n_stalls:
+            sup.tick(0.0)
+            sup.tick(1.0)
+            assert sup.faulted
+            sup.close()
+            return {"fault": "supervisor: watchdog", "stop_reason": "fault:supervisor"}
+        return real(cfg, dev, ctl, sup, *a, **kw)
+
+    monkeypatch.setattr(steps, "run_system", run_system)
+    return calls
+
+
+def test_a_run_a_host_stall_ended_is_run_again(tmp_path, capsys, monkeypatch):
+    """A watchdog fault (a host stall) repeats the run with a line that says so; after
+    HOST_RETRIES repeats the step fails and names the cause."""
+    from palpsim.commission.steps import HOST_RETRIES
+
+    calls = _stall_first_runs(monkeypatch, 1)
+    out = tmp_path / "com"
+    assert main(["commission", "--backend", "sim", "--out", str(out), "--step", "sensors"]) == 0
+    text = capsys.readouterr().out
+    assert len(calls) == 2 and "ended early by a host stall" in text and "(2 of 3)" in text
+    calls = _stall_first_runs(monkeypatch, HOST_RETRIES + 1)
+    assert main(["commission", "--backend", "sim", "--out", str(out), "--step", "sensors"]) == 1
+    text = capsys.readouterr().out
+    assert len(calls) == HOST_RETRIES + 1
+    assert f"ended early {HOST_RETRIES + 1} times, each from a host stall" in text
+
+
+def test_a_safety_fault_is_not_run_again(tmp_path, capsys, monkeypatch):
+    """Any fault other than the watchdog (here the force limit) ends the step at once."""
+    from palpsim.commission import steps
+    from palpsim.device.safety import FaultCause
+
+    calls = []
+
+    def run_system(cfg, dev, ctl, sup, *a, **kw):
+        calls.append(1)
+        sup._trip(FaultCause.FORCE_LIMIT, "force: 9 N")
+        sup.close()
+        return {"fault": "supervisor: force_limit", "stop_reason": "fault:supervisor"}
+
+    monkeypatch.setattr(steps, "run_system", run_system)
+    out = tmp_path / "com"
+    assert main(["commission", "--backend", "sim", "--out", str(out), "--step", "sensors"]) == 1
+    assert len(calls) == 1 and "host stall" not in capsys.readouterr().out

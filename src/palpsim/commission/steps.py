@@ -15,7 +15,7 @@ from .. import __version__
 from ..assemble import STALL_TIMEOUT_S, free_platform, open_device
 from ..control import ForceController
 from ..control.excitation import Excitation
-from ..device.safety import SafetyLimits, SafetySupervisor
+from ..device.safety import FaultCause, SafetyLimits, SafetySupervisor
 from ..layout import HEAD_PRESSURE, ROD_PRESSURE
 from ..messages import Command
 from ..params import DeviceConfig, ParameterError, dumps_config, loads_config
@@ -52,6 +52,14 @@ guard is at most half of what applies here."""
 
 class CommissionError(ParameterError):
     """A step that could not be completed (the message says why and what to do)."""
+
+
+class _HostStall(Exception):
+    """A run that the watchdog ended because no read came for a while (a host stall)."""
+
+
+HOST_RETRIES = 2
+"""How many times a step's run is repeated when a host stall ended it (see ``_run``)."""
 
 
 class _PulsedHold:
@@ -196,7 +204,29 @@ class Commissioning:
              cfg: DeviceConfig | None = None, **limit_kw) -> Any:
         """Run ``controller`` for ``duration_s`` worth of ticks (the steps count ticks: a
         slot the host misses has no row, so the run goes on until every tick ran, up to
-        1.5 times the duration)."""
+        1.5 times the duration).
+
+        A run that a host stall ended (the supervisor's watchdog: no read for 10
+        periods, or the loop's stall watchdog) is run again, up to :data:`HOST_RETRIES`
+        times, with a line that says so; any other fault (force, position, a sensor)
+        ends the step at once."""
+        for attempt in range(HOST_RETRIES + 1):
+            try:
+                return self._run_once(name, controller, duration_s, homed=homed, cfg=cfg,
+                                      **limit_kw)
+            except _HostStall as exc:
+                if attempt == HOST_RETRIES:
+                    raise CommissionError(
+                        f"{name}: the run ended early {HOST_RETRIES + 1} times, each from a "
+                        f"host stall (last: {exc}); the valves were set to neutral. Is the "
+                        "machine busy, or the link to the rig lossy?") from None
+                self.progress(f"  {name}: ended early by a host stall ({exc}); the valves "
+                              f"went to neutral; running it again "
+                              f"({attempt + 2} of {HOST_RETRIES + 1})")
+        raise AssertionError("unreachable")
+
+    def _run_once(self, name: str, controller, duration_s: float, *, homed: bool,
+                  cfg: DeviceConfig | None = None, **limit_kw) -> Any:
         cfg = cfg if cfg is not None else self.config
         n_ticks = int(round(duration_s / cfg.controller.control_period_s))
         rig = self.rig if homed else self.rig.model_copy(update={"homing": HomingSection()})
@@ -220,8 +250,12 @@ class Commissioning:
                        n_ticks=n_ticks, realtime=True, handle_signals=True,
                        stall_timeout_s=STALL_TIMEOUT_S, **kw)
         if s["fault"] is not None or s["stop_reason"] != "completed":
-            raise CommissionError(f"{name}: the run ended early ({s['stop_reason']}: "
-                                  f"{s['fault']}); the valves were set to neutral")
+            cause = getattr(getattr(sup, "fault", None), "cause", None)
+            text = f"{s['stop_reason']}: {s['fault']}"
+            if cause == FaultCause.WATCHDOG or s["stop_reason"] == "fault:stalled":
+                raise _HostStall(text)
+            raise CommissionError(f"{name}: the run ended early ({text}); the valves were "
+                                  "set to neutral")
         return load_recording(path)
 
     # -- the steps -------------------------------------------------------------------
