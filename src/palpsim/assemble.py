@@ -56,8 +56,9 @@ def build_system(config: DeviceConfig, device: Device, *,
     return System(config, device, ForceController(config, tissue=tissue), supervisor)
 
 
-def sim_system(config: DeviceConfig, *, watchdog_s: float | None = None) -> System:
-    """The simulated device wired as a rig would be.
+def sim_system(config: DeviceConfig, *, watchdog_s: float | None = None,
+               tissue: Any = None) -> System:
+    """The simulated device wired as a rig would be (rendering ``tissue``).
 
     ``watchdog_s`` relaxes the supervisor's watchdog for hosts where a tick may
     stall (the trainer shares a small machine with a browser): the simulated
@@ -67,7 +68,7 @@ def sim_system(config: DeviceConfig, *, watchdog_s: float | None = None) -> Syst
     n = None
     if watchdog_s is not None:
         n = max(10, int(round(watchdog_s / config.controller.control_period_s)))
-    return build_system(config, SimDevice(config), max_missed_ticks=n)
+    return build_system(config, SimDevice(config), max_missed_ticks=n, tissue=tissue)
 
 
 def open_device(backend: str, config: DeviceConfig, port: str | None = None, *,
@@ -114,17 +115,19 @@ def backend_system(backend: str, config: DeviceConfig, *, port: str | None = Non
 
 
 def rt_check(rate_hz: float, duration_s: float, config: DeviceConfig | None = None, *,
-             realtime: bool = True, record: str | Path | None = None) -> dict:
+             realtime: bool = True, record: str | Path | None = None,
+             tissue: Any = None) -> dict:
     """Run the control loop at ``rate_hz`` for ``duration_s`` and report its timing.
 
     The real controller against the simulated device, the safety supervisor
     and the state bus in between, exactly as ``palpsim run --backend sim``
-    does; the control period is replaced by ``1 / rate_hz``. See
+    does, rendering ``tissue`` (checked by the caller) with the configuration's
+    rendering method; the control period is replaced by ``1 / rate_hz``. See
     :func:`palpsim.runtime.rtcheck.run_system` for the keys returned.
     """
     check_duration(duration_s)
     cfg = config_for_rate(config if config is not None else preset(), rate_hz)
-    s = sim_system(cfg)
+    s = sim_system(cfg, tissue=tissue)
     return run_system(cfg, s.device, s.controller, s.supervisor, duration_s, record,
                       realtime=realtime, max_lateness_s=None, handle_signals=True)
 

@@ -44,12 +44,20 @@ N_NOISE = 4
 (CC_A1, CC_A2, CC_AR, CC_PATM, CC_A_NOM, CC_BN, CC_Q, CC_KPN, CC_VN, CC_MHAT, CC_BHAT,
  CC_ALPHA_V, CC_TS, CC_FD_MIN, CC_FD_MAX, CC_LSB, CC_VMIN, CC_VMAX,
  # reciprocals, so that a tick multiplies instead of dividing
- CC_INV_TS, CC_INV_BN, CC_INV_KPN, CC_INV_LSB) = range(22)
-N_CONTROL_CONSTS = 22
+ CC_INV_TS, CC_INV_BN, CC_INV_KPN, CC_INV_LSB,
+ # lump rendering (params.RenderingParams): method code, contact-velocity filter,
+ # contact damper (damped: B_c; coupling: bc), coupling spring kc (0 = none),
+ # passivity controller's damping cap
+ CC_METHOD, CC_ALPHA_R, CC_B_CONTACT, CC_K_COUPLING, CC_PASS_MAX) = range(27)
+N_CONTROL_CONSTS = 27
 
-# controller state per axis
-CS_FG_PREV, CS_U_PREV, CS_DHAT, CS_X_PREV, CS_VF, CS_STARTED = range(6)
-N_CONTROL_STATE = 6
+# rendering method codes (CC_METHOD), in the order of params.RENDERING_METHODS
+RM_PAPER, RM_DAMPED, RM_PASSIVITY, RM_COUPLING = range(4)
+
+# controller state per axis (CS_ENERGY: the passivity observer's port energy, kept in
+# the row of axis 0: one port for all axes)
+CS_FG_PREV, CS_U_PREV, CS_DHAT, CS_X_PREV, CS_VF, CS_STARTED, CS_VR, CS_ENERGY = range(8)
+N_CONTROL_STATE = 8
 
 # controller outputs per axis
 CO_VOLT, CO_FG, CO_FD, CO_FR, CO_VEL = range(5)

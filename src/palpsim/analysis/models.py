@@ -23,11 +23,12 @@ Controller at tick k (as implemented, no algebraic loop)::
     fd    = fr + m_hat a_meas[k] + b_hat v_f;   u[k] = fd / Kpn - d_hat
 
 with a = exp(-Ts/Tpn), bn = Kpn (1 - a), q = exp(-Ts/Tq),
-alpha = 1 - exp(-2 pi f_v Ts). The stiffness law fr = -K x - B v_f (+ an
-external reference) closes the outer loop; because neither x nor v_f has a
-direct feed-through from fr, the closed-loop matrix is affine in K and B:
-A(K, B) = A0 - b_fr (K c_x + B c_vf). An optional extra delay of N samples
-sits between the controller output and the valve (the DOB keeps using its
+alpha = 1 - exp(-2 pi f_v Ts). The stiffness law fr = -K x - B v_r (+ an
+external reference; v_r the rendering's contact-velocity estimate, a first-order
+filter of the encoder difference at ``rendering.velocity_filter_hz``) closes the outer
+loop; because neither x nor v_r has a direct feed-through from fr, the closed-loop
+matrix is affine in K and B: A(K, B) = A0 - b_fr (K c_x + B c_vr). An optional
+extra delay of N samples sits between the controller output and the valve (the DOB keeps using its
 own, undelayed, previous command, as the code does).
 """
 
@@ -159,6 +160,8 @@ class ControllerModel:
     q_time_constant_s : Tq (s) of the Q filter
     mass_compensation_kg, damping_compensation_n_s_per_m : m_hat (kg), b_hat (N s/m)
     velocity_filter_hz : encoder-velocity filter corner f_v (Hz)
+    rendering_filter_hz : corner of the contact-velocity estimate v_r the rendering
+        damps with (Hz; ``rendering.velocity_filter_hz``)
     extra_delay_samples : N extra periods between the command and the valve
     """
 
@@ -169,11 +172,12 @@ class ControllerModel:
     mass_compensation_kg: float
     damping_compensation_n_s_per_m: float
     velocity_filter_hz: float
+    rendering_filter_hz: float = 60.0
     extra_delay_samples: int = 0
 
     def __post_init__(self) -> None:
         for name in ("period_s", "nominal_time_constant_s", "nominal_gain_n_per_v",
-                     "q_time_constant_s", "velocity_filter_hz"):
+                     "q_time_constant_s", "velocity_filter_hz", "rendering_filter_hz"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ParameterError(f"{name}: must be > 0, got {v!r}")
@@ -188,36 +192,39 @@ class ControllerModel:
         return cls(c.control_period_s, c.nominal_time_constant_s, c.nominal_gain_n_per_v,
                    c.q_time_constant_s, c.mass_compensation_kg,
                    c.damping_compensation_n_s_per_m, c.velocity_filter_hz,
-                   int(extra_delay_samples))
+                   cfg.rendering.velocity_filter_hz, int(extra_delay_samples))
 
     def replace(self, **kw) -> ControllerModel:
         return replace(self, **kw)
 
     def matrices(self):
-        """Discrete (A, B, C, D): states [fg_prev, u_prev, d_hat, x_prev, v_f],
-        inputs [fr, fg, x, a_meas], outputs [u, fd, v_f] (all at the same tick)."""
+        """Discrete (A, B, C, D): states [fg_prev, u_prev, d_hat, x_prev, v_f, v_r],
+        inputs [fr, fg, x, a_meas], outputs [u, fd, v_f, v_r] (all at the same tick)."""
         ts = self.period_s
         a = math.exp(-ts / self.nominal_time_constant_s)
         kpn = self.nominal_gain_n_per_v
         bn = kpn * (1 - a)
         q = math.exp(-ts / self.q_time_constant_s)
         al = 1 - math.exp(-2 * math.pi * self.velocity_filter_hz * ts)
+        ar = 1 - math.exp(-2 * math.pi * self.rendering_filter_hz * ts)
         mh, bh = self.mass_compensation_kg, self.damping_compensation_n_s_per_m
-        # rows over [state(5) | input(4)]
-        dhat = np.array([-(1 - q) * a / bn, -(1 - q), q, 0, 0, 0, (1 - q) / bn, 0, 0])
-        vf = np.array([0, 0, 0, -al / ts, 1 - al, 0, 0, al / ts, 0])
-        fd = bh * vf + np.array([0, 0, 0, 0, 0, 1, 0, 0, mh])
+        # rows over [state(6) | input(4)]
+        dhat = np.array([-(1 - q) * a / bn, -(1 - q), q, 0, 0, 0, 0, (1 - q) / bn, 0, 0])
+        vf = np.array([0, 0, 0, -al / ts, 1 - al, 0, 0, 0, al / ts, 0])
+        vr = np.array([0, 0, 0, -ar / ts, 0, 1 - ar, 0, 0, ar / ts, 0])
+        fd = bh * vf + np.array([0, 0, 0, 0, 0, 0, 1, 0, 0, mh])
         u = fd / kpn - dhat
-        e = np.eye(9)
-        nxt = np.vstack([e[6], u, dhat, e[7], vf])  # fg_prev, u_prev, d_hat, x_prev, v_f
-        out = np.vstack([u, fd, vf])
-        return nxt[:, :5], nxt[:, 5:], out[:, :5], out[:, 5:]
+        e = np.eye(10)
+        # fg_prev, u_prev, d_hat, x_prev, v_f, v_r
+        nxt = np.vstack([e[7], u, dhat, e[8], vf, vr])
+        out = np.vstack([u, fd, vf, vr])
+        return nxt[:, :6], nxt[:, 6:], out[:, :6], out[:, 6:]
 
     def system(self):
         import control as ct
 
         return ct.ss(*self.matrices(), self.period_s, inputs=["fr", "fg", "x", "a"],
-                     outputs=["u", "fd", "vf"], name="controller")
+                     outputs=["u", "fd", "vf", "vr"], name="controller")
 
     def delay(self):
         """z^-N from the controller output u to the valve input (identity when N = 0)."""
@@ -241,7 +248,8 @@ class ClosedLoop:
     """The sampled-data loop with the stiffness law left open as an affine term.
 
     ``sys`` has input ``fr`` (force reference added to fd) and outputs
-    [fg, x, vf, fd, u]; A(K, B) = A0 - b_fr (K c_x + B c_vf).
+    [fg, x, vf, fd, u, vr]; A(K, B) = A0 - b_fr (K c_x + B c_vr), the lump's stiffness
+    on the position and its damping on the contact-velocity estimate v_r.
     """
 
     sys: object
@@ -257,7 +265,7 @@ class ClosedLoop:
         s = self.sys
         b = np.asarray(s.B)[:, [0]]
         c = np.asarray(s.C)
-        return np.asarray(s.A) - b @ (stiffness_n_per_m * c[[1]] + damping_n_s_per_m * c[[2]])
+        return np.asarray(s.A) - b @ (stiffness_n_per_m * c[[1]] + damping_n_s_per_m * c[[5]])
 
     def spectral_radius(self, stiffness_n_per_m: float = 0.0,
                         damping_n_s_per_m: float = 0.0) -> float:
@@ -266,13 +274,13 @@ class ClosedLoop:
             self.a_matrix(stiffness_n_per_m, damping_n_s_per_m)))))
 
     def with_stiffness(self, stiffness_n_per_m: float, damping_n_s_per_m: float = 0.0):
-        """The loop rendering fr = -K x - B v_f + r, as a python-control system r -> outputs."""
+        """The loop rendering fr = -K x - B v_r + r, as a python-control system r -> outputs."""
         import control as ct
 
         s = self.sys
         return ct.ss(self.a_matrix(stiffness_n_per_m, damping_n_s_per_m), s.B[:, [0]],
                      s.C, s.D[:, [0]], self.period_s, inputs=["r"],
-                     outputs=["fg", "x", "vf", "fd", "u"])
+                     outputs=["fg", "x", "vf", "fd", "u", "vr"])
 
 
 def closed_loop(plant: PlantModel, controller: ControllerModel) -> ClosedLoop:
@@ -285,7 +293,7 @@ def closed_loop(plant: PlantModel, controller: ControllerModel) -> ClosedLoop:
     p = ct.ss(p.A, p.B, p.C, p.D, controller.period_s, inputs=["ud", "x_int"],
               outputs=["fg", "x", "a"], name="plant")
     sys = ct.interconnect([p, c, d], inputs=["fr", "x_int"],
-                          outputs=["fg", "x", "vf", "fd", "u"], check_unused=False)
+                          outputs=["fg", "x", "vf", "fd", "u", "vr"], check_unused=False)
     return ClosedLoop(sys, plant, controller)
 
 

@@ -8,6 +8,7 @@ result objects, so the CLI, the report and the tests share them.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,22 +27,52 @@ def is_stable(loop: ClosedLoop, stiffness_n_per_m: float = 0.0,
     return loop.spectral_radius(stiffness_n_per_m, damping_n_s_per_m) < STABLE_RADIUS
 
 
+def rendering_law(cfg: DeviceConfig) -> Callable[[float], tuple[float, float]]:
+    """K -> (stiffness N/m, damping N s/m) the linear loop sees when ``cfg`` renders a lump
+    of normal stiffness K with its ``rendering.method`` (see
+    :data:`palpsim.params.RENDERING_METHODS`):
+
+    * ``paper``: (K, 0);
+    * ``damped``: (K, B_c), the contact damper on v_r;
+    * ``coupling``: (K kc / (K + kc), bc K / (K + kc)), the lump in series with the coupling;
+    * ``passivity``: (K, 0), the law under the variable damper: the passivity controller
+      is nonlinear (it acts only when the port's energy turns negative), which a linear
+      analysis cannot see; the simulator measures it.
+    """
+    rd = cfg.rendering
+    if rd.method == "damped":
+        b = rd.contact_damping_n_s_per_m
+        return lambda k: (k, b)
+    if rd.method == "coupling":
+        kc, bc = rd.coupling_stiffness_n_per_m, rd.coupling_damping_n_s_per_m
+        return lambda k: (k * kc / (k + kc), bc * k / (k + kc))
+    return lambda k: (k, 0.0)
+
+
 def max_stable_stiffness(loop: ClosedLoop, damping_n_s_per_m: float = 0.0,
-                         k_cap_n_per_m: float = K_CAP_N_PER_M, rtol: float = 1e-4) -> float:
+                         k_cap_n_per_m: float = K_CAP_N_PER_M, rtol: float = 1e-4,
+                         law: Callable[[float], tuple[float, float]] | None = None) -> float:
     """Largest K (N/m) such that every K' in [0, K] gives a stable loop.
 
+    ``law`` maps the lump's K to the (stiffness, damping) the loop sees
+    (:func:`rendering_law`); without it the loop renders (K, ``damping_n_s_per_m``).
     A log-spaced scan finds the first unstable stiffness (stability need not be
     monotonic in K), then bisection on the pole magnitudes refines it. Returns 0
-    when the loop is unstable already at K = 0, ``k_cap_n_per_m`` when nothing
+    when the loop is unstable already at K = 0 (with ``law``: the damper of the law
+    alone, a lump of no stiffness), ``k_cap_n_per_m`` when nothing
     below the cap is unstable.
     """
-    if not is_stable(loop, 0.0, damping_n_s_per_m):
+    def ok(k: float) -> bool:
+        ke, be = law(k) if law is not None else (k, damping_n_s_per_m)
+        return is_stable(loop, ke, be)
+
+    if not ok(0.0):
         return 0.0
     grid = np.geomspace(1.0, k_cap_n_per_m, 161)
     lo = 0.0
     hi = None
     for k in grid:
-        if is_stable(loop, k, damping_n_s_per_m):
+        if ok(k):
             lo = k
         else:
             hi = k
@@ -50,7 +81,7 @@ def max_stable_stiffness(loop: ClosedLoop, damping_n_s_per_m: float = 0.0,
         return float(k_cap_n_per_m)
     while hi - lo > rtol * hi:
         mid = 0.5 * (lo + hi)
-        if is_stable(loop, mid, damping_n_s_per_m):
+        if ok(mid):
             lo = mid
         else:
             hi = mid
@@ -229,7 +260,7 @@ def stiffness_limit(cfg: DeviceConfig, **kw) -> float:
     """
     if not kw:
         return linear_stiffness_limit(cfg)
-    return max_stable_stiffness(build_loop(cfg, **kw))
+    return max_stable_stiffness(build_loop(cfg, **kw), law=rendering_law(cfg))
 
 
 def contact_operating_point(cfg: DeviceConfig, k_n_per_m: float,
@@ -251,11 +282,14 @@ def contact_operating_point(cfg: DeviceConfig, k_n_per_m: float,
 def linear_stiffness_limit(cfg: DeviceConfig, scenario: ProbeScenario | None = None,
                            k_start_n_per_m: float = 2000.0, max_iter: int = 6,
                            rtol: float = 0.01) -> float:
-    """Linear limit (N/m) at the probe's contact operating point (fixed-point iteration)."""
+    """Linear limit (N/m) at the probe's contact operating point (fixed-point iteration),
+    for the configuration's rendering method (:func:`rendering_law`)."""
     k = float(k_start_n_per_m)
+    law = rendering_law(cfg)
     for _ in range(max_iter):
-        f, x = contact_operating_point(cfg, k, scenario)
-        k_new = max_stable_stiffness(build_loop(cfg, force_n=f, position_m=x))
+        # the static force of the contact: the stiffness the lump presents at rest
+        f, x = contact_operating_point(cfg, law(k)[0], scenario)
+        k_new = max_stable_stiffness(build_loop(cfg, force_n=f, position_m=x), law=law)
         if abs(k_new - k) <= rtol * max(k_new, 1.0):
             return float(k_new)
         k = k_new

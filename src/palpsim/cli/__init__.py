@@ -25,6 +25,7 @@ COMMAND_MODULES = [
     "palpsim.cli.calibrate",
     "palpsim.cli.serve",
     "palpsim.cli.commission",
+    "palpsim.cli.rendering",
 ]
 
 

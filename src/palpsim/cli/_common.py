@@ -8,7 +8,7 @@ import math
 import os
 from pathlib import Path
 
-from ..params import DeviceConfig, ParameterError, load_config, preset
+from ..params import RENDERING_METHODS, DeviceConfig, ParameterError, load_config, preset
 
 
 def add_config_argument(p: argparse.ArgumentParser, what: str = "configuration TOML") -> None:
@@ -17,10 +17,22 @@ def add_config_argument(p: argparse.ArgumentParser, what: str = "configuration T
     p.add_argument("--config", metavar="FILE", default=None, help=f"{what}{default}")
 
 
+def add_rendering_argument(p: argparse.ArgumentParser) -> None:
+    """``--rendering METHOD``: the lump-rendering method, replacing the configuration's
+    ``rendering.method`` (its other ``[rendering]`` values kept)."""
+    p.add_argument("--rendering", choices=RENDERING_METHODS, default=None,
+                   help="lump-rendering method (default: the configuration's "
+                        "rendering.method; 'palpsim rendering-compare' compares them)")
+
+
 def config_of(args: argparse.Namespace) -> DeviceConfig:
-    """The configuration ``--config`` names, or the preset."""
+    """The configuration ``--config`` names, or the preset (with ``--rendering`` applied)."""
     path = getattr(args, "config", None)
-    return load_config(path) if path else preset()
+    cfg = load_config(path) if path else preset()
+    method = getattr(args, "rendering", None)
+    if method is not None:
+        cfg = cfg.replace(rendering=cfg.rendering.replace(method=method))
+    return cfg
 
 
 def bounded(low: float, high: float, *, integer: bool = False,

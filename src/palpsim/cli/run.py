@@ -16,6 +16,7 @@ from ._common import (
     add_backend_arguments,
     add_case_argument,
     add_config_argument,
+    add_rendering_argument,
     backend_of,
     bounded,
     checked_case,
@@ -66,8 +67,12 @@ def exit_code(res: dict) -> int:
 
 def cmd_rt_check(args) -> int:
     from ..assemble import rt_check
+    from ..runtime.rtcheck import config_for_rate
     output_file(args.record, "--record", force=args.force)
-    res = rt_check(args.rate, args.duration, config_of(args), record=args.record)
+    cfg = config_of(args)
+    # the guard of the rate rt-check runs at
+    tissue = checked_case(args.case, config_for_rate(cfg, args.rate))
+    res = rt_check(args.rate, args.duration, cfg, record=args.record, tissue=tissue)
     _print_summary(res, args.json)
     return exit_code(res)
 
@@ -159,7 +164,9 @@ def register(subparsers) -> None:
     p.add_argument("--record", metavar="FILE", help="record the run to this HDF5 file (new): "
                    "measures the loop with the recorder in it")
     p.add_argument("--force", action="store_true", help="overwrite an existing --record file")
+    add_case_argument(p, "default: none; the controller tick then skips no lump")
     add_config_argument(p)
+    add_rendering_argument(p)
     p.set_defaults(func=cmd_rt_check)
 
     p = subparsers.add_parser("replay", help="plot a recording to a PNG")
@@ -196,5 +203,6 @@ def register(subparsers) -> None:
     p.add_argument("--record", metavar="FILE", help="record to this HDF5 file (new)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --record file")
     add_config_argument(p)
+    add_rendering_argument(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=cmd_run)

@@ -8,6 +8,7 @@ from ..ui.app import DEFAULT_HOST, DEFAULT_PORT, build_app
 from ._common import (
     add_backend_arguments,
     add_config_argument,
+    add_rendering_argument,
     backend_of,
     bounded,
     config_of,
@@ -32,6 +33,7 @@ def register(subparsers) -> None:
                    help="access token, required as ?token= on the page and the WebSocket "
                         "(mandatory when --host is not a loopback address)")
     add_config_argument(p, "device configuration TOML")
+    add_rendering_argument(p)
     p.add_argument("--case", default=None, help="tissue case TOML (default: the paper's lump)")
     add_backend_arguments(p, port_flag="--device-port")
     p.add_argument("--cases-dir", default="cases", help="server-side case files (default cases/)")

@@ -6,12 +6,21 @@ import json
 import sys
 from pathlib import Path
 
-from ._common import DURATION_S, SEED, add_config_argument, bounded, config_of, output_dir
+from ._common import (
+    DURATION_S,
+    SEED,
+    add_config_argument,
+    add_rendering_argument,
+    bounded,
+    config_of,
+    output_dir,
+)
 
 
 def register(sub) -> None:
     p = sub.add_parser("simulate", help="run one closed-loop simulation on the simulated device")
     add_config_argument(p)
+    add_rendering_argument(p)
     p.add_argument("--scenario", metavar="FILE",
                    help="scenario TOML: operator, tissue, reference (default: trace the "
                         "paper's lump)")

@@ -91,6 +91,15 @@ class ForceController:
             self._pack(lumps, regions)
         self.tissue = tissue
 
+    def set_rendering(self, rendering) -> None:
+        """Render lumps with ``rendering`` (:class:`palpsim.params.RenderingParams`) from the
+        next step on: the constants are rewritten in the workspace in place (views stay
+        valid); call it from the thread that steps the controller, between steps."""
+        config = self.config.replace(rendering=rendering)
+        self._consts = controller_consts(config)
+        self._cc[:, 0] = self._consts
+        self.config = config
+
     def reset(self) -> None:
         self._cs[:] = 0.0
 

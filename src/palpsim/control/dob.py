@@ -31,8 +31,10 @@ from ..layout import (
     CC_A1,
     CC_A2,
     CC_A_NOM,
+    CC_ALPHA_R,
     CC_ALPHA_V,
     CC_AR,
+    CC_B_CONTACT,
     CC_BHAT,
     CC_BN,
     CC_FD_MAX,
@@ -41,9 +43,12 @@ from ..layout import (
     CC_INV_KPN,
     CC_INV_LSB,
     CC_INV_TS,
+    CC_K_COUPLING,
     CC_KPN,
     CC_LSB,
+    CC_METHOD,
     CC_MHAT,
+    CC_PASS_MAX,
     CC_PATM,
     CC_Q,
     CC_TS,
@@ -56,20 +61,30 @@ from ..layout import (
     CO_VEL,
     CO_VOLT,
     CS_DHAT,
+    CS_ENERGY,
     CS_FG_PREV,
     CS_STARTED,
     CS_U_PREV,
     CS_VF,
+    CS_VR,
     CS_X_PREV,
     HEAD_PRESSURE,
     N_CONTROL_CONSTS,
     POSITION,
+    RM_COUPLING,
+    RM_DAMPED,
+    RM_PAPER,
+    RM_PASSIVITY,
     ROD_PRESSURE,
 )
-from ..params import DeviceConfig
+from ..params import RENDERING_METHODS, DeviceConfig
 from ..plant.hifi import force_range_n, piston_force_n
 from ..plant.sensors import dac_output_v
-from ..tissue.kernel import NL, NR, reaction_force
+from ..tissue.kernel import NL, NR, contact_force
+
+_METHOD_CODES = {"paper": RM_PAPER, "damped": RM_DAMPED, "passivity": RM_PASSIVITY,
+                 "coupling": RM_COUPLING}
+assert tuple(_METHOD_CODES) == RENDERING_METHODS  # the layout's codes follow params' order
 
 
 def controller_consts(cfg: DeviceConfig) -> np.ndarray:
@@ -102,6 +117,14 @@ def controller_consts(cfg: DeviceConfig) -> np.ndarray:
     out[CC_INV_BN] = 1.0 / out[CC_BN]
     out[CC_INV_KPN] = 1.0 / out[CC_KPN]
     out[CC_INV_LSB] = 1.0 / out[CC_LSB]
+    rd = cfg.rendering
+    method = _METHOD_CODES[rd.method]
+    out[CC_METHOD] = method
+    out[CC_ALPHA_R] = 1.0 - math.exp(-2.0 * math.pi * rd.velocity_filter_hz * ts)
+    out[CC_B_CONTACT] = {RM_DAMPED: rd.contact_damping_n_s_per_m,
+                         RM_COUPLING: rd.coupling_damping_n_s_per_m}.get(method, 0.0)
+    out[CC_K_COUPLING] = rd.coupling_stiffness_n_per_m if method == RM_COUPLING else 0.0
+    out[CC_PASS_MAX] = rd.passivity_max_damping_n_s_per_m
     return out
 
 
@@ -120,6 +143,40 @@ def dob_command(cc, cs, ax, j, fd):
     """Valve command deviation from neutral (V) for the demand ``fd`` (N); the caller
     must store the command actually applied in ``cs[ax, CS_U_PREV, j]``."""
     return fd * cc[CC_INV_KPN, j] - cs[ax, CS_DHAT, j]
+
+
+@inline_kernel
+def passivity_control(cc, cs, j, n_axes, n_contact, meas, out, fr):
+    """Time-domain passivity observer and controller on the port between device and
+    finger (Hannaford & Ryu 2002; Ryu, Kim & Hannaford 2004 for sampled systems).
+
+    Observer: E += -f_dev . v_r Ts, the energy the finger has put into the device during
+    this contact, with f_dev = fg - m_hat a - b_hat v_f the force the device puts on the
+    finger (measured: the observer sees the force loop's lag, which is what makes the
+    lump active, not only the sampled spring) and v_r the contact-velocity estimate. A
+    passive device keeps E >= 0. Controller: when E < 0 the device has put out -E;
+    a damper alpha = min(-E / (Ts |v_r|^2), cap) on the reference, fr -= alpha v_r,
+    takes it back (counted by the observer when the force it asks for is measured).
+    Out of contact the port stores nothing and E restarts from 0.
+    """
+    if n_contact == 0:
+        cs[0, CS_ENERGY, j] = 0.0
+        return
+    ts = cc[CC_TS, j]
+    e = cs[0, CS_ENERGY, j]
+    v2 = 0.0
+    for ax in range(n_axes):
+        v = cs[ax, CS_VR, j]
+        f_dev = out[CO_FG, ax] - cc[CC_MHAT, j] * meas[ACCELERATION, ax] \
+            - cc[CC_BHAT, j] * cs[ax, CS_VF, j]
+        e -= f_dev * v * ts
+        v2 += v * v
+    cs[0, CS_ENERGY, j] = e
+    if e < 0.0 and v2 > 0.0:
+        alpha = min(-e / (ts * v2), cc[CC_PASS_MAX, j])
+        for ax in range(n_axes):
+            fr[ax] -= alpha * cs[ax, CS_VR, j]
+        cs[0, CS_ENERGY, j] = e + alpha * v2 * ts
 
 
 # Longer than 60 lines because of its docstring (the parameter table): the code is
@@ -155,6 +212,8 @@ def controller_ticks(cc, cs, j0, nj, meas, fr_ext, lumps, regions, tissue_out, o
             if cs[ax, CS_STARTED, j] == 0.0:
                 cs[ax, CS_X_PREV, j] = x
                 cs[ax, CS_VF, j] = 0.0
+                cs[ax, CS_VR, j] = 0.0
+                cs[ax, CS_ENERGY, j] = 0.0
                 cs[ax, CS_U_PREV, j] = 0.0
                 cs[ax, CS_FG_PREV, j] = fg
                 # start as if in steady state: fg = Kpn (u + d)
@@ -162,20 +221,30 @@ def controller_ticks(cc, cs, j0, nj, meas, fr_ext, lumps, regions, tissue_out, o
                 cs[ax, CS_STARTED, j] = 1.0
             v_raw = (x - cs[ax, CS_X_PREV, j]) * cc[CC_INV_TS, j]
             cs[ax, CS_VF, j] += cc[CC_ALPHA_V, j] * (v_raw - cs[ax, CS_VF, j])
+            cs[ax, CS_VR, j] += cc[CC_ALPHA_R, j] * (v_raw - cs[ax, CS_VR, j])
             cs[ax, CS_X_PREV, j] = x
             dob_observe(cc, cs, ax, j, fg)
             out[i, CO_FG, ax] = fg
             out[i, CO_VEL, ax] = cs[ax, CS_VF, j]
-        # stiffness rendering against the virtual tissue (Eq. 4-5)
+        # stiffness rendering against the virtual tissue (Eq. 4-5, or a method of
+        # params.RENDERING_METHODS)
+        method = cc[CC_METHOD, j]
         px = meas[i, POSITION, 0]
         py = meas[i, POSITION, 1] if n_axes > 1 else 0.0
         pz = meas[i, POSITION, 2] if n_axes > 2 else 0.0
+        n_contact = 0
         if lumps.shape[0] > 0:
-            reaction_force(lumps, regions, px, py, pz, tissue_out)
+            vx = cs[0, CS_VR, j]
+            vy = cs[1, CS_VR, j] if n_axes > 1 else 0.0
+            vz = cs[2, CS_VR, j] if n_axes > 2 else 0.0
+            n_contact = contact_force(lumps, regions, px, py, pz, vx, vy, vz,
+                                      cc[CC_B_CONTACT, j], cc[CC_K_COUPLING, j], tissue_out)
         else:  # no tissue: no call
             tissue_out[0] = 0.0
             tissue_out[1] = 0.0
             tissue_out[2] = 0.0
+        if method == RM_PASSIVITY:
+            passivity_control(cc, cs, j, n_axes, n_contact, meas[i], out[i], tissue_out)
         # pass 2: demand and command
         for ax in range(n_axes):
             fr = tissue_out[ax] + fr_ext[i, ax]

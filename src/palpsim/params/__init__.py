@@ -3,6 +3,7 @@
 from ._base import ParameterError
 from .io import dumps_config, from_dict, load_config, loads_config, preset, save_config
 from .sets import (
+    RENDERING_METHODS,
     ControllerParams,
     CylinderParams,
     DacParams,
@@ -10,6 +11,7 @@ from .sets import (
     MechanicsParams,
     OperatorParams,
     PneumaticParams,
+    RenderingParams,
     SensorParams,
     ValveParams,
     free_platform,
@@ -17,7 +19,8 @@ from .sets import (
 
 __all__ = [
     "ParameterError", "ControllerParams", "CylinderParams", "DacParams", "DeviceConfig",
-    "MechanicsParams", "OperatorParams", "PneumaticParams", "SensorParams", "ValveParams",
+    "MechanicsParams", "OperatorParams", "PneumaticParams", "RENDERING_METHODS",
+    "RenderingParams", "SensorParams", "ValveParams",
     "dumps_config", "free_platform", "from_dict", "load_config", "loads_config", "preset",
     "save_config",
 ]

@@ -59,6 +59,24 @@ def spec(default: Any, *, assumed: bool = False, doc: str = "", **rule: float | 
                              metadata={"rule": rule, "assumed": assumed, "doc": doc})
 
 
+def choice(default: str, choices: tuple[str, ...], *, doc: str = "") -> Any:
+    """A dataclass field holding one of ``choices`` (a string), validated like ``spec``."""
+    if default not in choices:
+        raise ValueError(f"choice: default {default!r} not in {choices!r}")
+    return dataclasses.field(default=default, metadata={"choices": tuple(choices),
+                                                        "assumed": False, "doc": doc})
+
+
+def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
+    """Raise ParameterError unless ``value`` is one of the strings ``choices``."""
+    if not isinstance(value, str):
+        raise ParameterError(f"{name}: expected a string (one of {', '.join(choices)}), got "
+                             f"{type(value).__name__} {short_repr(value)}")
+    if value not in choices:
+        raise ParameterError(f"{name}: {short_repr(value)} is not one of "
+                             f"{', '.join(choices)}")
+
+
 class Params:
     """Base of frozen parameter dataclasses: validation from field rules,
     ``replace`` and dict conversion."""
@@ -71,6 +89,9 @@ class Params:
             rule = f.metadata.get("rule")
             if rule is not None:
                 check(f"{prefix}.{f.name}", getattr(self, f.name), **rule)
+            choices = f.metadata.get("choices")
+            if choices is not None:
+                check_choice(f"{prefix}.{f.name}", getattr(self, f.name), choices)
         self.validate()
 
     def validate(self) -> None:

@@ -32,6 +32,8 @@ def from_dict(cls: type, data: dict[str, Any], where: str = "") -> Any:
             else f.default
         if isinstance(default, Params):
             kwargs[key] = from_dict(type(default), value, path)
+        elif "choices" in f.metadata:
+            kwargs[key] = value  # a string of a fixed set, checked by the class
         else:
             if isinstance(value, (dict, list, str, bool)):
                 raise ParameterError(f"{path}: expected a number, got {type(value).__name__} "

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from ._base import ParameterError, Params, spec
+from ._base import ParameterError, Params, choice, spec
 
 ATM_PA = 101325.0
 
@@ -188,6 +188,47 @@ class ControllerParams(Params):
         return int(round(self.control_period_s / self.plant_step_s))
 
 
+RENDERING_METHODS = ("paper", "damped", "passivity", "coupling")
+"""The lump-rendering laws of the controller tick (``[rendering] method``):
+
+* ``paper``: Eq. (5), fr = R^T diag(Kn, Kt) R dl (Takaiwa 2014), nothing added;
+* ``damped``: Eq. (5) plus a contact damper -B_c (n . v_r) n inside a lump: the cylinder's
+  own velocity damping (Kv of Eq. 1), which the observer and the viscous compensation
+  cancel in free space, kept where the finger touches a lump;
+* ``passivity``: Eq. (5) with the time-domain passivity observer and controller
+  (Hannaford & Ryu 2002; Ryu, Kim & Hannaford 2004, sampled): the energy that went
+  through the port between device and finger while in contact, from the force the
+  device puts on the finger (generation force minus the compensated inertia and
+  damping) and v_r; when it turns negative the device has put out energy, and a
+  variable damper -alpha v_r dissipates that much (alpha <= its cap);
+* ``coupling``: a virtual coupling (Colgate, Stanley & Brown 1995; Adams & Hannaford
+  1999), a spring kc and damper bc between the device and a proxy on which the lump
+  acts; the proxy is massless, so it splits the penetration between the lump's spring
+  and kc (on the surface for an infinitely stiff lump): fr = Kn kc/(Kn + kc) dl
+  - bc Kn/(Kn + kc) (n . v_r) n.
+"""
+
+
+@dataclass(frozen=True, slots=True)
+class RenderingParams(Params):
+    """How the controller renders a lump (see :data:`RENDERING_METHODS`)."""
+
+    method: str = choice("paper", RENDERING_METHODS,
+                         doc="paper | damped | passivity | coupling")
+    velocity_filter_hz: float = spec(
+        200.0, gt=0.0, le=1e4,
+        doc="corner of the contact-velocity estimate v_r the rendering damps with")
+    contact_damping_n_s_per_m: float = spec(
+        55.0, ge=0.0, le=1e4, doc="damped: B_c, the part of the cylinder's Kv kept in "
+                                  "contact (palpsim.analysis.rendering's design rule)")
+    coupling_stiffness_n_per_m: float = spec(
+        4613.0, gt=0.0, le=1e7, doc="coupling: kc, the spring between device and proxy")
+    coupling_damping_n_s_per_m: float = spec(
+        55.0, ge=0.0, le=1e4, doc="coupling: bc, the damper between device and proxy")
+    passivity_max_damping_n_s_per_m: float = spec(
+        300.0, ge=0.0, le=1e5, doc="passivity: the cap of the variable damper alpha")
+
+
 @dataclass(frozen=True, slots=True)
 class DeviceConfig(Params):
     """A whole configuration: every parameter of the simulated device and controller."""
@@ -201,6 +242,7 @@ class DeviceConfig(Params):
     mechanics: MechanicsParams = field(default_factory=MechanicsParams)
     operator: OperatorParams = field(default_factory=OperatorParams)
     controller: ControllerParams = field(default_factory=ControllerParams)
+    rendering: RenderingParams = field(default_factory=RenderingParams)
 
     def validate(self) -> None:
         if not self.dac.min_voltage_v <= self.valve.neutral_voltage_v <= self.dac.max_voltage_v:

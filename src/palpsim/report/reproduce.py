@@ -116,6 +116,22 @@ def report_context(results, fig_paths, meta) -> dict[str, Any]:
     return {"meta": meta, "sections": sections}
 
 
+def beyond_context(rdoc: dict) -> dict[str, Any]:
+    """The "Beyond the paper" section: the rendering comparison's headline per method and
+    rate (``rendering/report.md`` holds the whole comparison)."""
+    lines = []
+    for r in rdoc["rows"]:
+        k = r["max_stable_stiffness_n_per_mm"]
+        lines.append({"method": r["method"], "rate": f"{r['control_period_s'] * 1e3:g} ms",
+                      "limit": (">= " if r["max_stable_is_lower_bound"] else "") + f"{k:.3g}",
+                      "k": f"{r['evaluated_stiffness_n_per_mm']:g}",
+                      "felt_err": "n/a (unstable)" if r["felt_stiffness_error_pct"] is None
+                      else f"{r['felt_stiffness_error_pct']:+.1f}"})
+    met = [v["method"] for v in rdoc["verdicts"] if v["all_met"]]
+    return {"link": "rendering/report.md", "lines": lines, "met": met,
+            "mode": rdoc["mode"]}
+
+
 def render(template: str, context: dict[str, Any]) -> str:
     """Render one of the report templates (``reproduce.md.j2``, ``reproduce.html.j2``)."""
     return render_template("palpsim.report", template, **context)
@@ -176,10 +192,18 @@ def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
         fig_paths[name] = make_figures(res, fig_dir)
         if progress is not None:
             progress((i + 1) / len(names))
+    beyond = None
+    if only is None:  # beyond the paper: the rendering methods compared, in a folder apart
+        from .rendering import compare, write
+
+        rdoc = compare(cfg, quick)
+        write(rdoc, out / "rendering")
+        beyond = beyond_context(rdoc)
     meta = {"palpsim_version": __version__, "mode": "quick" if quick else "full",
-            "elapsed_s": time.perf_counter() - t0}
+            "elapsed_s": time.perf_counter() - t0, "beyond": beyond}
     (out / "config.toml").write_text(dumps_config(cfg), encoding="utf-8")
     doc = {"palpsim_version": __version__, "mode": meta["mode"],
+           "beyond_the_paper": None if beyond is None else {"rendering": beyond["link"]},
            "experiments": names, "elapsed_s": round(meta["elapsed_s"], 3),
            "roles": {res.experiment: roles()[res.experiment] for res in results},
            "rows": [r.to_dict() for res in results for r in res.rows],

@@ -176,6 +176,44 @@ def reaction_force(lumps, regions, x_m, y_m, z_m, out):
 
 
 @njit(cache=True, fastmath=False, nogil=True)
+def contact_force(lumps, regions, x_m, y_m, z_m, vx_m_per_s, vy_m_per_s, vz_m_per_s,
+                  damping_n_s_per_m, coupling_n_per_m, out):
+    """Eq. (5) with a contact damper and an optional virtual coupling; writes fr (N) into
+    ``out`` and returns the number of lumps in contact.
+
+    Inside lump i (normal n, stiffness Kn, Kt, dl = lr - l, velocity v):
+
+    * ``coupling_n_per_m`` kc = 0: fr_i = R^T diag(Kn, Kt) R dl - B (n . v) n
+      (B = ``damping_n_s_per_m``; B = 0 is :func:`reaction_force`);
+    * kc > 0, a virtual coupling (spring kc, damper B) to a massless proxy on which the
+      lump acts: the proxy splits dl between the lump and kc, so the stiffnesses are in
+      series, K kc / (K + kc), and the damper sees the relative velocity
+      (v_proxy - v) . n = -Kn / (Kn + kc) (v . n).
+    """
+    out[0] = 0.0
+    out[1] = 0.0
+    out[2] = 0.0
+    n_contact = 0
+    for i in range(lumps.shape[0]):
+        sd, qx, qy, qz, nx, ny, nz = _closest(lumps, i, x_m, y_m, z_m)
+        if sd < 0.0:
+            n_contact += 1
+            kn = normal_stiffness(lumps, regions, i, nx, ny, nz)
+            kt = lumps[i, L_KT]
+            b = damping_n_s_per_m
+            if coupling_n_per_m > 0.0:
+                b = b * kn / (kn + coupling_n_per_m)
+                kn = kn * coupling_n_per_m / (kn + coupling_n_per_m)
+                kt = kt * coupling_n_per_m / (kt + coupling_n_per_m)
+            fx, fy, fz = stiffness_law(nx, ny, nz, qx - x_m, qy - y_m, qz - z_m, kn, kt)
+            fv = -b * (nx * vx_m_per_s + ny * vy_m_per_s + nz * vz_m_per_s)
+            out[0] += fx + fv * nx
+            out[1] += fy + fv * ny
+            out[2] += fz + fv * nz
+    return n_contact
+
+
+@njit(cache=True, fastmath=False, nogil=True)
 def penetration_depth(lumps, x_m, y_m, z_m):
     """Deepest penetration (m) of the point l into any lump: max(-signed distance), 0 outside."""
     depth = 0.0

@@ -1,11 +1,12 @@
 """The trainer's stiffness guard: the stiffest lump the session renders, and why.
 
-The guard is computed once per configuration, at session start, from
+The guard is computed once per configuration, at session start and when the
+trainer switches the rendering method, from
 :func:`palpsim.analysis.stability.stiffness_limit` (the linear sampled-data
-stability limit of the rendered lump stiffness, with the configuration's own
-finger) and the configuration's hard cap ``controller.max_stiffness_n_per_m``
-(which the user may set lower). The smaller one binds. A case with any
-stiffness above it is refused with a message that gives the limit in N/mm,
+stability limit of the rendered lump stiffness with the configuration's rendering
+method, with the configuration's own finger) and the configuration's hard cap
+``controller.max_stiffness_n_per_m`` (which the user may set lower). The smaller one
+binds. A case with any stiffness above it is refused with a message that gives the limit in N/mm,
 which of the two binds and why.
 """
 
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 
 from ..params import DeviceConfig, ParameterError
 
-__all__ = ["StiffnessGuard", "stiffness_guard", "STABILITY", "CAP"]
+__all__ = ["StiffnessGuard", "stiffness_guard", "rendering_text", "STABILITY", "CAP"]
 
 STABILITY = "stability"
 """``StiffnessGuard.binding``: the computed stability limit is the smaller one."""
@@ -108,6 +109,19 @@ class StiffnessGuard:
                 "cap_n_per_m": self.cap_n_per_m, "source": self.source}
 
 
+def rendering_text(cfg: DeviceConfig) -> str:
+    """The rendering method of ``cfg`` and its values, for the guard's sentences."""
+    rd = cfg.rendering
+    if rd.method == "damped":
+        return f"'damped' (contact damping {rd.contact_damping_n_s_per_m:g} N s/m)"
+    if rd.method == "coupling":
+        return (f"'coupling' (kc = {_n_per_mm(rd.coupling_stiffness_n_per_m)}, bc = "
+                f"{rd.coupling_damping_n_s_per_m:g} N s/m)")
+    if rd.method == "passivity":
+        return "'passivity' (the law under the passivity damper)"
+    return "'paper' (Eq. 5)"
+
+
 def stiffness_guard(cfg: DeviceConfig) -> StiffnessGuard:
     """The stiffness guard of ``cfg``: min(``stiffness_limit(cfg)``, the configured cap).
 
@@ -123,13 +137,15 @@ def stiffness_guard(cfg: DeviceConfig) -> StiffnessGuard:
     k_stab = max(0.0, k_stab)
     cap = float(cfg.controller.max_stiffness_n_per_m)
     c, op = cfg.controller, cfg.operator
+    method = rendering_text(cfg)
     analysis = (f"linear analysis of the sampled force loop, Ts = {_ms(c.control_period_s)}, "
-                f"Tq = {_ms(c.q_time_constant_s)}, with this configuration's finger "
-                f"{op.finger_mass_kg:g} kg, {op.finger_stiffness_n_per_m:g} N/m, "
-                f"{op.finger_damping_n_s_per_m:g} N s/m")
+                f"Tq = {_ms(c.q_time_constant_s)}, rendering {method}, with this "
+                f"configuration's finger {op.finger_mass_kg:g} kg, "
+                f"{op.finger_stiffness_n_per_m:g} N/m, {op.finger_damping_n_s_per_m:g} N s/m")
     stab_txt = (f"linear stability limit of this configuration (Ts = {_ms(c.control_period_s)}, "
-                f"Tq = {_ms(c.q_time_constant_s)}, finger {op.finger_mass_kg:g} kg, "
-                f"{op.finger_stiffness_n_per_m:g} N/m, {op.finger_damping_n_s_per_m:g} N s/m)")
+                f"Tq = {_ms(c.q_time_constant_s)}, rendering {method}, finger "
+                f"{op.finger_mass_kg:g} kg, {op.finger_stiffness_n_per_m:g} N/m, "
+                f"{op.finger_damping_n_s_per_m:g} N s/m)")
     if k_stab <= cap:
         source = (f"{stab_txt}: {_n_per_mm(k_stab)}; it binds, below the configured cap "
                   f"{_CAP_KEY} = {_n_per_mm(cap)}")

@@ -17,7 +17,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, TypeAdapter
 
-from ..params import ParameterError
+from ..params import RENDERING_METHODS, ParameterError
 from ..params.schema import StrictModel, validate
 from ..tissue.schema import CaseSchema
 
@@ -94,15 +94,21 @@ class Reset(StrictModel):
     type: Literal["reset"]
 
 
+class SetRendering(StrictModel):
+    type: Literal["set_rendering"]
+    method: Literal[RENDERING_METHODS]  # type: ignore[valid-type]
+
+
 class ClientStats(StrictModel):
     type: Literal["client_stats"]
     fps: Annotated[float, Field(ge=0.0, le=1000.0)]
 
 
 _MESSAGES = (Ping, Finger, SetCase, LoadCaseToml, GetCaseToml, SaveCase, LoadCase, ListCases,
-             Record, Reset, ClientStats)
+             Record, Reset, SetRendering, ClientStats)
 Message = Annotated[Ping | Finger | SetCase | LoadCaseToml | GetCaseToml | SaveCase | LoadCase
-                    | ListCases | Record | Reset | ClientStats, Field(discriminator="type")]
+                    | ListCases | Record | Reset | SetRendering | ClientStats,
+                    Field(discriminator="type")]
 _ADAPTER = TypeAdapter(Message)
 MESSAGE_TYPES: tuple[str, ...] = tuple(m.model_fields["type"].annotation.__args__[0]
                                        for m in _MESSAGES)

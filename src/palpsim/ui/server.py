@@ -30,7 +30,7 @@ from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from ..params import ParameterError
+from ..params import RENDERING_METHODS, ParameterError
 from ..params.io import parse_toml
 from ..tissue import Tissue, dumps_tissue, load_tissue, save_tissue
 from .protocol import MAX_MESSAGE_CHARS, ProtocolError, RateLimiter, parse_message
@@ -292,6 +292,7 @@ class TrainerApp:
                            "force_limit_n": cfg.controller.force_limit_n,
                            "max_message_chars": MAX_MESSAGE_CHARS,
                            "ui_rate_hz": self.ui_rate_hz},
+                "rendering": self._rendering_dict(),
                 "device": {"name": type(s.device).__name__,
                            "simulated": s.simulated_finger,
                            "controller": type(s.controller).__name__,
@@ -299,6 +300,17 @@ class TrainerApp:
                 "case": self._case_dict(), "cases": self._list_cases(),
                 "notices": list(self.notices),
                 "token_required": self.token is not None}
+
+    def _rendering_dict(self) -> dict:
+        """The rendering method in use, the methods to choose from, and its guard."""
+        s = self.session
+        return {"method": s.config.rendering.method, "methods": list(RENDERING_METHODS),
+                "stiffness_limit_n_per_m": s.guard.limit_n_per_m,
+                "stiffness_guard": s.guard.to_dict(),
+                "switchable": callable(getattr(s.controller, "set_rendering", None))}
+
+    def _rendering_message(self) -> dict:
+        return {"type": "rendering", **self._rendering_dict()}
 
     def _case_dict(self) -> dict:
         t = self.session.tissue
@@ -426,6 +438,13 @@ class TrainerApp:
             return None
         if mtype == "list_cases":
             return {"type": "cases", "cases": self._list_cases()}
+        if mtype == "set_rendering":
+            # the guard of the new method is a linear analysis (0.1-2 s): off the event loop
+            await asyncio.to_thread(s.set_rendering, f["method"])
+            msg = self._rendering_message()
+            for other in list(self.clients):
+                other.post(msg)
+            return None
         if mtype == "record":
             if f["on"]:
                 p = await asyncio.to_thread(s.start_recording, self._new_recording_path(c))

@@ -156,6 +156,8 @@ class TrainerSession:
         self._applied_finger: tuple | None = None
         self._tissue_req: Any = None
         self._tissue_applied: Any = None
+        self._rendering_req: Any = None
+        self._rendering_applied: Any = None
         self._rec_req: Recorder | None = None
         self._rec_path: Path | None = None
         self._intent = np.zeros(self.n_axes)
@@ -276,6 +278,37 @@ class TrainerSession:
         if not self.running:
             self._apply_tissue()
 
+    def set_rendering(self, method: str) -> StiffnessGuard:
+        """Switch the rendering method (one of ``params.RENDERING_METHODS``, the
+        configuration's other ``[rendering]`` values kept); returns the new guard.
+
+        The guard of the new method is computed first (raises ParameterError, and changes
+        nothing, if the case in use is above it: the message names the limit); the loop
+        thread then writes the controller's constants between two ticks."""
+        if not callable(getattr(self.controller, "set_rendering", None)):
+            raise ParameterError(f"rendering: {type(self.controller).__name__} cannot switch "
+                                 "its rendering method")
+        with self._lock:
+            cfg = self.config.replace(rendering=self.config.rendering.replace(method=method))
+            guard = stiffness_guard(cfg)
+            if self.tissue is not None:
+                try:
+                    guard.check(self.tissue)
+                except ParameterError as exc:
+                    raise ParameterError(f"rendering {method!r} refused for the case in use: "
+                                         f"{str(exc).removeprefix('case refused: ')}") from None
+            self.config, self.guard = cfg, guard
+            self._rendering_req = cfg.rendering
+            if not self.running:
+                self._apply_rendering()
+            return guard
+
+    def _apply_rendering(self) -> None:
+        req = self._rendering_req
+        if req is not None:
+            self.controller.set_rendering(req)
+        self._rendering_applied = req
+
     def start_recording(self, path: str | Path) -> Path:
         """Record every loop tick to an HDF5 file (``palpsim.runtime.Recorder`` format)."""
         with self._lock:
@@ -328,6 +361,8 @@ class TrainerSession:
         """``ControlLoop`` reference hook: apply viewer requests, fr_ext = 0."""
         if self._tissue_req is not self._tissue_applied:
             self._apply_tissue()
+        if self._rendering_req is not self._rendering_applied:
+            self._apply_rendering()
         rec = self._rec_req
         if rec is not self._recorder.active:
             self._recorder.attach(rec)

@@ -33,7 +33,8 @@ S.send = send;
 function onMessage(m) {
   switch (m.type) {
     case "state": S.lastState = m; S.statesReceived++; onState(m); break;
-    case "init": S.init = m; setCase(m.case); fillCaseList(m.cases); showLimit(m.config); showNotices(m.notices); showDevice(m.device); break;
+    case "init": S.init = m; setCase(m.case); fillCaseList(m.cases); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); break;
+    case "rendering": showRendering(m); break;
     case "hello": S.clientId = m.client; break;
     case "case": setCase(m.case, m.origin === S.clientId); break;
     case "cases": fillCaseList(m.cases); if (m.saved) note(`saved ${m.saved}`); break;
@@ -296,13 +297,32 @@ function drawPlots() {
 }
 
 // ---------------------------------------------------------------- case editor
-function showLimit(cfg) {
-  // the guard is computed by the server for its configuration (palpsim.ui.guard)
-  const g = cfg.stiffness_guard;
+function showLimit(r) {
+  // the guard is computed by the server for its configuration and rendering method
+  // (palpsim.ui.guard); it changes when the method does
+  const g = r.stiffness_guard;
   document.getElementById("limit").textContent =
-    `Stiffness guard: Kn, Kt <= ${(cfg.stiffness_limit_n_per_m / 1000).toFixed(3)} N/mm, the ${g.source}. ` +
+    `Stiffness limit of the '${r.method}' method: Kn, Kt <= ${(r.stiffness_limit_n_per_m / 1000).toFixed(3)} N/mm, the ${g.source}. ` +
     `Stiffer lumps are refused.`;
 }
+function showRendering(r) {
+  if (!r) return;
+  S.rendering = r;
+  if (S.init?.config) S.init.config.stiffness_limit_n_per_m = r.stiffness_limit_n_per_m;
+  const sel = document.getElementById("rendering-method");
+  if (sel.options.length !== r.methods.length) {
+    sel.textContent = "";
+    for (const name of r.methods) { const o = document.createElement("option"); o.value = o.textContent = name; sel.appendChild(o); }
+  }
+  sel.value = r.method;
+  sel.disabled = !r.switchable;
+  showLimit(r);
+}
+document.getElementById("rendering-method").addEventListener("change", (ev) => {
+  send({ type: "set_rendering", method: ev.target.value });
+  // until the server answers (a "rendering" message, or an error), show the method in use
+  ev.target.value = S.rendering?.method ?? ev.target.value;
+});
 function showDevice(d) {
   // which device the loop drives: the simulated device (the pointer moves a virtual
   // finger) or a rig (the trainee's own finger moves the platform)
