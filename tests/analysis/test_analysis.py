@@ -64,11 +64,18 @@ def test_stiffness_limit_affine_matches_interconnect(cfg):
     k = 300.0
     # close fr = -K x with python-control feedback and compare the poles
     s = loop.sys[1, 0]  # fr -> x
-    gain = np.zeros((2, 5))
+    gain = np.zeros((2, 6))
     gain[0, 1] = k  # fr = -K x; the finger intent input stays open
     cl = ct.feedback(loop.sys, ct.ss([], [], [], gain, TS), sign=-1)
     assert np.max(np.abs(cl.poles())) == pytest.approx(loop.spectral_radius(k), rel=1e-9)
     assert s.dt == TS
+    # the lump's damper acts on the contact-velocity estimate v_r (output "vr")
+    b = 40.0
+    assert loop.sys.output_labels[5] == "vr"
+    gain[0, 5] = b
+    cl = ct.feedback(loop.sys, ct.ss([], [], [], gain, TS), sign=-1)
+    assert np.max(np.abs(cl.poles())) == pytest.approx(loop.spectral_radius(k, b), rel=1e-9)
+    assert loop.spectral_radius(k, b) != pytest.approx(loop.spectral_radius(k), rel=1e-3)
 
 
 def test_compensation_lowers_limit(cfg):

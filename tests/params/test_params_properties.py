@@ -101,6 +101,10 @@ def test_every_number_of_a_configuration_has_a_physical_range():
         if not isinstance(sub, Params):
             continue
         for f in dataclasses.fields(sub):
+            if "choices" in f.metadata:  # a string of a fixed set: a number is refused
+                with pytest.raises(ParameterError, match=f.name):
+                    _with(cfg, sec.name, f.name, 1e308)
+                continue
             rule = f.metadata.get("rule") or {}
             assert ("le" in rule or "lt" in rule) and ("ge" in rule or "gt" in rule), \
                 f"{sec.name}.{f.name} has no range"

@@ -70,3 +70,26 @@ def test_a_second_run_into_the_same_folder_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "another palpsim run is writing" in err and "Traceback" not in err
     assert not (tmp_path / "metrics.json").exists()
+
+
+def test_beyond_the_paper_is_linked_apart_from_the_papers_rows(report):
+    """The rendering comparison is a section of its own with a link to its report; its
+    rows are not among the paper's (metrics.json rows)."""
+    md = (report / "report.md").read_text()
+    html = (report / "index.html").read_text()
+    head = "## Beyond the paper: lump-rendering methods (not the paper's results)"
+    assert head in md and md.index(head) > max(md.index(f"## {n}") for n in EXPERIMENTS)
+    assert "(rendering/report.md)" in md and "href='rendering/report.md'" in html
+    sub = (report / "rendering" / "report.md").read_text()
+    assert "palpsim issue 15 (beyond the paper; not a paper value)" in sub
+    for png in re.findall(r"\((figures/[\w.-]+\.png)\)", sub):
+        assert (report / "rendering" / png).is_file()
+    doc = json.loads((report / "metrics.json").read_text())
+    assert doc["beyond_the_paper"] == {"rendering": "rendering/report.md"}
+    assert {r["experiment"] for r in doc["rows"]} == set(EXPERIMENTS)
+    rdoc = json.loads((report / "rendering" / "rendering.json").read_text())
+    # every number of the section's table comes from the comparison's rows
+    for r in rdoc["rows"]:
+        k = r["max_stable_stiffness_n_per_mm"]
+        cell = (">= " if r["max_stable_is_lower_bound"] else "") + f"{k:.3g}"
+        assert f"| {r['method']} | {r['control_period_s'] * 1e3:g} ms | {cell} |" in md

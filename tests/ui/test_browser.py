@@ -196,3 +196,21 @@ def test_recording_writes_runtime_hdf5(page, server):
     assert len(rec.time_s) > 50
     assert rec["encoder_position_m"].shape[1] == 2 and "reference_force_n" in rec
     assert rec.units["measured_force_n"] == "N" and json.dumps(rec.units)
+
+
+def test_the_method_selector_switches_and_shows_the_limit(page):
+    _use_ui_lump(page)
+    opts = page.eval_on_selector_all("#rendering-method option", "os => os.map(o => o.value)")
+    assert opts == ["paper", "damped", "passivity", "coupling"]
+    assert page.input_value("#rendering-method") == "paper"
+    before = page.text_content("#limit")
+    assert "'paper' method" in before
+    page.select_option("#rendering-method", "damped")
+    page.wait_for_function("window.__palpsim.rendering.method === 'damped'", timeout=30000)
+    after = page.text_content("#limit")
+    lim = page.evaluate("window.__palpsim.rendering.stiffness_limit_n_per_m")
+    assert "'damped' method" in after and f"{lim / 1000:.3f} N/mm" in after
+    assert page.input_value("#rendering-method") == "damped"
+    page.select_option("#rendering-method", "paper")  # leave the shared server as it was
+    page.wait_for_function("window.__palpsim.rendering.method === 'paper'", timeout=30000)
+    assert "'paper' method" in page.text_content("#limit")

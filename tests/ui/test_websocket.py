@@ -370,3 +370,47 @@ def test_abuse_across_connections_keeps_the_loop_rate_and_the_server_live(server
     base, during, ping_s = _run(go())
     assert base > 0 and during >= 0.7 * base, (base, during)
     assert ping_s < 1.0, ping_s
+
+
+def test_the_rendering_method_switches_for_every_viewer(server):
+    """set_rendering: every viewer gets the new method and its limit; a lump between the
+    two limits renders with 'damped' and blocks the way back to 'paper'."""
+    async def go():
+        async with websockets.connect(server.ws_url) as a, \
+                websockets.connect(server.ws_url) as b:
+            init = await _until(a, "init")
+            await _until(b, "init")
+            good = ui_lump_case(init)
+            await a.send(json.dumps({"type": "set_case", "case": good}))
+            await _until(a, "case")
+            await a.send(json.dumps({"type": "set_rendering", "method": "damped"}))
+            ra, rb = await _until(a, "rendering", 30), await _until(b, "rendering", 30)
+            mid = json.loads(json.dumps(good))
+            mid["lumps"][0]["normal_stiffness_n_per_m"] = 4000.0
+            await a.send(json.dumps({"type": "set_case", "case": mid}))
+            accepted = await _until(a, "case")
+            await a.send(json.dumps({"type": "set_rendering", "method": "paper"}))
+            refused = await _until(a, "error", 30)
+            # leave the shared server as it was
+            await a.send(json.dumps({"type": "set_case", "case": good}))
+            await _until(a, "case")
+            await a.send(json.dumps({"type": "set_rendering", "method": "paper"}))
+            back = await _until(a, "rendering", 30)
+            st = await _until(a, "state")
+            return init, ra, rb, accepted, refused, back, st
+
+    init, ra, rb, accepted, refused, back, st = _run(go())
+    r0 = init["rendering"]
+    assert r0["method"] == "paper" and r0["switchable"]
+    assert r0["methods"] == ["paper", "damped", "passivity", "coupling"]
+    assert r0["stiffness_limit_n_per_m"] == init["config"]["stiffness_limit_n_per_m"]
+    assert ra == rb and ra["method"] == "damped"
+    assert ra["stiffness_limit_n_per_m"] > 1.8 * r0["stiffness_limit_n_per_m"] > 4000.0 / 1.8
+    assert "'damped'" in ra["stiffness_guard"]["source"]
+    assert accepted["case"]["lumps"][0]["normal_stiffness_n_per_m"] == 4000.0
+    lim = f"{r0['stiffness_limit_n_per_m'] / 1000:.3g} N/mm"
+    assert "rendering 'paper' refused for the case in use" in refused["message"]
+    assert lim in refused["message"]
+    assert back["method"] == "paper"
+    assert back["stiffness_limit_n_per_m"] == r0["stiffness_limit_n_per_m"]
+    assert st["running"] and not st["faulted"], st["fault"]

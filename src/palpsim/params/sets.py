@@ -172,9 +172,10 @@ class ControllerParams(Params):
     velocity_filter_hz: float = spec(5.0, gt=0.0, le=1e4)
     force_limit_n: float = spec(12.0, gt=0.0, le=1e4,
                                 doc="|fd| clamp: the cylinder delivers about -12..15 N")
-    max_stiffness_n_per_m: float = spec(5000.0, gt=0.0, le=1e7,
+    max_stiffness_n_per_m: float = spec(16000.0, gt=0.0, le=1e7,
                                         doc="hard cap on lump stiffness (the guard is the "
-                                            "smaller of it and the computed limit)")
+                                            "smaller of it and the computed limit); "
+                                            "16 N/mm: harder than reported carcinomas")
 
     def validate(self) -> None:
         ratio = self.control_period_s / self.plant_step_s

@@ -182,6 +182,11 @@ def _z_width(base: DeviceConfig, period_s: float, st: Settings) -> list[dict]:
     return out
 
 
+def config_file_name(period_s: float) -> str:
+    """``config_5ms.toml``: the designed configuration at one compared rate."""
+    return f"config_{period_s * 1e3:g}ms.toml"
+
+
 def target_verdicts(rows: list[dict], evaluations: list[dict]) -> list[dict]:
     """The one definition of the verdicts of :data:`TARGETS`, per method: ``met`` and the
     computed value(s) it rests on. ``free_space`` is judged for the methods that meet
@@ -226,8 +231,9 @@ def compare(config: DeviceConfig | None = None, quick: bool = False,
             progress(min(1.0, done[0] / n_steps))
 
     t0 = time.perf_counter()
-    rows, evals, design, zw = [], [], [], []
+    rows, evals, design, zw, cfgs = [], [], [], [], {}
     for ts in PERIODS_S:
+        cfgs[ts] = designed(at_period(base, ts))
         r = _measure_rate(base, ts, st, tick)
         rows += r["rows"]
         evals += r["evaluations"]
@@ -235,7 +241,13 @@ def compare(config: DeviceConfig | None = None, quick: bool = False,
         zw += _z_width(base, ts, st)
         tick()
     verdicts = target_verdicts(rows, evals)
+    best = [v["method"] for v in verdicts if all(
+        ok for k, ok in v["met"].items() if k != "free_space")]
+    method = best[0] if best else base.rendering.method
+    configs = [{"file": config_file_name(ts), "control_period_s": ts, "method": method,
+                "toml": dumps_config(with_method(cfgs[ts], method))} for ts in PERIODS_S]
     return {"palpsim_version": __version__, "mode": st.mode,
+            "configs": configs,
             "elapsed_s": round(time.perf_counter() - t0, 2),
             "grid_n_per_mm": [k / 1e3 for k in st.grid_n_per_m],
             "rows": rows, "evaluations": evals, "design": design, "z_width": zw,
@@ -298,7 +310,68 @@ def context(doc: dict) -> dict[str, Any]:
             "buzz_ref": _f(doc["verdicts"][0]["buzz_reference_n"], 2),
             "baseline": {"method": BASELINE[0], "rate": f"{BASELINE[1] * 1e3:g} ms",
                          "k": _f(BASELINE[2] / 1e3)},
-            "grid_top": _f(doc["grid_n_per_mm"][-1])}
+            "grid_top": _f(doc["grid_n_per_mm"][-1]), "configs": doc["configs"]}
+
+
+COLORS = {0.005: "tab:blue", 0.001: "tab:red"}
+
+
+def _z_width_figure(doc: dict, path: Path, plt) -> None:
+    colors = COLORS
+    fig, axs = plt.subplots(1, len(RENDERING_METHODS), figsize=(4 * len(RENDERING_METHODS), 3.6),
+                            sharey=True)
+    top = doc["grid_n_per_mm"][-1]
+    for ax, m in zip(axs, RENDERING_METHODS):
+        for z in (z for z in doc["z_width"] if z["method"] == m):
+            c = colors[z["control_period_s"]]
+            lab = f"{z['control_period_s'] * 1e3:g} ms"
+            b = z["damping_n_s_per_m"]
+            if z["linear_n_per_mm"] is not None:
+                ax.plot(b, np.minimum(z["linear_n_per_mm"], top * 1.2),
+                        "-" if len(b) > 1 else "s", mfc="none", color=c, label=f"{lab} linear")
+            sim = [top if lb else (s if s is not None else np.nan)
+                   for s, lb in zip(z["simulated_n_per_mm"], z["simulated_lower_bound"])]
+            ax.plot(b, sim, "o", color=c, label=f"{lab} simulated")
+            for bb, s, lb in zip(b, sim, z["simulated_lower_bound"]):
+                if lb:
+                    ax.annotate("", (bb, s + 1.0), (bb, s),
+                                arrowprops={"arrowstyle": "->", "color": c})
+            if z["designed_n_s_per_m"] is not None:
+                ax.axvline(z["designed_n_s_per_m"], color=c, ls=":", lw=1)
+        key = Z_WIDTH_PARAMETER[m]
+        ax.set_title(m)
+        ax.set_xlabel("(no damping parameter)" if key is None else
+                      key.replace("_n_s_per_m", " (N s/m)").replace("_", " "))
+        ax.grid(alpha=0.3)
+    axs[0].set_ylabel("largest stable lump stiffness (N/mm)")
+    axs[0].legend(fontsize=7)
+    fig.suptitle("Z-width per method: stable below the curve (linear) and the points "
+                 "(simulator; arrow: whole grid stable); dotted: designed value", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _limits_figure(doc: dict, path: Path, plt) -> None:
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    x = np.arange(len(RENDERING_METHODS))
+    for i, ts in enumerate(PERIODS_S):
+        rs = [next(r for r in doc["rows"] if r["method"] == m and r["control_period_s"] == ts)
+              for m in RENDERING_METHODS]
+        ax.bar(x + (i - 0.5) * 0.38, [r["max_stable_stiffness_n_per_mm"] for r in rs], 0.38,
+               color=COLORS[ts], label=f"{ts * 1e3:g} ms (simulated)")
+        ax.plot(x + (i - 0.5) * 0.38, [r["linear_max_stable_stiffness_n_per_mm"] or np.nan
+                                       for r in rs], "k_", ms=14)
+        ax.axhline(TARGET_STIFFNESS_N_PER_M[ts] / 1e3, color=COLORS[ts], ls="--", lw=1)
+    ax.set_xticks(x, RENDERING_METHODS)
+    ax.set_ylim(0, doc["grid_n_per_mm"][-1] * 1.05)
+    ax.set_ylabel("largest stable stiffness (N/mm)")
+    ax.set_title("Stiffness limit per method (bars: simulator, black: linear; dashed: "
+                 "targets)", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def figures(doc: dict, fig_dir: Path) -> list[tuple[str, str]]:
@@ -309,74 +382,21 @@ def figures(doc: dict, fig_dir: Path) -> list[tuple[str, str]]:
     import matplotlib.pyplot as plt
 
     fig_dir.mkdir(parents=True, exist_ok=True)
-    out = []
-    colors = {0.005: "tab:blue", 0.001: "tab:red"}
-    fig, axs = plt.subplots(1, len(RENDERING_METHODS), figsize=(4 * len(RENDERING_METHODS), 3.6),
-                            sharey=True)
-    top = doc["grid_n_per_mm"][-1]
-    for ax, m in zip(axs, RENDERING_METHODS):
-        for z in (z for z in doc["z_width"] if z["method"] == m):
-            c = colors[z["control_period_s"]]
-            lab = f"{z['control_period_s'] * 1e3:g} ms"
-            b = z["damping_n_s_per_m"]
-            if z["linear_n_per_mm"] is not None and len(b) > 1:
-                ax.plot(b, np.minimum(z["linear_n_per_mm"], top * 1.2), "-", color=c,
-                        label=f"{lab} linear")
-            elif z["linear_n_per_mm"] is not None:
-                ax.plot(b, z["linear_n_per_mm"], "s", mfc="none", color=c,
-                        label=f"{lab} linear")
-            sim = [top if lb else (s if s is not None else np.nan)
-                   for s, lb in zip(z["simulated_n_per_mm"], z["simulated_lower_bound"])]
-            ax.plot(b, sim, "o", color=c, label=f"{lab} simulated")
-            for bb, s, lb in zip(b, sim, z["simulated_lower_bound"]):
-                if lb:
-                    ax.annotate("", (bb, s + 1.0), (bb, s), color=c,
-                                arrowprops={"arrowstyle": "->", "color": c})
-            if z["designed_n_s_per_m"] is not None:
-                ax.axvline(z["designed_n_s_per_m"], color=c, ls=":", lw=1)
-        ax.set_title(m)
-        key = Z_WIDTH_PARAMETER[m]
-        ax.set_xlabel("(no damping parameter)" if key is None else
-                      key.replace("_n_s_per_m", " (N s/m)").replace("_", " "))
-        ax.grid(alpha=0.3)
-    axs[0].set_ylabel("largest stable lump stiffness (N/mm)")
-    axs[0].legend(fontsize=7)
-    fig.suptitle("Z-width per method: stable below the curve (linear) and the points "
-                 "(simulator; arrow: whole grid stable); dotted: designed value", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(fig_dir / "z_width.png", dpi=110)
-    plt.close(fig)
-    out.append(("z_width.png", "Z-width map per method, linear prediction and simulator"))
-
-    fig, ax = plt.subplots(figsize=(7, 3.6))
-    x = np.arange(len(RENDERING_METHODS))
-    for i, ts in enumerate(PERIODS_S):
-        rs = [next(r for r in doc["rows"] if r["method"] == m and r["control_period_s"] == ts)
-              for m in RENDERING_METHODS]
-        ax.bar(x + (i - 0.5) * 0.38, [r["max_stable_stiffness_n_per_mm"] for r in rs], 0.38,
-               color=colors[ts], label=f"{ts * 1e3:g} ms (simulated)")
-        ax.plot(x + (i - 0.5) * 0.38, [r["linear_max_stable_stiffness_n_per_mm"] or np.nan
-                                       for r in rs], "k_", ms=14)
-        ax.axhline(TARGET_STIFFNESS_N_PER_M[ts] / 1e3, color=colors[ts], ls="--", lw=1)
-    ax.set_xticks(x, RENDERING_METHODS)
-    ax.set_ylim(0, top * 1.05)
-    ax.set_ylabel("largest stable stiffness (N/mm)")
-    ax.set_title("Stiffness limit per method (bars: simulator, black: linear; dashed: "
-                 "targets)", fontsize=9)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(fig_dir / "limits.png", dpi=110)
-    plt.close(fig)
-    out.append(("limits.png", "Largest stable lump stiffness per method and rate"))
-    return out
+    _z_width_figure(doc, fig_dir / "z_width.png", plt)
+    _limits_figure(doc, fig_dir / "limits.png", plt)
+    return [("z_width.png", "Z-width map per method, linear prediction and simulator"),
+            ("limits.png", "Largest stable lump stiffness per method and rate")]
 
 
 def write(doc: dict, out_dir: str | Path) -> Path:
-    """Write ``rendering.json``, ``report.md`` and the figures into ``out_dir``."""
+    """Write ``rendering.json``, ``report.md``, the figures and the designed configuration
+    of each rate (``config_5ms.toml``, ``config_1ms.toml``) into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figs = figures(doc, out / "figures")
     (out / "rendering.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    for c in doc["configs"]:
+        (out / c["file"]).write_text(c["toml"], encoding="utf-8")
     text = render_template("palpsim.report", "rendering.md.j2", **context(doc),
                            figures=[{"file": f"figures/{f}", "caption": c} for f, c in figs])
     (out / "report.md").write_text(text, encoding="utf-8")

@@ -400,6 +400,8 @@ class TrainerApp:
         if reply is not None:
             c.post(reply)
 
+    # Longer than 60 lines because it is the one switch over the message types (one short
+    # branch each), so that every type's handling is in one place.
     async def _dispatch(self, c: _Client, mtype: str, f: dict) -> dict | None:
         s = self.session
         if mtype == "ping":
