@@ -339,6 +339,9 @@ def _z_width_figure(doc: dict, path: Path, plt) -> None:
             if z["designed_n_s_per_m"] is not None:
                 ax.axvline(z["designed_n_s_per_m"], color=c, ls=":", lw=1)
         key = Z_WIDTH_PARAMETER[m]
+        if key is None:
+            ax.set_xlim(-25.0, 25.0)
+            ax.set_xticks([0.0])
         ax.set_title(m)
         ax.set_xlabel("(no damping parameter)" if key is None else
                       key.replace("_n_s_per_m", " (N s/m)").replace("_", " "))
