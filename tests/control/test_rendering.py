@@ -104,8 +104,7 @@ def _reference(cfg, x, fg, acc):
                     if alpha > rd.passivity_max_damping_n_s_per_m:
                         alpha = rd.passivity_max_damping_n_s_per_m
                         capped += 1
-                    f = f - alpha * vr
-                    e += alpha * v2 * ts
+                    f = f - alpha * vr  # its energy: observed when it is measured
         out.append(f)
     return np.array(out), active, capped
 
@@ -203,14 +202,34 @@ def test_passivity_observer_integrates_the_port_power():
         e_prev = e
     assert e < 0 and k > 20
     # below zero the damper acts at its cap (the deficit is far more than one tick can
-    # take back at 4 mm/s), and the observer counts what it dissipates
+    # take back at 4 mm/s); the observer counts only what the pressures measure (here
+    # held: the damper's force never arrives, and the deficit grows on)
     e1 = e
     m.data[POSITION] = x[-1] - np.array([v * ts * (k + 1), 0.0])
     ctl.step(m)
     e2 = float(ctl._cs[0, CS_ENERGY, 0])
-    assert e2 == pytest.approx(e1 + fg * v * ts + cap * v * v * ts, rel=1e-6)
+    assert e2 == pytest.approx(e1 + fg * v * ts, rel=1e-6)
     pen = RADIUS_M - (x[-1, 0] - v * ts * (k + 1))
     assert ctl.reference_force_n[0] == pytest.approx(K_N_PER_M * pen - cap * (-v), rel=1e-6)
+
+
+def test_a_new_method_starts_with_an_empty_port():
+    from palpsim.layout import CS_ENERGY
+
+    cfg = _config("passivity")
+    ctl = ForceController(cfg, tissue=_lump(), override_stiffness_limit=True)
+    x, p1, acc = _measurements(200)
+    m = Measurement(2)
+    m.data[ROD_PRESSURE] = cfg.pneumatic.rod_pressure_pa
+    for k in range(len(x)):
+        m.data[HEAD_PRESSURE], m.data[POSITION], m.data[ACCELERATION] = p1[k], x[k], acc[k]
+        ctl.step(m)
+        if ctl._cs[0, CS_ENERGY, 0] != 0.0:
+            break
+    assert ctl._cs[0, CS_ENERGY, 0] != 0.0
+    ctl.set_rendering(_config("paper").rendering)
+    ctl.set_rendering(_config("passivity").rendering)
+    assert ctl._cs[0, CS_ENERGY, 0] == 0.0
 
 
 def test_set_rendering_rewrites_the_constants_in_place():

@@ -61,12 +61,17 @@ def test_felt_stiffness_leaves_out_the_force_clamp():
     assert np.polyfit(x[deep], f[deep], 1)[0] / 1e3 < 0.8 * felt[0]
 
 
-def test_no_method_thickens_free_space():
+def test_free_space_resistance_sees_a_damper_and_no_method_thickens_it():
+    """The resistance measure finds 10 N s/m of uncompensated damping as about 0.5 N at
+    50 mm/s; the methods, identical out of contact, measure alike."""
     d = designed(at_period(preset(), 0.005))
-    fs = er.free_space([with_method(d, m) for m in ("paper", "damped", "passivity",
-                                                    "coupling")])
-    assert np.ptp(fs.resistance_n) < 0.03
-    assert np.all(fs.peak_force_n > fs.resistance_n)
+    thick = d.replace(mechanics=d.mechanics.replace(
+        viscous_damping_n_s_per_m=d.mechanics.viscous_damping_n_s_per_m + 10.0))
+    cfgs = [with_method(d, m) for m in ("paper", "damped", "passivity", "coupling")]
+    fs = er.free_space(cfgs + [thick])
+    res = fs.resistance_n
+    assert np.ptp(res[:4]) < 0.02
+    assert res[4] - res[0] == pytest.approx(10.0 * 0.05, rel=0.25)
 
 
 def test_buzz_and_energy_on_known_signals():

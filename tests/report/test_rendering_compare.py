@@ -56,3 +56,11 @@ def test_the_target_verdicts_judge_a_made_up_table():
     assert not any(v["paper"]["met"].values())
     rows[2]["felt_stiffness_error_pct"] = 12.0  # damped at 5 ms: felt 12 % off
     assert not target_verdicts(rows, evals)[1]["met"]["felt_5ms"]
+    rows[2]["felt_stiffness_error_pct"] = 3.0
+    rows[3]["trace_radius_error_mm"] = 0.6  # damped at 1 kHz: 0.6 mm off the surface
+    assert not target_verdicts(rows, evals)[1]["met"]["trace_1khz"]
+    rows[3]["trace_radius_error_mm"] = 0.2
+    for r in rows[2:4]:
+        r["free_space_resistance_n"] = 0.15
+    v = target_verdicts(rows, evals)[1]
+    assert v["met"]["free_space"] and v["all_met"]

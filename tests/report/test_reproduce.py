@@ -91,5 +91,7 @@ def test_beyond_the_paper_is_linked_apart_from_the_papers_rows(report):
     # every number of the section's table comes from the comparison's rows
     for r in rdoc["rows"]:
         k = r["max_stable_stiffness_n_per_mm"]
-        cell = (">= " if r["max_stable_is_lower_bound"] else "") + f"{k:.3g}"
+        cell = (">= " if r["max_stable_is_lower_bound"] else "") + f"{k:.3g}" + (
+            "" if r["felt_ceiling_n_per_mm"] is None else
+            f" (felt at most {r['felt_ceiling_n_per_mm']:.3g})")
         assert f"| {r['method']} | {r['control_period_s'] * 1e3:g} ms | {cell} |" in md

@@ -172,7 +172,7 @@ class ControllerModel:
     mass_compensation_kg: float
     damping_compensation_n_s_per_m: float
     velocity_filter_hz: float
-    rendering_filter_hz: float = 60.0
+    rendering_filter_hz: float = 200.0
     extra_delay_samples: int = 0
 
     def __post_init__(self) -> None:

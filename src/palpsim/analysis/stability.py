@@ -360,9 +360,11 @@ def sweep(cfg: DeviceConfig, name: str, values=None, gain_ratio: float = 2.0,
 def z_width(cfg: DeviceConfig, damping_values_n_s_per_m=None, **kw) -> dict:
     """Stable region in (virtual stiffness K, virtual damping B) space.
 
-    The virtual damping acts on the controller's filtered encoder velocity,
-    fr = -K x - B v_f (so B = b_hat cancels the damping compensation). For each B
-    the largest stable K is found; the region below the curve is stable.
+    The virtual damping acts on the rendering's contact-velocity estimate v_r,
+    fr = -K x - B v_r (the ``damped`` law's family; ``paper`` is B = 0), at the
+    loop's operating point (``kw``; default mid-stroke, no force). For each B the
+    largest stable K is found; the region below the curve is stable.
+    ``palpsim rendering-compare`` draws each method's map at the contact point.
     """
     loop = build_loop(cfg, **kw)
     if damping_values_n_s_per_m is None:

@@ -22,7 +22,9 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true",
                    help='print {"rows": [...]} (one row per method and rate) on stdout')
     add_config_argument(p, "configuration TOML (default: the paper preset); its controller "
-                           "period is replaced by each compared rate")
+                           "period is replaced by each compared rate, its [rendering] "
+                           "damping and coupling values by the design rule's at that rate, "
+                           "and every method is compared whatever its rendering.method")
     p.set_defaults(func=cmd_rendering_compare)
 
 

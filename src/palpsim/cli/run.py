@@ -40,6 +40,9 @@ def _print_summary(res: dict, as_json: bool) -> None:
     print(f"  missed slots {res['missed_slots']} (resyncs {res['resyncs']})")
     print(f"  ran: device {res['device']}, controller {res['controller']}, "
           f"supervisor {res['supervisor']}")
+    if "rendering_method" in res:
+        print(f"  rendered: {res['case'] or 'no case (no lump)'} with the "
+              f"'{res['rendering_method']}' method")
     for n in res.get("notes", []):
         print(f"  note: {n}")
     for n in res.get("not_checked", []):
@@ -73,6 +76,7 @@ def cmd_rt_check(args) -> int:
     # the guard of the rate rt-check runs at
     tissue = checked_case(args.case, config_for_rate(cfg, args.rate))
     res = rt_check(args.rate, args.duration, cfg, record=args.record, tissue=tissue)
+    res["rendering_method"], res["case"] = cfg.rendering.method, args.case
     _print_summary(res, args.json)
     return exit_code(res)
 
@@ -164,7 +168,8 @@ def register(subparsers) -> None:
     p.add_argument("--record", metavar="FILE", help="record the run to this HDF5 file (new): "
                    "measures the loop with the recorder in it")
     p.add_argument("--force", action="store_true", help="overwrite an existing --record file")
-    add_case_argument(p, "default: none; the controller tick then skips no lump")
+    add_case_argument(p, "default: none, no lump rendered; with a case the controller step "
+                         "reported includes the rendering method's cost")
     add_config_argument(p)
     add_rendering_argument(p)
     p.set_defaults(func=cmd_rt_check)

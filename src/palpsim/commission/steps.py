@@ -208,13 +208,17 @@ class Commissioning:
 
         A run that a host stall ended (the supervisor's watchdog: no read for 10
         periods, or the loop's stall watchdog) is run again, up to :data:`HOST_RETRIES`
-        times, with a line that says so; any other fault (force, position, a sensor)
-        ends the step at once."""
+        times, with a line that says so (the stalled run's recording is kept as
+        ``NAME.stalledN.h5``); any other fault (force, position, a sensor) ends the step
+        at once."""
         for attempt in range(HOST_RETRIES + 1):
             try:
                 return self._run_once(name, controller, duration_s, homed=homed, cfg=cfg,
                                       **limit_kw)
             except _HostStall as exc:
+                kept = self.out_dir / f"{name}.h5"
+                if kept.exists():  # the stalled run's recording, for diagnosis
+                    kept.replace(self.out_dir / f"{name}.stalled{attempt + 1}.h5")
                 if attempt == HOST_RETRIES:
                     raise CommissionError(
                         f"{name}: the run ended early {HOST_RETRIES + 1} times, each from a "

@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..layout import CO_FD, CO_FG, CO_FR, CO_VEL, CO_VOLT, N_CONTROL_OUT, N_CONTROL_STATE
+from ..layout import (
+    CO_FD,
+    CO_FG,
+    CO_FR,
+    CO_VEL,
+    CO_VOLT,
+    CS_ENERGY,
+    N_CONTROL_OUT,
+    N_CONTROL_STATE,
+)
 from ..messages import Command, Measurement
 from ..params import DeviceConfig, ParameterError
 from ..tissue.kernel import empty_tables
@@ -98,6 +107,7 @@ class ForceController:
         config = self.config.replace(rendering=rendering)
         self._consts = controller_consts(config)
         self._cc[:, 0] = self._consts
+        self._cs[:, CS_ENERGY] = 0.0  # a new method starts with an empty port
         self.config = config
 
     def reset(self) -> None:

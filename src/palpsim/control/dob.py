@@ -156,8 +156,10 @@ def passivity_control(cc, cs, j, n_axes, n_contact, meas, out, fr):
     lump active, not only the sampled spring) and v_r the contact-velocity estimate. A
     passive device keeps E >= 0. Controller: when E < 0 the device has put out -E;
     a damper alpha = min(-E / (Ts |v_r|^2), cap) on the reference, fr -= alpha v_r,
-    takes it back (counted by the observer when the force it asks for is measured).
-    Out of contact the port stores nothing and E restarts from 0.
+    takes it back. Its energy is counted once, by the observer, when the force loop has
+    delivered the force it asks for and the pressures measure it (crediting it at once
+    as well, as for an ideal actuator, would count it twice). Out of contact the port
+    stores nothing and E restarts from 0.
     """
     if n_contact == 0:
         cs[0, CS_ENERGY, j] = 0.0
@@ -176,7 +178,6 @@ def passivity_control(cc, cs, j, n_axes, n_contact, meas, out, fr):
         alpha = min(-e / (ts * v2), cc[CC_PASS_MAX, j])
         for ax in range(n_axes):
             fr[ax] -= alpha * cs[ax, CS_VR, j]
-        cs[0, CS_ENERGY, j] = e + alpha * v2 * ts
 
 
 # Longer than 60 lines because of its docstring (the parameter table): the code is

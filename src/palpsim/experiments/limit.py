@@ -37,7 +37,16 @@ from . import detector
 from .stiffness import Scenario, press_operator
 
 K_GRID_N_PER_M = tuple(float(k) for k in np.arange(500.0, 5000.1, 250.0))
+"""Stiffness grid (N/m) of the paper's law: 0.5-5 N/mm in 0.25 N/mm steps."""
+WIDE_K_GRID_N_PER_M = tuple(float(k) for k in np.arange(500.0, 16000.1, 500.0))
+"""Stiffness grid (N/m) of the other rendering methods, which reach lumps as hard as
+carcinomas: 0.5-16 N/mm in 0.5 N/mm steps."""
 N_REFINE = 5
+
+
+def default_grid(cfg: DeviceConfig) -> tuple[float, ...]:
+    """The grid of the limit search for ``cfg``'s rendering method."""
+    return K_GRID_N_PER_M if cfg.rendering.method == "paper" else WIDE_K_GRID_N_PER_M
 
 
 def _stable_many(cfgs: Sequence[DeviceConfig], ks: Sequence[float], sc: Scenario) -> np.ndarray:
@@ -80,13 +89,17 @@ class SimulatedLimits:
 
 
 def simulated_stiffness_limits(cfgs: Sequence[DeviceConfig], scenario: Scenario | None = None,
-                               grid_n_per_m: Sequence[float] = K_GRID_N_PER_M,
+                               grid_n_per_m: Sequence[float] | None = None,
                                n_refine: int = N_REFINE,
                                progress: Callable[[float], None] | None = None
                                ) -> SimulatedLimits:
-    """Scan-then-refine stiffness limit of each configuration (see the module doc)."""
+    """Scan-then-refine stiffness limit of each configuration (see the module doc); the
+    grid defaults to the one of the first configuration's rendering method
+    (:func:`default_grid`)."""
     sc = Scenario() if scenario is None else scenario
     cfgs = list(cfgs)
+    if grid_n_per_m is None:
+        grid_n_per_m = default_grid(cfgs[0])
     n = len(cfgs)
     grid = tuple(float(k) for k in grid_n_per_m)
     steps = len(grid) + n_refine

@@ -36,11 +36,11 @@ from ..tissue import Lump, Sphere, Tissue
 from ..tissue.presets import PAPER_LUMP_RADIUS_M, wall
 from . import detector
 from . import metrics as m
-from .limit import SimulatedLimits, simulated_stiffness_limits
+from .limit import WIDE_K_GRID_N_PER_M, SimulatedLimits, simulated_stiffness_limits
 from .stiffness import Scenario as PressScenario
 from .stiffness import press_operator
 
-K_GRID_N_PER_M = tuple(float(k) for k in np.arange(500.0, 16000.1, 500.0))
+K_GRID_N_PER_M = WIDE_K_GRID_N_PER_M
 """Stiffness grid of the limit search (N/m): 0.5 to 16 N/mm in 0.5 N/mm steps."""
 QUICK_K_GRID_N_PER_M = tuple(float(k) for k in np.arange(1000.0, 16000.1, 1500.0))
 BUZZ_CUTOFF_HZ = 30.0
@@ -206,11 +206,11 @@ def trace(cfgs: Sequence[DeviceConfig], k_n_per_m: float,
 class FreeSpaceResult:
     """Per configuration (arrays of length n_cfg): what the finger feels in free space.
 
-    ``peak_force_n`` is the largest force; the force is split by a 1 Hz sinusoid fit into
-    ``resistance_n``, the amplitude in phase with the velocity (what resists the motion:
-    friction and any damping; at the peak speed it is all of the force), and
-    ``inertial_n``, the amplitude in phase with the acceleration (an apparent mass; the
-    observer's finite bandwidth leaves Kv Tq of it)."""
+    ``peak_force_n`` is the largest force; a least-squares fit of the force on the
+    platform's velocity and acceleration (f = b v + m a + c) splits it into
+    ``resistance_n`` = |b| x the speed asked for (what resists the motion at that speed:
+    friction and any damping) and ``inertial_n`` = |m| x the peak acceleration (an
+    apparent mass)."""
 
     peak_force_n: np.ndarray
     resistance_n: np.ndarray
@@ -242,9 +242,10 @@ def free_space(cfgs: Sequence[DeviceConfig], speed_m_per_s: float = FREE_SPACE_S
         rec = (batch if len(cfgs) == 1 else batch.variant(j)).window(FREE_SPACE_SKIP_S)
         f = rec["operator_force_n"][:, :n_axes]  # the finger's force (truth, as in trace)
         peak[j] = float(np.max(np.linalg.norm(f, axis=1)))
-        t = rec.time_s
-        basis = np.stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)], axis=1)
+        v = rec["velocity_m_per_s"][:, 0]
+        a = np.gradient(v, float(rec.time_s[1] - rec.time_s[0]))
+        basis = np.stack([v, a, np.ones_like(v)], axis=1)
         c = np.linalg.lstsq(basis, f[:, 0], rcond=None)[0]
-        # the finger's intent x = amp sin(w t): velocity ~ cos, acceleration ~ -sin
-        res[j], ine[j] = abs(float(c[1])), abs(float(c[0]))
+        res[j] = abs(float(c[0])) * speed_m_per_s
+        ine[j] = abs(float(c[1])) * float(np.max(np.abs(a)))
     return FreeSpaceResult(peak, res, ine)

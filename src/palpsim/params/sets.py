@@ -198,10 +198,11 @@ RENDERING_METHODS = ("paper", "damped", "passivity", "coupling")
   cancel in free space, kept where the finger touches a lump;
 * ``passivity``: Eq. (5) with the time-domain passivity observer and controller
   (Hannaford & Ryu 2002; Ryu, Kim & Hannaford 2004, sampled): the energy that went
-  through the port between device and finger while in contact, from the force the
-  device puts on the finger (generation force minus the compensated inertia and
+  through the port between device and finger while in contact, from the measured force
+  the device puts on the finger (generation force minus the compensated inertia and
   damping) and v_r; when it turns negative the device has put out energy, and a
-  variable damper -alpha v_r dissipates that much (alpha <= its cap);
+  variable damper -alpha v_r asks for that much back (alpha <= its cap), counted by
+  the observer when the force loop delivers it;
 * ``coupling``: a virtual coupling (Colgate, Stanley & Brown 1995; Adams & Hannaford
   1999), a spring kc and damper bc between the device and a proxy on which the lump
   acts; the proxy is massless, so it splits the penetration between the lump's spring

@@ -65,8 +65,8 @@ TARGETS = (
     {"id": "trace_1khz", "text": "at 1 kHz, the 6 N/mm lump traced with a radius error of at "
      "most 0.5 mm and no buzz (no sustained oscillation: the one stability detector)",
      "source": SOURCE},
-    {"id": "free_space", "text": "free-space resistance at 50 mm/s below 0.2 N for the method "
-     "that reaches the targets", "source": SOURCE},
+    {"id": "free_space", "text": "free-space resistance at 50 mm/s below 0.2 N (asked of the "
+     "method that reaches the other targets)", "source": SOURCE},
 )
 FELT_TOLERANCE = 0.10
 RADIUS_ERROR_MAX_MM = 0.5
@@ -142,6 +142,9 @@ def _measure_rate(base: DeviceConfig, period_s: float, st: Settings, tick) -> di
             "method": m, "control_period_s": period_s,
             **_limit_fields(float(lim.limit_n_per_m[j]), st.grid_n_per_m[-1]),
             "linear_max_stable_stiffness_n_per_mm": _num(lin[j] / 1e3),
+            # the coupling's device never sees more than kc: no lump feels stiffer
+            "felt_ceiling_n_per_mm": rd.coupling_stiffness_n_per_m / 1e3
+            if m == "coupling" else None,
             "evaluated_stiffness_n_per_mm": k_t / 1e3,
             **{k: at[k] for k in ("felt_stiffness_n_per_mm", "felt_stiffness_error_pct",
                                   "trace_stable", "trace_radius_error_mm",
@@ -188,9 +191,8 @@ def config_file_name(period_s: float) -> str:
 
 
 def target_verdicts(rows: list[dict], evaluations: list[dict]) -> list[dict]:
-    """The one definition of the verdicts of :data:`TARGETS`, per method: ``met`` and the
-    computed value(s) it rests on. ``free_space`` is judged for the methods that meet
-    the four others."""
+    """The one definition of the verdicts of :data:`TARGETS`, per method: ``met`` (each
+    target judged for every method; ``all_met`` when all five hold)."""
     base = next(e for e in evaluations if (e["method"], e["control_period_s"],
                                            e["stiffness_n_per_mm"] * 1e3) == BASELINE)
     buzz_ref = base["trace_buzz_rms_n"]
@@ -200,17 +202,19 @@ def target_verdicts(rows: list[dict], evaluations: list[dict]) -> list[dict]:
         r1 = next(r for r in rows if r["method"] == m and r["control_period_s"] == 0.001)
         felt = r5["felt_stiffness_error_pct"]
         v = {
-            "stable_5ms": r5["max_stable_stiffness_n_per_mm"] >= 4.0,
+            "stable_5ms": r5["max_stable_stiffness_n_per_mm"] * 1e3 >=
+            TARGET_STIFFNESS_N_PER_M[0.005],
             "felt_5ms": felt is not None and abs(felt) <= 100 * FELT_TOLERANCE,
-            "stable_1khz": r1["max_stable_stiffness_n_per_mm"] >= 6.0,
+            "stable_1khz": r1["max_stable_stiffness_n_per_mm"] * 1e3 >=
+            TARGET_STIFFNESS_N_PER_M[0.001],
             # no buzz: the one stability detector finds no sustained oscillation of the
             # trace (the buzz RMS is reported beside the paper law's for comparison)
             "trace_1khz": bool(r1["trace_stable"]) and
             r1["trace_radius_error_mm"] <= RADIUS_ERROR_MAX_MM,
         }
-        v["free_space"] = all(v.values()) and max(r5["free_space_resistance_n"],
-                                                  r1["free_space_resistance_n"]) < \
-            FREE_SPACE_MAX_N
+        # judged for every method; the target asks it of the method that meets the others
+        v["free_space"] = max(r5["free_space_resistance_n"],
+                              r1["free_space_resistance_n"]) < FREE_SPACE_MAX_N
         out.append({"method": m, "met": v, "buzz_reference_n": buzz_ref,
                     "all_met": all(v.values())})
     return out
@@ -272,6 +276,8 @@ def context(doc: dict) -> dict[str, Any]:
         rows.append({
             "method": r["method"], "rate": f"{r['control_period_s'] * 1e3:g} ms",
             "limit": (">= " if r["max_stable_is_lower_bound"] else "") + _f(k),
+            "ceiling": "-" if r["felt_ceiling_n_per_mm"] is None else
+            _f(r["felt_ceiling_n_per_mm"]),
             "linear": (">= " if r["linear_max_stable_stiffness_n_per_mm"] is not None and
                        r["linear_max_stable_stiffness_n_per_mm"] >= K_CAP_N_PER_M / 1e3
                        else "") + _f(r["linear_max_stable_stiffness_n_per_mm"]),
@@ -365,6 +371,8 @@ def _limits_figure(doc: dict, path: Path, plt) -> None:
                color=COLORS[ts], label=f"{ts * 1e3:g} ms (simulated)")
         ax.plot(x + (i - 0.5) * 0.38, [r["linear_max_stable_stiffness_n_per_mm"] or np.nan
                                        for r in rs], "k_", ms=14)
+        ax.plot(x + (i - 0.5) * 0.38, [r["felt_ceiling_n_per_mm"] or np.nan for r in rs],
+                "v", color="k", ms=7, label="felt at most (coupling: kc)" if i == 0 else None)
         ax.axhline(TARGET_STIFFNESS_N_PER_M[ts] / 1e3, color=COLORS[ts], ls="--", lw=1)
     ax.set_xticks(x, RENDERING_METHODS)
     ax.set_ylim(0, doc["grid_n_per_mm"][-1] * 1.05)

@@ -123,7 +123,9 @@ def beyond_context(rdoc: dict) -> dict[str, Any]:
     for r in rdoc["rows"]:
         k = r["max_stable_stiffness_n_per_mm"]
         lines.append({"method": r["method"], "rate": f"{r['control_period_s'] * 1e3:g} ms",
-                      "limit": (">= " if r["max_stable_is_lower_bound"] else "") + f"{k:.3g}",
+                      "limit": (">= " if r["max_stable_is_lower_bound"] else "") + f"{k:.3g}"
+                      + ("" if r["felt_ceiling_n_per_mm"] is None else
+                         f" (felt at most {r['felt_ceiling_n_per_mm']:.3g})"),
                       "k": f"{r['evaluated_stiffness_n_per_mm']:g}",
                       "felt_err": "n/a (unstable)" if r["felt_stiffness_error_pct"] is None
                       else f"{r['felt_stiffness_error_pct']:+.1f}"})

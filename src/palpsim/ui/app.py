@@ -26,8 +26,8 @@ def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None
               record_dir: str | Path = "out/trainer", backend: str = "sim", **backend_kw):
     """The session and the web app, validated; the loop starts with the server.
 
-    The stiffness guard is computed here, once, for ``config``
-    (:func:`palpsim.ui.guard.stiffness_guard`). A ``case`` above it is
+    The stiffness guard is computed here, once, for ``config`` and each rendering
+    method (:func:`palpsim.ui.guard.stiffness_guard`). A ``case`` above it is
     refused (ParameterError with the limit and why); the default case (the
     paper's lump) above it is not loaded: the trainer starts with no lump and
     every tab is told why (``init.notices``).
@@ -55,6 +55,7 @@ def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None
     else:
         session = TrainerSession(backend_system(backend, cfg, **backend_kw),
                                  stall_timeout_s=STALL_TIMEOUT_S)
+    session.precompute_guards()  # every method's, before the loop runs (a switch looks up)
     notices = []
     if tissue is not None:
         try:

@@ -1,12 +1,14 @@
 """The trainer's stiffness guard: the stiffest lump the session renders, and why.
 
-The guard is computed once per configuration, at session start and when the
-trainer switches the rendering method, from
+The guard is computed once per configuration and rendering method (the trainer
+computes every method's at start), from
 :func:`palpsim.analysis.stability.stiffness_limit` (the linear sampled-data
 stability limit of the rendered lump stiffness with the configuration's rendering
-method, with the configuration's own finger) and the configuration's hard cap
-``controller.max_stiffness_n_per_m`` (which the user may set lower). The smaller one
-binds. A case with any stiffness above it is refused with a message that gives the limit in N/mm,
+method, with the configuration's own finger; for the nonlinear ``passivity`` method
+the simulator's limit, :func:`palpsim.experiments.limit.simulated_stiffness_limit`)
+and the configuration's hard cap ``controller.max_stiffness_n_per_m`` (which the user
+may set lower). The smaller one binds. A case with any stiffness above it is refused
+with a message that gives the limit in N/mm,
 which of the two binds and why.
 """
 
@@ -69,9 +71,10 @@ class StiffnessGuard:
         lim = _n_per_mm(self.limit_n_per_m)
         if self.binding == STABILITY:
             if self.stability_limit_n_per_m <= 0.0:
+                why = ("already the grid's softest lump oscillates" if "simulator" in
+                       self.analysis else "the force loop is unstable even without a lump")
                 return (f"the stability limit of this configuration, {lim} ({self.analysis}: "
-                        "the force loop is unstable even without a lump); no lump stiffness "
-                        "renders steadily")
+                        f"{why}); no lump stiffness renders steadily")
             return (f"the stability limit of this configuration, {lim} ({self.analysis}); "
                     "a stiffer lump would oscillate")
         return (f"the configured cap {_CAP_KEY} = {lim} (the configuration's hard limit; "
@@ -116,9 +119,10 @@ def rendering_text(cfg: DeviceConfig) -> str:
         return f"'damped' (contact damping {rd.contact_damping_n_s_per_m:g} N s/m)"
     if rd.method == "coupling":
         return (f"'coupling' (kc = {_n_per_mm(rd.coupling_stiffness_n_per_m)}, bc = "
-                f"{rd.coupling_damping_n_s_per_m:g} N s/m)")
+                f"{rd.coupling_damping_n_s_per_m:g} N s/m; a lump is felt at most as stiff "
+                f"as kc)")
     if rd.method == "passivity":
-        return "'passivity' (the law under the passivity damper)"
+        return (f"'passivity' (damper cap {rd.passivity_max_damping_n_s_per_m:g} N s/m)")
     return "'paper' (Eq. 5)"
 
 
@@ -128,21 +132,33 @@ def stiffness_guard(cfg: DeviceConfig) -> StiffnessGuard:
     Calls :func:`palpsim.analysis.stability.stiffness_limit` once (the linear
     stability analysis of the sampled force loop with ``cfg``'s finger).
     """
-    from ..analysis.stability import stiffness_limit
+    c, op = cfg.controller, cfg.operator
+    method = rendering_text(cfg)
+    if cfg.rendering.method == "passivity":
+        # the passivity controller is nonlinear (it acts only when the port's energy turns
+        # negative): its limit is the simulator's, by the one stability detector
+        from ..experiments.limit import simulated_stiffness_limit
 
-    k_stab = float(stiffness_limit(cfg))
+        lim = simulated_stiffness_limit(cfg)
+        k_stab = float(lim.limit_n_per_m[0])
+        kind = (f"the simulator's stability limit (the one detector on the stability "
+                f"probe's press, grid from {lim.grid_n_per_m[0] / 1e3:g} N/mm)")
+    else:
+        from ..analysis.stability import stiffness_limit
+
+        k_stab = float(stiffness_limit(cfg))
+        kind = "linear analysis of the sampled force loop"
     if math.isnan(k_stab):
         raise ParameterError("stiffness guard: the stability analysis of this configuration "
                              "returned NaN")
     k_stab = max(0.0, k_stab)
     cap = float(cfg.controller.max_stiffness_n_per_m)
-    c, op = cfg.controller, cfg.operator
-    method = rendering_text(cfg)
-    analysis = (f"linear analysis of the sampled force loop, Ts = {_ms(c.control_period_s)}, "
+    analysis = (f"{kind}, Ts = {_ms(c.control_period_s)}, "
                 f"Tq = {_ms(c.q_time_constant_s)}, rendering {method}, with this "
                 f"configuration's finger {op.finger_mass_kg:g} kg, "
                 f"{op.finger_stiffness_n_per_m:g} N/m, {op.finger_damping_n_s_per_m:g} N s/m")
-    stab_txt = (f"linear stability limit of this configuration (Ts = {_ms(c.control_period_s)}, "
+    stab_txt = (f"{'simulated' if cfg.rendering.method == 'passivity' else 'linear'} "
+                f"stability limit of this configuration (Ts = {_ms(c.control_period_s)}, "
                 f"Tq = {_ms(c.q_time_constant_s)}, rendering {method}, finger "
                 f"{op.finger_mass_kg:g} kg, {op.finger_stiffness_n_per_m:g} N/m, "
                 f"{op.finger_damping_n_s_per_m:g} N s/m)")

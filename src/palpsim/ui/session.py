@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..params import ParameterError
+from ..params import RENDERING_METHODS, ParameterError
 from ..runtime import ControlLoop, Recorder, StateBus
 from ..runtime.control_loop import bus_layout, recorder_channels
 from .guard import StiffnessGuard, stiffness_guard
@@ -128,6 +128,7 @@ class TrainerSession:
         self.n_axes = config.n_axes
         self.period_s = config.controller.control_period_s
         self.guard: StiffnessGuard = stiffness_guard(config)
+        self._guards = {config.rendering.method: self.guard}
         self.half_range_m = config.cylinder.stroke_m / 2.0
         self.max_lateness_s = max_lateness_s
         op = config.operator
@@ -270,11 +271,12 @@ class TrainerSession:
         Kn; the message gives the limit and why) and the workspace. A refused
         case changes nothing: the loop keeps rendering the previous one.
         """
-        if tissue is not None:
-            self.guard.check(tissue)
-            tissue.validate_workspace(self.half_range_m, self.n_axes)
-        self.tissue = tissue
-        self._tissue_req = tissue
+        with self._lock:  # not between a method switch's check and its new guard
+            if tissue is not None:
+                self.guard.check(tissue)
+                tissue.validate_workspace(self.half_range_m, self.n_axes)
+            self.tissue = tissue
+            self._tissue_req = tissue
         if not self.running:
             self._apply_tissue()
 
@@ -282,15 +284,16 @@ class TrainerSession:
         """Switch the rendering method (one of ``params.RENDERING_METHODS``, the
         configuration's other ``[rendering]`` values kept); returns the new guard.
 
-        The guard of the new method is computed first (raises ParameterError, and changes
-        nothing, if the case in use is above it: the message names the limit); the loop
-        thread then writes the controller's constants between two ticks."""
+        The guard of the new method (:meth:`guard_for`) is checked first (raises
+        ParameterError, and changes nothing, if the case in use is above it: the message
+        names the limit); the loop thread then writes the controller's constants between
+        two ticks."""
         if not callable(getattr(self.controller, "set_rendering", None)):
             raise ParameterError(f"rendering: {type(self.controller).__name__} cannot switch "
                                  "its rendering method")
+        guard = self.guard_for(method)
         with self._lock:
             cfg = self.config.replace(rendering=self.config.rendering.replace(method=method))
-            guard = stiffness_guard(cfg)
             if self.tissue is not None:
                 try:
                     guard.check(self.tissue)
@@ -302,6 +305,21 @@ class TrainerSession:
             if not self.running:
                 self._apply_rendering()
             return guard
+
+    def guard_for(self, method: str) -> StiffnessGuard:
+        """The stiffness guard of this configuration with rendering ``method`` (computed
+        once, then kept: :meth:`precompute_guards` computes them all before the loop
+        runs, so that a switch does not run an analysis beside the haptic loop)."""
+        if method not in self._guards:
+            cfg = self.config.replace(rendering=self.config.rendering.replace(method=method))
+            self._guards[method] = stiffness_guard(cfg)
+        return self._guards[method]
+
+    def precompute_guards(self) -> None:
+        """The guard of every rendering method (a linear analysis each; for ``passivity``
+        a bisection on the simulator, a few seconds)."""
+        for m in RENDERING_METHODS:
+            self.guard_for(m)
 
     def _apply_rendering(self) -> None:
         req = self._rendering_req
