@@ -72,3 +72,21 @@ def test_a_controller_that_cannot_switch_is_refused():
     with pytest.raises(ParameterError, match="cannot switch its rendering method"):
         s.set_rendering("damped")
     assert s.config.rendering.method == "paper"
+
+
+def test_each_methods_guard_says_what_it_rests_on():
+    """passivity: the simulator's limit (nonlinear; here below the paper law's linear one,
+    so a linear guard would admit lumps that oscillate); coupling: the cap, with the felt
+    ceiling kc in its sentence."""
+    s = TrainerSession(sim_system(preset(), watchdog_s=2.0))
+    paper = s.guard_for("paper")
+    passivity = s.guard_for("passivity")
+    assert passivity.source.startswith("simulated stability limit of this configuration")
+    assert passivity.stability_limit_n_per_m < paper.stability_limit_n_per_m
+    with pytest.raises(ParameterError, match="the simulator's stability limit"):
+        passivity.check(_lump(0.5 * paper.limit_n_per_m + 1000.0))
+    coupling = s.guard_for("coupling")
+    assert coupling.binding == "cap"
+    assert "a lump is felt at most as stiff as kc" in coupling.source
+    assert "stable up to the analysis' ceiling" in coupling.source
+    assert s.guard_for("coupling") is coupling  # computed once

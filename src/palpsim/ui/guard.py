@@ -166,6 +166,10 @@ def stiffness_guard(cfg: DeviceConfig) -> StiffnessGuard:
         source = (f"{stab_txt}: {_n_per_mm(k_stab)}; it binds, below the configured cap "
                   f"{_CAP_KEY} = {_n_per_mm(cap)}")
         return StiffnessGuard(k_stab, source, STABILITY, k_stab, cap, analysis)
+    from ..analysis.stability import K_CAP_N_PER_M
+
+    stab_val = (f"stable up to the analysis' ceiling, {_n_per_mm(k_stab)}"
+                if k_stab >= K_CAP_N_PER_M else _n_per_mm(k_stab))
     source = (f"configured cap {_CAP_KEY} = {_n_per_mm(cap)}; it binds, below the "
-              f"{stab_txt}: {_n_per_mm(k_stab)}")
+              f"{stab_txt}: {stab_val}")
     return StiffnessGuard(cap, source, CAP, k_stab, cap, analysis)
