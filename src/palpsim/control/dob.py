@@ -16,7 +16,9 @@ first-order filter q = exp(-Ts/Tq). u_applied is the command *after*
 saturation and D/A quantisation, so the observer never winds up. There is
 no algebraic loop: u[k] = fd[k] / Kpn - d_hat[k] uses u_applied[k-1] only.
 Restriction-force compensation (Fig. 3a): fd = fr + m_hat a + b_hat v.
-Stiffness (Eq. 5): fr from :func:`palpsim.tissue.reaction_force`.
+Stiffness (Eq. 5): fr from :func:`palpsim.tissue.kernel.contact_force`, with the
+rendering method of ``[rendering]`` (a contact damper, a virtual coupling, or the
+passivity observer and controller, :func:`passivity_control`; docs/rendering.md).
 """
 
 from __future__ import annotations
