@@ -95,3 +95,25 @@ def test_beyond_the_paper_is_linked_apart_from_the_papers_rows(report):
             "" if r["felt_ceiling_n_per_mm"] is None else
             f" (felt at most {r['felt_ceiling_n_per_mm']:.3g})")
         assert f"| {r['method']} | {r['control_period_s'] * 1e3:g} ms | {cell} |" in md
+
+
+def test_the_progress_covers_the_rendering_comparison(tmp_path, monkeypatch):
+    """The bar does not reach 100 % before the comparison (the last part) has run."""
+    from palpsim.experiments import registry
+    from palpsim.report import rendering
+    from palpsim.report.reproduce import reproduce
+
+    monkeypatch.setattr(registry, "EXPERIMENTS",
+                        {"force_sine": registry.EXPERIMENTS["force_sine"]})
+    seen, compared = [], []
+    real = rendering.compare
+
+    def compare(*a, **kw):
+        compared.append(seen[-1])  # where the bar stood when the comparison began
+        return real(*a, **kw)
+
+    monkeypatch.setattr(rendering, "compare", compare)
+    reproduce(tmp_path, quick=True, progress=seen.append)
+    assert compared == [0.5]  # one experiment of two parts done
+    assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0)
+    assert any(0.5 < f < 1.0 for f in seen)

@@ -181,24 +181,29 @@ def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
     fig_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     results, fig_paths = [], {}
+    n_parts = len(names) + (only is None)  # the rendering comparison is the last part
     for i, name in enumerate(names):
         exp = registry.EXPERIMENTS[name]
         sc = exp.quick(cfg) if quick else exp.full(cfg)
 
         def sub(f, i=i):
             if progress is not None:
-                progress((i + min(1.0, f) * 0.9) / len(names))
+                progress((i + min(1.0, f) * 0.9) / n_parts)
 
         res = exp.run(sc, progress=sub)
         results.append(res)
         fig_paths[name] = make_figures(res, fig_dir)
         if progress is not None:
-            progress((i + 1) / len(names))
+            progress((i + 1) / n_parts)
     beyond = None
     if only is None:  # beyond the paper: the rendering methods compared, in a folder apart
         from .rendering import compare, write
 
-        rdoc = compare(cfg, quick)
+        def part(f):
+            if progress is not None:
+                progress((len(names) + min(1.0, f)) / n_parts)
+
+        rdoc = compare(cfg, quick, part)
         write(rdoc, out / "rendering")
         beyond = beyond_context(rdoc)
     meta = {"palpsim_version": __version__, "mode": "quick" if quick else "full",
