@@ -116,6 +116,15 @@ def report_context(results, fig_paths, meta) -> dict[str, Any]:
     return {"meta": meta, "sections": sections}
 
 
+def _rendering_part(cfg, quick: bool, out: Path, progress) -> dict[str, Any]:
+    """Run ``palpsim rendering-compare`` into ``out/rendering``; the section's context."""
+    from .rendering import compare, write
+
+    rdoc = compare(cfg, quick, progress)
+    write(rdoc, out / "rendering")
+    return beyond_context(rdoc)
+
+
 def beyond_context(rdoc: dict) -> dict[str, Any]:
     """The "Beyond the paper" section: the rendering comparison's headline per method and
     rate (``rendering/report.md`` holds the whole comparison)."""
@@ -195,17 +204,10 @@ def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
         fig_paths[name] = make_figures(res, fig_dir)
         if progress is not None:
             progress((i + 1) / n_parts)
-    beyond = None
-    if only is None:  # beyond the paper: the rendering methods compared, in a folder apart
-        from .rendering import compare, write
-
-        def part(f):
-            if progress is not None:
-                progress((len(names) + min(1.0, f)) / n_parts)
-
-        rdoc = compare(cfg, quick, part)
-        write(rdoc, out / "rendering")
-        beyond = beyond_context(rdoc)
+    # beyond the paper: the rendering methods compared, in a folder apart
+    beyond = None if only is not None else _rendering_part(
+        cfg, quick, out, lambda f: progress is not None and progress(
+            (len(names) + min(1.0, f)) / n_parts))
     meta = {"palpsim_version": __version__, "mode": "quick" if quick else "full",
             "elapsed_s": time.perf_counter() - t0, "beyond": beyond}
     (out / "config.toml").write_text(dumps_config(cfg), encoding="utf-8")
