@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from palpsim.analysis.rendering import at_period, designed, with_method
+from palpsim.experiments import lump_trace
 from palpsim.experiments import rendering as er
 from palpsim.params import preset
 
@@ -21,7 +22,7 @@ def test_damped_renders_6_n_per_mm_at_1_khz_and_the_paper_law_does_not():
     felt, ok = er.felt_stiffness_n_per_mm(cfgs, 6000.0)
     assert ok[0] and not ok[1]  # the paper's law at 6 N/mm oscillates: detected
     assert felt[0] == pytest.approx(6.0, rel=0.10)
-    tr = er.trace(cfgs, 6000.0, er.TraceScenario(laps=0.75))
+    tr = er.trace(cfgs, 6000.0, lump_trace.Scenario(laps=0.75))
     assert tr.stable[0] and not tr.stable[1]
     assert tr.radius_error_mm[0] <= 0.5
     # a passive display puts no energy out; the oscillating one does

@@ -59,9 +59,7 @@ def at_period(cfg: DeviceConfig, period_s: float) -> DeviceConfig:
 def damped_z_width(cfg: DeviceConfig,
                    damping_n_s_per_m: Sequence[float] = DAMPING_GRID_N_S_PER_M) -> np.ndarray:
     """Linear stiffness limit (N/m) of the ``damped`` law at each contact damping."""
-    return np.array([linear_stiffness_limit(with_method(cfg, "damped",
-                                                        contact_damping_n_s_per_m=float(b)))
-                     for b in damping_n_s_per_m])
+    return linear_z_width(cfg, "damped", damping_n_s_per_m)
 
 
 def design_rendering(cfg: DeviceConfig) -> RenderingParams:

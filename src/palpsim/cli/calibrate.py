@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 from ._common import SEED, bounded, exclusive, output_dir
 
 
@@ -26,8 +24,7 @@ def register(sub) -> None:
 
 
 def cmd_calibrate(args) -> int:
-    from tqdm import tqdm
-
+    from .._progress import new_bar, set_fraction
     from ..calibration.run import calibrate, write_report
     from ..targets import load_targets
 
@@ -40,11 +37,8 @@ def cmd_calibrate(args) -> int:
         if b is None:
             for o in bars.values():
                 o.close()
-            b = bars[stage] = tqdm(total=100, desc=f"calibrate: {stage}", unit="%",
-                                   file=sys.stderr,
-                                   bar_format="{l_bar}{bar}| [{elapsed}<{remaining}]")
-        b.n = round(100 * f, 1)
-        b.refresh()
+            b = bars[stage] = new_bar(f"calibrate: {stage}")
+        set_fraction(b, f)
 
     with exclusive(out, "--out"):
         rep = calibrate(targets, args.draws, args.seed, progress)

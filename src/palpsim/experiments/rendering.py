@@ -32,9 +32,8 @@ from ..operator import trace_circle
 from ..operator.behaviours import FollowPath
 from ..params import DeviceConfig, ParameterError
 from ..simulate.run import SETTLE_S, simulate_batch
-from ..tissue import Lump, Sphere, Tissue
-from ..tissue.presets import PAPER_LUMP_RADIUS_M, wall
-from . import detector
+from ..tissue.presets import PAPER_LUMP_RADIUS_M, paper_lump, wall
+from . import detector, lump_trace
 from . import metrics as m
 from .limit import WIDE_K_GRID_N_PER_M, SimulatedLimits, simulated_stiffness_limits
 from .stiffness import Scenario as PressScenario
@@ -119,20 +118,8 @@ def _per_variant(a: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ the trace
-@dataclass(frozen=True, slots=True)
-class TraceScenario:
-    """The lump trace of Fig. 11a (2 cm circle), at a chosen lump stiffness."""
-
-    center_m: tuple[float, float] = (0.0, 0.0)
-    intended_radius_m: float = 0.007
-    period_s: float = 4.0
-    laps: float = 1.5
-    approach_s: float = 1.0
-    seed: int | None = None
-
-    @property
-    def duration_s(self) -> float:
-        return self.approach_s + self.laps * self.period_s
+TRACE_LAPS = 1.5
+"""Laps of the comparison's trace (the paper's experiment runs 2)."""
 
 
 @dataclass(frozen=True)
@@ -147,13 +134,6 @@ class TraceResult:
     """Net energy the device put into the finger over the trace (J): -integral of
     (force the finger applies) . (velocity) dt; > 0 means the device was active.
     Buzz and energy use the simulator's true finger force (``operator_force_n``)."""
-
-
-def lump(k_n_per_m: float, center_m=(0.0, 0.0)) -> Tissue:
-    """The paper's 2 cm lump (Fig. 11a) with normal stiffness ``k_n_per_m``, Kt = 0."""
-    return Tissue(lumps=(Lump(Sphere(tuple(center_m), PAPER_LUMP_RADIUS_M), float(k_n_per_m),
-                              0.0, name="lump"),),
-                  description=f"2.0 cm circle, Kn = {k_n_per_m / 1e3:g} N/mm, Kt = 0")
 
 
 def buzz_rms_n(force_n: np.ndarray, dt_s: float, cutoff_hz: float = BUZZ_CUTOFF_HZ) -> float:
@@ -172,11 +152,12 @@ def energy_out_j(force_n: np.ndarray, velocity_m_per_s: np.ndarray, dt_s: float)
 
 
 def trace(cfgs: Sequence[DeviceConfig], k_n_per_m: float,
-          scenario: TraceScenario | None = None) -> TraceResult:
-    """Trace the 2 cm lump of stiffness ``k_n_per_m`` with every configuration (one batch)."""
-    sc = TraceScenario() if scenario is None else scenario
+          scenario: lump_trace.Scenario | None = None) -> TraceResult:
+    """Trace the 2 cm lump of Fig. 11a at stiffness ``k_n_per_m`` with every configuration
+    (one batch); ``scenario`` is the lump trace's (its case and config are not used)."""
+    sc = lump_trace.Scenario(laps=TRACE_LAPS) if scenario is None else scenario
     cfgs = _check_cfgs(cfgs)
-    tissue = lump(k_n_per_m, sc.center_m)
+    tissue = paper_lump(sc.center_m, k_n_per_m)
     op = trace_circle(sc.center_m, sc.intended_radius_m, sc.period_s,
                       approach_s=sc.approach_s, n_axes=cfgs[0].n_axes)
     batch = simulate_batch(cfgs, sc.duration_s, op, tissue, seed=sc.seed, settle_s=SETTLE_S)
@@ -234,7 +215,7 @@ def free_space(cfgs: Sequence[DeviceConfig], speed_m_per_s: float = FREE_SPACE_S
         p[:, 0] = amp * np.sin(w * t)
         return p
 
-    far = lump(2000.0, (0.0, 0.02))
+    far = paper_lump((0.0, 0.02))
     batch = simulate_batch(cfgs, duration_s, FollowPath(path=path), far, seed=seed,
                            settle_s=SETTLE_S)
     peak, res, ine = (np.zeros(len(cfgs)) for _ in range(3))

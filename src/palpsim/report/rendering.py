@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from .._progress import percent_bar
 from .._templates import render as render_template
 from ..analysis.rendering import (
     Z_WIDTH_PARAMETER,
@@ -36,6 +36,7 @@ from ..analysis.rendering import (
     with_method,
 )
 from ..analysis.stability import K_CAP_N_PER_M, linear_stiffness_limit
+from ..experiments import lump_trace
 from ..experiments import rendering as er
 from ..params import RENDERING_METHODS, DeviceConfig, dumps_config, preset
 
@@ -80,7 +81,7 @@ class Settings:
     grid_n_per_m: tuple[float, ...]
     n_refine: int
     eval_n_per_m: tuple[float, ...]
-    trace: er.TraceScenario
+    trace: lump_trace.Scenario
     z_width_values: tuple[float, ...]
     mode: str
 
@@ -89,9 +90,9 @@ class Settings:
         if quick:
             return cls(er.QUICK_K_GRID_N_PER_M, 2,
                        tuple(sorted({BASELINE[2], *TARGET_STIFFNESS_N_PER_M.values()})),
-                       er.TraceScenario(laps=0.75), QUICK_Z_WIDTH_VALUES_N_S_PER_M, "quick")
-        return cls(er.K_GRID_N_PER_M, 4, EVAL_STIFFNESSES_N_PER_M, er.TraceScenario(),
-                   Z_WIDTH_VALUES_N_S_PER_M, "full")
+                       lump_trace.Scenario(laps=0.75), QUICK_Z_WIDTH_VALUES_N_S_PER_M, "quick")
+        return cls(er.K_GRID_N_PER_M, 4, EVAL_STIFFNESSES_N_PER_M,
+                   lump_trace.Scenario(laps=er.TRACE_LAPS), Z_WIDTH_VALUES_N_S_PER_M, "full")
 
 
 def _num(x: float) -> float | None:
@@ -108,8 +109,9 @@ def _limit_fields(k_n_per_m: float, grid_top: float) -> dict:
             "max_stable_is_lower_bound": False}
 
 
-def _measure_rate(base: DeviceConfig, period_s: float, st: Settings, tick) -> dict:
-    d = designed(at_period(base, period_s))
+def _measure_rate(d: DeviceConfig, st: Settings, tick) -> dict:
+    """Every method at the designed configuration ``d``'s rate."""
+    period_s = d.controller.control_period_s
     cfgs = [with_method(d, m) for m in RENDERING_METHODS]
     lim = er.stiffness_limits(cfgs, st.grid_n_per_m, st.n_refine)
     tick()
@@ -158,8 +160,9 @@ def _measure_rate(base: DeviceConfig, period_s: float, st: Settings, tick) -> di
             "design": {"control_period_s": period_s, **d.rendering.to_dict()}}
 
 
-def _z_width(base: DeviceConfig, period_s: float, st: Settings) -> list[dict]:
-    d = designed(at_period(base, period_s))
+def _z_width(d: DeviceConfig, st: Settings) -> list[dict]:
+    """The Z-width map of every method around the designed configuration ``d``."""
+    period_s = d.controller.control_period_s
     items, cfgs = [], []
     for m in RENDERING_METHODS:
         key = Z_WIDTH_PARAMETER[m]
@@ -238,11 +241,11 @@ def compare(config: DeviceConfig | None = None, quick: bool = False,
     rows, evals, design, zw, cfgs = [], [], [], [], {}
     for ts in PERIODS_S:
         cfgs[ts] = designed(at_period(base, ts))
-        r = _measure_rate(base, ts, st, tick)
+        r = _measure_rate(cfgs[ts], st, tick)
         rows += r["rows"]
         evals += r["evaluations"]
         design.append(r["design"])
-        zw += _z_width(base, ts, st)
+        zw += _z_width(cfgs[ts], st)
         tick()
     verdicts = target_verdicts(rows, evals)
     best = [v["method"] for v in verdicts if all(
@@ -416,12 +419,5 @@ def write(doc: dict, out_dir: str | Path) -> Path:
 
 def run_with_progress_bar(config=None, quick=False) -> dict[str, Any]:
     """:func:`compare` with a tqdm bar on stderr."""
-    from tqdm import tqdm
-
-    with tqdm(total=100, desc="rendering-compare", unit="%", file=sys.stderr,
-              bar_format="{l_bar}{bar}| [{elapsed}<{remaining}]") as bar:
-        def progress(f):
-            bar.n = round(100 * f, 1)
-            bar.refresh()
-
+    with percent_bar("rendering-compare") as progress:
         return compare(config, quick, progress)

@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from .. import __version__
+from .._progress import percent_bar
 from .._templates import render as render_template
 from ..experiments import registry
 from ..params import DeviceConfig, dumps_config, preset
@@ -237,12 +237,5 @@ def _jsonable(x):
 
 def run_with_progress_bar(out_dir, quick=False, only=None, config=None) -> dict[str, Any]:
     """:func:`reproduce` with a tqdm bar on stderr."""
-    from tqdm import tqdm
-
-    with tqdm(total=100, desc="reproduce", unit="%", file=sys.stderr,
-              bar_format="{l_bar}{bar}| [{elapsed}<{remaining}]") as bar:
-        def progress(f):
-            bar.n = round(100 * f, 1)
-            bar.refresh()
-
+    with percent_bar("reproduce") as progress:
         return reproduce(out_dir, quick, only, config, progress)

@@ -15,7 +15,8 @@ PAPER_LUMP_KN_N_PER_M = 2000.0  # Kn = 2 N/mm, Kt = 0 (Fig. 11a)
 PAPER_COLLAPSE_KN_N_PER_M = 1000.0  # Kn = 1 N/mm in one area (Fig. 11b)
 
 
-def paper_lump(center_m: tuple[float, float] = (0.0, 0.0)) -> Tissue:
+def paper_lump(center_m: tuple[float, float] = (0.0, 0.0),
+               normal_stiffness_n_per_m: float = PAPER_LUMP_KN_N_PER_M) -> Tissue:
     """The lump-trace case, Fig. 11a: a 2.0 cm circle, Kn = 2000 N/m, Kt = 0.
 
     Parameters
@@ -23,10 +24,15 @@ def paper_lump(center_m: tuple[float, float] = (0.0, 0.0)) -> Tissue:
     center_m : (float, float)
         Centre (m); default mid-stroke on both axes, so that the circle sits
         well inside the 50 mm x 50 mm workspace.
+    normal_stiffness_n_per_m : float
+        Kn (N/m); the paper's 2000 N/m by default (the rendering comparison traces
+        the same circle at other stiffnesses).
     """
-    return Tissue(lumps=(Lump(Sphere(center_m, PAPER_LUMP_RADIUS_M), PAPER_LUMP_KN_N_PER_M,
-                              0.0, name="paper lump"),),
-                  description="Takaiwa 2014 Fig. 11a: 2.0 cm circle, Kn = 2 N/mm, Kt = 0")
+    k = float(normal_stiffness_n_per_m)
+    return Tissue(lumps=(Lump(Sphere(center_m, PAPER_LUMP_RADIUS_M), k, 0.0,
+                              name="paper lump"),),
+                  description=f"Takaiwa 2014 Fig. 11a: 2.0 cm circle, Kn = {k / 1e3:g} N/mm, "
+                              "Kt = 0")
 
 
 def paper_collapse(center_m: tuple[float, float] = (0.0, 0.0),

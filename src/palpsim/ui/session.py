@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..analysis.rendering import with_method
 from ..params import RENDERING_METHODS, ParameterError
 from ..runtime import ControlLoop, Recorder, StateBus
 from ..runtime.control_loop import bus_layout, recorder_channels
@@ -293,7 +294,7 @@ class TrainerSession:
                                  "its rendering method")
         guard = self.guard_for(method)
         with self._lock:
-            cfg = self.config.replace(rendering=self.config.rendering.replace(method=method))
+            cfg = with_method(self.config, method)
             if self.tissue is not None:
                 try:
                     guard.check(self.tissue)
@@ -311,8 +312,7 @@ class TrainerSession:
         once, then kept: :meth:`precompute_guards` computes them all before the loop
         runs, so that a switch does not run an analysis beside the haptic loop)."""
         if method not in self._guards:
-            cfg = self.config.replace(rendering=self.config.rendering.replace(method=method))
-            self._guards[method] = stiffness_guard(cfg)
+            self._guards[method] = stiffness_guard(with_method(self.config, method))
         return self._guards[method]
 
     def precompute_guards(self) -> None:
