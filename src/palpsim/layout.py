@@ -29,8 +29,14 @@ STATE_NAMES = ("position_m", "velocity_m_per_s", "head_pressure_pa", "spool_posi
  PC_SP_S3A, PC_SP_S3B, PC_SP_S3G, PC_SP_S4A, PC_SP_S4B, PC_SP_S4G,
  PC_SP_SA, PC_SP_SB, PC_SP_SG, PC_SP_DA, PC_SP_DB, PC_SP_DG,
  # ... and the accelerometer filter: af1 = r af0 + sum c_i acc_i
- PC_AF_R, PC_AF_C1, PC_AF_C2, PC_AF_C3, PC_AF_C4) = range(61)
-N_PLANT_CONSTS = 61
+ PC_AF_R, PC_AF_C1, PC_AF_C2, PC_AF_C3, PC_AF_C4,
+ # the third axis (n_axes = 3, see docs/depth.md): 1 / mass of an x or y axis, which
+ # carries the z cylinder as well; the z axis' force offset with the weight of its
+ # moving parts (the kernel puts these in the lanes of those axes; 2 axes never read them)
+ PC_INV_MASS_XY3, PC_F_OFF_Z) = range(63)
+N_PLANT_CONSTS = 63
+GRAVITY_M_PER_S2 = 9.80665
+"""Standard gravity: the z axis lifts its moving parts against it."""
 
 # ========================================================= sensors (plant.sensors)
 (SC_P_NOISE, SC_P_MAX, SC_ENC_RES, SC_INV_ENC_RES, SC_ACC_NOISE, SC_ACC_BIAS,
@@ -48,16 +54,22 @@ N_NOISE = 4
  # lump rendering (params.RenderingParams): method code, contact-velocity filter,
  # contact damper (damped: B_c; coupling: bc), coupling spring kc (0 = none),
  # passivity controller's damping cap
- CC_METHOD, CC_ALPHA_R, CC_B_CONTACT, CC_K_COUPLING, CC_PASS_MAX) = range(27)
-N_CONTROL_CONSTS = 27
+ CC_METHOD, CC_ALPHA_R, CC_B_CONTACT, CC_K_COUPLING, CC_PASS_MAX,
+ # the z axis (n_axes = 3): its m_hat and the weight it compensates (m_hat_z g); the
+ # tangential stiffness and friction coefficient of the depth bed's proxy
+ CC_MHAT_Z, CC_GRAVITY_COMP_Z) = range(29)
+N_CONTROL_CONSTS = 29
 
 # rendering method codes (CC_METHOD), in the order of params.RENDERING_METHODS
 RM_PAPER, RM_DAMPED, RM_PASSIVITY, RM_COUPLING = range(4)
 
 # controller state per axis (CS_ENERGY: the passivity observer's port energy, kept in
 # the row of axis 0: one port for all axes)
-CS_FG_PREV, CS_U_PREV, CS_DHAT, CS_X_PREV, CS_VF, CS_STARTED, CS_VR, CS_ENERGY = range(8)
-N_CONTROL_STATE = 8
+# the row CS_PROXY holds the bed's friction proxy (tissue.kernel.bed_contact): its x in
+# the row of axis 0, its y in that of axis 1, 1.0 in that of axis 2 while in contact)
+CS_FG_PREV, CS_U_PREV, CS_DHAT, CS_X_PREV, CS_VF, CS_STARTED, CS_VR, CS_ENERGY, \
+    CS_PROXY = range(9)
+N_CONTROL_STATE = 9
 
 # controller outputs per axis
 CO_VOLT, CO_FG, CO_FD, CO_FR, CO_VEL = range(5)

@@ -26,6 +26,7 @@ COMMAND_MODULES = [
     "palpsim.cli.serve",
     "palpsim.cli.commission",
     "palpsim.cli.rendering",
+    "palpsim.cli.depth",
 ]
 
 

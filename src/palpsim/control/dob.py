@@ -41,6 +41,7 @@ from ..layout import (
     CC_BN,
     CC_FD_MAX,
     CC_FD_MIN,
+    CC_GRAVITY_COMP_Z,
     CC_INV_BN,
     CC_INV_KPN,
     CC_INV_LSB,
@@ -50,6 +51,7 @@ from ..layout import (
     CC_LSB,
     CC_METHOD,
     CC_MHAT,
+    CC_MHAT_Z,
     CC_PASS_MAX,
     CC_PATM,
     CC_Q,
@@ -65,11 +67,13 @@ from ..layout import (
     CS_DHAT,
     CS_ENERGY,
     CS_FG_PREV,
+    CS_PROXY,
     CS_STARTED,
     CS_U_PREV,
     CS_VF,
     CS_VR,
     CS_X_PREV,
+    GRAVITY_M_PER_S2,
     HEAD_PRESSURE,
     N_CONTROL_CONSTS,
     POSITION,
@@ -82,7 +86,7 @@ from ..layout import (
 from ..params import RENDERING_METHODS, DeviceConfig
 from ..plant.hifi import force_range_n, piston_force_n
 from ..plant.sensors import dac_output_v
-from ..tissue.kernel import NL, NR, contact_force
+from ..tissue.kernel import KIND_BED, L_KIND, NL, NR, bed_contact, contact_force
 
 _METHOD_CODES = {"paper": RM_PAPER, "damped": RM_DAMPED, "passivity": RM_PASSIVITY,
                  "coupling": RM_COUPLING}
@@ -127,6 +131,8 @@ def controller_consts(cfg: DeviceConfig) -> np.ndarray:
                          RM_COUPLING: rd.coupling_damping_n_s_per_m}.get(method, 0.0)
     out[CC_K_COUPLING] = rd.coupling_stiffness_n_per_m if method == RM_COUPLING else 0.0
     out[CC_PASS_MAX] = rd.passivity_max_damping_n_s_per_m
+    out[CC_MHAT_Z] = ct.z_mass_compensation_kg
+    out[CC_GRAVITY_COMP_Z] = ct.z_mass_compensation_kg * GRAVITY_M_PER_S2
     return out
 
 
@@ -145,6 +151,36 @@ def dob_command(cc, cs, ax, j, fd):
     """Valve command deviation from neutral (V) for the demand ``fd`` (N); the caller
     must store the command actually applied in ``cs[ax, CS_U_PREV, j]``."""
     return fd * cc[CC_INV_KPN, j] - cs[ax, CS_DHAT, j]
+
+
+@inline_kernel
+def render_bed(cs, j, lumps, regions, px, py, pz, tissue_out):
+    """Add the bed's reaction (tissue with depth, its friction proxy in the CS_PROXY
+    rows) to ``tissue_out``; returns 1 in contact, else 0."""
+    fx, fy, fz, qx, qy, depth = bed_contact(lumps, regions, px, py, pz, cs[0, CS_PROXY, j],
+                                            cs[1, CS_PROXY, j], cs[2, CS_PROXY, j] > 0.5)
+    cs[0, CS_PROXY, j] = qx
+    cs[1, CS_PROXY, j] = qy
+    if depth > 0.0:
+        cs[2, CS_PROXY, j] = 1.0
+        tissue_out[0] += fx
+        tissue_out[1] += fy
+        tissue_out[2] += fz
+        return 1
+    cs[2, CS_PROXY, j] = 0.0
+    return 0
+
+
+@inline_kernel
+def axis_mass_comp(cc, j, ax):
+    """m_hat of axis ``ax``: the z axis (index 2) has its own."""
+    return cc[CC_MHAT_Z, j] if ax == 2 else cc[CC_MHAT, j]
+
+
+@inline_kernel
+def axis_weight_comp(cc, j, ax):
+    """The weight the demand of axis ``ax`` adds: m_hat_z g on z, nothing on x and y."""
+    return cc[CC_GRAVITY_COMP_Z, j] if ax == 2 else 0.0
 
 
 @inline_kernel
@@ -171,8 +207,8 @@ def passivity_control(cc, cs, j, n_axes, n_contact, meas, out, fr):
     v2 = 0.0
     for ax in range(n_axes):
         v = cs[ax, CS_VR, j]
-        f_dev = out[CO_FG, ax] - cc[CC_MHAT, j] * meas[ACCELERATION, ax] \
-            - cc[CC_BHAT, j] * cs[ax, CS_VF, j]
+        f_dev = out[CO_FG, ax] - axis_mass_comp(cc, j, ax) * meas[ACCELERATION, ax] \
+            - cc[CC_BHAT, j] * cs[ax, CS_VF, j] - axis_weight_comp(cc, j, ax)
         e -= f_dev * v * ts
         v2 += v * v
     cs[0, CS_ENERGY, j] = e
@@ -218,6 +254,7 @@ def controller_ticks(cc, cs, j0, nj, meas, fr_ext, lumps, regions, tissue_out, o
                 cs[ax, CS_VR, j] = 0.0
                 cs[ax, CS_ENERGY, j] = 0.0
                 cs[ax, CS_U_PREV, j] = 0.0
+                cs[ax, CS_PROXY, j] = 0.0
                 cs[ax, CS_FG_PREV, j] = fg
                 # start as if in steady state: fg = Kpn (u + d)
                 cs[ax, CS_DHAT, j] = fg / cc[CC_KPN, j]
@@ -246,12 +283,15 @@ def controller_ticks(cc, cs, j0, nj, meas, fr_ext, lumps, regions, tissue_out, o
             tissue_out[0] = 0.0
             tissue_out[1] = 0.0
             tissue_out[2] = 0.0
+        if n_axes == 3 and lumps.shape[0] > 0 and lumps[0, L_KIND] == KIND_BED:
+            n_contact += render_bed(cs, j, lumps, regions, px, py, pz, tissue_out)
         if method == RM_PASSIVITY:
             passivity_control(cc, cs, j, n_axes, n_contact, meas[i], out[i], tissue_out)
         # pass 2: demand and command
         for ax in range(n_axes):
             fr = tissue_out[ax] + fr_ext[i, ax]
-            fd = fr + cc[CC_MHAT, j] * meas[i, ACCELERATION, ax] + cc[CC_BHAT, j] * cs[ax, CS_VF, j]
+            fd = fr + axis_mass_comp(cc, j, ax) * meas[i, ACCELERATION, ax] \
+                + cc[CC_BHAT, j] * cs[ax, CS_VF, j] + axis_weight_comp(cc, j, ax)
             fd = min(max(fd, cc[CC_FD_MIN, j]), cc[CC_FD_MAX, j])
             u = dob_command(cc, cs, ax, j, fd)
             volt = dac_output_v(cc[CC_VN, j] + u, cc[CC_VMIN, j], cc[CC_VMAX, j],

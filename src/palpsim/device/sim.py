@@ -36,7 +36,13 @@ from ..layout import (
     X_VEL,
 )
 from ..params import DeviceConfig, ParameterError
-from ..plant.hifi import axis_derivative, generation_force_n, plant_consts, sensed_contact_force_n
+from ..plant.hifi import (
+    axis_derivative,
+    axis_plant_consts,
+    generation_force_n,
+    plant_consts,
+    sensed_contact_force_n,
+)
 from ..plant.sensors import (
     accel_reading_m_per_s2,
     encoder_reading_m,
@@ -53,8 +59,10 @@ NOISE_BLOCK_TICKS = 1024
 
 
 @kernel
-def read_sensors(pc, sc, xs, noise, k, inputs, volt, ts, force_sensor, out):
-    """Fill ``out`` (5, n_axes) with the sensor readings of state ``xs`` (n_axes, *, 1).
+def read_sensors(pc_axes, sc, xs, noise, k, inputs, volt, ts, force_sensor, out):
+    """Fill ``out`` (5, n_axes) with the sensor readings of state ``xs`` (n_axes, *, 1);
+    ``pc_axes`` (n_axes, N_PLANT_CONSTS, 1) are the constants of each axis
+    (plant.hifi.axis_plant_consts).
 
     With ``force_sensor`` the last row is the force sensor between finger and
     platform (the operator force minus what accelerates the finger's own mass,
@@ -62,6 +70,7 @@ def read_sensors(pc, sc, xs, noise, k, inputs, volt, ts, force_sensor, out):
     NaN, as on the paper's rig.
     """
     for ax in range(xs.shape[0]):
+        pc = pc_axes[ax]
         z = ax * N_NOISE
         out[0, ax] = pressure_reading_pa(sc, 0, xs[ax, X_P1, 0], noise[k, z + NZ_P1, 0])
         out[1, ax] = pressure_reading_pa(sc, 0, pc[PC_P2, 0], noise[k, z + NZ_P2, 0])
@@ -107,6 +116,7 @@ class SimDevice:
         self.operator = operator
         n = self.n_axes
         self._pc = plant_consts(config)[:, None]
+        self._pc_axes = axis_plant_consts(self._pc, n)
         self._sc = sensor_consts(config)[:, None]
         self._cc = controller_consts(config)[:, None]
         self._rng = np.random.default_rng(config.sensors.seed if seed is None else seed)
@@ -144,7 +154,7 @@ class SimDevice:
             self._noise_k = 0
         if self.force_sensor:
             self._fill_inputs(self._volt)
-        read_sensors(self._pc, self._sc, self._xs, self._noise, self._noise_k, self._inputs,
+        read_sensors(self._pc_axes, self._sc, self._xs, self._noise, self._noise_k, self._inputs,
                      self._volt, self._ts, self.force_sensor, self._meas.data)
         self._noise_k += 1
         self._meas.time_s = self.time_s

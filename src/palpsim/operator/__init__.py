@@ -5,10 +5,11 @@ from .behaviours import (
     FollowPath,
     ForceRamp,
     Hold,
+    Press,
     Sinusoid,
     push_into,
     trace_circle,
 )
 
-__all__ = ["Behaviour", "FollowPath", "ForceRamp", "Hold", "Sinusoid", "push_into",
+__all__ = ["Behaviour", "FollowPath", "ForceRamp", "Hold", "Press", "Sinusoid", "push_into",
            "trace_circle"]

@@ -183,3 +183,61 @@ def trace_circle(center_m: Sequence[float], radius_m: float, period_s: float,
         return p
 
     return FollowPath(path=path)
+
+
+@dataclass(frozen=True)
+class Press(Behaviour):
+    """Press down (z, axis 2) at ``position_m`` (x, y) into a tissue with depth: from
+    ``lift_m`` above the skin at ``surface_z_m`` to each intended indentation of
+    ``depths_m`` in turn (a ramp of ``ramp_s``, a hold of ``hold_s``, back up in
+    ``ramp_s``), with a gripping hand (the intent is followed stiffly). ``slide_m``
+    moves the finger along x by that much during each hold (a stroke over the skin,
+    for the tangential force). The pressing profile is the parameter; 3 axes only."""
+
+    position_m: Sequence[float] = (0.0, 0.0)
+    depths_m: Sequence[float] = (0.0035, 0.0075, 0.014)
+    surface_z_m: float = 0.0
+    ramp_s: float = 2.0
+    hold_s: float = 1.0
+    lift_m: float = 0.002
+    slide_m: float = 0.0
+    grip: bool = True
+
+    def __post_init__(self):
+        d = np.asarray(self.depths_m, dtype=float)
+        if d.ndim != 1 or len(d) < 1 or not np.all(np.isfinite(d)) or np.any(d <= 0) \
+                or np.any(d > 0.03):
+            raise ParameterError(f"Press.depths_m: one or more depths in (0, 0.03] m, got "
+                                 f"{self.depths_m!r}")
+        for key in ("ramp_s", "hold_s"):
+            v = getattr(self, key)
+            if not (np.isfinite(v) and v > 0):
+                raise ParameterError(f"Press.{key}: must be > 0, got {v!r}")
+        if not (np.isfinite(self.lift_m) and 0 <= self.lift_m <= 0.02
+                and np.isfinite(self.slide_m) and abs(self.slide_m) <= 0.02):
+            raise ParameterError("Press: lift_m in [0, 0.02] m and |slide_m| <= 0.02 m")
+
+    @property
+    def period_s(self) -> float:
+        """Duration of one press (down, hold, up)."""
+        return 2.0 * self.ramp_s + self.hold_s
+
+    @property
+    def duration_s(self) -> float:
+        return self.period_s * len(self.depths_m)
+
+    def intent(self, t_s, n_axes):
+        if n_axes != 3:
+            raise ParameterError("Press: needs the z axis (n_axes = 3)")
+        x = np.tile(_vec(self.position_m, 3), (len(t_s), 1))
+        top = self.surface_z_m + self.lift_m
+        x[:, 2] = top
+        for i, d in enumerate(np.asarray(self.depths_m, dtype=float)):
+            tau = t_s - i * self.period_s
+            down = np.clip(tau / self.ramp_s, 0.0, 1.0) \
+                - np.clip((tau - self.ramp_s - self.hold_s) / self.ramp_s, 0.0, 1.0)
+            on = (tau >= 0) & (tau < self.period_s)
+            x[on, 2] = top - (self.lift_m + d) * down[on]
+            slide = np.clip((tau - self.ramp_s) / self.hold_s, 0.0, 1.0) * (tau < self.period_s)
+            x[on, 0] += self.slide_m * slide[on]
+        return x, np.zeros_like(x)

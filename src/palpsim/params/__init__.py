@@ -15,6 +15,7 @@ from .sets import (
     SensorParams,
     ValveParams,
     free_platform,
+    three_axis,
 )
 
 __all__ = [
@@ -22,5 +23,5 @@ __all__ = [
     "MechanicsParams", "OperatorParams", "PneumaticParams", "RENDERING_METHODS",
     "RenderingParams", "SensorParams", "ValveParams",
     "dumps_config", "free_platform", "from_dict", "load_config", "loads_config", "preset",
-    "save_config",
+    "save_config", "three_axis",
 ]

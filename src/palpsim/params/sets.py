@@ -136,6 +136,9 @@ class MechanicsParams(Params):
     friction_smoothing_velocity_m_per_s: float = spec(1e-3, assumed=True, gt=0.0, le=1.0)
     end_stop_stiffness_n_per_m: float = spec(2e5, assumed=True, gt=0.0, le=1e9)
     end_stop_damping_n_s_per_m: float = spec(100.0, assumed=True, ge=0.0, le=1e6)
+    z_stage_mass_kg: float = spec(
+        0.25, assumed=True, ge=0.0, le=100.0,
+        doc="3 axes: the z cylinder, its valve and mount, carried by x and y")
 
     def validate(self) -> None:
         if self.stribeck_friction_n and self.stribeck_friction_n < self.coulomb_friction_n:
@@ -168,6 +171,9 @@ class ControllerParams(Params):
                                        doc="Kpn = Tpn * Kp/Tp of the linearised plant")
     q_time_constant_s: float = spec(0.010, gt=0.0, le=10.0, doc="Tq of Q(s) = 1/(1+Tq s)")
     mass_compensation_kg: float = spec(0.12, ge=0.0, le=100.0, doc="m_hat, 0 = off")
+    z_mass_compensation_kg: float = spec(
+        0.12, ge=0.0, le=100.0,
+        doc="3 axes: m_hat of z, and the weight m_hat_z g the z demand adds")
     damping_compensation_n_s_per_m: float = spec(10.0, ge=0.0, le=1e4, doc="b_hat, 0 = off")
     velocity_filter_hz: float = spec(5.0, gt=0.0, le=1e4)
     force_limit_n: float = spec(12.0, gt=0.0, le=1e4,
@@ -260,3 +266,21 @@ def free_platform(config: DeviceConfig) -> DeviceConfig:
     op = config.operator.replace(finger_mass_kg=0.0, finger_stiffness_n_per_m=0.0,
                                  finger_damping_n_s_per_m=0.0)
     return config.replace(operator=op)
+
+
+def three_axis(config: DeviceConfig | None = None) -> DeviceConfig:
+    """``config`` (default: the paper preset) with the z axis (beyond the paper): a third
+    cylinder of the same kind, carried by the x-y platform. The x and y mass compensation
+    grows by the z stage's mass; z compensates its own moving mass and weight
+    (``controller.z_mass_compensation_kg``). A configuration that already has 3 axes is
+    returned as it is."""
+    if config is None:
+        from .io import preset
+
+        config = preset()
+    if config.n_axes == 3:
+        return config
+    ct = config.controller
+    ct = ct.replace(mass_compensation_kg=ct.mass_compensation_kg
+                    + config.mechanics.z_stage_mass_kg)
+    return config.replace(n_axes=3, controller=ct)

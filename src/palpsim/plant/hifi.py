@@ -26,6 +26,7 @@ import numpy as np
 
 from .._jit import fsqrt, inline_kernel, kernel, select
 from ..layout import (
+    GRAVITY_M_PER_S2,
     N_PLANT_CONSTS,
     PC_2ZWN,
     PC_A1,
@@ -33,6 +34,7 @@ from ..layout import (
     PC_A_IN,
     PC_A_OUT,
     PC_A_WORK,
+    PC_AF_C4,
     PC_AR,
     PC_B,
     PC_C_STOP,
@@ -40,6 +42,7 @@ from ..layout import (
     PC_DAMP,
     PC_EPS,
     PC_F_OFF,
+    PC_F_OFF_Z,
     PC_FC,
     PC_FINGER_MASS,
     PC_FS_MINUS_FC,
@@ -47,6 +50,7 @@ from ..layout import (
     PC_INV_1MB,
     PC_INV_1MB2,
     PC_INV_MASS,
+    PC_INV_MASS_XY3,
     PC_INV_TAU_ACC,
     PC_INV_VS2,
     PC_INV_VSPAN,
@@ -134,6 +138,7 @@ def plant_consts(cfg: DeviceConfig) -> np.ndarray:
     out[PC_FS_MINUS_FC] = max(me.stribeck_friction_n - me.coulomb_friction_n, 0.0)
     out[PC_INV_VS2] = 1.0 / me.stribeck_velocity_m_per_s**2
     out[PC_VEPS2] = me.friction_smoothing_velocity_m_per_s**2
+    out[PC_VEPS] = me.friction_smoothing_velocity_m_per_s
     out[PC_K_STOP] = me.end_stop_stiffness_n_per_m
     out[PC_C_STOP] = me.end_stop_damping_n_s_per_m
     out[PC_INV_TAU_ACC] = 1.0 / s.accel_lag_s
@@ -142,8 +147,7 @@ def plant_consts(cfg: DeviceConfig) -> np.ndarray:
     out[PC_INV_VSPAN] = 1.0 / (v.full_scale_voltage_v - v.neutral_voltage_v)
     out[PC_VMIN_DEAD] = 0.05 * max(c.dead_volume_m3 + pn.tube_volume_m3, 1e-9)
     out[PC_F_OFF] = _force_offset_n(cfg)
-    # energy-weighted flow gains RT Cq a (filling, venting) and negated copies, so
-    # that the derivative neither multiplies nor negates them per evaluation
+    _third_axis_rows(out, me, op)  # below: flow gains RT Cq a and negated copies, folded
     out[PC_RQ_IN] = out[PC_RT] * out[PC_CQ] * out[PC_A_IN]
     out[PC_RQ_OUT] = out[PC_RT] * out[PC_CQ] * out[PC_A_OUT]
     out[PC_NRQ_IN] = -out[PC_RQ_IN]
@@ -153,9 +157,27 @@ def plant_consts(cfg: DeviceConfig) -> np.ndarray:
     out[PC_WORK_A1] = out[PC_A_WORK] * out[PC_A1]
     out[PC_INV_1MB2] = out[PC_INV_1MB] ** 2
     out[PC_V_MID] = out[PC_V0] + out[PC_A1] * out[PC_HALF_STROKE]
-    out[PC_VEPS] = me.friction_smoothing_velocity_m_per_s
     h = cfg.controller.control_period_s / cfg.controller.substeps
-    out[PC_SP_S3A:] = _linear_parts_rk4(wn, v.spool_damping_ratio, 1.0 / s.accel_lag_s, h)
+    out[PC_SP_S3A:PC_AF_C4 + 1] = _linear_parts_rk4(wn, v.spool_damping_ratio,
+                                                    1.0 / s.accel_lag_s, h)
+    return out
+
+
+def _third_axis_rows(out: np.ndarray, me, op) -> None:
+    """The 3-axis rows: x and y carry the z cylinder; z lifts its own moving parts."""
+    out[PC_INV_MASS_XY3] = 1.0 / (me.moving_mass_kg + me.z_stage_mass_kg + op.finger_mass_kg)
+    out[PC_F_OFF_Z] = out[PC_F_OFF] + me.moving_mass_kg * GRAVITY_M_PER_S2
+
+
+def axis_plant_consts(pc: np.ndarray, n_axes: int) -> np.ndarray:
+    """The constants each axis runs with, (n_axes, N_PLANT_CONSTS, n_var) from ``pc``
+    (N_PLANT_CONSTS, n_var): with 3 axes, x and y carry the z cylinder (PC_INV_MASS_XY3)
+    and z lifts its moving parts (PC_F_OFF_Z). The compiled kernel puts the same two
+    rows in its lanes (simulate.kernel._advance_blocks); 2 axes share ``pc`` as is."""
+    out = np.repeat(np.asarray(pc, dtype=float)[None], n_axes, axis=0)
+    if n_axes == 3:
+        out[:2, PC_INV_MASS] = pc[PC_INV_MASS_XY3]
+        out[2, PC_F_OFF] = pc[PC_F_OFF_Z]
     return out
 
 
@@ -249,7 +271,7 @@ def consts_at(pc, j):
             j], pc[36, j], pc[37, j], pc[38, j], pc[39, j], pc[40, j], pc[41, j], pc[42,
             j], pc[43, j], pc[44, j], pc[45, j], pc[46, j], pc[47, j], pc[48, j], pc[49,
             j], pc[50, j], pc[51, j], pc[52, j], pc[53, j], pc[54, j], pc[55, j], pc[56,
-            j], pc[57, j], pc[58, j], pc[59, j], pc[60, j])
+            j], pc[57, j], pc[58, j], pc[59, j], pc[60, j], pc[61, j], pc[62, j])
 
 
 @inline_kernel

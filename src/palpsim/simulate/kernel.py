@@ -59,6 +59,10 @@ from ..layout import (
     PC_AF_C3,
     PC_AF_C4,
     PC_AF_R,
+    PC_F_OFF,
+    PC_F_OFF_Z,
+    PC_INV_MASS,
+    PC_INV_MASS_XY3,
     PC_P2,
     PC_SP_DA,
     PC_SP_DB,
@@ -203,6 +207,11 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
             j = j0 + jl
             for r in range(N_PLANT_CONSTS):
                 blk[B_PC + r, i] = pc[r, j]
+            if n_axes == 3:  # x and y carry the z cylinder; z lifts its moving parts
+                if ax == 2:
+                    blk[B_PC + PC_F_OFF, i] = pc[PC_F_OFF_Z, j]
+                else:
+                    blk[B_PC + PC_INV_MASS, i] = pc[PC_INV_MASS_XY3, j]
             blk[B_X, i] = xs[ax, X_POS, j]
             blk[B_V, i] = xs[ax, X_VEL, j]
             blk[B_P1, i] = xs[ax, X_P1, j]

@@ -30,7 +30,7 @@ from ..layout import (
     X_SPOOL,
 )
 from ..params import DeviceConfig, ParameterError, dumps_config
-from ..plant.hifi import null_spool_positions, plant_consts
+from ..plant.hifi import axis_plant_consts, null_spool_positions, plant_consts
 from ..plant.sensors import noise_block, sensor_consts
 from ..recording import Recording
 from .kernel import run_closed_loop, scratch
@@ -58,11 +58,12 @@ def _initial_states(pc: np.ndarray, n_axes: int, position_m: np.ndarray,
                     force_n: float = 0.0) -> np.ndarray:
     """Plant states (n_axes, N_STATE, n_var) at rest for the variants (columns) of
     ``pc``: head pressure making ``force_n``, valve in flow balance there."""
-    p1 = (force_n + pc[PC_F_OFF]) / pc[PC_A1]
     xs = np.zeros((n_axes, N_STATE, pc.shape[1]))
     xs[:, X_POS] = np.asarray(position_m, dtype=float).reshape(-1, 1) * np.ones(pc.shape[1])
-    xs[:, X_P1] = p1
-    xs[:, X_SPOOL] = null_spool_positions(pc, p1)
+    for ax, pa in enumerate(axis_plant_consts(pc, n_axes)):  # z holds its own weight
+        p1 = (force_n + pa[PC_F_OFF]) / pa[PC_A1]
+        xs[ax, X_P1] = p1
+        xs[ax, X_SPOOL] = null_spool_positions(pa, p1)
     return xs
 
 

@@ -75,3 +75,17 @@ def describe(target: Target) -> str:
     if c == "within_abs":
         return f"{v:g} +- {target.tolerance:g}{u}"
     return f"{v:g}{u} +- {target.tolerance * 100:g} %"
+
+
+STIFFNESS_WEBER_FRACTION = 0.23
+"""The smallest relative difference in stiffness that people tell apart pressing with a
+finger: 0.23 (Jones & Hunter 1990, Exp. Brain Res. 79, "A perceptual analysis of
+stiffness"). The one threshold of :func:`perceptible`."""
+
+
+def perceptible(stiffness_contrast: float) -> bool:
+    """Whether a finger tells a region apart from its surroundings by stiffness: the
+    relative stiffness difference reaches :data:`STIFFNESS_WEBER_FRACTION`. The depth
+    press, its report, the trainer and the tests use this one definition."""
+    return bool(math.isfinite(stiffness_contrast)
+                and abs(stiffness_contrast) >= STIFFNESS_WEBER_FRACTION)

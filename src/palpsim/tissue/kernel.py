@@ -35,6 +35,24 @@ R_LUMP            index of the owning lump (informative; not read here)
 ================= ========================================================
 
 The first matching region of a lump wins. Several lumps: forces add.
+
+A tissue with depth (:mod:`palpsim.tissue.depth`, 3 axes) packs its bed into row 0
+(``KIND_BED``) and its inclusions into rows of kind ``KIND_INCLUSION``, which the
+nearest-point lumps skip; the bed reads them (:func:`bed_contact`):
+
+=============== ======================== =====================================
+column          KIND_BED                 KIND_INCLUSION (axis-aligned ellipsoid)
+=============== ======================== =====================================
+L_CZ            skin surface height (m)  centre z (m); L_CX, L_CY centre x, y
+L_AX, L_AY      friction coefficient mu, semi-axes a_x, a_y (m); L_AZ a_z
+                tissue thickness H (m)
+L_RADIUS        fingertip radius (m)     tether compliance (m/N), 0 = fixed
+L_KN            (unused)                 modulus at 5 % strain E5 (Pa)
+L_KT            tangential stiffness Kt  modulus at 20 % strain E20 (Pa)
+L_REGION_*      the layer rows, top first (unused)
+=============== ======================== =====================================
+
+A layer row: R_AX thickness (m), R_AY E5 (Pa), R_AZ E20 (Pa).
 """
 
 from __future__ import annotations
@@ -67,6 +85,8 @@ KIND_NONE = 0
 KIND_SPHERE = 1
 KIND_HALFSPACE = 2
 KIND_CAPSULE = 3
+KIND_BED = 4
+KIND_INCLUSION = 5
 
 
 def empty_tables() -> tuple[np.ndarray, np.ndarray]:
@@ -115,7 +135,7 @@ def _closest(lumps, i, x, y, z):
         t = min(1.0, max(-1.0, t))
         return _closest_round(cx + t * hx, cy + t * hy, cz + t * hz, lumps[i, L_RADIUS],
                               x, y, z)
-    if kind == KIND_NONE:
+    if kind == KIND_NONE or kind == KIND_BED or kind == KIND_INCLUSION:
         return math.inf, x, y, z, 1.0, 0.0, 0.0
     raise ValueError("tissue kernel: unknown shape kind in L_KIND")
 
@@ -222,3 +242,139 @@ def penetration_depth(lumps, x_m, y_m, z_m):
         if -sd > depth:
             depth = -sd
     return depth
+
+
+# ---------------------------------------------------------------- tissue with depth
+TABOR_STRAIN = 0.2
+"""Representative strain of a spherical indentation, 0.2 a / R (Tabor 1951)."""
+STRAIN_LO, STRAIN_HI = 0.05, 0.20
+"""The two precompressions at which Krouskop et al. (1998) measured each tissue's
+modulus; between them the modulus is log-linear in strain, outside it is held."""
+DIMITRIADIS = (1.133, 1.283, 0.769, 0.0975)
+"""Finite-thickness correction of Hertz for a bonded incompressible layer on a rigid
+base, 1 + 1.133 chi + 1.283 chi^2 + 0.769 chi^3 + 0.0975 chi^4, chi = sqrt(R d) / H
+(Dimitriadis et al. 2002, Biophys. J. 82, eq. 12)."""
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def strain_modulus(e5, e20, strain):
+    """Modulus (Pa) at ``strain``: log-linear between E5 (5 %) and E20 (20 %), held outside."""
+    t = min(max((strain - STRAIN_LO) / (STRAIN_HI - STRAIN_LO), 0.0), 1.0)
+    return e5 * math.exp(t * math.log(e20 / e5))
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _inclusion_chord(lumps, k, x, y, surface_z):
+    """Depths (below the surface, m) where the vertical line at (x, y) crosses
+    inclusion ``k``; (0, 0) if it misses."""
+    qx = (x - lumps[k, L_CX]) / lumps[k, L_AX]
+    qy = (y - lumps[k, L_CY]) / lumps[k, L_AY]
+    q = qx * qx + qy * qy
+    if q >= 1.0:
+        return 0.0, 0.0
+    half = lumps[k, L_AZ] * math.sqrt(1.0 - q)
+    return surface_z - (lumps[k, L_CZ] + half), surface_z - (lumps[k, L_CZ] - half)
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _column_compliance(lumps, regions, x, y, a, strain, push_n):
+    """1 / E_eff of the column under the contact (1/Pa): every layer's and inclusion's
+    1/E weighted by its share of the on-axis Hertz stress, sigma_z = p0 / (1 + z^2/a^2)
+    (Johnson 1985, eq. 3.44), whose integral from depth z1 to z2 is a (atan(z2/a) -
+    atan(z1/a)); an inclusion replaces the layer it lies in. A tethered inclusion is
+    first moved away from the finger, laterally, by its compliance times ``push_n``."""
+    h_total = lumps[0, L_AY]
+    surface = lumps[0, L_CZ]
+    inv_total = 1.0 / math.atan(h_total / a)
+    comp = 0.0
+    top = 0.0
+    start = int(lumps[0, L_REGION_START])
+    for r in range(start, start + int(lumps[0, L_REGION_COUNT])):
+        bottom = top + regions[r, R_AX]
+        inv_e = 1.0 / strain_modulus(regions[r, R_AY], regions[r, R_AZ], strain)
+        comp += (math.atan(bottom / a) - math.atan(top / a)) * inv_total * inv_e
+        for k in range(lumps.shape[0]):
+            if int(lumps[k, L_KIND]) != KIND_INCLUSION:
+                continue
+            qx = x
+            qy = y
+            dx = lumps[k, L_CX] - x
+            dy = lumps[k, L_CY] - y
+            dist = math.sqrt(dx * dx + dy * dy)
+            if push_n > 0.0 and lumps[k, L_RADIUS] > 0.0 and dist > 0.0:
+                s = lumps[k, L_RADIUS] * push_n / dist
+                qx = x - s * dx  # the inclusion moves by +s d: the finger sees it at -s d
+                qy = y - s * dy
+            d1, d2 = _inclusion_chord(lumps, k, qx, qy, surface)
+            lo = max(d1, top)
+            hi = min(d2, bottom)
+            if hi > lo:
+                inv_i = 1.0 / strain_modulus(lumps[k, L_KN], lumps[k, L_KT], strain)
+                comp += (math.atan(hi / a) - math.atan(lo / a)) * inv_total * (inv_i - inv_e)
+        top = bottom
+    return comp
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _has_tether(lumps):
+    for k in range(lumps.shape[0]):
+        if int(lumps[k, L_KIND]) == KIND_INCLUSION and lumps[k, L_RADIUS] > 0.0:
+            return True
+    return False
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def bed_normal_force(lumps, regions, x, y, depth):
+    """Normal force (N, >= 0) of the bed on a fingertip indenting it by ``depth`` (m) at
+    (x, y): Hertz with the column's effective modulus, corrected for the finite
+    thickness over the rigid chest wall (:data:`DIMITRIADIS`); the moduli at Tabor's
+    representative strain. A tethered inclusion (a fibroadenoma) moves away from the
+    finger by its compliance times the force found without the move (one fixed-point
+    step); a fixed one (a carcinoma) does not move."""
+    if depth <= 0.0:
+        return 0.0
+    radius = lumps[0, L_RADIUS]
+    a = math.sqrt(radius * depth)
+    strain = TABOR_STRAIN * a / radius
+    chi = a / lumps[0, L_AY]
+    shape = 16.0 / 9.0 * math.sqrt(radius) * depth * math.sqrt(depth) * (
+        1.0 + chi * (DIMITRIADIS[0] + chi * (DIMITRIADIS[1] + chi * (
+            DIMITRIADIS[2] + chi * DIMITRIADIS[3]))))
+    f0 = shape / _column_compliance(lumps, regions, x, y, a, strain, 0.0)
+    if not _has_tether(lumps):
+        return f0
+    return shape / _column_compliance(lumps, regions, x, y, a, strain, f0)
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def bed_contact(lumps, regions, x, y, z, proxy_x, proxy_y, in_contact):
+    """The bed's reaction on the finger at (x, y, z) with a friction proxy.
+
+    The proxy is the contact point on the skin (z = surface): it is placed under the
+    finger when contact starts and stays put while the tangential spring Kt (proxy -
+    finger) pulls with at most mu times the normal force (static friction cone); past
+    that it slides to the cone's edge (Zilles & Salisbury 1995's god-object with
+    friction, Salisbury et al. 1995). fr = R^T diag(Kn(d), Kt, Kt) R dl with dl =
+    proxy - finger and Kn(d) = bed_normal_force / d (Eq. 5 with a tangential part).
+    Returns (fx, fy, fz, proxy_x, proxy_y, depth); out of contact the forces are 0 and
+    the depth is <= 0.
+    """
+    depth = lumps[0, L_CZ] - z
+    if depth <= 0.0:
+        return 0.0, 0.0, 0.0, x, y, depth
+    if not in_contact:
+        proxy_x = x
+        proxy_y = y
+    fn = bed_normal_force(lumps, regions, x, y, depth)
+    kt = lumps[0, L_KT]
+    dx = proxy_x - x
+    dy = proxy_y - y
+    ft = kt * math.sqrt(dx * dx + dy * dy)
+    limit = lumps[0, L_AX] * fn
+    if ft > limit:  # slide the proxy to the edge of the cone
+        scale = limit / ft
+        dx *= scale
+        dy *= scale
+        proxy_x = x + dx
+        proxy_y = y + dy
+    return kt * dx, kt * dy, fn, proxy_x, proxy_y, depth

@@ -18,6 +18,7 @@ import tomli_w
 from ..params import ParameterError
 from ..params.schema import validate
 from . import _checks
+from .depth import Bed, bed_from_schema
 from .geometry import SHAPES, Shape
 from .kernel import (
     L_KN,
@@ -206,8 +207,11 @@ class Tissue:
     lumps: tuple[Lump, ...] = ()
     allow_overlap: bool = False
     description: str = ""
+    bed: Bed | None = None
 
     def __post_init__(self) -> None:
+        if self.bed is not None and not isinstance(self.bed, Bed):
+            raise ParameterError(f"bed: expected a Bed, got {type(self.bed).__name__}")
         lumps = tuple(self.lumps)
         for i, lump in enumerate(lumps):
             if not isinstance(lump, Lump):
@@ -239,6 +243,8 @@ class Tissue:
         f = np.zeros(3)
         for lump in self.lumps:
             f += lump.force_n(q)
+        if self.bed is not None:  # the normal force, the proxy under the finger
+            f[2] += self.bed.normal_force_n(q[0], q[1], self.bed.surface_z_m - q[2])
         return f
 
     def penetration_depth_m(self, p: Any) -> float:
@@ -263,11 +269,16 @@ class Tissue:
         regions : ndarray, float64, shape (max(n_regions, min_regions), NR)
             Column layout: see :mod:`palpsim.tissue.kernel`.
         """
-        n_regions = sum(len(lump.soft_regions) for lump in self.lumps)
-        L = np.zeros((max(len(self.lumps), min_lumps), NL))
+        bed_rows = self.bed.n_rows if self.bed is not None else 0
+        bed_regions = len(self.bed.layers) if self.bed is not None else 0
+        n_regions = bed_regions + sum(len(lump.soft_regions) for lump in self.lumps)
+        L = np.zeros((max(bed_rows + len(self.lumps), min_lumps), NL))
         R = np.zeros((max(n_regions, min_regions), NR))
-        j = 0
-        for i, lump in enumerate(self.lumps):
+        if self.bed is not None:  # row 0 and the rows after it (tissue.kernel)
+            self.bed.pack_into(L, R, 0, 0)
+        j = bed_regions
+        for i0, lump in enumerate(self.lumps):
+            i = bed_rows + i0
             lump.shape.pack_into(L[i])
             L[i, L_KN] = lump.normal_stiffness_n_per_m
             L[i, L_KT] = lump.tangential_stiffness_n_per_m
@@ -297,6 +308,8 @@ class Tissue:
         h = _checks.number("half_range_m", half_range_m, gt=0.0)
         if n_axes not in (2, 3):
             raise ParameterError(f"n_axes: must be 2 or 3, got {n_axes!r}")
+        if self.bed is not None and n_axes != 3:
+            raise ParameterError("bed: a tissue with depth needs the z axis (n_axes = 3)")
         hz = h if n_axes == 3 else 0.0
         lo, hi = np.array([-h, -h, -hz]), np.array([h, h, hz])
         for i, lump in enumerate(self.lumps):
@@ -353,6 +366,8 @@ class Tissue:
         if self.allow_overlap:
             d["allow_overlap"] = True
         d["lumps"] = [lump.to_dict() for lump in self.lumps]
+        if self.bed is not None:
+            d["bed"] = self.bed.to_dict()
         return d
 
     @classmethod
@@ -370,7 +385,9 @@ class Tissue:
     def from_schema(cls, case: CaseSchema) -> Tissue:
         """Build a tissue from a validated :class:`~palpsim.tissue.schema.CaseSchema`."""
         lumps = [_lump_from_schema(lump, f"lumps[{i}]") for i, lump in enumerate(case.lumps)]
-        return cls(lumps=lumps, allow_overlap=case.allow_overlap, description=case.description)
+        bed = None if case.bed is None else _prefixed("bed", bed_from_schema, case.bed)
+        return cls(lumps=lumps, allow_overlap=case.allow_overlap, description=case.description,
+                   bed=bed)
 
 
 def _prefixed(where: str, build, *args, **kwargs):

@@ -14,7 +14,8 @@ from pydantic import Field
 
 from ..params.schema import StrictModel
 
-__all__ = ["CaseSchema", "LumpSchema", "MAX_LUMPS", "MAX_SOFT_REGIONS", "SoftRegionSchema"]
+__all__ = ["BedSchema", "CaseSchema", "InclusionSchema", "LayerSchema", "LumpSchema",
+           "MAX_LUMPS", "MAX_SOFT_REGIONS", "SoftRegionSchema"]
 
 MAX_LUMPS = 16
 MAX_SOFT_REGIONS = 8
@@ -71,9 +72,48 @@ class CapsuleLump(_LumpBase):
 LumpSchema = Annotated[SphereLump | HalfSpaceLump | CapsuleLump, Field(discriminator="shape")]
 
 
+MAX_LAYERS = 8
+MAX_INCLUSIONS = 8
+Vector3 = Annotated[list[Annotated[float, Field(ge=-MAX_EXTENT_M, le=MAX_EXTENT_M)]],
+                    Field(min_length=3, max_length=3)]
+Modulus = Annotated[float, Field(le=1e9)]
+
+
+class LayerSchema(StrictModel):
+    thickness_m: Radius
+    material: str | None = None
+    modulus_5_pa: Modulus | None = None
+    modulus_20_pa: Modulus | None = None
+    name: Annotated[str, Field(max_length=64)] = ""
+
+
+class InclusionSchema(StrictModel):
+    center_m: Vector3
+    semi_axes_m: Vector3
+    material: str | None = None
+    modulus_5_pa: Modulus | None = None
+    modulus_20_pa: Modulus | None = None
+    tether_compliance_m_per_n: Annotated[float, Field(le=1.0)] = 0.0
+    name: Annotated[str, Field(max_length=64)] = ""
+
+
+class BedSchema(StrictModel):
+    """Tissue with depth (palpsim.tissue.depth): layers top first, inclusions."""
+
+    layers: Annotated[list[LayerSchema], Field(min_length=1, max_length=MAX_LAYERS)]
+    inclusions: Annotated[list[InclusionSchema], Field(max_length=MAX_INCLUSIONS)] = []
+    surface_z_m: Radius = 0.0
+    fingertip_radius_m: Radius = 0.008
+    tangential_stiffness_n_per_m: Stiffness = 500.0
+    friction_coefficient: Annotated[float, Field(le=100.0)] = 0.4
+    level_bounds_m: Annotated[list[Radius], Field(min_length=2, max_length=2)] = [0.005, 0.010]
+
+
 class CaseSchema(StrictModel):
-    """A tissue case: ``description``, ``allow_overlap`` and up to 16 ``lumps``."""
+    """A tissue case: ``description``, ``allow_overlap``, up to 16 ``lumps`` and an
+    optional ``bed`` (tissue with depth, 3 axes)."""
 
     description: Annotated[str, Field(max_length=1000)] = ""
     allow_overlap: bool = False
     lumps: Annotated[list[LumpSchema], Field(max_length=MAX_LUMPS)] = []
+    bed: BedSchema | None = None
