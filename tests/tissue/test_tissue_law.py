@@ -89,7 +89,7 @@ def test_empty_tissue_gives_zero_force():
     out = np.full(3, 7.0)
     reaction_force(lumps, regions, 0.0, 0.0, 0.0, out)
     assert np.all(out == 0.0)
-    assert penetration_depth(lumps, 0.0, 0.0, 0.0) == 0.0
+    assert penetration_depth(lumps, regions, 0.0, 0.0, 0.0) == 0.0
     assert np.all(Tissue().force_n((0.0, 0.0)) == 0.0)
 
 

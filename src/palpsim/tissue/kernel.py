@@ -87,6 +87,7 @@ KIND_HALFSPACE = 2
 KIND_CAPSULE = 3
 KIND_BED = 4
 KIND_INCLUSION = 5
+KIND_GRID = 6  # a mesh lump's signed-distance grid (palpsim.tissue.mesh)
 
 
 def empty_tables() -> tuple[np.ndarray, np.ndarray]:
@@ -113,7 +114,65 @@ def _closest_round(cx, cy, cz, r, x, y, z):
 
 
 @njit(cache=True, fastmath=False, nogil=True)
-def _closest(lumps, i, x, y, z):
+def _grid_value(regions, start, n, ix, iy, iz):
+    v = ix + n * (iy + n * iz)
+    return regions[start + v // NR, v % NR]
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _closest_grid(lumps, regions, i, x, y, z):
+    """Trilinear signed distance of a grid lump (palpsim.tissue.mesh), its exact gradient
+    in the cell as the normal, the nearest point p - sd n; outside the grid: no contact.
+    The grid's values are in the region table (from row L_AZ on)."""
+    h = lumps[i, L_AX]
+    n = int(lumps[i, L_AY])
+    start = int(lumps[i, L_AZ])
+    gx = (x - lumps[i, L_CX]) / h
+    gy = (y - lumps[i, L_CY]) / h
+    gz = (z - lumps[i, L_CZ]) / h
+    if not (0.0 <= gx < n - 1 and 0.0 <= gy < n - 1 and 0.0 <= gz < n - 1):
+        return math.inf, x, y, z, 1.0, 0.0, 0.0
+    ix = int(gx)
+    iy = int(gy)
+    iz = int(gz)
+    tx = gx - ix
+    ty = gy - iy
+    tz = gz - iz
+    c000 = _grid_value(regions, start, n, ix, iy, iz)
+    c100 = _grid_value(regions, start, n, ix + 1, iy, iz)
+    c010 = _grid_value(regions, start, n, ix, iy + 1, iz)
+    c110 = _grid_value(regions, start, n, ix + 1, iy + 1, iz)
+    c001 = _grid_value(regions, start, n, ix, iy, iz + 1)
+    c101 = _grid_value(regions, start, n, ix + 1, iy, iz + 1)
+    c011 = _grid_value(regions, start, n, ix, iy + 1, iz + 1)
+    c111 = _grid_value(regions, start, n, ix + 1, iy + 1, iz + 1)
+    c00 = c000 + tx * (c100 - c000)
+    c10 = c010 + tx * (c110 - c010)
+    c01 = c001 + tx * (c101 - c001)
+    c11 = c011 + tx * (c111 - c011)
+    c0 = c00 + ty * (c10 - c00)
+    c1 = c01 + ty * (c11 - c01)
+    sd = c0 + tz * (c1 - c0)
+    # the exact gradient of the trilinear cell
+    dx = ((1 - ty) * (1 - tz) * (c100 - c000) + ty * (1 - tz) * (c110 - c010)
+          + (1 - ty) * tz * (c101 - c001) + ty * tz * (c111 - c011))
+    dy = ((1 - tx) * (1 - tz) * (c010 - c000) + tx * (1 - tz) * (c110 - c100)
+          + (1 - tx) * tz * (c011 - c001) + tx * tz * (c111 - c101))
+    dz = c1 - c0
+    norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if norm > 0.0:
+        nx = dx / norm
+        ny = dy / norm
+        nz = dz / norm
+    else:
+        nx = 1.0
+        ny = 0.0
+        nz = 0.0
+    return sd, x - sd * nx, y - sd * ny, z - sd * nz, nx, ny, nz
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _closest(lumps, regions, i, x, y, z):
     """(signed distance, nearest point xyz, outward normal xyz) of lump row ``i``."""
     kind = int(lumps[i, L_KIND])
     cx = lumps[i, L_CX]
@@ -135,6 +194,8 @@ def _closest(lumps, i, x, y, z):
         t = min(1.0, max(-1.0, t))
         return _closest_round(cx + t * hx, cy + t * hy, cz + t * hz, lumps[i, L_RADIUS],
                               x, y, z)
+    if kind == KIND_GRID:
+        return _closest_grid(lumps, regions, i, x, y, z)
     if kind == KIND_NONE or kind == KIND_BED or kind == KIND_INCLUSION:
         return math.inf, x, y, z, 1.0, 0.0, 0.0
     raise ValueError("tissue kernel: unknown shape kind in L_KIND")
@@ -185,7 +246,7 @@ def reaction_force(lumps, regions, x_m, y_m, z_m, out):
     out[1] = 0.0
     out[2] = 0.0
     for i in range(lumps.shape[0]):
-        sd, qx, qy, qz, nx, ny, nz = _closest(lumps, i, x_m, y_m, z_m)
+        sd, qx, qy, qz, nx, ny, nz = _closest(lumps, regions, i, x_m, y_m, z_m)
         if sd < 0.0:
             kn = normal_stiffness(lumps, regions, i, nx, ny, nz)
             fx, fy, fz = stiffness_law(nx, ny, nz, qx - x_m, qy - y_m, qz - z_m,
@@ -215,7 +276,7 @@ def contact_force(lumps, regions, x_m, y_m, z_m, vx_m_per_s, vy_m_per_s, vz_m_pe
     out[2] = 0.0
     n_contact = 0
     for i in range(lumps.shape[0]):
-        sd, qx, qy, qz, nx, ny, nz = _closest(lumps, i, x_m, y_m, z_m)
+        sd, qx, qy, qz, nx, ny, nz = _closest(lumps, regions, i, x_m, y_m, z_m)
         if sd < 0.0:
             n_contact += 1
             kn = normal_stiffness(lumps, regions, i, nx, ny, nz)
@@ -234,11 +295,11 @@ def contact_force(lumps, regions, x_m, y_m, z_m, vx_m_per_s, vy_m_per_s, vz_m_pe
 
 
 @njit(cache=True, fastmath=False, nogil=True)
-def penetration_depth(lumps, x_m, y_m, z_m):
+def penetration_depth(lumps, regions, x_m, y_m, z_m):
     """Deepest penetration (m) of the point l into any lump: max(-signed distance), 0 outside."""
     depth = 0.0
     for i in range(lumps.shape[0]):
-        sd = _closest(lumps, i, x_m, y_m, z_m)[0]
+        sd = _closest(lumps, regions, i, x_m, y_m, z_m)[0]
         if -sd > depth:
             depth = -sd
     return depth

@@ -18,9 +18,11 @@ import tomli_w
 from ..params import ParameterError
 from ..params.schema import validate
 from . import _checks
+from . import mesh as _mesh  # noqa: F401  (registers the "mesh" shape)
 from .depth import Bed, bed_from_schema
 from .geometry import SHAPES, Shape
 from .kernel import (
+    L_AZ,
     L_KN,
     L_KT,
     L_REGION_COUNT,
@@ -272,14 +274,22 @@ class Tissue:
         bed_rows = self.bed.n_rows if self.bed is not None else 0
         bed_regions = len(self.bed.layers) if self.bed is not None else 0
         n_regions = bed_regions + sum(len(lump.soft_regions) for lump in self.lumps)
+        grids = [getattr(lump.shape, "grid_rows", None) for lump in self.lumps]
+        grids = [g() if g is not None else None for g in grids]  # mesh lumps' values
+        n_grid = sum(len(g) for g in grids if g is not None)
         L = np.zeros((max(bed_rows + len(self.lumps), min_lumps), NL))
-        R = np.zeros((max(n_regions, min_regions), NR))
+        R = np.zeros((max(n_regions + n_grid, min_regions), NR))
+        g0 = n_regions
         if self.bed is not None:  # row 0 and the rows after it (tissue.kernel)
             self.bed.pack_into(L, R, 0, 0)
         j = bed_regions
         for i0, lump in enumerate(self.lumps):
             i = bed_rows + i0
             lump.shape.pack_into(L[i])
+            if grids[i0] is not None:
+                L[i, L_AZ] = g0
+                R[g0:g0 + len(grids[i0])] = grids[i0]
+                g0 += len(grids[i0])
             L[i, L_KN] = lump.normal_stiffness_n_per_m
             L[i, L_KT] = lump.tangential_stiffness_n_per_m
             L[i, L_REGION_START] = j
@@ -412,7 +422,12 @@ def load_tissue(path: str | Path) -> Tissue:
     """Read a tissue case from a TOML file (strict keys; see ``Tissue.from_dict``)."""
     from ..params.io import read_toml
 
-    return Tissue.from_dict(read_toml(path, "tissue case"))
+    d = read_toml(path, "tissue case")
+    for lump in d.get("lumps", []) if isinstance(d.get("lumps"), list) else []:
+        f = lump.get("file") if isinstance(lump, dict) else None
+        if isinstance(f, str) and not Path(f).is_absolute():  # relative to the case file
+            lump["file"] = str(Path(path).parent / f)
+    return Tissue.from_dict(d)
 
 
 def dumps_tissue(tissue: Tissue) -> str:

@@ -69,7 +69,20 @@ class CapsuleLump(_LumpBase):
     radius_m: Radius
 
 
-LumpSchema = Annotated[SphereLump | HalfSpaceLump | CapsuleLump, Field(discriminator="shape")]
+class MeshLumpSchema(_LumpBase):
+    """A closed mesh from a file, or an irregular lump generated from a seed."""
+
+    shape: Literal["mesh"]
+    center_m: Point
+    file: Annotated[str, Field(max_length=4096)] | None = None
+    scale: Annotated[float, Field(gt=0.0, le=1e3)] = 1.0
+    generate: Literal["lobulated", "spiculated"] | None = None
+    radius_m: Annotated[float, Field(gt=0.0, le=0.05)] = 0.0075
+    seed: Annotated[int, Field(ge=0, le=2**31)] = 0
+
+
+LumpSchema = Annotated[SphereLump | HalfSpaceLump | CapsuleLump | MeshLumpSchema,
+                       Field(discriminator="shape")]
 
 
 MAX_LAYERS = 8
