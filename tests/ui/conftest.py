@@ -44,7 +44,7 @@ class Server:
     """``palpsim serve`` in a subprocess: the test process (Playwright, numpy) cannot
     starve the haptic loop of the GIL, as in real use."""
 
-    def __init__(self, tmp, port: int) -> None:
+    def __init__(self, tmp, port: int, extra: tuple[str, ...] = ()) -> None:
         self.port = port
         self.url = f"http://127.0.0.1:{port}/"
         self.ws_url = f"ws://127.0.0.1:{port}/ws"
@@ -53,7 +53,8 @@ class Server:
         self.log = open(tmp / "serve.log", "w")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "palpsim.cli", "serve", "--port", str(port),
-             "--cases-dir", str(self.cases_dir), "--record-dir", str(self.recordings_dir)],
+             "--cases-dir", str(self.cases_dir), "--record-dir", str(self.recordings_dir),
+             *extra],
             stdout=self.log, stderr=subprocess.STDOUT)
 
     def start(self) -> None:
@@ -86,6 +87,19 @@ def server(tmp_path_factory):
         srv.start()
     except BaseException:
         srv.stop()  # no orphaned server when it did not come up in time
+        raise
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="session")
+def server3(tmp_path_factory):
+    """``palpsim serve --axes 3``: the z axis and tissue with depth (a deep carcinoma)."""
+    srv = Server(tmp_path_factory.mktemp("trainer3"), _free_port(), ("--axes", "3"))
+    try:
+        srv.start()
+    except BaseException:
+        srv.stop()
         raise
     yield srv
     srv.stop()

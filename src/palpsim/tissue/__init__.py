@@ -18,10 +18,11 @@ from .model import (
     save_tissue,
     stiffness_law_n,
 )
-from .presets import paper_collapse, paper_lump, wall
+from .presets import depth_case, paper_collapse, paper_lump, wall
 
 __all__ = [
-    "DEFAULT_HALF_RANGE_M", "SHAPES", "Capsule", "HalfSpace", "Lump", "Shape", "SoftRegion",
+    "DEFAULT_HALF_RANGE_M", "SHAPES", "depth_case", "Capsule", "HalfSpace", "Lump", "Shape",
+    "SoftRegion",
     "Sphere", "Tissue", "dumps_tissue", "kernel", "load_tissue", "paper_collapse",
     "paper_lump", "penetration_depth", "reaction_force", "save_tissue", "stiffness_law_n",
     "wall",

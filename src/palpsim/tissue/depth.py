@@ -295,6 +295,20 @@ class Bed:
         corr = 1.0 + sum(c * chi ** (i + 1) for i, c in enumerate(DIMITRIADIS))
         return 16.0 / 9.0 * (weight / comp) * math.sqrt(r) * depth_m ** 1.5 * corr
 
+    def normal_stiffness_n_per_m(self, depth_m: float) -> float:
+        """dF/dd (N/m) at ``depth_m`` over the stiffest point of the surface (the bed's
+        deepest inclusion column, or anywhere without inclusions): a central difference
+        of the compiled law, for the stiffness guard."""
+        from .kernel import bed_normal_force
+        from .model import Tissue
+
+        lumps, regions = Tissue(bed=self).pack()
+        spots = [(c.center_m[0], c.center_m[1]) for c in self.inclusions] or [(0.0, 0.0)]
+        h = 0.01 * depth_m
+        return max((bed_normal_force(lumps, regions, x, y, depth_m + h)
+                    - bed_normal_force(lumps, regions, x, y, depth_m - h)) / (2 * h)
+                   for x, y in spots)
+
     # -- compiled path ------------------------------------------------------
     def pack_into(self, lumps: np.ndarray, regions: np.ndarray, row0: int, region0: int
                   ) -> tuple[int, int]:

@@ -187,8 +187,20 @@ class Lump:
         return d
 
 
-def _label(i: int, lump: Lump) -> str:
+def _label(i: int, lump: Any) -> str:
+    if i < 0:  # the bed (tissue with depth): not a lump
+        return lump.name
     return f"lumps[{i}]" + (f" ({lump.name!r})" if lump.name else "")
+
+
+@dataclass(frozen=True, slots=True)
+class _BedEntry:
+    name: str = "bed"
+
+
+BED_GUARD_DEPTH_M = 0.020
+"""The bed's normal stiffness is guarded at this indentation (its stiffest point within
+reach: the z stroke's lower half is 25 mm)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -319,7 +331,8 @@ class Tissue:
         if n_axes not in (2, 3):
             raise ParameterError(f"n_axes: must be 2 or 3, got {n_axes!r}")
         if self.bed is not None and n_axes != 3:
-            raise ParameterError("bed: a tissue with depth needs the z axis (n_axes = 3)")
+            raise ParameterError("bed: a tissue with depth needs the z axis (n_axes = 3; "
+                                 "palpsim serve --axes 3, or n_axes = 3 in the configuration)")
         hz = h if n_axes == 3 else 0.0
         lo, hi = np.array([-h, -h, -hz]), np.array([h, h, hz])
         for i, lump in enumerate(self.lumps):
@@ -340,6 +353,11 @@ class Tissue:
             out += [(i, lump, f"soft_regions[{j}].normal_stiffness_n_per_m",
                      f"soft region {j} Kn", r.normal_stiffness_n_per_m)
                     for j, r in enumerate(lump.soft_regions)]
+        if self.bed is not None:  # index -1: the bed, not a lump
+            out += [(-1, _BedEntry(), "tangential_stiffness_n_per_m", "Kt",
+                     self.bed.tangential_stiffness_n_per_m),
+                    (-1, _BedEntry(), "normal stiffness at 20 mm", "normal stiffness at 20 mm",
+                     self.bed.normal_stiffness_n_per_m(BED_GUARD_DEPTH_M))]
         return out
 
     def check_stiffness(self, max_stiffness_n_per_m: float,

@@ -83,3 +83,13 @@ def wall(position_m: float = 0.0, axis: int = 0,
                               name="wall"),),
                   description=f"Takaiwa 2014 Fig. 10: wall on axis {axis} at {pos:g} m, "
                               f"K = {stiffness_n_per_m:g} N/m")
+
+
+def depth_case():
+    """The 3-axis default case: a fixed carcinoma 15 mm across, its centre 20 mm deep, in a
+    40 mm layered breast (:func:`palpsim.tissue.depth.breast_bed`)."""
+    from .depth import breast_bed, deep_carcinoma
+    from .model import Tissue
+
+    return Tissue(bed=breast_bed((deep_carcinoma(),)),
+                  description="a 15 mm carcinoma 20 mm deep in a 40 mm breast (3 axes)")

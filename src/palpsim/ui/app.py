@@ -6,7 +6,7 @@ from pathlib import Path
 
 from ..assemble import STALL_TIMEOUT_S, backend_system, sim_system
 from ..params import ParameterError, preset
-from ..tissue import load_tissue, paper_lump
+from ..tissue import depth_case, load_tissue, paper_lump
 from .server import LOOPBACK_HOSTS, TrainerApp
 from .session import TrainerSession
 
@@ -62,6 +62,8 @@ def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None
             session.set_tissue(tissue)
         except ParameterError as exc:
             raise ParameterError(f"--case {case}: {exc}") from None
+    elif cfg.n_axes == 3:  # tissue with depth: a deep carcinoma in a layered breast
+        session.set_tissue(depth_case())
     else:
         try:
             session.set_tissue(paper_lump())

@@ -90,7 +90,7 @@ class StiffnessGuard:
         for i, lump, _, what, k in tissue.stiffnesses():
             if k <= self.limit_n_per_m:
                 continue
-            who = f"lump {lump.name!r}" if lump.name else f"lumps[{i}]"
+            who = lump.name if i < 0 else f"lump {lump.name!r}" if lump.name else f"lumps[{i}]"
             ks, ls = _n_per_mm(k), _n_per_mm(self.limit_n_per_m)
             if ks == ls:  # e.g. 574 against 573.6 N/m: show the difference
                 ks = _n_per_mm(k, 6)

@@ -43,6 +43,10 @@ Coordinate = Annotated[float, Field(ge=-MAX_POSITION_M, le=MAX_POSITION_M)]
 CaseName = Annotated[str, Field(pattern=CASE_NAME_PATTERN)]
 
 
+MAX_PRESS_DEPTH_M = 0.02
+"""Deepest intended press (m): within the z cylinder's lower half stroke."""
+
+
 class ProtocolError(ValueError):
     """A client message that is malformed, out of range or unknown."""
 
@@ -55,6 +59,8 @@ class Finger(StrictModel):
     type: Literal["finger"]
     position_m: Annotated[list[Coordinate], Field(min_length=2, max_length=2)]
     press_force_n: Annotated[float, Field(ge=0.0, le=MAX_PRESS_FORCE_N)] | None = None
+    # 3 axes: how deep the finger means to press below the skin (m)
+    press_depth_m: Annotated[float, Field(ge=0.0, le=MAX_PRESS_DEPTH_M)] | None = None
 
 
 class SetCase(StrictModel):

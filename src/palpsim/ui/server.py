@@ -33,6 +33,7 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 from ..params import RENDERING_METHODS, ParameterError
 from ..params.io import parse_toml
 from ..tissue import Tissue, dumps_tissue, load_tissue, save_tissue
+from ..tissue.depth import MATERIALS
 from .protocol import MAX_MESSAGE_CHARS, ProtocolError, RateLimiter, parse_message
 from .session import TrainerSession
 
@@ -224,12 +225,15 @@ class TrainerApp:
     # -- state push -----------------------------------------------------------------
     def _state_message(self, snap: dict, now: float) -> dict:
         s = self.session
+        n = s.n_axes  # x, y (and z with 3 axes)
+        depth = {k: snap[k] for k in ("press_depth_m", "indentation_m", "pressure_level")
+                 if k in snap}
         return {"type": "state", "time_s": snap["time_s"], "tick": int(snap["tick"]),
-                "position_m": _finite(snap["position_m"][:2]),
+                "position_m": _finite(snap["position_m"][:n]),
                 "intent_position_m": _finite(snap["intent_position_m"]),
-                "press_force_n": snap["press_force_n"],
-                "force_n": _finite(snap["force_n"][:2]),
-                "reference_force_n": _finite(snap["reference_force_n"][:2]),
+                "press_force_n": snap["press_force_n"], **depth,
+                "force_n": _finite(snap["force_n"][:n]),
+                "reference_force_n": _finite(snap["reference_force_n"][:n]),
                 "faulted": bool(snap["faulted"]) or not s.running,
                 "fault": s.fault, "running": s.running,
                 "loop_rate_hz": round(self.loop_rate_hz, 1),
@@ -281,7 +285,8 @@ class TrainerApp:
         cfg = s.config
         g = s.guard
         return {"type": "init",
-                "config": {"stiffness_limit_n_per_m": g.limit_n_per_m,
+                "materials": list(MATERIALS),
+                "config": {"n_axes": s.n_axes, "stiffness_limit_n_per_m": g.limit_n_per_m,
                            "stiffness_guard": g.to_dict(),
                            "half_range_m": s.half_range_m,
                            "finger_limit_m": s.finger_limit_m,
@@ -407,7 +412,7 @@ class TrainerApp:
         if mtype == "ping":
             return {"type": "pong"}
         if mtype == "finger":
-            s.set_finger(f["position_m"], f.get("press_force_n"))
+            s.set_finger(f["position_m"], f.get("press_force_n"), f.get("press_depth_m"))
             return None
         if mtype == "client_stats":
             c.fps = f["fps"]

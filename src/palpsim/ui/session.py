@@ -40,6 +40,7 @@ edge overshoots the soft limit by about 1 mm (measured: a jump to 20 mm peaked a
 23.04 mm); at this speed the overshoot of the finger-platform mode (about
 v / w_n = 0.05 / 37 = 1.4 mm at most) stays inside the 2 mm edge margin."""
 _PRESS_RAMP_M = 5e-3  # pressing force fades in over this distance from the intent
+LIFT_M = 2e-3  # 3 axes: with no press the finger rests this far above the skin
 # (a shorter ramp is a stiff spring near the intent and makes the finger chatter)
 
 
@@ -148,6 +149,9 @@ class TrainerSession:
         self.finger_limit_m = max(1e-3, self.supervisor.limits.soft_limit_m - _EDGE_MARGIN_M)
         self.start_position_m = np.zeros(self.n_axes)
         self.start_position_m[:2] = self._clamp(np.asarray(start_position_m, float)[:2])
+        self._depth = 0.0  # 3 axes: intended press depth below the skin (m)
+        if self.n_axes == 3:
+            self.start_position_m[2] = LIFT_M
         decim = max(1, round(0.01 / self.period_s))
         self.bus = StateBus(bus_layout(self.n_axes), history=int(history_s / 0.01),
                             history_decimation=decim)
@@ -248,8 +252,10 @@ class TrainerSession:
         lim = getattr(self, "finger_limit_m", self.half_range_m)
         return np.clip(xy, -lim, lim)
 
-    def set_finger(self, position_m, press_force_n: float | None = None) -> tuple[float, float]:
-        """Intended finger position (m, x-y, clamped inside the soft limit) and pressing force (N).
+    def set_finger(self, position_m, press_force_n: float | None = None,
+                   press_depth_m: float | None = None) -> tuple[float, float]:
+        """Intended finger position (m, x-y, clamped inside the soft limit), pressing force
+        (N, in the plane) and, with 3 axes, the intended press depth below the skin (m).
 
         Returns
         -------
@@ -261,9 +267,22 @@ class TrainerSession:
         press = self._finger[2] if press_force_n is None else float(press_force_n)
         if not (math.isfinite(press) and press >= 0.0):
             raise ParameterError("press_force_n must be finite and >= 0")
+        if press_depth_m is not None:
+            d = float(press_depth_m)
+            if not (math.isfinite(d) and 0.0 <= d <= 0.02):
+                raise ParameterError("press_depth_m must be within 0 and 0.02 m")
+            if self.n_axes != 3:
+                raise ParameterError("press_depth_m needs the z axis (palpsim serve --axes 3)")
+            self._depth = d
         cx, cy = self._clamp(np.array([x, y]))
         self._finger = (float(cx), float(cy), press)
         return float(cx), float(cy)
+
+    @property
+    def surface_z_m(self) -> float:
+        """Height of the skin (m): the bed's surface, or z = 0 without a bed."""
+        bed = getattr(self.tissue, "bed", None)
+        return bed.surface_z_m if bed is not None else 0.0
 
     def set_tissue(self, tissue) -> None:
         """Validate a case against this device (raises ParameterError) and queue it for the loop.
@@ -407,6 +426,9 @@ class TrainerSession:
             self._press[0], self._press[1] = s * dx, s * dy
         else:
             self._press[:] = 0.0
+        if self.n_axes == 3:  # press to the intended depth, or rest just above the skin
+            d = self._depth
+            self._intent[2] = self.surface_z_m - d if d > 0.0 else self.surface_z_m + LIFT_M
         if self.simulated_finger:
             self.device.set_intent(position_m=self._intent, force_n=self._press)
         ref[:] = 0.0
@@ -419,6 +441,12 @@ class TrainerSession:
             return None
         s["intent_position_m"] = np.array(self._finger[:2])
         s["press_force_n"] = self._finger[2]
+        if self.n_axes == 3:
+            bed = getattr(self.tissue, "bed", None)
+            depth = self.surface_z_m - float(s["position_m"][2])
+            s["press_depth_m"] = self._depth
+            s["indentation_m"] = max(depth, 0.0)
+            s["pressure_level"] = bed.level(depth) if bed is not None else "none"
         return s
 
     def history(self) -> dict[str, np.ndarray]:

@@ -33,7 +33,7 @@ S.send = send;
 function onMessage(m) {
   switch (m.type) {
     case "state": S.lastState = m; S.statesReceived++; onState(m); break;
-    case "init": S.init = m; setCase(m.case); fillCaseList(m.cases); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); break;
+    case "init": S.init = m; setupAxes(m.config.n_axes); setCase(m.case); fillCaseList(m.cases); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); break;
     case "rendering": showRendering(m); break;
     case "hello": S.clientId = m.client; break;
     case "case": setCase(m.case, m.origin === S.clientId); break;
@@ -109,6 +109,7 @@ function pushTrail(x, y) {
 
 function rebuildLumps() {
   for (const ch of [...lumpGroup.children]) { lumpGroup.remove(ch); ch.geometry?.dispose(); }
+  rebuildBed();
   if (!S.case) return;
   for (const l of S.case.lumps || []) {
     if (l.shape === "sphere") {
@@ -154,11 +155,17 @@ function frame(now) {
   if (st && st.position_m) {
     const x = st.position_m[0] * MM, y = st.position_m[1] * MM;
     finger.position.x = x; finger.position.y = y;
+    if (S.nAxes === 3) {  // the fingertip (sphere bottom) at the platform's z
+      finger.position.z = st.position_m[2] * MM + FINGER_R_MM;
+      arrow.position.z = finger.position.z;
+      cutPlane.constant = -y; S.cut.y_mm = y;
+      if (S.cut.enabled) placeCaps(y);
+    }
     intentMark.position.x = st.intent_position_m[0] * MM; intentMark.position.y = st.intent_position_m[1] * MM;
     const f = st.force_n || [0, 0], fx = f[0] || 0, fy = f[1] || 0, fm = Math.hypot(fx, fy);
     arrow.visible = fm > 0.05;
     if (arrow.visible) {
-      arrow.position.set(x, y, 2.0);
+      arrow.position.set(x, y, finger.position.z);
       arrow.setDirection(new THREE.Vector3(fx / fm, fy / fm, 0));
       arrow.setLength(Math.max(3, fm * FORCE_ARROW_MM_PER_N), 2.5, 1.5);
     }
@@ -222,10 +229,18 @@ canvas.addEventListener("pointermove", (ev) => {
 });
 canvas.addEventListener("pointerup", () => { dragging = false; rotating = null; });
 canvas.addEventListener("pointercancel", () => { dragging = false; rotating = null; });
-canvas.addEventListener("wheel", (ev) => { ev.preventDefault(); setPress(pressForce() - Math.sign(ev.deltaY) * 0.25); }, { passive: false });
+canvas.addEventListener("wheel", (ev) => {
+  ev.preventDefault();
+  if (S.nAxes === 3 && ev.shiftKey) setDepth(pressDepthMm() + Math.sign(ev.deltaY) * 0.5);
+  else setPress(pressForce() - Math.sign(ev.deltaY) * 0.25);
+}, { passive: false });
 // at most one finger message per 16 ms: the server rate-limits floods
 setInterval(() => {
-  if (pendingFinger) { send({ type: "finger", position_m: pendingFinger, press_force_n: pressForce() }); pendingFinger = null; }
+  if (pendingFinger) {
+    const msg = { type: "finger", position_m: pendingFinger, press_force_n: pressForce() };
+    if (S.nAxes === 3) msg.press_depth_m = pressDepthMm() / MM;
+    send(msg); pendingFinger = null;
+  }
 }, 16);
 
 // ---------------------------------------------------------------- state, readouts
@@ -236,6 +251,7 @@ function onState(st) {
   const f = st.force_n || [0, 0];
   document.getElementById("readout").textContent =
     `finger ${(st.position_m[0] * MM).toFixed(1)}, ${(st.position_m[1] * MM).toFixed(1)} mm  |F| ${Math.hypot(f[0] || 0, f[1] || 0).toFixed(2)} N`;
+  if (S.nAxes === 3) showDepth(st);
   const banner = document.getElementById("banner"), reset = document.getElementById("reset");
   banner.hidden = !st.faulted; reset.hidden = !st.faulted;
   if (st.faulted) banner.textContent = `loop stopped in the safe state: ${st.fault || "fault"} - press "restart the loop"`;
@@ -255,6 +271,141 @@ function showError(msg) {
   el.textContent = msg; el.dataset.count = S.errors.length;
 }
 function note(msg) { document.getElementById("errors").textContent = ""; document.getElementById("rec-info").textContent = msg; }
+
+// ---------------------------------------------------------------- 3 axes: pressing, tissue with depth, cut view
+const FINGER_R_MM = 2.0;
+const LAYER_COLORS = { skin: 0xe8b8a0, fat: 0xf0d060, glandular: 0xe07890 };
+const INCLUSION_COLORS = { carcinoma: 0x902020, carcinoma_high_grade: 0x600000, fibroadenoma: 0x4060c0 };
+// the cut removes the tissue between the viewer (at -y) and the finger: its face, at the
+// finger's y, faces the camera
+const cutPlane = new THREE.Plane(new THREE.Vector3(0, 1, 0), 0);
+renderer.localClippingEnabled = true;
+const bedGroup = new THREE.Group(); scene.add(bedGroup);
+S.nAxes = 2; S.cut = { enabled: false, y_mm: 0 };
+const depthEl = document.getElementById("press-depth"), depthVal = document.getElementById("press-depth-val");
+function pressDepthMm() { return parseFloat(depthEl.value); }
+function setDepth(v) {
+  depthEl.value = Math.max(0, Math.min(20, v)).toFixed(1);
+  depthVal.textContent = `${pressDepthMm().toFixed(1)} mm`;
+  pendingFinger = S.lastState ? S.lastState.intent_position_m.slice() : [0, 0];
+}
+depthEl.addEventListener("input", () => setDepth(pressDepthMm()));
+function setupAxes(n) {
+  S.nAxes = n;
+  document.getElementById("depth-controls").hidden = n !== 3;
+  plate.visible = n !== 3;
+}
+document.addEventListener("keydown", (ev) => {
+  if (S.nAxes !== 3 || ev.target.tagName === "INPUT" || ev.target.tagName === "SELECT") return;
+  if (ev.key === "ArrowDown") { setDepth(pressDepthMm() + 0.5); ev.preventDefault(); }
+  if (ev.key === "ArrowUp") { setDepth(pressDepthMm() - 0.5); ev.preventDefault(); }
+});
+const cutEl = document.getElementById("cut-view");
+cutEl.addEventListener("change", () => { S.cut.enabled = cutEl.checked; rebuildBed(); });
+function bedMaterial(color, cut, opacity) {
+  // cut view: flat, opaque colours, both faces drawn (a clipped box shows its inside as
+  // the cut face: a diagram of the section); otherwise the tissue is a faint
+  // skin-coloured volume and the inclusions show through it
+  if (cut) return new THREE.MeshBasicMaterial({ color, side: THREE.DoubleSide, clippingPlanes: [cutPlane] });
+  return new THREE.MeshStandardMaterial({ color, roughness: 0.9, side: THREE.DoubleSide,
+    transparent: true, opacity, depthWrite: false });
+}
+// the section at the cut: one flat rectangle per layer and an ellipse per inclusion, in
+// the plane y = finger y, facing the viewer (clipped boxes are hollow, so the faces of
+// the section are drawn explicitly; placeCaps moves them with the finger every frame)
+const caps = [];
+function placeCaps(yMm) {
+  for (const c of caps) {
+    if (c.inclusion) {
+      const inc = c.inclusion, q = 1 - ((yMm - inc.center_m[1] * MM) / (inc.semi_axes_m[1] * MM)) ** 2;
+      c.mesh.visible = q > 0;
+      if (q > 0) c.mesh.scale.set(inc.semi_axes_m[0] * MM * Math.sqrt(q), inc.semi_axes_m[2] * MM * Math.sqrt(q), 1);
+      c.mesh.position.y = yMm - 0.05;  // in front of the layers' faces
+    } else {
+      c.mesh.position.y = yMm;
+    }
+  }
+}
+function rebuildBed() {
+  for (const ch of [...bedGroup.children]) { bedGroup.remove(ch); ch.geometry?.dispose(); ch.material?.dispose(); }
+  caps.length = 0;
+  const bed = S.case?.bed;
+  S.cut.layers = 0;
+  if (!bed || S.nAxes !== 3) return;
+  const cut = S.cut.enabled, top = (bed.surface_z_m || 0) * MM;
+  const facing = new THREE.Quaternion().setFromUnitVectors(new THREE.Vector3(0, 0, 1), new THREE.Vector3(0, -1, 0));
+  let z = top;
+  for (const l of bed.layers) {
+    const t = l.thickness_m * MM, color = LAYER_COLORS[l.material] ?? 0xb0a090;
+    const m = new THREE.Mesh(new THREE.BoxGeometry(50, 50, t), bedMaterial(cut ? color : 0xe8b8a0, cut, 0.12));
+    m.position.z = z - t / 2; m.name = `layer:${l.name || l.material}`;
+    bedGroup.add(m);
+    if (cut) {
+      const cap = new THREE.Mesh(new THREE.PlaneGeometry(50, t), new THREE.MeshBasicMaterial({ color, side: THREE.DoubleSide }));
+      cap.quaternion.copy(facing); cap.position.z = z - t / 2; cap.name = `section:${l.name || l.material}`;
+      bedGroup.add(cap); caps.push({ mesh: cap });
+    }
+    z -= t; S.cut.layers++;
+  }
+  for (const inc of bed.inclusions || []) {
+    const color = INCLUSION_COLORS[inc.material] ?? 0xa03030;
+    const m = new THREE.Mesh(new THREE.SphereGeometry(1, 32, 16), bedMaterial(color, cut, 0.8));
+    m.scale.set(inc.semi_axes_m[0] * MM, inc.semi_axes_m[1] * MM, inc.semi_axes_m[2] * MM);
+    m.position.set(inc.center_m[0] * MM, inc.center_m[1] * MM, inc.center_m[2] * MM);
+    m.visible = cut || showLumps.checked; m.name = `inclusion:${inc.name || inc.material}`;
+    bedGroup.add(m);
+    if (cut) {
+      const cap = new THREE.Mesh(new THREE.CircleGeometry(1, 48), new THREE.MeshBasicMaterial({ color, side: THREE.DoubleSide }));
+      cap.quaternion.copy(facing); cap.position.set(inc.center_m[0] * MM, 0, inc.center_m[2] * MM);
+      cap.name = `section:${inc.name || inc.material}`;
+      bedGroup.add(cap); caps.push({ mesh: cap, inclusion: inc });
+    }
+  }
+  if (cut) placeCaps(S.cut.y_mm);
+}
+showLumps.addEventListener("change", () => rebuildBed());
+function showDepth(st) {
+  const lv = document.getElementById("level");
+  lv.textContent = `level: ${st.pressure_level}  indentation ${(st.indentation_m * MM).toFixed(1)} mm  tissue ${((st.reference_force_n || [])[2] || 0).toFixed(2)} N`;
+  lv.dataset.level = st.pressure_level;
+}
+function renderBedEditor() {
+  const box = document.getElementById("bed"); box.textContent = "";
+  const bed = S.case?.bed;
+  if (!bed) return;
+  // edits go to the case in use (the server's echo replaces S.case), never a stale copy
+  const B = () => S.case.bed;
+  const mats = S.init?.materials || Object.keys(LAYER_COLORS);
+  const pick = (value, onChange, cls) => {
+    const sel = document.createElement("select"); if (cls) sel.className = cls;
+    for (const n of mats) { const o = document.createElement("option"); o.value = o.textContent = n; sel.appendChild(o); }
+    sel.value = value; sel.addEventListener("change", () => { onChange(sel.value); sendCase(); });
+    return sel;
+  };
+  const h = document.createElement("div"); h.className = "note";
+  h.textContent = `Tissue with depth (top first, the chest wall below): ${bed.layers.length} layers, ${(bed.inclusions || []).length} inclusions`;
+  box.appendChild(h);
+  bed.layers.forEach((l, k) => {
+    const d = document.createElement("div"); d.className = "layer"; d.dataset.index = k;
+    d.appendChild(document.createTextNode(`${l.name || "layer " + k} `));
+    d.appendChild(num("mm", (l.thickness_m * MM).toFixed(1), 0.5, (v) => { B().layers[k].thickness_m = v / MM; }, "thickness"));
+    if (l.material) d.appendChild(pick(l.material, (v) => { B().layers[k].material = v; }, "material"));
+    box.appendChild(d);
+  });
+  (bed.inclusions || []).forEach((inc, k) => {
+    const I = () => B().inclusions[k];
+    const d = document.createElement("div"); d.className = "inclusion"; d.dataset.index = k;
+    d.appendChild(document.createTextNode(`inclusion ${inc.name || k} `));
+    d.appendChild(num("x mm", (inc.center_m[0] * MM).toFixed(1), 0.5, (v) => { I().center_m[0] = v / MM; }, "cx"));
+    d.appendChild(num("y mm", (inc.center_m[1] * MM).toFixed(1), 0.5, (v) => { I().center_m[1] = v / MM; }, "cy"));
+    d.appendChild(num("depth mm", (-(inc.center_m[2] - (bed.surface_z_m || 0)) * MM).toFixed(1), 0.5,
+      (v) => { I().center_m[2] = (B().surface_z_m || 0) - v / MM; }, "depth"));
+    d.appendChild(num("diameter mm", (2 * inc.semi_axes_m[0] * MM).toFixed(1), 0.5,
+      (v) => { const r = v / (2 * MM); I().semi_axes_m = [r, r, r]; }, "diameter"));
+    if (inc.material) d.appendChild(pick(inc.material, (v) => { I().material = v; }, "material"));
+    box.appendChild(d);
+  });
+}
 
 // ---------------------------------------------------------------- live plots (canvas 2-D)
 const hist = [];  // {t, fx, fy, rx, ry, x, y, ix, iy}
@@ -345,7 +496,7 @@ function newLumpStiffness() {
 let editing = false;
 function setCase(c, mine) {
   S.case = c; rebuildLumps();
-  if (!(editing || mine)) renderEditor();
+  if (!(editing || mine)) { renderEditor(); renderBedEditor(); }
 }
 function sendCase() { send({ type: "set_case", case: S.case }); rebuildLumps(); }
 let caseTimer = null;
