@@ -67,9 +67,12 @@ RM_PAPER, RM_DAMPED, RM_PASSIVITY, RM_COUPLING = range(4)
 # the row of axis 0: one port for all axes)
 # the row CS_PROXY holds the bed's friction proxy (tissue.kernel.bed_contact): its x in
 # the row of axis 0, its y in that of axis 1, 1.0 in that of axis 2 while in contact)
+# the rows CS_GOD and CS_FRICTION hold the god-object g and the friction point p of the
+# lump proxy (tissue.proxy), one coordinate per axis; CS_GOD_LUMP (row of axis 0) 1 + the
+# index of the lump in contact, 0 for none
 CS_FG_PREV, CS_U_PREV, CS_DHAT, CS_X_PREV, CS_VF, CS_STARTED, CS_VR, CS_ENERGY, \
-    CS_PROXY = range(9)
-N_CONTROL_STATE = 9
+    CS_PROXY, CS_GOD, CS_FRICTION, CS_GOD_LUMP = range(12)
+N_CONTROL_STATE = 12
 
 # controller outputs per axis
 CO_VOLT, CO_FG, CO_FD, CO_FR, CO_VEL = range(5)

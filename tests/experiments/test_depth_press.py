@@ -70,3 +70,19 @@ def test_the_deep_inclusion_shows_at_the_deep_level_not_the_light_one():
     assert deep["law_perceptible"] and not light["law_perceptible"]
     for r in res["rows"]:
         assert r["force_n"] > r["reference_force_n"] > 0.0
+
+
+def test_the_third_axis_values_do_not_touch_a_two_axis_run():
+    """The z stage's mass and the z weight compensation are read by 3-axis runs only: a
+    2-axis recording is bit-identical whatever they are (the paper's results unchanged)."""
+    from palpsim.simulate.scenario import default_scenario
+
+    base = preset()
+    other = base.replace(
+        mechanics=base.mechanics.replace(z_stage_mass_kg=7.0),
+        controller=base.controller.replace(z_mass_compensation_kg=3.0))
+    sc = default_scenario()
+    a, b = (simulate(c, 1.5, operator=sc.operator, tissue=sc.tissue, seed=5).channels
+            for c in (base, other))
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)

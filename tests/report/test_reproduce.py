@@ -85,7 +85,8 @@ def test_beyond_the_paper_is_linked_apart_from_the_papers_rows(report):
     for png in re.findall(r"\((figures/[\w.-]+\.png)\)", sub):
         assert (report / "rendering" / png).is_file()
     doc = json.loads((report / "metrics.json").read_text())
-    assert doc["beyond_the_paper"] == {"rendering": "rendering/report.md"}
+    assert doc["beyond_the_paper"] == {"rendering": "rendering/report.md",
+                                       "depth": "depth/report.md"}
     assert {r["experiment"] for r in doc["rows"]} == set(EXPERIMENTS)
     rdoc = json.loads((report / "rendering" / "rendering.json").read_text())
     # every number of the section's table comes from the comparison's rows
@@ -114,6 +115,23 @@ def test_the_progress_covers_the_rendering_comparison(tmp_path, monkeypatch):
 
     monkeypatch.setattr(rendering, "compare", compare)
     reproduce(tmp_path, quick=True, progress=seen.append)
-    assert compared == [0.5]  # one experiment of two parts done
+    assert compared == [pytest.approx(1 / 3)]  # one experiment of three parts done
     assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0)
     assert any(0.5 < f < 1.0 for f in seen)
+
+
+def test_the_z_axis_section_comes_from_the_depth_press(report):
+    """The depth press is a section of its own after the rendering one, linked to its
+    report; its rows' numbers are the depth press' own."""
+    md = (report / "report.md").read_text()
+    head = "## Beyond the paper: the z axis, pressing into tissue with depth"
+    assert head in md and md.index(head) > md.index("## Beyond the paper: lump-rendering")
+    assert "(depth/report.md)" in md and "href='depth/report.md'" in \
+        (report / "index.html").read_text()
+    ddoc = json.loads((report / "depth" / "depth.json").read_text())
+    assert [r["level"] for r in ddoc["rows"]] == ["light", "medium", "deep"]
+    for r in ddoc["rows"]:
+        assert (f"| {r['level']} | {r['indentation_mm']:.1f} | "
+                f"{100 * r['stiffness_contrast']:+.0f} | {100 * r['law_stiffness_contrast']:+.0f}"
+                f" | {'yes' if r['perceptible'] else 'no'} |") in md
+    assert (report / "depth" / "depth_press.png").is_file()

@@ -172,7 +172,8 @@ def test_packed_kernel_equals_python_bit_for_bit():
         for p in rng.uniform(-0.025, 0.025, size=(200, 3)):
             reaction_force(lumps, regions, p[0], p[1], p[2], out)
             np.testing.assert_array_equal(out, t.force_n(p))
-            assert penetration_depth(lumps, p[0], p[1], p[2]) == t.penetration_depth_m(p)
+            assert penetration_depth(lumps, regions, p[0], p[1], p[2]) == \
+                t.penetration_depth_m(p)
 
 
 @settings(max_examples=200, deadline=None)
@@ -183,7 +184,7 @@ def test_packed_kernel_equals_python_on_paper_cases(x, y, z):
         lumps, regions = t.pack()
         reaction_force(lumps, regions, x, y, z, out)
         np.testing.assert_array_equal(out, t.force_n((x, y, z)))
-        assert penetration_depth(lumps, x, y, z) == t.penetration_depth_m((x, y, z))
+        assert penetration_depth(lumps, regions, x, y, z) == t.penetration_depth_m((x, y, z))
 
 
 def test_two_d_point_means_z_zero():

@@ -8,7 +8,14 @@ import math
 import os
 from pathlib import Path
 
-from ..params import RENDERING_METHODS, DeviceConfig, ParameterError, load_config, preset
+from ..params import (
+    RENDERING_METHODS,
+    DeviceConfig,
+    ParameterError,
+    load_config,
+    preset,
+    three_axis,
+)
 
 
 def add_config_argument(p: argparse.ArgumentParser, what: str = "configuration TOML") -> None:
@@ -25,10 +32,24 @@ def add_rendering_argument(p: argparse.ArgumentParser) -> None:
                         "rendering.method; 'palpsim rendering-compare' compares them)")
 
 
+def add_axes_argument(p: argparse.ArgumentParser) -> None:
+    """``--axes 2|3``: 3 adds the z axis (``palpsim.params.three_axis``)."""
+    p.add_argument("--axes", type=int, choices=(2, 3), default=None,
+                   help="3: add the z axis (press into tissue with depth; beyond the paper, "
+                        "docs/depth.md). Default: the configuration's n_axes (2 for the "
+                        "preset)")
+
+
 def config_of(args: argparse.Namespace) -> DeviceConfig:
-    """The configuration ``--config`` names, or the preset (with ``--rendering`` applied)."""
+    """The configuration ``--config`` names, or the preset (with ``--rendering`` and
+    ``--axes`` applied)."""
     path = getattr(args, "config", None)
     cfg = load_config(path) if path else preset()
+    axes = getattr(args, "axes", None)
+    if axes == 3:
+        cfg = three_axis(cfg)
+    elif axes == 2 and cfg.n_axes != 2:
+        raise ParameterError("--axes 2: the configuration has 3 axes (n_axes = 3)")
     method = getattr(args, "rendering", None)
     if method is not None:
         cfg = cfg.replace(rendering=cfg.rendering.replace(method=method))

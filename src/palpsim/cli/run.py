@@ -13,6 +13,7 @@ from pathlib import Path
 from ..params import ParameterError
 from ._common import (
     DURATION_S,
+    add_axes_argument,
     add_backend_arguments,
     add_case_argument,
     add_config_argument,
@@ -172,6 +173,7 @@ def register(subparsers) -> None:
                          "reported includes the rendering method's cost")
     add_config_argument(p)
     add_rendering_argument(p)
+    add_axes_argument(p)
     p.set_defaults(func=cmd_rt_check)
 
     p = subparsers.add_parser("replay", help="plot a recording to a PNG")

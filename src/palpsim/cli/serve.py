@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import sys
 
-from ..params import three_axis
 from ..ui.app import DEFAULT_HOST, DEFAULT_PORT, build_app
 from ._common import (
+    add_axes_argument,
     add_backend_arguments,
     add_config_argument,
     add_rendering_argument,
@@ -38,9 +38,7 @@ def register(subparsers) -> None:
     p.add_argument("--case", default=None, help="tissue case TOML (default: the paper's lump; "
                                                 "with --axes 3 a deep carcinoma in layered "
                                                 "tissue)")
-    p.add_argument("--axes", type=int, choices=(2, 3), default=None,
-                   help="3: add the z axis (press into tissue with depth; beyond the paper). "
-                        "Default: the configuration's n_axes (2 for the preset)")
+    add_axes_argument(p)
     add_backend_arguments(p, port_flag="--device-port")
     p.add_argument("--cases-dir", default="cases", help="server-side case files (default cases/)")
     p.add_argument("--record-dir", default="out/trainer",
@@ -56,11 +54,6 @@ def cmd_serve(args) -> int:
     output_dir(args.record_dir, "--record-dir")
     output_dir(args.cases_dir, "--cases-dir")
     cfg = config_of(args)
-    if args.axes == 3:
-        cfg = three_axis(cfg)
-    elif args.axes == 2 and cfg.n_axes != 2:
-        print("palpsim serve: error: --axes 2 with a 3-axis configuration", file=sys.stderr)
-        return 2
     try:
         web = build_app(host=args.host, token=args.token, config=cfg, case=args.case,
                         cases_dir=args.cases_dir, record_dir=args.record_dir,

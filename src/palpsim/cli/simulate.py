@@ -9,6 +9,7 @@ from pathlib import Path
 from ._common import (
     DURATION_S,
     SEED,
+    add_axes_argument,
     add_config_argument,
     add_rendering_argument,
     bounded,
@@ -21,9 +22,10 @@ def register(sub) -> None:
     p = sub.add_parser("simulate", help="run one closed-loop simulation on the simulated device")
     add_config_argument(p)
     add_rendering_argument(p)
+    add_axes_argument(p)
     p.add_argument("--scenario", metavar="FILE",
                    help="scenario TOML: operator, tissue, reference (default: trace the "
-                        "paper's lump)")
+                        "paper's lump; with --axes 3 press over a deep carcinoma)")
     p.add_argument("--duration", type=bounded(*DURATION_S, low_open=True),
                    metavar="S", help="override the scenario duration")
     p.add_argument("--out", default="out/simulate", metavar="DIR",
@@ -53,7 +55,8 @@ def cmd_simulate(args) -> int:
 
     output_dir(args.out, "--out")
     cfg = config_of(args)
-    sc = load_scenario(args.scenario, cfg.n_axes) if args.scenario else default_scenario()
+    sc = load_scenario(args.scenario, cfg.n_axes) if args.scenario else \
+        default_scenario(cfg.n_axes)
     duration = args.duration if args.duration is not None else sc.duration_s
     if not duration > 0:
         raise ParameterError(f"--duration: must be > 0, got {duration!r}")

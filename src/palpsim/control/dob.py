@@ -67,6 +67,9 @@ from ..layout import (
     CS_DHAT,
     CS_ENERGY,
     CS_FG_PREV,
+    CS_FRICTION,
+    CS_GOD,
+    CS_GOD_LUMP,
     CS_PROXY,
     CS_STARTED,
     CS_U_PREV,
@@ -86,7 +89,8 @@ from ..layout import (
 from ..params import RENDERING_METHODS, DeviceConfig
 from ..plant.hifi import force_range_n, piston_force_n
 from ..plant.sensors import dac_output_v
-from ..tissue.kernel import KIND_BED, L_KIND, NL, NR, bed_contact, contact_force
+from ..tissue.kernel import KIND_BED, L_KIND, L_PROXY, NL, NR, bed_contact, contact_force
+from ..tissue.proxy import proxy_contact
 
 _METHOD_CODES = {"paper": RM_PAPER, "damped": RM_DAMPED, "passivity": RM_PASSIVITY,
                  "coupling": RM_COUPLING}
@@ -151,6 +155,54 @@ def dob_command(cc, cs, ax, j, fd):
     """Valve command deviation from neutral (V) for the demand ``fd`` (N); the caller
     must store the command actually applied in ``cs[ax, CS_U_PREV, j]``."""
     return fd * cc[CC_INV_KPN, j] - cs[ax, CS_DHAT, j]
+
+
+@inline_kernel
+def has_proxy_lumps(lumps):
+    for i in range(lumps.shape[0]):
+        if lumps[i, L_PROXY] > 0.0:
+            return True
+    return False
+
+
+@kernel
+def render_proxy(cs, j, n_axes, lumps, regions, px, py, pz, tissue_out):
+    """Add the force of the proxy lump in contact (palpsim.tissue.proxy; its state in the
+    CS_GOD, CS_FRICTION and CS_GOD_LUMP rows) to ``tissue_out``; returns 1 in contact.
+    The lump in contact keeps its proxy until the finger leaves it; then the first proxy
+    lump the finger is inside takes over."""
+    cur = int(cs[0, CS_GOD_LUMP, j]) - 1
+    gz = cs[2, CS_GOD, j] if n_axes > 2 else 0.0
+    qz = cs[2, CS_FRICTION, j] if n_axes > 2 else 0.0
+    res = (False, 0.0, 0.0, 0.0, px, py, pz, px, py, pz, 1.0, 0.0, 0.0)
+    if cur >= 0:
+        res = proxy_contact(lumps, regions, cur, True, cs[0, CS_GOD, j], cs[1, CS_GOD, j], gz,
+                            cs[0, CS_FRICTION, j], cs[1, CS_FRICTION, j], qz, px, py, pz)
+        if not res[0]:
+            cur = -1
+    if cur < 0:  # free: g holds the finger's last point, where an entry starts from
+        gx, gy = cs[0, CS_GOD, j], cs[1, CS_GOD, j]
+        for i in range(lumps.shape[0]):
+            if lumps[i, L_PROXY] > 0.0:
+                res = proxy_contact(lumps, regions, i, False, gx, gy, gz, 0.0, 0.0, 0.0,
+                                    px, py, pz)
+                if res[0]:
+                    cur = i
+                    break
+    cs[0, CS_GOD_LUMP, j] = cur + 1.0
+    cs[0, CS_GOD, j] = res[4]
+    cs[1, CS_GOD, j] = res[5]
+    cs[0, CS_FRICTION, j] = res[7]
+    cs[1, CS_FRICTION, j] = res[8]
+    if n_axes > 2:
+        cs[2, CS_GOD, j] = res[6]
+        cs[2, CS_FRICTION, j] = res[9]
+    if cur < 0:
+        return 0
+    tissue_out[0] += res[1]
+    tissue_out[1] += res[2]
+    tissue_out[2] += res[3]
+    return 1
 
 
 @inline_kernel
@@ -255,6 +307,9 @@ def controller_ticks(cc, cs, j0, nj, meas, fr_ext, lumps, regions, tissue_out, o
                 cs[ax, CS_ENERGY, j] = 0.0
                 cs[ax, CS_U_PREV, j] = 0.0
                 cs[ax, CS_PROXY, j] = 0.0
+                cs[ax, CS_GOD, j] = 0.0
+                cs[ax, CS_FRICTION, j] = 0.0
+                cs[ax, CS_GOD_LUMP, j] = 0.0
                 cs[ax, CS_FG_PREV, j] = fg
                 # start as if in steady state: fg = Kpn (u + d)
                 cs[ax, CS_DHAT, j] = fg / cc[CC_KPN, j]
@@ -285,6 +340,8 @@ def controller_ticks(cc, cs, j0, nj, meas, fr_ext, lumps, regions, tissue_out, o
             tissue_out[2] = 0.0
         if n_axes == 3 and lumps.shape[0] > 0 and lumps[0, L_KIND] == KIND_BED:
             n_contact += render_bed(cs, j, lumps, regions, px, py, pz, tissue_out)
+        if has_proxy_lumps(lumps):
+            n_contact += render_proxy(cs, j, n_axes, lumps, regions, px, py, pz, tissue_out)
         if method == RM_PASSIVITY:
             passivity_control(cc, cs, j, n_axes, n_contact, meas[i], out[i], tissue_out)
         # pass 2: demand and command

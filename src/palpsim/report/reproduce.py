@@ -125,6 +125,32 @@ def _rendering_part(cfg, quick: bool, out: Path, progress) -> dict[str, Any]:
     return beyond_context(rdoc)
 
 
+def _depth_part(cfg, quick: bool, out: Path) -> dict[str, Any]:
+    """Run ``palpsim depth-press`` (the z axis) into ``out/depth``; the section's context."""
+    from . import depth
+
+    ddoc = depth.compare(quick, cfg)
+    depth.write(ddoc, out / "depth")
+    return {"link": "depth/report.md", "mode": ddoc["mode"],
+            "shows_deep_not_light": ddoc["shows_deep_not_light"],
+            "inclusion": ddoc["inclusion"], "weber_fraction": ddoc["weber_fraction"],
+            "lines": [{"level": r["level"], "indentation": f"{r['indentation_mm']:.1f}",
+                       "contrast": f"{100 * r['stiffness_contrast']:+.0f}",
+                       "law": f"{100 * r['law_stiffness_contrast']:+.0f}",
+                       "shows": "yes" if r["perceptible"] else "no"} for r in ddoc["rows"]]}
+
+
+def _beyond_parts(cfg, quick: bool, out: Path, progress, done: int, n_parts: int):
+    """The parts beyond the paper, each in its own folder: the rendering comparison, then
+    the z axis' depth press (the last two parts of the progress)."""
+    beyond = _rendering_part(cfg, quick, out, lambda f: progress is not None and progress(
+        (done + min(1.0, f)) / n_parts))
+    depth = _depth_part(cfg, quick, out)
+    if progress is not None:
+        progress(1.0)
+    return beyond, depth
+
+
 def beyond_context(rdoc: dict) -> dict[str, Any]:
     """The "Beyond the paper" section: the rendering comparison's headline per method and
     rate (``rendering/report.md`` holds the whole comparison)."""
@@ -190,7 +216,7 @@ def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
     fig_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     results, fig_paths = [], {}
-    n_parts = len(names) + (only is None)  # the rendering comparison is the last part
+    n_parts = len(names) + 2 * (only is None)  # the parts beyond the paper come last
     for i, name in enumerate(names):
         exp = registry.EXPERIMENTS[name]
         sc = exp.quick(cfg) if quick else exp.full(cfg)
@@ -204,15 +230,14 @@ def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
         fig_paths[name] = make_figures(res, fig_dir)
         if progress is not None:
             progress((i + 1) / n_parts)
-    # beyond the paper: the rendering methods compared, in a folder apart
-    beyond = None if only is not None else _rendering_part(
-        cfg, quick, out, lambda f: progress is not None and progress(
-            (len(names) + min(1.0, f)) / n_parts))
+    beyond, depth = (None, None) if only is not None else _beyond_parts(
+        cfg, quick, out, progress, len(names), n_parts)
     meta = {"palpsim_version": __version__, "mode": "quick" if quick else "full",
-            "elapsed_s": time.perf_counter() - t0, "beyond": beyond}
+            "elapsed_s": time.perf_counter() - t0, "beyond": beyond, "depth": depth}
     (out / "config.toml").write_text(dumps_config(cfg), encoding="utf-8")
     doc = {"palpsim_version": __version__, "mode": meta["mode"],
-           "beyond_the_paper": None if beyond is None else {"rendering": beyond["link"]},
+           "beyond_the_paper": None if beyond is None else {"rendering": beyond["link"],
+                                                            "depth": depth["link"]},
            "experiments": names, "elapsed_s": round(meta["elapsed_s"], 3),
            "roles": {res.experiment: roles()[res.experiment] for res in results},
            "rows": [r.to_dict() for res in results for r in res.rows],

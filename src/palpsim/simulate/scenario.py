@@ -2,7 +2,7 @@
 
 ```toml
 duration_s = 8.0
-[operator]            # hold | sinusoid | force_ramp | push_into | trace_circle
+[operator]            # hold | sinusoid | force_ramp | push_into | trace_circle | press
 kind = "trace_circle"
 center_m = [0.0, 0.0]
 radius_m = 0.005
@@ -27,7 +27,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Field
 
-from ..operator import ForceRamp, Hold, Sinusoid, push_into, trace_circle
+from ..operator import ForceRamp, Hold, Press, Sinusoid, push_into, trace_circle
 from ..params import ParameterError
 from ..params.schema import StrictModel, validate
 from ..tissue.schema import CaseSchema
@@ -85,11 +85,26 @@ class TraceCircleSchema(StrictModel):
     approach_s: Annotated[float, Field(ge=0.0, le=3600.0)] = 1.0
 
 
+class PressSchema(StrictModel):
+    """3 axes: press down into a tissue with depth (palpsim.operator.Press)."""
+
+    kind: Literal["press"]
+    position_m: Annotated[list[Length], Field(min_length=2, max_length=2)] = [0.0, 0.0]
+    depths_m: Annotated[list[Annotated[float, Field(gt=0.0, le=0.03)]],
+                        Field(min_length=1, max_length=20)] = [0.0035, 0.0075, 0.014]
+    surface_z_m: Length = 0.0
+    ramp_s: Duration = 2.0
+    hold_s: Duration = 1.0
+    lift_m: Annotated[float, Field(ge=0.0, le=0.02)] = 0.002
+    slide_m: Annotated[float, Field(ge=-0.02, le=0.02)] = 0.0
+
+
 OperatorSchema = Annotated[HoldSchema | SinusoidSchema | ForceRampSchema | PushIntoSchema
-                           | TraceCircleSchema, Field(discriminator="kind")]
+                           | TraceCircleSchema | PressSchema, Field(discriminator="kind")]
 
 _OPERATORS = {"hold": Hold, "sinusoid": Sinusoid, "force_ramp": ForceRamp,
-              "push_into": push_into, "trace_circle": trace_circle}
+              "push_into": push_into, "trace_circle": trace_circle, "press": Press}
+_XY_ONLY = {("press", "position_m")}  # keys that are (x, y) whatever the axes
 
 
 class ReferenceSchema(StrictModel):
@@ -150,7 +165,12 @@ def scenario_from_dict(d: Any, n_axes: int = 2) -> Scenario:
     s = validate(ScenarioSchema, d)
     op = s.operator
     kw = op.model_dump(exclude={"kind"})
+    if op.kind == "press" and n_axes != 3:
+        raise ParameterError("operator.kind: 'press' needs the z axis (n_axes = 3 in the "
+                             "configuration)")
     for k, v in kw.items():
+        if (op.kind, k) in _XY_ONLY or k == "depths_m":
+            continue
         if isinstance(v, list) and len(v) != n_axes:
             raise ParameterError(f"operator.{k}: expected {n_axes} values (one per axis), "
                                  f"got {v!r}")
@@ -183,9 +203,14 @@ def load_scenario(path: str | Path, n_axes: int = 2) -> Scenario:
     return scenario_from_dict(read_toml(path, "scenario"), n_axes)
 
 
-def default_scenario() -> Scenario:
-    """A finger tracing the paper's 2.0 cm lump (Kn = 2 N/mm): the demo."""
-    from ..tissue import paper_lump
+def default_scenario(n_axes: int = 2) -> Scenario:
+    """A finger tracing the paper's 2.0 cm lump (Kn = 2 N/mm): the demo. With 3 axes:
+    three presses (light, medium, deep) over a deep carcinoma (docs/depth.md)."""
+    from ..tissue import depth_case, paper_lump
+
+    if n_axes == 3:
+        op = Press()
+        return Scenario(op.duration_s + 0.5, op, depth_case(), Reference(axes=()))
 
     return Scenario(8.0, trace_circle((0.0, 0.0), 0.006, 3.0, approach_s=1.0), paper_lump(),
                     Reference())

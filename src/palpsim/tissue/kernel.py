@@ -20,6 +20,9 @@ L_KN           normal stiffness Kn (N/m)
 L_KT           tangential stiffness Kt (N/m)
 L_REGION_START index of the lump's first row in ``regions``
 L_REGION_COUNT number of soft regions of the lump (consecutive rows)
+L_MU           friction coefficient of the lump's proxy
+L_PROXY        1.0: the controller renders the lump with a god-object proxy
+               (palpsim.tissue.proxy); 0.0: against the nearest point
 ============== ===========================================================
 
 Soft-region table ``regions``, shape (n_regions, NR):
@@ -71,7 +74,9 @@ L_KN = 8
 L_KT = 9
 L_REGION_START = 10
 L_REGION_COUNT = 11
-NL = 12
+L_MU = 12
+L_PROXY = 13
+NL = 14
 
 # Soft-region table columns.
 R_AX, R_AY, R_AZ = 0, 1, 2
@@ -270,12 +275,17 @@ def contact_force(lumps, regions, x_m, y_m, z_m, vx_m_per_s, vy_m_per_s, vz_m_pe
       lump acts: the proxy splits dl between the lump and kc, so the stiffnesses are in
       series, K kc / (K + kc), and the damper sees the relative velocity
       (v_proxy - v) . n = -Kn / (Kn + kc) (v . n).
+
+    Lumps with a god-object proxy (``L_PROXY``) are skipped: the controller renders them
+    with :func:`palpsim.tissue.proxy.proxy_contact`.
     """
     out[0] = 0.0
     out[1] = 0.0
     out[2] = 0.0
     n_contact = 0
     for i in range(lumps.shape[0]):
+        if lumps[i, L_PROXY] > 0.0:  # rendered by its proxy (palpsim.tissue.proxy)
+            continue
         sd, qx, qy, qz, nx, ny, nz = _closest(lumps, regions, i, x_m, y_m, z_m)
         if sd < 0.0:
             n_contact += 1

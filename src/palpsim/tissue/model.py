@@ -25,6 +25,8 @@ from .kernel import (
     L_AZ,
     L_KN,
     L_KT,
+    L_MU,
+    L_PROXY,
     L_REGION_COUNT,
     L_REGION_START,
     NL,
@@ -127,12 +129,19 @@ class Lump:
         Surface regions with their own Kn; the first matching one wins.
     name : str
         Optional label used in messages and files.
+    friction_coefficient : float
+        mu >= 0 of the lump's friction proxy.
+    proxy : bool
+        Render with a god-object proxy even when Kt = mu = 0 (thin features do not pop
+        through).
 
     Notes
     -----
-    With lr the nearest surface point, dl = lr - l is along n, so Kt only
-    acts through rounding; it matters once lr is a proxy that lags the finger
-    (not implemented).
+    With lr the nearest surface point (the paper's law), dl = lr - l is along n, so Kt
+    only acts through rounding. A lump with Kt > 0, mu > 0 or ``proxy`` is rendered by
+    the controller against a god-object proxy that follows the finger on the surface
+    with friction (:mod:`palpsim.tissue.proxy`): there Kt is felt. The stateless
+    :meth:`force_n` and ``kernel.reaction_force`` stay the nearest-point law.
     """
 
     shape: Shape
@@ -140,12 +149,18 @@ class Lump:
     tangential_stiffness_n_per_m: float = 0.0
     soft_regions: tuple[SoftRegion, ...] = ()
     name: str = ""
+    friction_coefficient: float = 0.0
+    proxy: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.shape, Shape):
             raise ParameterError(f"shape: expected a Shape, got {type(self.shape).__name__}")
         for key in ("normal_stiffness_n_per_m", "tangential_stiffness_n_per_m"):
             object.__setattr__(self, key, _checks.number(key, getattr(self, key), ge=0.0))
+        object.__setattr__(self, "friction_coefficient", _checks.number(
+            "friction_coefficient", self.friction_coefficient, ge=0.0, le=5.0))
+        if not isinstance(self.proxy, bool):
+            raise ParameterError(f"proxy: expected true or false, got {self.proxy!r}")
         regions = tuple(self.soft_regions)
         for j, r in enumerate(regions):
             if not isinstance(r, SoftRegion):
@@ -154,6 +169,12 @@ class Lump:
         object.__setattr__(self, "soft_regions", regions)
         if not isinstance(self.name, str):
             raise ParameterError(f"name: expected a string, got {self.name!r}")
+
+    @property
+    def uses_proxy(self) -> bool:
+        """Whether the controller renders this lump with its god-object proxy."""
+        return bool(self.proxy or self.tangential_stiffness_n_per_m > 0.0
+                    or self.friction_coefficient > 0.0)
 
     def normal_stiffness_at_n_per_m(self, normal: Any) -> float:
         """Kn (N/m) at a surface point of outward normal ``normal`` (soft regions applied)."""
@@ -184,6 +205,10 @@ class Lump:
         d["tangential_stiffness_n_per_m"] = self.tangential_stiffness_n_per_m
         if self.soft_regions:
             d["soft_regions"] = [r.to_dict() for r in self.soft_regions]
+        if self.friction_coefficient:
+            d["friction_coefficient"] = self.friction_coefficient
+        if self.proxy:
+            d["proxy"] = True
         return d
 
 
@@ -304,6 +329,8 @@ class Tissue:
                 g0 += len(grids[i0])
             L[i, L_KN] = lump.normal_stiffness_n_per_m
             L[i, L_KT] = lump.tangential_stiffness_n_per_m
+            L[i, L_MU] = lump.friction_coefficient
+            L[i, L_PROXY] = 1.0 if lump.uses_proxy else 0.0
             L[i, L_REGION_START] = j
             L[i, L_REGION_COUNT] = len(lump.soft_regions)
             for r in lump.soft_regions:
@@ -433,7 +460,8 @@ def _lump_from_schema(d: LumpSchema, where: str) -> Lump:
                               r.half_angle_rad, r.normal_stiffness_n_per_m)
                     for j, r in enumerate(d.soft_regions))
     return _prefixed(where, Lump, shape, d.normal_stiffness_n_per_m,
-                     d.tangential_stiffness_n_per_m, regions, d.name)
+                     d.tangential_stiffness_n_per_m, regions, d.name, d.friction_coefficient,
+                     d.proxy)
 
 
 def load_tissue(path: str | Path) -> Tissue:

@@ -48,6 +48,8 @@ class _LumpBase(StrictModel):
     tangential_stiffness_n_per_m: Stiffness = 0.0
     soft_regions: Annotated[list[SoftRegionSchema], Field(max_length=MAX_SOFT_REGIONS)] = []
     name: Annotated[str, Field(max_length=64)] = ""
+    friction_coefficient: Annotated[float, Field(le=100.0)] = 0.0
+    proxy: bool = False
 
 
 class SphereLump(_LumpBase):

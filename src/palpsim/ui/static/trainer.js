@@ -525,6 +525,8 @@ function renderEditor() {
     }
     d.appendChild(num("Kn N/mm", (l.normal_stiffness_n_per_m / 1000).toFixed(2), 0.1, (v) => { L().normal_stiffness_n_per_m = v * 1000; }, "kn"));
     d.appendChild(num("Kt N/mm", ((l.tangential_stiffness_n_per_m || 0) / 1000).toFixed(2), 0.1, (v) => { L().tangential_stiffness_n_per_m = v * 1000; }, "kt"));
+    // Kt and mu act through the lump's friction proxy (palpsim.tissue.proxy)
+    d.appendChild(num("mu", (l.friction_coefficient || 0).toFixed(2), 0.05, (v) => { L().friction_coefficient = v; }, "mu"));
     (l.soft_regions || []).forEach((sr, j) => {
       const R = () => L().soft_regions[j];
       const s = document.createElement("div"); s.className = "note"; s.textContent = `soft region ${j}: `;
