@@ -9,7 +9,12 @@ from palpsim.ui.protocol import MAX_MESSAGE_CHARS, ProtocolError, RateLimiter, p
 
 def test_valid_finger():
     t, f = parse_message('{"type": "finger", "position_m": [0.01, -0.02], "press_force_n": 2}')
-    assert t == "finger" and f == {"position_m": (0.01, -0.02), "press_force_n": 2.0}
+    assert t == "finger" and f == {"position_m": (0.01, -0.02), "press_force_n": 2.0,
+                                   "press_depth_m": None}
+    t, f = parse_message('{"type": "finger", "position_m": [0, 0], "press_depth_m": 0.012}')
+    assert f["press_depth_m"] == 0.012
+    with pytest.raises(ProtocolError, match="press_depth_m"):
+        parse_message('{"type": "finger", "position_m": [0, 0], "press_depth_m": 0.05}')
 
 
 @pytest.mark.parametrize("text, needle", [
