@@ -86,3 +86,14 @@ def test_the_third_axis_values_do_not_touch_a_two_axis_run():
             for c in (base, other))
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_the_verdict_holds_across_the_assumed_values():
+    """The tissue law shows the deep carcinoma at the deep press and not at the light one
+    with each assumed value (fingertip radius, fat and breast thickness, skin modulus) at
+    either end of its range."""
+    rows = exp.assumption_sensitivity()
+    assert len(rows) == 2 * len(exp.ASSUMED)
+    assert all(r["deep_not_light"] for r in rows), rows
+    radius = [r["contrasts"][2] for r in rows if r["assumption"].startswith("fingertip")]
+    assert radius[0] < radius[1]  # a broader finger reaches deeper

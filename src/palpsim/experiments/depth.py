@@ -147,3 +147,59 @@ def shows_deep_not_light(result: dict) -> bool:
         by.setdefault(r["level"], []).append(r["perceptible"])
     return bool(by.get("deep")) and all(by["deep"]) and bool(by.get("light")) \
         and not any(by["light"])
+
+
+ASSUMED = {
+    # name: (keyword of breast_bed / layer change, low, high); the preset value between
+    "fingertip radius (mm)": ("fingertip_radius_m", 0.006, 0.010),
+    "fat thickness (mm)": ("fat", 0.005, 0.012),
+    "breast thickness (mm)": ("glandular", 0.0205, 0.0405),
+    "skin modulus (x)": ("skin", 0.5, 2.0),
+}
+"""The assumed values of the depth model and the ranges the sensitivity spans (fat and
+glandular: the layer's thickness; the breast thickness is that of the glandular layer,
+so 30-50 mm in all; skin: its modulus times the factor)."""
+
+
+def _bed_with(name: str, value: float, inclusion: Inclusion):
+    from ..tissue.depth import Bed, Layer
+
+    key = ASSUMED[name][0]
+    base = breast_bed((inclusion,))
+    if key == "fingertip_radius_m":
+        return breast_bed((inclusion,), fingertip_radius_m=value)
+    layers = []
+    for layer in base.layers:
+        if layer.name == key and key == "skin":
+            layers.append(Layer(layer.thickness_m, None, layer.modulus_5_pa * value,
+                                layer.modulus_20_pa * value, layer.name))
+        elif layer.name == key:
+            layers.append(Layer(value, layer.material, name=layer.name))
+        else:
+            layers.append(layer)
+    return Bed(tuple(layers), (inclusion,))
+
+
+def assumption_sensitivity(scn: Scenario | None = None) -> list[dict]:
+    """The tissue law's stiffness contrast at the three presses' intended indentations
+    with each assumed value at the ends of its range, the others as in the preset, and
+    whether the verdict is still "deep yes, light no" (the rendered law only: no device,
+    so every row is a few law evaluations)."""
+    scn = scn or Scenario()
+    inc = deep_carcinoma(scn.diameter_m, scn.depth_m)
+    same = Inclusion(inc.center_m, inc.semi_axes_m, "glandular", name="none")
+    rows = []
+    for name, (_key, lo, hi) in ASSUMED.items():
+        for v in (lo, hi):
+            with_inc = Tissue(bed=_bed_with(name, v, inc))
+            without = Tissue(bed=_bed_with(name, v, same))
+            c = [law_stiffness_contrast(with_inc, without, d) for d in scn.depths_m]
+            levels = [with_inc.bed.level(d) for d in scn.depths_m]
+            shown = [perceptible(x) for x in c]
+            ok = all(s for s, lv in zip(shown, levels) if lv == "deep") and \
+                not any(s for s, lv in zip(shown, levels) if lv == "light")
+            shown_v = v if "(x)" in name else 1e3 * (
+                v + 0.0095 if name.startswith("breast") else v)  # total: skin + fat + v
+            rows.append({"assumption": name, "value": shown_v,
+                         "contrasts": c, "levels": levels, "deep_not_light": ok})
+    return rows

@@ -29,6 +29,8 @@ def compare(quick: bool = False, config=None) -> dict[str, Any]:
                          "depth_mm": -1e3 * inc.center_m[2], "material": inc.material},
            "materials": [{"name": k, "e5_kpa": v[0] / 1e3, "e20_kpa": v[1] / 1e3,
                           "source": v[2]} for k, v in MATERIALS.items()],
+           "sensitivity": [{**r, "contrasts_pct": [100 * c for c in r["contrasts"]]}
+                           for r in exp.assumption_sensitivity(scn)],
            "curves": [[{"indentation_mm": (1e3 * p.indentation_m).tolist(),
                         "force_n": p.force_n.tolist()} for p in presses]
                       for presses in res["presses"]]}

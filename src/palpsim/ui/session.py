@@ -40,8 +40,8 @@ edge overshoots the soft limit by about 1 mm (measured: a jump to 20 mm peaked a
 23.04 mm); at this speed the overshoot of the finger-platform mode (about
 v / w_n = 0.05 / 37 = 1.4 mm at most) stays inside the 2 mm edge margin."""
 _PRESS_RAMP_M = 5e-3  # pressing force fades in over this distance from the intent
-LIFT_M = 2e-3  # 3 axes: with no press the finger rests this far above the skin
 # (a shorter ramp is a stiff spring near the intent and makes the finger chatter)
+LIFT_M = 2e-3  # 3 axes: with no press the finger rests this far above the skin
 
 
 class _SwitchableRecorder:
