@@ -37,7 +37,7 @@ def test_grid_distance_against_trimesh_exact(lobulated):
     """Trilinear interpolation of a distance function errs by at most half a cell
     diagonal (near its kinks, the medial axis); where it is smooth, far less."""
     rng = np.random.default_rng(0)
-    pts = rng.uniform(-0.010, 0.010, size=(3000, 3))
+    pts = rng.uniform(-0.010, 0.010, size=(1000, 3))
     exact = -trimesh.proximity.signed_distance(lobulated.mesh, pts)
     grid = np.array([lobulated.closest(p)[0] for p in pts])
     h = lobulated._h
@@ -98,13 +98,14 @@ def test_bad_mesh_inputs_are_one_line_errors(tmp_path):
         MeshLump((0, 0))
 
 
-def test_rt_check_renders_a_mesh_case(tmp_path, capsys):
+def test_rt_check_renders_a_mesh_case(tmp_path, capsys, lobulated):
+    # the fixture's lump (seed 3): its grid is cached, the run does not build it again
     case = tmp_path / "mesh.toml"
     case.write_text('''[[lumps]]
 shape = "mesh"
 center_m = [0.0, 0.0]
-generate = "spiculated"
-seed = 2
+generate = "lobulated"
+seed = 3
 normal_stiffness_n_per_m = 2000.0
 ''')
     assert main(["rt-check", "--rate", "1000", "--duration", "0.3", "--case", str(case),

@@ -64,7 +64,7 @@ def test_pressing_with_the_keys_goes_light_medium_deep(page3):
             pg.keyboard.press("ArrowDown")
         st = _wait(pg, lambda s, t=target_mm: s["press_depth_m"] >= t / 1e3 - 1e-9
                    and s["pressure_level"] != "none", timeout_s=5)
-        pg.wait_for_timeout(1500)  # let the press settle
+        pg.wait_for_timeout(800)  # let the press settle
         st = pg.evaluate("window.__palpsim.lastState")
         seen[st["pressure_level"]] = (st["indentation_m"], st["reference_force_n"][2])
         assert pg.inner_text("#level").startswith(f"level: {st['pressure_level']}")
