@@ -97,3 +97,10 @@ def test_the_verdict_holds_across_the_assumed_values():
     assert all(r["deep_not_light"] for r in rows), rows
     radius = [r["contrasts"][2] for r in rows if r["assumption"].startswith("fingertip")]
     assert radius[0] < radius[1]  # a broader finger reaches deeper
+
+
+def test_the_linear_model_of_a_three_axis_x_axis_carries_the_z_stage():
+    from palpsim.analysis.models import PlantModel
+
+    two, three = PlantModel.from_config(preset()), PlantModel.from_config(three_axis())
+    assert three.mass_kg == pytest.approx(two.mass_kg + three_axis().mechanics.z_stage_mass_kg)

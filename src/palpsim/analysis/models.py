@@ -79,7 +79,8 @@ class PlantModel:
         and piston position ``position_m`` (m, 0 = mid-stroke).
 
         ``grip`` selects the hand holding the platform (force-loop tests) instead of the
-        light fingertip (palpation, the stiffness experiment).
+        light fingertip (palpation, the stiffness experiment). With 3 axes this is an x or
+        y axis, which carries the z stage (``mechanics.z_stage_mass_kg``) as well.
         """
         from ..plant.linearize import linearize
 
@@ -87,8 +88,10 @@ class PlantModel:
             raise ParameterError(f"accel: must be one of {ACCEL_MODES}, got {accel!r}")
         lin = linearize(cfg, force_n, position_m)
         op = cfg.operator
+        z_stage = cfg.mechanics.z_stage_mass_kg if cfg.n_axes == 3 else 0.0
         return cls(lin.time_constant_s, lin.gain_n_per_v, lin.velocity_gain_n_s_per_m,
-                   cfg.mechanics.moving_mass_kg, cfg.mechanics.viscous_damping_n_s_per_m,
+                   cfg.mechanics.moving_mass_kg + z_stage,
+                   cfg.mechanics.viscous_damping_n_s_per_m,
                    op.finger_mass_kg,
                    op.grip_stiffness_n_per_m if grip else op.finger_stiffness_n_per_m,
                    op.grip_damping_n_s_per_m if grip else op.finger_damping_n_s_per_m,
