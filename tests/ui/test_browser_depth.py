@@ -71,15 +71,18 @@ def test_pressing_with_the_keys_goes_light_medium_deep(page3):
     assert list(seen) == ["light", "medium", "deep"]
     (d1, f1), (d2, f2), (d3, f3) = seen.values()
     assert 0 < d1 < d2 < d3 and 0 < f1 < f2 < f3  # deeper presses push back harder
-    for _ in range(40):
-        pg.keyboard.press("ArrowUp")
+    pg.keyboard.press("ArrowUp")  # the up key lifts by 0.5 mm
+    assert pg.evaluate("parseFloat(document.getElementById('press-depth').value)") == \
+        pytest.approx(15.5)
+    pg.fill("#press-depth", "0")  # the slider lifts the finger off the skin
     _wait(pg, lambda s: s["pressure_level"] == "none" and s["press_depth_m"] == 0.0)
 
 
-def _reddish_pixels(pg, color):
+def _pixels_of(pg, *colors):
+    """How many pixels of the view are each colour (one screenshot)."""
     img = np.asarray(Image.open(io.BytesIO(pg.locator("#view").screenshot())).convert("RGB"),
                      dtype=int)
-    return int((np.abs(img - np.array(color)).sum(axis=2) < 60).sum())
+    return [int((np.abs(img - np.array(c)).sum(axis=2) < 60).sum()) for c in colors]
 
 
 def test_cut_view_shows_the_layers_and_the_deep_inclusion(page3):
@@ -88,11 +91,11 @@ def test_cut_view_shows_the_layers_and_the_deep_inclusion(page3):
     pg.wait_for_timeout(300)
     fat = (0xF0, 0xD0, 0x60)
     carcinoma = (0x90, 0x20, 0x20)
-    before_fat, before_inc = _reddish_pixels(pg, fat), _reddish_pixels(pg, carcinoma)
+    before_fat, before_inc = _pixels_of(pg, fat, carcinoma)
     pg.check("#cut-view")
     pg.wait_for_function("window.__palpsim.cut.enabled && window.__palpsim.cut.layers === 3")
     pg.wait_for_timeout(300)
-    after_fat, after_inc = _reddish_pixels(pg, fat), _reddish_pixels(pg, carcinoma)
+    after_fat, after_inc = _pixels_of(pg, fat, carcinoma)
     # the cut face shows the fat layer and the inclusion, hidden without the cut
     assert before_fat == 0 and after_fat > 200
     assert before_inc == 0 and after_inc > 50
