@@ -92,6 +92,20 @@ def server(tmp_path_factory):
     srv.stop()
 
 
+def open_trainer(browser, url: str):
+    """A trainer page at ``url`` once it draws a state and a case; yields it, then closes
+    it and fails the test on any page error (used by the page fixtures)."""
+    pg = browser.new_page(viewport={"width": 1100, "height": 700})
+    errors = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.goto(url)
+    pg.wait_for_function("window.__palpsim && window.__palpsim.lastState && "
+                         "window.__palpsim.case && window.__palpsim.frames > 5", timeout=20000)
+    yield pg
+    pg.close()
+    assert not errors, errors
+
+
 @pytest.fixture(scope="session")
 def server3(tmp_path_factory):
     """``palpsim serve --axes 3``: the z axis and tissue with depth (a deep carcinoma)."""

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import ui_lump_case
+from conftest import open_trainer, ui_lump_case
 from PIL import Image
 
 pytestmark = pytest.mark.browser
@@ -14,15 +14,7 @@ pytestmark = pytest.mark.browser
 
 @pytest.fixture()
 def page(server, browser):
-    pg = browser.new_page(viewport={"width": 1100, "height": 700})
-    errors = []
-    pg.on("pageerror", lambda e: errors.append(str(e)))
-    pg.goto(server.url)
-    pg.wait_for_function("window.__palpsim && window.__palpsim.lastState && "
-                         "window.__palpsim.case && window.__palpsim.frames > 5", timeout=20000)
-    yield pg
-    pg.close()
-    assert not errors, errors
+    yield from open_trainer(browser, server.url)
 
 
 def _state(pg):

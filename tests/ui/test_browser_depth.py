@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import open_trainer
 from PIL import Image
 
 pytestmark = pytest.mark.browser
@@ -14,15 +15,7 @@ pytestmark = pytest.mark.browser
 
 @pytest.fixture()
 def page3(server3, browser):
-    pg = browser.new_page(viewport={"width": 1100, "height": 700})
-    errors = []
-    pg.on("pageerror", lambda e: errors.append(str(e)))
-    pg.goto(server3.url)
-    pg.wait_for_function("window.__palpsim && window.__palpsim.lastState && "
-                         "window.__palpsim.case && window.__palpsim.frames > 5", timeout=20000)
-    yield pg
-    pg.close()
-    assert not errors, errors
+    yield from open_trainer(browser, server3.url)
 
 
 def _wait(pg, pred, timeout_s=10.0):

@@ -109,6 +109,23 @@ def _moduli(where: str, material: str | None, e5: float | None, e20: float | Non
     return m5, m20
 
 
+def _set_moduli(obj: Any, where: str) -> None:
+    """Resolve a layer's or inclusion's material or explicit moduli (frozen dataclass)."""
+    e5, e20 = _moduli(where, obj.material, obj.modulus_5_pa, obj.modulus_20_pa)
+    object.__setattr__(obj, "modulus_5_pa", e5)
+    object.__setattr__(obj, "modulus_20_pa", e20)
+
+
+def _material_fields(obj: Any) -> dict[str, Any]:
+    """The TOML keys of a layer's or inclusion's name and material (or moduli)."""
+    d: dict[str, Any] = {"name": obj.name} if obj.name else {}
+    if obj.material is not None:
+        d["material"] = obj.material
+    else:
+        d.update(modulus_5_pa=obj.modulus_5_pa, modulus_20_pa=obj.modulus_20_pa)
+    return d
+
+
 @dataclass(frozen=True, slots=True)
 class Layer:
     """One layer of the bed, top first: a thickness and a strain-stiffening modulus."""
@@ -123,22 +140,13 @@ class Layer:
         where = f"layer {self.name!r}" if self.name else "layer"
         object.__setattr__(self, "thickness_m", _checks.number(
             f"{where}.thickness_m", self.thickness_m, gt=0.0, le=0.2))
-        e5, e20 = _moduli(where, self.material, self.modulus_5_pa, self.modulus_20_pa)
-        object.__setattr__(self, "modulus_5_pa", e5)
-        object.__setattr__(self, "modulus_20_pa", e20)
+        _set_moduli(self, where)
 
     def modulus_pa(self, strain: float) -> float:
         return _strain_modulus(self.modulus_5_pa, self.modulus_20_pa, strain)
 
     def to_dict(self) -> dict[str, Any]:
-        d: dict[str, Any] = {"thickness_m": self.thickness_m}
-        if self.name:
-            d["name"] = self.name
-        if self.material is not None:
-            d["material"] = self.material
-        else:
-            d.update(modulus_5_pa=self.modulus_5_pa, modulus_20_pa=self.modulus_20_pa)
-        return d
+        return {"thickness_m": self.thickness_m, **_material_fields(self)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,9 +175,7 @@ class Inclusion:
             _checks.number(f"{where}.semi_axes_m[{i}]", v, gt=0.0, le=0.1)
         object.__setattr__(self, "center_m", c)
         object.__setattr__(self, "semi_axes_m", s)
-        e5, e20 = _moduli(where, self.material, self.modulus_5_pa, self.modulus_20_pa)
-        object.__setattr__(self, "modulus_5_pa", e5)
-        object.__setattr__(self, "modulus_20_pa", e20)
+        _set_moduli(self, where)
         object.__setattr__(self, "tether_compliance_m_per_n", _checks.number(
             f"{where}.tether_compliance_m_per_n", self.tether_compliance_m_per_n,
             ge=0.0, le=0.1))
@@ -185,13 +191,7 @@ class Inclusion:
 
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"center_m": list(self.center_m),
-                             "semi_axes_m": list(self.semi_axes_m)}
-        if self.name:
-            d["name"] = self.name
-        if self.material is not None:
-            d["material"] = self.material
-        else:
-            d.update(modulus_5_pa=self.modulus_5_pa, modulus_20_pa=self.modulus_20_pa)
+                             "semi_axes_m": list(self.semi_axes_m), **_material_fields(self)}
         if self.tether_compliance_m_per_n:
             d["tether_compliance_m_per_n"] = self.tether_compliance_m_per_n
         return d
