@@ -10,10 +10,14 @@ This module imports nothing of palpsim.
 
 # ============================================================ plant (plant.hifi)
 # ---- state rows per axis
-X_POS, X_VEL, X_P1, X_SPOOL, X_SPOOL_RATE, X_ACC = range(6)
-N_STATE = 6
+# (the fingertip's position and velocity are states of their own only with the
+# silicone breast model in series, breast_model.contact = "silicone"; with the rigid
+# contact the finger moves with the platform and the kernel writes x and v there)
+X_POS, X_VEL, X_P1, X_SPOOL, X_SPOOL_RATE, X_ACC, X_FINGER_POS, X_FINGER_VEL = range(8)
+N_STATE = 8
 STATE_NAMES = ("position_m", "velocity_m_per_s", "head_pressure_pa", "spool_position",
-               "spool_rate_per_s", "accel_filtered_m_per_s2")
+               "spool_rate_per_s", "accel_filtered_m_per_s2", "finger_position_m",
+               "finger_velocity_m_per_s")
 
 # ---- folded plant constants (rows of the per-variant constant array)
 (PC_A1, PC_A2, PC_AR, PC_HALF_STROKE, PC_V0, PC_RT, PC_PS, PC_P2, PC_PATM, PC_CQ,
@@ -33,8 +37,13 @@ STATE_NAMES = ("position_m", "velocity_m_per_s", "head_pressure_pa", "spool_posi
  # the third axis (n_axes = 3, see docs/depth.md): 1 / mass of an x or y axis, which
  # carries the z cylinder as well; the z axis' force offset with the weight of its
  # moving parts (the kernel puts these in the lanes of those axes; 2 axes never read them)
- PC_INV_MASS_XY3, PC_F_OFF_Z) = range(63)
-N_PLANT_CONSTS = 63
+ PC_INV_MASS_XY3, PC_F_OFF_Z,
+ # the silicone breast model in series (plant.silicone; 0 = the rigid contact): its
+ # tangential stiffness and damping (x, y), normal ones (z, put in the z lane like
+ # PC_F_OFF_Z) and 1 / the fingertip's mass. In series PC_INV_MASS is the platform's
+ # alone and PC_FINGER_MASS is 0 (the force sensor under the silicone reads its force)
+ PC_K_SIL, PC_B_SIL, PC_K_SIL_Z, PC_B_SIL_Z, PC_INV_FINGER_MASS) = range(68)
+N_PLANT_CONSTS = 68
 GRAVITY_M_PER_S2 = 9.80665
 """Standard gravity: the z axis lifts its moving parts against it."""
 

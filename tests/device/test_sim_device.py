@@ -7,7 +7,7 @@ from palpsim.control import ForceController
 from palpsim.device.contract import Command, Device
 from palpsim.device.sim import SimDevice
 from palpsim.operator import Hold
-from palpsim.params import ParameterError, preset
+from palpsim.params import ParameterError, in_series, preset
 from palpsim.simulate.run import simulate
 
 DEVICE_FACTORIES = [lambda: SimDevice(preset(), Hold()), lambda: SimDevice(preset())]
@@ -118,11 +118,12 @@ def test_nan_command_is_refused_not_read_as_closed_loop():
         SimDevice(preset(), seed=-5)
 
 
-def test_optional_force_sensor_reads_the_operator_force():
+@pytest.mark.parametrize("contact", ["rigid", "silicone"])
+def test_optional_force_sensor_reads_the_operator_force(contact):
     """With the force sensor fitted, a gripping hand holding the platform against
     a 1 N generation force reads -1 N on that axis (and the recording of the
-    kernel agrees)."""
-    cfg = preset()
+    kernel agrees), with the finger on the platform or on the silicone."""
+    cfg = preset() if contact == "rigid" else in_series()
     cfg = cfg.replace(sensors=cfg.sensors.replace(force_sensor_noise_n=0.0))
     dev = SimDevice(cfg, Hold(), force_sensor=True)
     ctl = ForceController(cfg)
@@ -146,3 +147,26 @@ def test_truth_intent_follows_a_scripted_operator():
     for _ in range(25):  # 0.125 s: a quarter period, intent at its crest
         dev.write(Command.safe(2, dev.neutral_voltage_v))
     assert dev.truth()["intent_position_m"][0] == pytest.approx(0.005, rel=1e-6)
+
+
+def test_force_sensor_under_the_silicone_follows_the_kernel_tick_by_tick():
+    """The device's sensor read (device.sim.read_sensors) and the kernel's recording
+    (simulate.kernel._record) compute the silicone's force apart: under a moving finger
+    they agree at every tick, and differ from the rigid contact's."""
+    from palpsim.operator import Sinusoid
+
+    op = Sinusoid(amplitude_m=0.004, frequency_hz=3.0, fade_in_s=0.0)
+    out = {}
+    for contact, cfg in (("rigid", preset()), ("silicone", in_series())):
+        cfg = cfg.replace(sensors=cfg.sensors.replace(force_sensor_noise_n=0.0))
+        dev = SimDevice(cfg, op, force_sensor=True)
+        ctl = ForceController(cfg)
+        got = []
+        for _ in range(100):
+            m = dev.read()
+            got.append(m.force_sensor_n.copy())
+            dev.write(ctl.step(m, np.zeros(2)))
+        rec = simulate(cfg, 0.5, op, settle_s=0.0)
+        np.testing.assert_allclose(np.array(got), rec["force_sensor_n"][:100], atol=1e-6)
+        out[contact] = np.array(got)
+    assert np.max(np.abs(out["silicone"] - out["rigid"])) > 0.02

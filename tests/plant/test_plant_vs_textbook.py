@@ -17,7 +17,8 @@ from scipy.integrate import solve_ivp
 
 from palpsim.layout import IN_B, IN_K, IN_X, N_INPUT
 from palpsim.operator import Sinusoid
-from palpsim.params import preset
+from palpsim.params import in_series, preset
+from palpsim.plant.silicone import silicone_contact
 from palpsim.simulate.run import ClosedLoopRun
 
 
@@ -30,7 +31,9 @@ def _phi(r, b, rl):
     return math.sqrt(1.0 - ((rl - b) / (1.0 - b)) ** 2) * (1.0 - r) / (1.0 - rl)
 
 
-def _textbook_rhs(cfg):
+def _textbook_rhs(cfg, silicone=None):
+    """The axis' derivative; with ``silicone`` = (k_s, b_s) the fingertip is a mass of
+    its own on the silicone (two more states, its position and velocity)."""
     c, pn, va, me, op = cfg.cylinder, cfg.pneumatic, cfg.valve, cfg.mechanics, cfg.operator
     a1 = math.pi * c.bore_m ** 2 / 4.0
     ar = math.pi * c.rod_diameter_m ** 2 / 4.0
@@ -41,7 +44,7 @@ def _textbook_rhs(cfg):
           * math.sqrt(va.reference_temperature_k / pn.gas_temperature_k))
     b, rl = va.critical_pressure_ratio, va.laminar_pressure_ratio
     wn = 2.0 * math.pi * va.spool_natural_frequency_hz
-    m = me.moving_mass_kg + op.finger_mass_kg
+    m = me.moving_mass_kg + (0.0 if silicone else op.finger_mass_kg)
     half = c.stroke_m / 2.0
 
     def mdot(pu, pd, opening):  # signed mass flow from pu to pd (kg/s)
@@ -54,7 +57,7 @@ def _textbook_rhs(cfg):
                         / (va.full_scale_voltage_v - va.neutral_voltage_v), -1.0), 1.0)
 
         def f(_t, y):
-            x, v, p1, s, sd = y
+            x, v, p1, s, sd = y[:5]
             xi_t = xi(_t)
             open_in = min(max(s + va.underlap, 0.0), 1.0)
             open_out = min(max(va.underlap - s, 0.0), 1.0)
@@ -66,7 +69,12 @@ def _textbook_rhs(cfg):
             vol = max(v0 + a1 * (half + x), 0.05 * v0)
             dp1 = (rt * (e_in - e_out) - pn.work_exponent * p1 * a1 * v) / vol
             fg = p1 * a1 - pn.rod_pressure_pa * a2 - pn.atmospheric_pressure_pa * ar
-            f_op = kh * (xi_t - x) + bh * (vi - v)
+            if silicone:  # the hand holds the fingertip, the silicone joins it to the platform
+                xf, vf = y[5:]
+                f_op = silicone[0] * (xf - x) + silicone[1] * (vf - v)
+                af = (kh * (xi_t - xf) + bh * (vi - vf) - f_op) / op.finger_mass_kg
+            else:
+                f_op = kh * (xi_t - x) + bh * (vi - v)
             e = me.friction_smoothing_velocity_m_per_s
             sgn = v * (abs(v) + e) / (v * v + e * abs(v) + e * e)  # documented smooth sign
             fc, fs = me.coulomb_friction_n, me.stribeck_friction_n
@@ -77,14 +85,20 @@ def _textbook_rhs(cfg):
                 me.end_stop_damping_n_s_per_m * v if pen != 0.0 else 0.0)
             acc = (fg + f_op - me.viscous_damping_n_s_per_m * v + f_fric + f_stop) / m
             dsd = wn * wn * (s_cmd - s) - 2.0 * va.spool_damping_ratio * wn * sd
-            return [v, acc, dp1, sd, dsd]
+            return [v, acc, dp1, sd, dsd] + ([y[6], af] if silicone else [])
         return f
     return rhs
 
 
-@pytest.mark.parametrize("friction", [True, False])
-def test_compiled_plant_follows_solve_ivp_over_a_chirp_with_a_moving_hand(friction):
+@pytest.mark.parametrize("friction, contact", [(True, "rigid"), (False, "rigid"),
+                                               (True, "silicone")])
+def test_compiled_plant_follows_solve_ivp_over_a_chirp_with_a_moving_hand(friction, contact):
     cfg = preset()
+    silicone = None
+    if contact == "silicone":  # the breast model in series, its stiffness from plant.silicone
+        cfg = in_series(cfg)
+        sil = silicone_contact(cfg.breast_model)
+        silicone = (sil.tangential_stiffness_n_per_m, sil.tangential_damping_n_s_per_m)
     if not friction:
         cfg = cfg.replace(mechanics=cfg.mechanics.replace(coulomb_friction_n=0.0,
                                                           stribeck_friction_n=0.0))
@@ -105,11 +119,11 @@ def test_compiled_plant_follows_solve_ivp_over_a_chirp_with_a_moving_hand(fricti
     run.advance(0, n_ticks, np.zeros((1, n_ticks, run.n_axes * 4)))
     got = run.xs[:, :, 0]
 
-    rhs = _textbook_rhs(cfg)
+    rhs = _textbook_rhs(cfg, silicone)
     volts = chirp(np.arange(n_ticks) * ts)
     for ax in range(cfg.n_axes):
         base = ax * N_INPUT
-        y = list(x0[ax, :5])
+        y = list(x0[ax, :5]) + (list(x0[ax, 6:8]) if silicone else [])
         swing = []
         for k in range(n_ticks):
             xa, xb = inputs[k, base + IN_X], inputs[k + 1, base + IN_X]
@@ -119,7 +133,9 @@ def test_compiled_plant_follows_solve_ivp_over_a_chirp_with_a_moving_hand(fricti
             def xi(t, xa=xa, vi=vi, k=k):
                 return xa + vi * (t - k * ts)
             sol = solve_ivp(rhs(volts[k, ax], xi, vi, kh, bh), (k * ts, (k + 1) * ts), y,
-                            method="LSODA", rtol=1e-10, atol=[1e-12, 1e-10, 1e-4, 1e-10, 1e-7])
+                            method="LSODA", rtol=1e-10,
+                            atol=[1e-12, 1e-10, 1e-4, 1e-10, 1e-7]
+                            + [1e-12, 1e-10] * bool(silicone))
             y = list(sol.y[:, -1])
             swing.append(y[2])
         assert np.ptp(swing) > 3e4  # the chirp moves the head pressure by more than 0.3 bar
@@ -130,3 +146,7 @@ def test_compiled_plant_follows_solve_ivp_over_a_chirp_with_a_moving_hand(fricti
         assert got[ax, 1] == pytest.approx(y[1], abs=5e-6)   # velocity (m/s)
         assert got[ax, 2] == pytest.approx(y[2], abs=2.0)    # head pressure (Pa)
         assert got[ax, 3] == pytest.approx(y[3], abs=1e-7)   # spool
+        if silicone:  # the fingertip; and the silicone is strained (it is in the loop)
+            assert got[ax, 6] == pytest.approx(y[5], abs=1e-7)
+            assert got[ax, 7] == pytest.approx(y[6], abs=5e-6)
+            assert abs(y[5] - y[0]) > 1e-4

@@ -86,7 +86,8 @@ def test_beyond_the_paper_is_linked_apart_from_the_papers_rows(report):
         assert (report / "rendering" / png).is_file()
     doc = json.loads((report / "metrics.json").read_text())
     assert doc["beyond_the_paper"] == {"rendering": "rendering/report.md",
-                                       "depth": "depth/report.md"}
+                                       "depth": "depth/report.md",
+                                       "breast_model": "breast_model/report.md"}
     assert {r["experiment"] for r in doc["rows"]} == set(EXPERIMENTS)
     rdoc = json.loads((report / "rendering" / "rendering.json").read_text())
     # every number of the section's table comes from the comparison's rows
@@ -135,3 +136,23 @@ def test_the_z_axis_section_comes_from_the_depth_press(report):
                 f"{100 * r['stiffness_contrast']:+.0f} | {100 * r['law_stiffness_contrast']:+.0f}"
                 f" | {'yes' if r['perceptible'] else 'no'} |") in md
     assert (report / "depth" / "depth_press.png").is_file()
+
+
+def test_the_breast_model_section_comes_from_the_study(report):
+    """The breast model in series is the last section beyond the paper, linked to its
+    report; its sentences carry the study's own counts and names."""
+    md = (report / "report.md").read_text()
+    head = "## Beyond the paper: the silicone breast model in series"
+    assert head in md and md.index(head) > md.index("## Beyond the paper: the z axis")
+    assert "(breast_model/report.md)" in md and "href='breast_model/report.md'" in \
+        (report / "index.html").read_text()
+    bdoc = json.loads((report / "breast_model" / "breast_model.json").read_text())
+    assert f"- Same calibration: {len(bdoc['changed'])} of {len(bdoc['rows'])} verdicts" in md
+    for r in bdoc["changed"]:
+        assert f"{r['experiment']} {r['setting']} {r['axis']} {r['metric']}: " \
+               f"{r['rigid_verdict']} to {r['silicone_verdict']}" in md
+    f = bdoc["refit"]
+    assert (f"fit {f['fit_holds']}/{f['n_fit']}, predictions "
+            f"{f['predict_holds']}/{f['n_predict']}") in md
+    assert f"at {len(bdoc['grid_all_hold'])} of {len(bdoc['grid'])} assumed silicones" in md
+    assert (report / "breast_model" / "breast_model.png").is_file()

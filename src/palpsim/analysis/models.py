@@ -57,6 +57,9 @@ class PlantModel:
     spool_natural_frequency_hz : valve spool (Hz); 0 leaves the spool out (as in Eq. 1)
     spool_damping_ratio : spool damping ratio (1)
     accel_lag_s : accelerometer first-order lag (s); 0 = ideal accelerometer
+    silicone_stiffness_n_per_m, silicone_damping_n_s_per_m : the silicone breast model
+        in series (plant.silicone; 0 = the rigid contact): the finger's mass then rests
+        on it, two more states (its position and velocity) at the end of the state
     """
 
     time_constant_s: float
@@ -70,6 +73,8 @@ class PlantModel:
     spool_natural_frequency_hz: float = 0.0
     spool_damping_ratio: float = 0.7
     accel_lag_s: float = 0.0
+    silicone_stiffness_n_per_m: float = 0.0
+    silicone_damping_n_s_per_m: float = 0.0
 
     @classmethod
     def from_config(cls, cfg: DeviceConfig, force_n: float = 0.0, grip: bool = False,
@@ -89,6 +94,12 @@ class PlantModel:
         lin = linearize(cfg, force_n, position_m)
         op = cfg.operator
         z_stage = cfg.mechanics.z_stage_mass_kg if cfg.n_axes == 3 else 0.0
+        k_s = b_s = 0.0
+        if cfg.breast_model.contact == "silicone":
+            from ..plant.silicone import silicone_contact
+
+            sil = silicone_contact(cfg.breast_model)
+            k_s, b_s = sil.tangential_stiffness_n_per_m, sil.tangential_damping_n_s_per_m
         return cls(lin.time_constant_s, lin.gain_n_per_v, lin.velocity_gain_n_s_per_m,
                    cfg.mechanics.moving_mass_kg + z_stage,
                    cfg.mechanics.viscous_damping_n_s_per_m,
@@ -97,7 +108,7 @@ class PlantModel:
                    op.grip_damping_n_s_per_m if grip else op.finger_damping_n_s_per_m,
                    cfg.valve.spool_natural_frequency_hz if spool else 0.0,
                    cfg.valve.spool_damping_ratio,
-                   cfg.sensors.accel_lag_s if accel == "lagged" else 0.0)
+                   cfg.sensors.accel_lag_s if accel == "lagged" else 0.0, k_s, b_s)
 
     def scaled(self, gain_ratio: float) -> PlantModel:
         """The same plant with Kp multiplied by ``gain_ratio`` (robustness checks)."""
@@ -106,19 +117,23 @@ class PlantModel:
     def matrices(self):
         """Continuous (A, B, C, D): inputs [u, x_int], outputs [fg, x, a_meas]."""
         tp, kp, kv = self.time_constant_s, self.gain_n_per_v, self.velocity_gain_n_s_per_m
-        mt = self.mass_kg + self.finger_mass_kg
-        bt = self.damping_n_s_per_m + self.finger_damping_n_s_per_m
         kh = self.finger_stiffness_n_per_m
         spool = self.spool_natural_frequency_hz > 0.0
         lag = self.accel_lag_s > 0.0
-        n = 3 + 2 * spool + lag
+        series = self.silicone_stiffness_n_per_m > 0.0
+        n = 3 + 2 * spool + lag + 2 * series
         a = np.zeros((n, n))
         b = np.zeros((n, 2))
         # fg, x, v
         a[0, 0], a[0, 2] = -1 / tp, -kv / tp
         a[1, 2] = 1.0
-        a[2, 0], a[2, 1], a[2, 2] = 1 / mt, -kh / mt, -bt / mt
-        b[2, 1] = kh / mt
+        if series:
+            self._series_rows(a, b, n - 2)
+        else:
+            mt = self.mass_kg + self.finger_mass_kg
+            bt = self.damping_n_s_per_m + self.finger_damping_n_s_per_m
+            a[2, 0], a[2, 1], a[2, 2] = 1 / mt, -kh / mt, -bt / mt
+            b[2, 1] = kh / mt
         if spool:
             wn, z = 2 * math.pi * self.spool_natural_frequency_hz, self.spool_damping_ratio
             a[0, 3] = kp / tp
@@ -133,7 +148,7 @@ class PlantModel:
         c[0, 0] = 1.0
         c[1, 1] = 1.0
         if lag:
-            i = n - 1
+            i = n - 1 - 2 * series
             a[i] = acc_row / self.accel_lag_s
             a[i, i] -= 1 / self.accel_lag_s
             b[i] = acc_d / self.accel_lag_s
@@ -141,6 +156,19 @@ class PlantModel:
         else:
             c[2], d[2] = acc_row, acc_d
         return a, b, c, d
+
+    def _series_rows(self, a, b, i):
+        """Platform and fingertip rows with the silicone in series (fingertip position and
+        velocity at state rows i, i + 1; see plant.silicone)."""
+        m, mh = self.mass_kg, self.finger_mass_kg
+        ks, bs = self.silicone_stiffness_n_per_m, self.silicone_damping_n_s_per_m
+        kh, bh = self.finger_stiffness_n_per_m, self.finger_damping_n_s_per_m
+        a[2, 0], a[2, 1], a[2, 2] = 1 / m, -ks / m, -(self.damping_n_s_per_m + bs) / m
+        a[2, i], a[2, i + 1] = ks / m, bs / m
+        a[i, i + 1] = 1.0
+        a[i + 1, 1], a[i + 1, 2] = ks / mh, bs / mh
+        a[i + 1, i], a[i + 1, i + 1] = -(ks + kh) / mh, -(bs + bh) / mh
+        b[i + 1, 1] = kh / mh
 
     def discrete(self, period_s: float):
         """Exact ZOH discretisation at ``period_s`` (python-control ``StateSpace``)."""

@@ -268,11 +268,17 @@ def contact_operating_point(cfg: DeviceConfig, k_n_per_m: float,
     """(generation force N, piston position m) of the probe in contact at the tap.
 
     The finger's intended position at the tap time is held against the wall through
-    the finger stiffness: depth d = k_h (x_i - x_w) / (k_h + K), force -K d (the
-    device pushes back), position x_w + d.
+    the finger stiffness k_h (in series with the silicone breast model's, if any):
+    depth d = k_h (x_i - x_w) / (k_h + K), force -K d (the device pushes back),
+    position x_w + d.
     """
     sc = ProbeScenario() if scenario is None else scenario
     kh = cfg.operator.finger_stiffness_n_per_m
+    if cfg.breast_model.contact == "silicone":  # the silicone is in series with the finger
+        from ..plant.silicone import silicone_contact
+
+        ks = silicone_contact(cfg.breast_model).tangential_stiffness_n_per_m
+        kh = kh * ks / (kh + ks)
     tau = sc.tap_fraction
     x_i = sc.start_m + sc.depth_m * (1.0 - abs(2.0 * tau - 1.0))
     d = max(0.0, kh * (x_i - sc.wall_position_m) / (kh + k_n_per_m))

@@ -27,6 +27,7 @@ COMMAND_MODULES = [
     "palpsim.cli.commission",
     "palpsim.cli.rendering",
     "palpsim.cli.depth",
+    "palpsim.cli.breast_model",
 ]
 
 

@@ -27,8 +27,11 @@ from ..layout import (
     NZ_FORCE,
     NZ_P1,
     NZ_P2,
+    PC_K_SIL,
     PC_P2,
     X_ACC,
+    X_FINGER_POS,
+    X_FINGER_VEL,
     X_P1,
     X_POS,
     X_SPOOL,
@@ -39,9 +42,11 @@ from ..params import DeviceConfig, ParameterError
 from ..plant.hifi import (
     axis_derivative,
     axis_plant_consts,
+    consts_at,
     generation_force_n,
     plant_consts,
     sensed_contact_force_n,
+    silicone_force_n,
 )
 from ..plant.sensors import (
     accel_reading_m_per_s2,
@@ -84,8 +89,11 @@ def read_sensors(pc_axes, sc, xs, noise, k, inputs, volt, ts, force_sensor, out)
                                 volt[ax], xi, (inputs[1, b + IN_X, 0] - xi) / ts,
                                 inputs[0, b + IN_F, 0], inputs[0, b + IN_K, 0],
                                 inputs[0, b + IN_B, 0])
-            out[4, ax] = force_reading_n(sc, 0, sensed_contact_force_n(pc, 0, d[6], d[1]),
-                                         noise[k, z + NZ_FORCE, 0])
+            f_c = sensed_contact_force_n(pc, 0, d[6], d[1])
+            if pc[PC_K_SIL, 0] > 0.0:  # the sensor under the silicone reads its force
+                f_c = silicone_force_n(consts_at(pc, 0), xs[ax, X_POS, 0], xs[ax, X_VEL, 0],
+                                       xs[ax, X_FINGER_POS, 0], xs[ax, X_FINGER_VEL, 0])
+            out[4, ax] = force_reading_n(sc, 0, f_c, noise[k, z + NZ_FORCE, 0])
         else:
             out[4, ax] = np.nan
 

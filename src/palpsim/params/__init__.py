@@ -3,7 +3,9 @@
 from ._base import ParameterError
 from .io import dumps_config, from_dict, load_config, loads_config, preset, save_config
 from .sets import (
+    CONTACT_MODELS,
     RENDERING_METHODS,
+    BreastModelParams,
     ControllerParams,
     CylinderParams,
     DacParams,
@@ -15,13 +17,15 @@ from .sets import (
     SensorParams,
     ValveParams,
     free_platform,
+    in_series,
     three_axis,
 )
 
 __all__ = [
-    "ParameterError", "ControllerParams", "CylinderParams", "DacParams", "DeviceConfig",
+    "BreastModelParams", "CONTACT_MODELS", "ParameterError", "ControllerParams",
+    "CylinderParams", "DacParams", "DeviceConfig",
     "MechanicsParams", "OperatorParams", "PneumaticParams", "RENDERING_METHODS",
     "RenderingParams", "SensorParams", "ValveParams",
     "dumps_config", "free_platform", "from_dict", "load_config", "loads_config", "preset",
-    "save_config", "three_axis",
+    "save_config", "in_series", "three_axis",
 ]

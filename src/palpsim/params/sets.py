@@ -237,6 +237,37 @@ class RenderingParams(Params):
         300.0, ge=0.0, le=1e5, doc="passivity: the cap of the variable damper alpha")
 
 
+CONTACT_MODELS = ("rigid", "silicone")
+"""How the operator's finger meets the platform (``[breast_model] contact``): ``rigid``
+(the finger's mass moves with the platform, the preset, as calibrated) or ``silicone``
+(the breast model of the paper's Fig. 1b in series: the fingertip's own mass on the
+silicone layer's shear (x, y) and normal (z) stiffness; see docs/breast_model.md)."""
+
+
+@dataclass(frozen=True, slots=True)
+class BreastModelParams(Params):
+    """The silicone breast model between finger and platform (assumed values, with
+    sources in docs/breast_model.md)."""
+
+    contact: str = choice("rigid", CONTACT_MODELS, doc="rigid | silicone")
+    thickness_m: float = spec(0.02, assumed=True, gt=0.0, le=0.2,
+                              doc="silicone under the fingertip")
+    youngs_modulus_pa: float = spec(
+        60e3, assumed=True, gt=0.0, le=1e8,
+        doc="platinum-cure silicone of the Ecoflex 00-30 class (100 % modulus 69 kPa)")
+    poisson_ratio: float = spec(0.49, assumed=True, ge=0.0, lt=0.5,
+                                doc="nearly incompressible elastomer")
+    loss_factor: float = spec(0.1, assumed=True, ge=0.0, le=2.0,
+                              doc="tan delta of the silicone at the reference frequency")
+    loss_reference_hz: float = spec(5.0, assumed=True, gt=0.0, le=1e3,
+                                    doc="frequency at which the viscous damper matches "
+                                        "the loss factor (the palpation and contact band)")
+    preload_force_n: float = spec(2.0, assumed=True, gt=0.0, le=100.0,
+                                  doc="the finger's resting normal force on the model")
+    fingertip_radius_m: float = spec(0.008, assumed=True, gt=0.0, le=0.05,
+                                     doc="radius of the fingertip pad")
+
+
 @dataclass(frozen=True, slots=True)
 class DeviceConfig(Params):
     """A whole configuration: every parameter of the simulated device and controller."""
@@ -251,8 +282,14 @@ class DeviceConfig(Params):
     operator: OperatorParams = field(default_factory=OperatorParams)
     controller: ControllerParams = field(default_factory=ControllerParams)
     rendering: RenderingParams = field(default_factory=RenderingParams)
+    breast_model: BreastModelParams = field(default_factory=BreastModelParams)
 
     def validate(self) -> None:
+        if self.breast_model.contact == "silicone" and self.operator.finger_mass_kg <= 0.0:
+            raise ParameterError(
+                "breast_model.contact: 'silicone' puts the fingertip's own mass on the "
+                "silicone; operator.finger_mass_kg must be > 0, got "
+                f"{self.operator.finger_mass_kg!r}")
         if not self.dac.min_voltage_v <= self.valve.neutral_voltage_v <= self.dac.max_voltage_v:
             raise ParameterError(
                 f"valve.neutral_voltage_v: {self.valve.neutral_voltage_v!r} must lie within "
@@ -284,3 +321,15 @@ def three_axis(config: DeviceConfig | None = None) -> DeviceConfig:
     ct = ct.replace(mass_compensation_kg=ct.mass_compensation_kg
                     + config.mechanics.z_stage_mass_kg)
     return config.replace(n_axes=3, controller=ct)
+
+
+def in_series(config: DeviceConfig | None = None, **breast_model: float) -> DeviceConfig:
+    """``config`` (default: the paper preset) with the silicone breast model between
+    finger and platform (``breast_model.contact = "silicone"``); keyword arguments
+    replace its other values (``thickness_m``, ``youngs_modulus_pa``, ...)."""
+    if config is None:
+        from .io import preset
+
+        config = preset()
+    bm = config.breast_model.replace(contact="silicone", **breast_model)
+    return config.replace(breast_model=bm)

@@ -37,6 +37,8 @@ from ..layout import (
     PC_AF_C4,
     PC_AR,
     PC_B,
+    PC_B_SIL,
+    PC_B_SIL_Z,
     PC_C_STOP,
     PC_CQ,
     PC_DAMP,
@@ -49,11 +51,14 @@ from ..layout import (
     PC_HALF_STROKE,
     PC_INV_1MB,
     PC_INV_1MB2,
+    PC_INV_FINGER_MASS,
     PC_INV_MASS,
     PC_INV_MASS_XY3,
     PC_INV_TAU_ACC,
     PC_INV_VS2,
     PC_INV_VSPAN,
+    PC_K_SIL,
+    PC_K_SIL_Z,
     PC_K_STOP,
     PC_LAM_SLOPE,
     PC_NFC,
@@ -147,11 +152,11 @@ def plant_consts(cfg: DeviceConfig) -> np.ndarray:
     out[PC_INV_VSPAN] = 1.0 / (v.full_scale_voltage_v - v.neutral_voltage_v)
     out[PC_VMIN_DEAD] = 0.05 * max(c.dead_volume_m3 + pn.tube_volume_m3, 1e-9)
     out[PC_F_OFF] = _force_offset_n(cfg)
-    _third_axis_rows(out, me, op)  # below: flow gains RT Cq a and negated copies, folded
+    _third_axis_rows(out, me, op)
+    _series_rows(out, cfg)  # below: flow gains RT Cq a and negated copies, folded
     out[PC_RQ_IN] = out[PC_RT] * out[PC_CQ] * out[PC_A_IN]
     out[PC_RQ_OUT] = out[PC_RT] * out[PC_CQ] * out[PC_A_OUT]
-    out[PC_NRQ_IN] = -out[PC_RQ_IN]
-    out[PC_NRQ_OUT] = -out[PC_RQ_OUT]
+    out[PC_NRQ_IN], out[PC_NRQ_OUT] = -out[PC_RQ_IN], -out[PC_RQ_OUT]
     out[PC_NFC] = -out[PC_FC]
     out[PC_NFS_MINUS_FC] = -out[PC_FS_MINUS_FC]
     out[PC_WORK_A1] = out[PC_A_WORK] * out[PC_A1]
@@ -169,15 +174,44 @@ def _third_axis_rows(out: np.ndarray, me, op) -> None:
     out[PC_F_OFF_Z] = out[PC_F_OFF] + me.moving_mass_kg * GRAVITY_M_PER_S2
 
 
+def _series_rows(out: np.ndarray, cfg: DeviceConfig) -> None:
+    """The silicone breast model in series (plant.silicone): the fingertip's mass leaves
+    the platform's and rests on the silicone; the force sensor reads the silicone."""
+    if cfg.breast_model.contact != "silicone":
+        return
+    from .silicone import silicone_contact
+
+    me, m_h = cfg.mechanics, cfg.operator.finger_mass_kg
+    sil = silicone_contact(cfg.breast_model)
+    out[PC_K_SIL] = sil.tangential_stiffness_n_per_m
+    out[PC_B_SIL] = sil.tangential_damping_n_s_per_m
+    out[PC_K_SIL_Z] = sil.normal_stiffness_n_per_m
+    out[PC_B_SIL_Z] = sil.normal_damping_n_s_per_m
+    out[PC_INV_FINGER_MASS] = 1.0 / m_h
+    out[PC_INV_MASS] = 1.0 / me.moving_mass_kg
+    out[PC_INV_MASS_XY3] = 1.0 / (me.moving_mass_kg + me.z_stage_mass_kg)
+    out[PC_FINGER_MASS] = 0.0
+
+
+@inline_kernel
+def silicone_force_n(pc, x, v, xf, vf):
+    """Force (N) the silicone puts on the platform (constants as a tuple ``pc``) with
+    the platform at (x, v) and the fingertip at (xf, vf)."""
+    return pc[PC_K_SIL] * (xf - x) + pc[PC_B_SIL] * (vf - v)
+
+
 def axis_plant_consts(pc: np.ndarray, n_axes: int) -> np.ndarray:
     """The constants each axis runs with, (n_axes, N_PLANT_CONSTS, n_var) from ``pc``
     (N_PLANT_CONSTS, n_var): with 3 axes, x and y carry the z cylinder (PC_INV_MASS_XY3)
-    and z lifts its moving parts (PC_F_OFF_Z). The compiled kernel puts the same two
+    and z lifts its moving parts (PC_F_OFF_Z) and meets the silicone's normal stiffness
+    (PC_K_SIL_Z, PC_B_SIL_Z). The compiled kernel puts the same two
     rows in its lanes (simulate.kernel._advance_blocks); 2 axes share ``pc`` as is."""
     out = np.repeat(np.asarray(pc, dtype=float)[None], n_axes, axis=0)
     if n_axes == 3:
         out[:2, PC_INV_MASS] = pc[PC_INV_MASS_XY3]
         out[2, PC_F_OFF] = pc[PC_F_OFF_Z]
+        out[2, PC_K_SIL] = pc[PC_K_SIL_Z]
+        out[2, PC_B_SIL] = pc[PC_B_SIL_Z]
     return out
 
 
@@ -271,7 +305,8 @@ def consts_at(pc, j):
             j], pc[36, j], pc[37, j], pc[38, j], pc[39, j], pc[40, j], pc[41, j], pc[42,
             j], pc[43, j], pc[44, j], pc[45, j], pc[46, j], pc[47, j], pc[48, j], pc[49,
             j], pc[50, j], pc[51, j], pc[52, j], pc[53, j], pc[54, j], pc[55, j], pc[56,
-            j], pc[57, j], pc[58, j], pc[59, j], pc[60, j], pc[61, j], pc[62, j])
+            j], pc[57, j], pc[58, j], pc[59, j], pc[60, j], pc[61, j], pc[62, j], pc[63,
+            j], pc[64, j], pc[65, j], pc[66, j], pc[67, j])
 
 
 @inline_kernel

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..params import DeviceConfig
+from ..params import DeviceConfig, ParameterError
 from .linearize import linearize
 
 
@@ -33,6 +33,11 @@ class ReducedAxis:
 
     @classmethod
     def from_config(cls, cfg: DeviceConfig, force_n: float = 0.0, grip: bool = True):
+        if cfg.breast_model.contact != "rigid":
+            raise ParameterError(
+                "reduced plant: breast_model.contact = 'silicone' needs the fingertip as a "
+                "mass of its own, which the 3-state reduced plant does not have; use the "
+                "high-fidelity plant (palpsim.simulate.run)")
         lin = linearize(cfg, force_n)
         op = cfg.operator
         return cls(lin.time_constant_s, lin.gain_n_per_v, lin.velocity_gain_n_s_per_m,

@@ -140,15 +140,39 @@ def _depth_part(cfg, quick: bool, out: Path) -> dict[str, Any]:
                        "shows": "yes" if r["perceptible"] else "no"} for r in ddoc["rows"]]}
 
 
+def _breast_part(cfg, quick: bool, out: Path, progress) -> dict[str, Any]:
+    """Run ``palpsim breast-model`` into ``out/breast_model``; the section's context."""
+    from ..calibration import breast_model
+
+    bdoc = breast_model.study(cfg, quick, progress)
+    breast_model.write(bdoc, out / "breast_model")
+    r = bdoc["refit"]
+    return {"link": "breast_model/report.md", "mode": bdoc["mode"],
+            "modulus_kpa": bdoc["silicone"]["youngs_modulus_pa"] / 1e3,
+            "thickness_mm": 1e3 * bdoc["silicone"]["thickness_m"],
+            "n_rows": len(bdoc["rows"]), "changed": bdoc["changed"], "free_key": bdoc["free_key"],
+            "rigid_free_value": bdoc["rigid_free_value"],
+            "refit_free_value": r["free_values"][bdoc["free_key"]],
+            "fit_holds": r["fit_holds"], "n_fit": r["n_fit"], "predict_holds": r["predict_holds"],
+            "n_predict": r["n_predict"], "failing": r["failing"],
+            "n_grid": len(bdoc["grid"]),
+            "grid_all_hold": [{"modulus_kpa": g["modulus_kpa"], "thickness_mm": g["thickness_mm"]}
+                              for g in bdoc["grid_all_hold"]]}
+
+
 def _beyond_parts(cfg, quick: bool, out: Path, progress, done: int, n_parts: int):
-    """The parts beyond the paper, each in its own folder: the rendering comparison, then
-    the z axis' depth press (the last two parts of the progress)."""
-    beyond = _rendering_part(cfg, quick, out, lambda f: progress is not None and progress(
-        (done + min(1.0, f)) / n_parts))
+    """The parts beyond the paper, each in its own folder: the rendering comparison, the
+    z axis' depth press, then the breast model in series (the last three parts of the
+    progress)."""
+    def part(i):
+        return lambda f: progress is not None and progress((done + i + min(1.0, f)) / n_parts)
+
+    beyond = _rendering_part(cfg, quick, out, part(0))
     depth = _depth_part(cfg, quick, out)
+    breast = _breast_part(cfg, quick, out, part(2))
     if progress is not None:
         progress(1.0)
-    return beyond, depth
+    return beyond, depth, breast
 
 
 def beyond_context(rdoc: dict) -> dict[str, Any]:
@@ -216,7 +240,7 @@ def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
     fig_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     results, fig_paths = [], {}
-    n_parts = len(names) + 2 * (only is None)  # the parts beyond the paper come last
+    n_parts = len(names) + 3 * (only is None)  # the parts beyond the paper come last
     for i, name in enumerate(names):
         exp = registry.EXPERIMENTS[name]
         sc = exp.quick(cfg) if quick else exp.full(cfg)
@@ -230,14 +254,16 @@ def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
         fig_paths[name] = make_figures(res, fig_dir)
         if progress is not None:
             progress((i + 1) / n_parts)
-    beyond, depth = (None, None) if only is not None else _beyond_parts(
+    beyond, depth, breast = (None, None, None) if only is not None else _beyond_parts(
         cfg, quick, out, progress, len(names), n_parts)
     meta = {"palpsim_version": __version__, "mode": "quick" if quick else "full",
-            "elapsed_s": time.perf_counter() - t0, "beyond": beyond, "depth": depth}
+            "elapsed_s": time.perf_counter() - t0, "beyond": beyond, "depth": depth,
+            "breast": breast}
     (out / "config.toml").write_text(dumps_config(cfg), encoding="utf-8")
     doc = {"palpsim_version": __version__, "mode": meta["mode"],
            "beyond_the_paper": None if beyond is None else {"rendering": beyond["link"],
-                                                            "depth": depth["link"]},
+                                                            "depth": depth["link"],
+                                                            "breast_model": breast["link"]},
            "experiments": names, "elapsed_s": round(meta["elapsed_s"], 3),
            "roles": {res.experiment: roles()[res.experiment] for res in results},
            "rows": [r.to_dict() for res in results for r in res.rows],

@@ -59,10 +59,15 @@ from ..layout import (
     PC_AF_C3,
     PC_AF_C4,
     PC_AF_R,
+    PC_B_SIL,
+    PC_B_SIL_Z,
     PC_F_OFF,
     PC_F_OFF_Z,
+    PC_INV_FINGER_MASS,
     PC_INV_MASS,
     PC_INV_MASS_XY3,
+    PC_K_SIL,
+    PC_K_SIL_Z,
     PC_P2,
     PC_SP_DA,
     PC_SP_DB,
@@ -95,6 +100,8 @@ from ..layout import (
     R_VOLT,
     ROD_PRESSURE,
     X_ACC,
+    X_FINGER_POS,
+    X_FINGER_VEL,
     X_P1,
     X_POS,
     X_SPOOL,
@@ -107,6 +114,7 @@ from ..plant.hifi import (
     consts_at,
     generation_force_n,
     sensed_contact_force_n,
+    silicone_force_n,
     spool_command,
 )
 from ..plant.sensors import (
@@ -150,11 +158,12 @@ _W_SMALL = 4  # lanes per block of a single device (one vector; padding lanes id
 # is itself a ``pc`` for consts_at), the state, then what is held over a tick:
 # the spool command; the operator force at x = v = 0 at the tick's start and its
 # change over the tick; finger stiffness and damping; the spool command's terms
-# in the closed-form RK4 of the spool (see plant.hifi.rk4_linear_coefficients).
+# in the closed-form RK4 of the spool (see plant.hifi.rk4_linear_coefficients); the
+# fingertip's position and velocity (the silicone breast model in series only).
 (B_X, B_V, B_P1, B_S, B_SD, B_AF, B_SCMD, B_F0, B_DF, B_KH, B_BH, B_G3, B_G4, B_GS,
- B_GD) = range(N_PLANT_CONSTS, N_PLANT_CONSTS + 15)
+ B_GD, B_XF, B_VF) = range(N_PLANT_CONSTS, N_PLANT_CONSTS + 17)
 B_PC = 0
-N_B = N_PLANT_CONSTS + 15
+N_B = N_PLANT_CONSTS + 17
 
 
 @inline_kernel
@@ -184,6 +193,7 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
     shared_in = inputs.shape[2] == 1
     do_rec = rec.shape[0] > 0
     vb = w // n_axes  # variants per block
+    series = pc[PC_K_SIL, 0] > 0.0  # the silicone in series (simulate.run: all or none)
     ts = cc[CC_TS, 0]
     inv_ts = cc[CC_INV_TS, 0]
     h = ts / substeps
@@ -210,6 +220,8 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
             if n_axes == 3:  # x and y carry the z cylinder; z lifts its moving parts
                 if ax == 2:
                     blk[B_PC + PC_F_OFF, i] = pc[PC_F_OFF_Z, j]
+                    blk[B_PC + PC_K_SIL, i] = pc[PC_K_SIL_Z, j]
+                    blk[B_PC + PC_B_SIL, i] = pc[PC_B_SIL_Z, j]
                 else:
                     blk[B_PC + PC_INV_MASS, i] = pc[PC_INV_MASS_XY3, j]
             blk[B_X, i] = xs[ax, X_POS, j]
@@ -218,6 +230,8 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
             blk[B_S, i] = xs[ax, X_SPOOL, j]
             blk[B_SD, i] = xs[ax, X_SPOOL_RATE, j]
             blk[B_AF, i] = xs[ax, X_ACC, j]
+            blk[B_XF, i] = xs[ax, X_FINGER_POS, j]
+            blk[B_VF, i] = xs[ax, X_FINGER_VEL, j]
         for k in range(n_ticks):
             # ---- controller tick of every variant in the block (sample, compute, hold)
             for jl in range(nvb):
@@ -268,7 +282,10 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
                 for r in range(B_X, N_B):
                     blk[r, pad[i]] = blk[r, 0]
             # ---- plant: RK4 sub-steps with the command held (ZOH)
-            _rk4_block(blk, substeps, h, w)
+            if series:
+                _rk4_block_series(blk, substeps, h, w)
+            else:
+                _rk4_block(blk, substeps, h, w)
         # scatter the states back
         for jl in range(nvb):
             j = j0 + jl
@@ -280,6 +297,9 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
                 xs[ax, X_SPOOL, j] = blk[B_S, i]
                 xs[ax, X_SPOOL_RATE, j] = blk[B_SD, i]
                 xs[ax, X_ACC, j] = blk[B_AF, i]
+                # with the rigid contact the finger moves with the platform
+                xs[ax, X_FINGER_POS, j] = blk[B_XF if series else B_X, i]
+                xs[ax, X_FINGER_VEL, j] = blk[B_VF if series else B_V, i]
 
 
 @kernel
@@ -296,9 +316,17 @@ def _record(rec, r, blk, pc, sc, noise, k, j, jl, vb, meas, ctl_out, volt):
         x = blk[B_X, i]
         v = blk[B_V, i]
         p1 = blk[B_P1, i]
-        d = axis_derivative_c(consts_at(blk, i), x, v, p1, blk[B_S, i], blk[B_SD, i],
-                              blk[B_AF, i], blk[B_SCMD, i], blk[B_F0, i], blk[B_KH, i],
-                              blk[B_BH, i])
+        c = consts_at(blk, i)
+        if c[PC_K_SIL] > 0.0:  # in series: the platform feels the silicone only
+            f0 = silicone_force_n(c, x, v, blk[B_XF, i], blk[B_VF, i])
+            kh = 0.0
+            bh = 0.0
+        else:
+            f0 = blk[B_F0, i]
+            kh = blk[B_KH, i]
+            bh = blk[B_BH, i]
+        d = axis_derivative_c(c, x, v, p1, blk[B_S, i], blk[B_SD, i], blk[B_AF, i],
+                              blk[B_SCMD, i], f0, kh, bh)
         f_op = d[6]
         o = ax * N_REC
         rec[r, o + R_POS, j] = x
@@ -390,6 +418,52 @@ def _rk4_block(blk, substeps, h, w):
                       q1a, q2a, q3a, q4a)
             _lane_end(blk, j, cb, xb, vb, pb, sb, db, eb, h6, v2b, v3b, v4b, a1b, a2b, a3b, a4b,
                       q1b, q2b, q3b, q4b)
+
+
+@inline_kernel
+def _series_rates(c, x, v, p, s, y, w, f_free, kh, bh):
+    """Rates of a lane with the silicone in series: the platform's acceleration and
+    dp1/dt under the silicone's force, and the fingertip's acceleration (the fingertip
+    at position y, velocity w, held by the hand's impedance; see plant.silicone)."""
+    fs = silicone_force_n(c, x, v, y, w)
+    a, q, _f = axis_rates_c(c, x, v, p, s, fs, 0.0, 0.0)
+    g = (f_free - kh * y - bh * w - fs) * c[PC_INV_FINGER_MASS]
+    return a, q, g
+
+
+@inline_kernel
+def _rk4_block_series(blk, substeps, h, w):
+    """:func:`_rk4_block` with the silicone breast model in series: the fingertip's
+    position and velocity are two more RK4 states per lane (one lane after the other;
+    the rigid contact keeps the interleaved fast path)."""
+    hh = 0.5 * h
+    h6 = h / 6.0
+    inv_sub = 1.0 / substeps
+    for sub in range(substeps):
+        f0 = sub * inv_sub
+        f1 = (sub + 0.5) * inv_sub
+        f2 = (sub + 1.0) * inv_sub
+        for i in range(w):
+            c, x0, v0, p0, s0, d0, e0, s2, s3, s4, ff, dff, kh, bh = _lane_start(blk, i, hh)
+            y0 = blk[B_XF, i]
+            w0 = blk[B_VF, i]
+            a1, q1, g1 = _series_rates(c, x0, v0, p0, s0, y0, w0, ff + dff * f0, kh, bh)
+            v2 = v0 + hh * a1
+            w2 = w0 + hh * g1
+            a2, q2, g2 = _series_rates(c, x0 + hh * v0, v2, p0 + hh * q1, s2, y0 + hh * w0, w2,
+                                       ff + dff * f1, kh, bh)
+            v3 = v0 + hh * a2
+            w3 = w0 + hh * g2
+            a3, q3, g3 = _series_rates(c, x0 + hh * v2, v3, p0 + hh * q2, s3, y0 + hh * w2, w3,
+                                       ff + dff * f1, kh, bh)
+            v4 = v0 + h * a3
+            w4 = w0 + h * g3
+            a4, q4, g4 = _series_rates(c, x0 + h * v3, v4, p0 + h * q3, s4, y0 + h * w3, w4,
+                                       ff + dff * f2, kh, bh)
+            _lane_end(blk, i, c, x0, v0, p0, s0, d0, e0, h6, v2, v3, v4, a1, a2, a3, a4,
+                      q1, q2, q3, q4)
+            blk[B_XF, i] = y0 + h6 * (w0 + 2.0 * (w2 + w3) + w4)
+            blk[B_VF, i] = w0 + h6 * (g1 + 2.0 * (g2 + g3) + g4)
 
 
 def scratch(n_axes: int, n_var: int) -> tuple[np.ndarray, ...]:

@@ -25,6 +25,7 @@ from ..layout import (
     PC_A1,
     PC_F_OFF,
     REC_CHANNELS,
+    X_FINGER_POS,
     X_P1,
     X_POS,
     X_SPOOL,
@@ -60,6 +61,7 @@ def _initial_states(pc: np.ndarray, n_axes: int, position_m: np.ndarray,
     ``pc``: head pressure making ``force_n``, valve in flow balance there."""
     xs = np.zeros((n_axes, N_STATE, pc.shape[1]))
     xs[:, X_POS] = np.asarray(position_m, dtype=float).reshape(-1, 1) * np.ones(pc.shape[1])
+    xs[:, X_FINGER_POS] = xs[:, X_POS]  # the silicone (if any) starts relaxed
     for ax, pa in enumerate(axis_plant_consts(pc, n_axes)):  # z holds its own weight
         p1 = (force_n + pa[PC_F_OFF]) / pa[PC_A1]
         xs[ax, X_P1] = p1
@@ -132,6 +134,10 @@ class ClosedLoopRun:
                     (base.n_axes, base.controller.control_period_s, base.controller.plant_step_s):
                 raise ParameterError("simulate_batch: variants must share n_axes,"
                                      " control_period_s and plant_step_s")
+            if c.breast_model.contact != base.breast_model.contact:
+                raise ParameterError("simulate_batch: variants must share breast_model.contact"
+                                     f" (got {base.breast_model.contact!r} and "
+                                     f"{c.breast_model.contact!r})")
         from ..operator import Hold
 
         self.cfg = base

@@ -157,11 +157,15 @@ def stiffness_guard(cfg: DeviceConfig) -> StiffnessGuard:
                 f"Tq = {_ms(c.q_time_constant_s)}, rendering {method}, with this "
                 f"configuration's finger {op.finger_mass_kg:g} kg, "
                 f"{op.finger_stiffness_n_per_m:g} N/m, {op.finger_damping_n_s_per_m:g} N s/m")
+    on_silicone = ", on the silicone breast model" if cfg.breast_model.contact == "silicone" \
+        else ""
+    analysis += on_silicone
     stab_txt = (f"{'simulated' if cfg.rendering.method == 'passivity' else 'linear'} "
                 f"stability limit of this configuration (Ts = {_ms(c.control_period_s)}, "
                 f"Tq = {_ms(c.q_time_constant_s)}, rendering {method}, finger "
                 f"{op.finger_mass_kg:g} kg, {op.finger_stiffness_n_per_m:g} N/m, "
-                f"{op.finger_damping_n_s_per_m:g} N s/m)")
+                f"{op.finger_damping_n_s_per_m:g} N s/m"
+                f"{on_silicone})")
     if k_stab <= cap:
         source = (f"{stab_txt}: {_n_per_mm(k_stab)}; it binds, below the configured cap "
                   f"{_CAP_KEY} = {_n_per_mm(cap)}")
