@@ -1,6 +1,7 @@
 import json
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import h5py
 import numpy as np
@@ -16,6 +17,16 @@ def run_cli(*args):
                           text=True, timeout=300)
 
 
+def cli_here(capsys, *args):
+    """The command in this process (a refusal must be a return code and one line on
+    stderr; an uncaught exception would fail the test): five seconds faster per call
+    than a fresh interpreter. ``run_cli`` keeps the checks of a real process."""
+    capsys.readouterr()
+    rc = main(list(args))
+    out = capsys.readouterr()
+    return SimpleNamespace(returncode=rc, stdout=out.out, stderr=out.err)
+
+
 def test_simulate_writes_recording_and_figure(tmp_path):
     rc = main(["simulate", "--duration", "0.5", "--out", str(tmp_path)])
     assert rc == 0
@@ -26,7 +37,7 @@ def test_simulate_writes_recording_and_figure(tmp_path):
     assert (tmp_path / "figure.png").stat().st_size > 10_000
 
 
-def test_bad_config_is_one_line_no_traceback(tmp_path):
+def test_bad_config_is_one_line_no_traceback(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     for text, key in [("[mechanics]\nmoving_mass_kg = -0.1\n", "mechanics.moving_mass_kg"),
                       ("[valve]\nbogus = 1\n", "valve.bogus"),
@@ -36,7 +47,7 @@ def test_bad_config_is_one_line_no_traceback(tmp_path):
                       ("n_axes = 2.0\n", "n_axes"),
                       ("[sensors]\nseed = 2014.0\n", "sensors.seed")]:
         bad.write_text(text)
-        r = run_cli("simulate", "--config", str(bad), "--out", str(tmp_path / "o"))
+        r = cli_here(capsys, "simulate", "--config", str(bad), "--out", str(tmp_path / "o"))
         assert r.returncode == 2, r.stderr
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and key in lines[0], r.stderr
@@ -52,22 +63,22 @@ def test_bad_bytes_and_seed_are_one_line(tmp_path):
         assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
 
 
-def test_bad_scenario_is_refused(tmp_path):
+def test_bad_scenario_is_refused(tmp_path, capsys):
     sc = tmp_path / "s.toml"
     for text, key in [('operator = 5\n', "operator"),
                       ('[reference]\nkind = "step"\naxes = ["x"]\n', "reference.axes"),
                       ('[operator]\nkind = "hold"\nposition_m = [0.0, 0.0, 0.0, 0.0]\n',
                        "operator.position_m")]:
         sc.write_text(text)
-        r = run_cli("simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"))
+        r = cli_here(capsys, "simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"))
         assert r.returncode == 2 and key in r.stderr and "Traceback" not in r.stderr, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
     sc.write_text('duration_s = 1.0\n[operator]\nkind = "dance"\n')
-    r = run_cli("simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"))
+    r = cli_here(capsys, "simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "operator.kind" in r.stderr and "Traceback" not in r.stderr
     sc.write_text('duration_s = 1.0\n[[tissue.lumps]]\nshape = "sphere"\ncenter_m = [0.2, 0.0]\n'
                   'radius_m = 0.01\nnormal_stiffness_n_per_m = 2000.0\n')
-    r = run_cli("simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"))
+    r = cli_here(capsys, "simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
 
 
@@ -148,7 +159,7 @@ def test_extreme_arguments_are_refused_before_any_work(args, tmp_path):
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
-def test_output_paths_are_checked_before_any_work(tmp_path):
+def test_output_paths_are_checked_before_any_work(tmp_path, capsys):
     f = tmp_path / "afile"
     f.write_text("keep me")
     cases = [(["simulate", "--out", str(f), "--duration", "0.1"], "not a folder"),
@@ -158,7 +169,7 @@ def test_output_paths_are_checked_before_any_work(tmp_path):
              (["replay", str(tmp_path / "none.h5"), "--out", str(tmp_path)], "no such"),
              (["identify", "--make-test-recording", str(tmp_path)], "is a folder")]
     for args, needle in cases:
-        r = run_cli(*args)
+        r = cli_here(capsys, *args)
         assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, \
             (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr

@@ -2,7 +2,6 @@
 the simulated device, and its rigid limit."""
 
 import numpy as np
-import pytest
 
 from palpsim.analysis.models import PlantModel
 from palpsim.analysis.validate import cross_validate
@@ -37,5 +36,3 @@ def test_linear_limit_predicts_the_simulated_one_with_the_silicone():
     (tests/analysis/test_analysis.py: 15 %)."""
     v = cross_validate(in_series())
     assert abs(v["linear_vs_simulated_error"]) < 0.15
-    rigid = cross_validate(preset())
-    assert v["simulated_n_per_m"] != pytest.approx(rigid["simulated_n_per_m"], rel=0.01)

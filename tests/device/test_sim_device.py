@@ -150,9 +150,11 @@ def test_truth_intent_follows_a_scripted_operator():
 
 
 def test_force_sensor_under_the_silicone_follows_the_kernel_tick_by_tick():
-    """The device's sensor read (device.sim.read_sensors) and the kernel's recording
-    (simulate.kernel._record) compute the silicone's force apart: under a moving finger
-    they agree at every tick, and differ from the rigid contact's."""
+    """The device's sensor read (device.sim.read_sensors, from the states the kernel
+    scatters back after each tick) and the kernel's recording (simulate.kernel._record,
+    from its block buffer) reach the silicone's force by two paths (both through
+    plant.hifi.silicone_force_n): under a moving finger they agree at every tick, and
+    differ from the rigid contact's."""
     from palpsim.operator import Sinusoid
 
     op = Sinusoid(amplitude_m=0.004, frequency_hz=3.0, fade_in_s=0.0)

@@ -158,11 +158,13 @@ def test_kernel_tick_equals_plain_rk4_of_the_full_state():
             xi = xa + (xb - xa) * frac
             return np.array(deriv(c, *yy, u, fi + kh * xi + bh * vi, kh, bh)[:6])
 
-        y = x_start[ax].copy()
+        y = x_start[ax, :6].copy()  # the rigid contact: the six states of the platform
         for sub in range(n):
             y, _ = _rk4_direct(lambda yy, stage, sub=sub: f(yy, stage, sub), y, h)
         scale = np.maximum(np.abs(y), [1e-6, 1e-6, 1e3, 1e-3, 1e-1, 1e-3])
-        np.testing.assert_array_less(np.abs(got[ax] - y) / scale, 1e-9)
+        np.testing.assert_array_less(np.abs(got[ax, :6] - y) / scale, 1e-9)
+        # and the finger's rows hold the platform's position and velocity
+        assert (got[ax, 6], got[ax, 7]) == (got[ax, 0], got[ax, 1])
 
 
 def test_consts_at_covers_every_row():

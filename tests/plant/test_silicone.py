@@ -136,3 +136,18 @@ def test_three_axes_press_through_the_silicone_compresses_it_normally():
     assert abs(f_sil) > 0.3  # pressing
     assert squeeze == pytest.approx(f_sil / k_n, rel=0.1)
     assert abs(run.xs[0, X_FINGER_POS, 0] - run.xs[0, X_POS, 0]) < 0.2 * abs(squeeze)
+
+
+def test_a_preload_through_the_whole_layer_is_refused_by_name():
+    bm = preset().breast_model.replace(youngs_modulus_pa=1e3, thickness_m=0.005)
+    with pytest.raises(ParameterError, match="preload_force_n.*thickness_m.*youngs_modulus_pa"):
+        silicone_contact(bm)
+
+
+def test_free_platform_of_a_silicone_device_has_no_contact_left():
+    """Commissioning's hands-off platform (no finger) is valid for a silicone config."""
+    from palpsim.params import free_platform
+
+    cfg = free_platform(in_series())
+    assert cfg.operator.finger_mass_kg == 0.0 and cfg.breast_model.contact == "rigid"
+    assert plant_consts(cfg)[PC_K_SIL] == 0.0

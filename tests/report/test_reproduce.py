@@ -103,6 +103,7 @@ def test_the_progress_covers_the_rendering_comparison(tmp_path, monkeypatch):
     """The bar does not reach 100 % before the comparison (the last part) has run."""
     from palpsim.experiments import registry
     from palpsim.report import rendering
+    from palpsim.report import reproduce as reproduce_module
     from palpsim.report.reproduce import reproduce
 
     monkeypatch.setattr(registry, "EXPERIMENTS",
@@ -115,8 +116,21 @@ def test_the_progress_covers_the_rendering_comparison(tmp_path, monkeypatch):
         return real(*a, **kw)
 
     monkeypatch.setattr(rendering, "compare", compare)
+
+    def breast_part(cfg, quick, out, progress):  # its own study needs every experiment
+        breast.append(seen[-1])
+        progress(0.5)
+        return {"link": "breast_model/report.md", "mode": "quick", "modulus_kpa": 60.0,
+                "thickness_mm": 20.0, "n_rows": 0, "changed": [], "free_key": "k",
+                "rigid_free_value": 1.0, "refit_free_value": 1.0, "fit_holds": 0, "n_fit": 0,
+                "predict_holds": 0, "n_predict": 0, "failing": [], "n_grid": 0,
+                "grid_all_hold": []}
+
+    breast = []
+    monkeypatch.setattr(reproduce_module, "_breast_part", breast_part)
     reproduce(tmp_path, quick=True, progress=seen.append)
-    assert compared == [pytest.approx(1 / 3)]  # one experiment of three parts done
+    assert compared == [pytest.approx(1 / 4)]  # one experiment of four parts done
+    assert breast == [pytest.approx(3 / 4)]  # after the rendering and depth parts
     assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0)
     assert any(0.5 < f < 1.0 for f in seen)
 

@@ -119,6 +119,24 @@ def server3(tmp_path_factory):
     srv.stop()
 
 
+INSTRUCTOR_KEY = "teach-3141"
+
+
+@pytest.fixture(scope="session")
+def server_exam(tmp_path_factory):
+    """``palpsim serve --instructor-key``: an instructor and trainees, blind exams."""
+    srv = Server(tmp_path_factory.mktemp("trainer_exam"), _free_port(),
+                 ("--instructor-key", INSTRUCTOR_KEY))
+    srv.history = srv.recordings_dir / "exams.db"
+    try:
+        srv.start()
+    except BaseException:
+        srv.stop()
+        raise
+    yield srv
+    srv.stop()
+
+
 @pytest.fixture(scope="session")
 def browser():
     # no skip: the browser tests must fail loudly when chromium is missing

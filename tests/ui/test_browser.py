@@ -135,14 +135,16 @@ def test_editing_a_lump_changes_the_force(page):
     _wait_state(page, lambda s: abs(s["reference_force_n"][1]) > 0.3)
     page.wait_for_timeout(800)
     f_before = abs(_state(page)["reference_force_n"][1])
-    cx = page.locator(".lump[data-index='0'] input.cx")
-    cx.fill("14")  # move the lump away (mm), through the editor
-    page.wait_for_function("Math.abs(window.__palpsim.case.lumps[0].center_m[0] - 0.014) < 1e-9")
+    cy = page.locator(".lump[data-index='0'] input.cy")
+    # move the lump away from the finger (mm), through the editor: up by 7 mm (its edge
+    # at 17 mm; the validation keeps edges 5 mm inside the 23 mm limit)
+    cy.fill("7")
+    page.wait_for_function("Math.abs(window.__palpsim.case.lumps[0].center_m[1] - 0.007) < 1e-9")
     page.wait_for_timeout(1200)
     f_after = abs(_state(page)["reference_force_n"][1])
     assert f_after < 0.05 < f_before, (f_before, f_after)
-    page.locator(".lump[data-index='0'] input.cx").fill("0")
-    page.wait_for_function("window.__palpsim.case.lumps[0].center_m[0] === 0")
+    page.locator(".lump[data-index='0'] input.cy").fill("0")
+    page.wait_for_function("window.__palpsim.case.lumps[0].center_m[1] === 0")
     # beyond the stiffness guard: refused with the limit and the reason shown to the user
     cfg = page.evaluate("window.__palpsim.init.config")
     lim = cfg["stiffness_limit_n_per_m"]

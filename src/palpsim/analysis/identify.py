@@ -901,6 +901,10 @@ def simulate_reduced_recording(plant, duration_s: float, period_s: float = 0.005
 
     from ..recording import CHANNELS, Recording
 
+    if plant.silicone_stiffness_n_per_m > 0.0:
+        raise ParameterError("simulate_reduced_recording: the reduced Eq. (1)-(2) plant has a "
+                             "rigid finger contact; the silicone breast model in series needs "
+                             "the high-fidelity plant (palpsim.simulate.run)")
     p = dc_replace(plant, spool_natural_frequency_hz=0.0, accel_lag_s=0.0)
     a, b, _, _ = p.matrices()
     n = int(round(duration_s / period_s))

@@ -24,6 +24,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .._templates import render as render_template
 from ..params import DeviceConfig, in_series, preset
 from ..plant.silicone import silicone_contact
@@ -33,24 +35,36 @@ from .run import predict_rows
 FREE_KEY = "controller.nominal_time_constant_s"
 GRID_MODULUS_PA = (20e3, 60e3, 120e3, 240e3)
 GRID_THICKNESS_M = (0.01, 0.02, 0.04)
-QUICK_GRID = ((20e3,), (0.02,))
+SMALL_STRAIN = 0.2
+"""Indentation over thickness up to which the linear contact at the preload is taken as
+a small-strain model; grid points beyond it are flagged in the report."""
 
 
-def _experiment_rows(cfg: DeviceConfig, quick: bool) -> dict[tuple, dict]:
+def _experiment_rows(cfg: DeviceConfig, quick: bool) -> tuple[dict[tuple, dict], dict]:
+    """The rows of every experiment, and per experiment the largest force (N) the finger
+    puts on the platform in the x-y plane (through the silicone, if any)."""
     from ..experiments import registry
 
-    out = {}
+    out, peaks = {}, {}
     for name, exp in registry.EXPERIMENTS.items():
-        for r in exp.run(exp.quick(cfg) if quick else exp.full(cfg)).rows:
+        res = exp.run(exp.quick(cfg) if quick else exp.full(cfg))
+        for r in res.rows:
             out[(name, r.setting, r.axis, r.metric)] = r.to_dict()
-    return out
+        peaks[name] = max(float(np.max(np.linalg.norm(rec["operator_force_n"][:, :2], axis=1)))
+                          for rec in res.recordings.values())
+    return out, peaks
 
 
-def side_by_side(cfg: DeviceConfig, quick: bool = False) -> list[dict[str, Any]]:
+def side_by_side(cfg: DeviceConfig, quick: bool = False) -> tuple[list[dict], list[dict]]:
     """Step 1: every row of the paper's experiments, rigid (``cfg``) and with the
-    silicone in series (the same values otherwise)."""
-    rigid = _experiment_rows(cfg, quick)
-    sil = _experiment_rows(in_series(cfg, **_breast_values(cfg)), quick)
+    silicone in series (the same values otherwise); and per experiment the largest
+    in-plane force through the silicone over the preload (the friction coefficient the
+    finger needs to stick, which the model assumes)."""
+    rigid, _ = _experiment_rows(cfg, quick)
+    sil, peaks = _experiment_rows(in_series(cfg, **_breast_values(cfg)), quick)
+    f0 = cfg.breast_model.preload_force_n
+    stick = [{"experiment": k, "peak_force_n": v, "needed_friction": v / f0}
+             for k, v in peaks.items()]
     rows = []
     for key, r in rigid.items():
         s = sil[key]
@@ -59,7 +73,7 @@ def side_by_side(cfg: DeviceConfig, quick: bool = False) -> list[dict[str, Any]]
                      "rigid": r["value"], "silicone": s["value"],
                      "rigid_verdict": r["verdict"], "silicone_verdict": s["verdict"],
                      "verdict_changed": r["verdict"] != s["verdict"]})
-    return rows
+    return rows, stick
 
 
 def _breast_values(cfg: DeviceConfig) -> dict[str, float]:
@@ -74,7 +88,11 @@ def recalibrated(cfg: DeviceConfig, targets, seed: int) -> dict[str, Any]:
     fitted = targets.configure(cfg, fr.values)
     fit_rows, pred_rows = predict_rows(fitted, targets)
     sil = silicone_contact(cfg.breast_model)
+    strain = sil.indentation_m / cfg.breast_model.thickness_m
     return {"modulus_kpa": cfg.breast_model.youngs_modulus_pa / 1e3,
+            "indentation_over_thickness": strain,
+            "contact_radius_over_thickness": sil.contact_radius_m / cfg.breast_model.thickness_m,
+            "small_strain": strain <= SMALL_STRAIN,
             "thickness_mm": cfg.breast_model.thickness_m * 1e3,
             "tangential_stiffness_n_per_m": sil.tangential_stiffness_n_per_m,
             "normal_stiffness_n_per_m": sil.normal_stiffness_n_per_m,
@@ -97,14 +115,16 @@ def study(cfg: DeviceConfig | None = None, quick: bool = False,
     base = base.replace(breast_model=base.breast_model.replace(contact="rigid"))
     targets = load_targets()
     sil = in_series(base, **_breast_values(base))
-    mods, thick = QUICK_GRID if quick else (GRID_MODULUS_PA, GRID_THICKNESS_M)
+    bm = base.breast_model  # quick: only the configuration's own silicone
+    mods, thick = ((bm.youngs_modulus_pa,), (bm.thickness_m,)) if quick else \
+        (GRID_MODULUS_PA, GRID_THICKNESS_M)
     steps = 2 + len(mods) * len(thick)
 
     def tick(i):
         if progress is not None:
             progress(i / steps)
 
-    rows = side_by_side(base, quick)
+    rows, stick = side_by_side(base, quick)
     tick(1)
     refit = recalibrated(sil, targets, targets.seed)
     refit_cfg = targets.configure(sil, refit["free_values"])
@@ -127,7 +147,8 @@ def study(cfg: DeviceConfig | None = None, quick: bool = False,
             "finger": {"mass_kg": base.operator.finger_mass_kg,
                        "stiffness_n_per_m": base.operator.finger_stiffness_n_per_m,
                        "grip_stiffness_n_per_m": base.operator.grip_stiffness_n_per_m},
-            "rows": rows, "changed": changed, "refit": refit, "limits": limits,
+            "rows": rows, "changed": changed, "stick": stick, "small_strain": SMALL_STRAIN,
+            "refit": refit, "limits": limits,
             "grid": grid, "grid_all_hold": [g for g in grid if not g["failing"]]}
 
 

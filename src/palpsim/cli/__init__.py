@@ -28,6 +28,7 @@ COMMAND_MODULES = [
     "palpsim.cli.rendering",
     "palpsim.cli.depth",
     "palpsim.cli.breast_model",
+    "palpsim.cli.exam",
 ]
 
 

@@ -9,18 +9,18 @@ from ._common import add_config_argument, config_of, exclusive, output_dir
 
 
 def register(sub) -> None:
-    p = sub.add_parser(
-        "breast-model",
-        help="put the silicone breast model between finger and platform: the paper's "
-             "experiments rigid against silicone, the calibration refitted with it, and "
-             "both over the assumed modulus and thickness (beyond the paper)")
+    text = ("put the silicone breast model between finger and platform: the paper's "
+            "experiments rigid against silicone, the calibration refitted with it, and "
+            "both over the assumed modulus and thickness (beyond the paper)")
+    p = sub.add_parser("breast-model", help=text, description=text[0].upper() + text[1:])
     p.add_argument("--out", default="out/breast_model", metavar="DIR",
                    help="output folder for report.md, breast_model.json, breast_model.png "
                         "(default: %(default)s)")
     p.add_argument("--quick", action="store_true",
                    help="short experiment scenarios and one assumed silicone (smoke check)")
     p.add_argument("--json", action="store_true",
-                   help='print {"changed": [...], "refit": {...}, "grid": [...]} on stdout')
+                   help="print the study as JSON on stdout (free_key, rigid_free_value, "
+                        "silicone, changed, stick, refit, limits, grid)")
     add_config_argument(p, "configuration TOML; its [breast_model] values are the silicone's "
                            "(default: the paper preset)")
     p.set_defaults(func=cmd_breast_model)
@@ -36,7 +36,8 @@ def cmd_breast_model(args) -> int:
         doc = study(cfg, args.quick, progress=bar)
         report = write(doc, out)
     if args.json:
-        keep = ("free_key", "rigid_free_value", "silicone", "changed", "refit", "limits", "grid")
+        keep = ("free_key", "rigid_free_value", "silicone", "changed", "stick", "refit",
+                "limits", "grid")
         print(json.dumps({k: doc[k] for k in keep}, indent=1))
         return 0
     print(f"same calibration: the silicone changes {len(doc['changed'])} of {len(doc['rows'])} "
@@ -48,6 +49,11 @@ def cmd_breast_model(args) -> int:
           f"{r['free_values'][doc['free_key']]:.4g}): fit {r['fit_holds']}/{r['n_fit']}, "
           f"predictions {r['predict_holds']}/{r['n_predict']}"
           + (f" (failing: {', '.join(r['failing'])})" if r["failing"] else ""))
+    for g in doc["grid"]:
+        print(f"  silicone {g['modulus_kpa']:g} kPa, {g['thickness_mm']:g} mm: fit "
+              f"{g['fit_holds']}/{g['n_fit']}, predictions {g['predict_holds']}/"
+              f"{g['n_predict']}" + (f" (failing: {', '.join(g['failing'])})"
+                                     if g["failing"] else ""))
     print(f"every target holds after the refit at {len(doc['grid_all_hold'])} of "
           f"{len(doc['grid'])} assumed silicones")
     print(f"report: {report}")

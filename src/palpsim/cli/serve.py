@@ -43,6 +43,13 @@ def register(subparsers) -> None:
     p.add_argument("--cases-dir", default="cases", help="server-side case files (default cases/)")
     p.add_argument("--record-dir", default="out/trainer",
                    help="where recordings go (default out/trainer/)")
+    p.add_argument("--instructor-key", default=None, metavar="KEY",
+                   help="with it, the page opened with ?instructor=KEY is the instructor's "
+                        "(edits and assigns cases, sees the truth during exams) and every "
+                        "other page a trainee's; without it every page may edit cases, "
+                        "except during an exam")
+    p.add_argument("--history", default=None, metavar="FILE",
+                   help="exam history database (default RECORD_DIR/exams.db)")
     p.set_defaults(func=cmd_serve)
 
 
@@ -57,13 +64,17 @@ def cmd_serve(args) -> int:
     try:
         web = build_app(host=args.host, token=args.token, config=cfg, case=args.case,
                         cases_dir=args.cases_dir, record_dir=args.record_dir,
-                        backend=args.backend, **backend_of(args))
+                        backend=args.backend, instructor_key=args.instructor_key,
+                        history_path=args.history, **backend_of(args))
     except NodeModulesMissing as exc:
         print(f"palpsim serve: error: {exc}", file=sys.stderr)
         return 2
     shown = f"[{args.host}]" if ":" in args.host else args.host
     url = f"http://{shown}:{args.port}/" + (f"?token={args.token}" if args.token else "")
     print(f"palpsim trainer: {url}", flush=True)
+    if args.instructor_key:
+        sep = "&" if args.token else "?"
+        print(f"  instructor: {url}{sep}instructor={args.instructor_key}", flush=True)
     s = web.session
     print(f"  ran by: device {type(s.device).__name__}, controller "
           f"{type(s.controller).__name__}, supervisor {type(s.supervisor).__name__}", flush=True)

@@ -218,6 +218,9 @@ class SimDevice:
             "velocity_m_per_s": xs[:, X_VEL].copy(),
             "head_pressure_pa": xs[:, X_P1].copy(),
             "spool_position": xs[:, X_SPOOL].copy(),
+            # the fingertip (with the rigid contact: the platform's position and velocity)
+            "finger_position_m": xs[:, X_FINGER_POS].copy(),
+            "finger_velocity_m_per_s": xs[:, X_FINGER_VEL].copy(),
             "generation_force_n": np.array([generation_force_n(self._pc, 0, p)
                                             for p in xs[:, X_P1]]),
             "intent_position_m": self._intent_position_m(),

@@ -1,7 +1,9 @@
 """Simulated operators: a fingertip impedance driven by an intended trajectory.
 
-The finger rests on the breast model on the platform, so its mass moves with
-the platform (it is added to the moving mass in the plant). It pushes with
+The finger rests on the breast model on the platform. With the rigid contact (the
+preset) its mass moves with the platform (it is added to the moving mass in the
+plant); with the silicone breast model in series it is a mass of its own on the
+silicone (docs/breast_model.md). It pushes with
 
     f_op = f_int + k_h (x_int - x) + b_h (v_int - v)
 

@@ -302,7 +302,8 @@ def free_platform(config: DeviceConfig) -> DeviceConfig:
     device reads the operator section; the controller does not."""
     op = config.operator.replace(finger_mass_kg=0.0, finger_stiffness_n_per_m=0.0,
                                  finger_damping_n_s_per_m=0.0)
-    return config.replace(operator=op)
+    # no finger, so nothing rests on the silicone either: the contact is moot
+    return config.replace(operator=op, breast_model=config.breast_model.replace(contact="rigid"))
 
 
 def three_axis(config: DeviceConfig | None = None) -> DeviceConfig:

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 from scipy.optimize import brentq
 
+from ..params import ParameterError
 from ..params.sets import BreastModelParams
 
 # Dimitriadis et al. (2002), Biophys. J. 82, eq. 12: bonded sample, nu = 0.5
@@ -66,6 +67,12 @@ def hertz_layer_force_n(bm: BreastModelParams, indentation_m: float) -> float:
 def silicone_contact(bm: BreastModelParams) -> SiliconeContact:
     """Stiffness and damping of the fingertip on the silicone at ``bm.preload_force_n``."""
     f0, r, h = bm.preload_force_n, bm.fingertip_radius_m, bm.thickness_m
+    if hertz_layer_force_n(bm, h) < f0:
+        raise ParameterError(
+            f"breast_model: the {f0:g} N preload (preload_force_n) would press the fingertip "
+            f"through the whole {h * 1e3:g} mm silicone (thickness_m) of "
+            f"{bm.youngs_modulus_pa / 1e3:g} kPa (youngs_modulus_pa): a stiffer or thicker "
+            "silicone, or a lighter preload")
     d0 = brentq(lambda d: hertz_layer_force_n(bm, d) - f0, 1e-12, h, xtol=1e-15, rtol=1e-12)
     step = 1e-4 * d0
     k_n = (hertz_layer_force_n(bm, d0 + step) - hertz_layer_force_n(bm, d0 - step)) / (2 * step)

@@ -169,6 +169,7 @@ def _beyond_parts(cfg, quick: bool, out: Path, progress, done: int, n_parts: int
 
     beyond = _rendering_part(cfg, quick, out, part(0))
     depth = _depth_part(cfg, quick, out)
+    part(1)(1.0)
     breast = _breast_part(cfg, quick, out, part(2))
     if progress is not None:
         progress(1.0)

@@ -23,7 +23,9 @@ strict default of 10 periods."""
 
 def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None,
               case: str | Path | None = None, cases_dir: str | Path = "cases",
-              record_dir: str | Path = "out/trainer", backend: str = "sim", **backend_kw):
+              record_dir: str | Path = "out/trainer", backend: str = "sim",
+              instructor_key: str | None = None, history_path: str | Path | None = None,
+              **backend_kw):
     """The session and the web app, validated; the loop starts with the server.
 
     The stiffness guard is computed here, once, for ``config`` and each rendering
@@ -71,4 +73,5 @@ def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None
             notices.append(f"The default case (the paper's lump) was not loaded: {exc}. "
                            "The trainer starts with no lump; add one below the limit.")
     return TrainerApp(session, token=token, cases_dir=cases_dir, recordings_dir=record_dir,
-                      notices=notices)
+                      notices=notices, instructor_key=instructor_key,
+                      history_path=history_path)

@@ -105,15 +105,47 @@ class SetRendering(StrictModel):
     method: Literal[RENDERING_METHODS]  # type: ignore[valid-type]
 
 
+TraineeName = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9 _.-]{0,39}$")]
+"""A trainee's name: letters, digits, spaces, '_', '-', '.', at most 40."""
+
+
+class StartExam(StrictModel):
+    """Start a blind exam: on the saved case ``case`` (assigned by the instructor) or on
+    a generated one (``difficulty``, ``seed``)."""
+    type: Literal["start_exam"]
+    trainee: TraineeName
+    case: CaseName | None = None
+    difficulty: Literal["easy", "medium", "hard"] | None = None
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] | None = None
+
+
+class PlaceMarker(StrictModel):
+    type: Literal["place_marker"]
+    position_m: Annotated[list[Coordinate], Field(min_length=2, max_length=2)]
+    radius_m: Annotated[float, Field(gt=0.0, le=0.05)] | None = None
+    hardness: Literal["soft", "firm", "hard"] | None = None
+
+
+class RemoveMarker(StrictModel):
+    type: Literal["remove_marker"]
+    index: Annotated[int, Field(ge=0, le=99)]
+
+
+class FinishExam(StrictModel):
+    type: Literal["finish_exam"]
+
+
 class ClientStats(StrictModel):
     type: Literal["client_stats"]
     fps: Annotated[float, Field(ge=0.0, le=1000.0)]
 
 
 _MESSAGES = (Ping, Finger, SetCase, LoadCaseToml, GetCaseToml, SaveCase, LoadCase, ListCases,
-             Record, Reset, SetRendering, ClientStats)
+             Record, Reset, SetRendering, ClientStats, StartExam, PlaceMarker, RemoveMarker,
+             FinishExam)
 Message = Annotated[Ping | Finger | SetCase | LoadCaseToml | GetCaseToml | SaveCase | LoadCase
-                    | ListCases | Record | Reset | SetRendering | ClientStats,
+                    | ListCases | Record | Reset | SetRendering | ClientStats | StartExam
+                    | PlaceMarker | RemoveMarker | FinishExam,
                     Field(discriminator="type")]
 _ADAPTER = TypeAdapter(Message)
 MESSAGE_TYPES: tuple[str, ...] = tuple(m.model_fields["type"].annotation.__args__[0]

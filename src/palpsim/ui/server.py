@@ -73,6 +73,21 @@ def find_node_modules(start: Path | None = None) -> Path:
         f"{candidates[0].parent} and the palpsim checkout): {NPM_HINT}")
 
 
+CASE_EDITS = ("set_case", "load_case_toml", "save_case", "load_case")
+"""Messages that change or store the case: the instructor's (or anyone's without an
+instructor key), never during an exam."""
+EXAM_MESSAGES = ("start_exam", "place_marker", "remove_marker", "finish_exam")
+
+
+def _finite_tree(v: Any) -> Any:
+    """:func:`_finite` through dicts and lists (scores hold None for n/a)."""
+    if isinstance(v, dict):
+        return {k: _finite_tree(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite_tree(x) for x in v]
+    return _finite(v)
+
+
 def _finite(v: Any) -> Any:
     """JSON-safe: numpy to lists, non-finite floats to None (JSON has no NaN)."""
     if hasattr(v, "tolist"):
@@ -90,6 +105,7 @@ class _Client:
         self.id = n
         self.outbox: asyncio.Queue[str] = asyncio.Queue(maxsize=1024)
         self.state: str | None = None
+        self.role = "user"  # "instructor", "trainee" (an instructor key is set) or "user"
         self.wake = asyncio.Event()
         self.limiter = RateLimiter()
         self.last_rate_error = -1e9
@@ -124,17 +140,32 @@ class TrainerApp:
     notices : sequence of str
         Shown to every tab on connect (``init.notices``), e.g. why the default
         case was not loaded.
+    instructor_key : str, optional
+        With it, a page opened with ``?instructor=KEY`` is the instructor's (edits and
+        assigns cases, sees the truth during exams) and every other page a trainee's
+        (palpates, takes exams, never edits cases). Without it every page may edit,
+        except during an exam.
+    history_path : Path, optional
+        The exam database (default ``recordings_dir / "exams.db"``).
     """
 
     def __init__(self, session: TrainerSession, *, token: str | None = None,
                  cases_dir: str | Path = "cases", recordings_dir: str | Path = "out/trainer",
                  node_modules: Path | None = None, ui_rate_hz: float = 60.0,
-                 notices=()) -> None:
+                 notices=(), instructor_key: str | None = None,
+                 history_path: str | Path | None = None) -> None:
+        from ..exam.history import History
+        from .exam import ExamDesk
+
         self.session = session
+        self.instructor_key = instructor_key or None
         self.notices = tuple(str(n) for n in notices)
         self.token = token or None
         self.cases_dir = Path(cases_dir)
         self.recordings_dir = Path(recordings_dir)
+        self.history = History(history_path if history_path is not None
+                               else self.recordings_dir / "exams.db")
+        self.desk = ExamDesk(session, self.history, self.cases_dir, self.recordings_dir)
         self.node_modules = find_node_modules(node_modules)
         self.ui_rate_hz = float(ui_rate_hz)
         self.clients: set[_Client] = set()
@@ -171,6 +202,7 @@ class TrainerApp:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
+            await asyncio.to_thread(self.desk.abandon)
             await asyncio.to_thread(self.session.stop)
 
     # -- auth -----------------------------------------------------------------------
@@ -186,6 +218,14 @@ class TrainerApp:
             return True
         host = urlsplit("//" + headers.get("host", "")).hostname or ""
         return host in LOOPBACK_HOSTS
+
+    def _role(self, ws: WebSocket) -> str:
+        if self.instructor_key is None:
+            return "user"
+        given = ws.query_params.get("instructor")
+        ok = given is not None and hmac.compare_digest(given.encode(),
+                                                       self.instructor_key.encode())
+        return "instructor" if ok else "trainee"
 
     @staticmethod
     def _same_origin(ws: WebSocket) -> bool:
@@ -238,6 +278,7 @@ class TrainerApp:
                 "fault": s.fault, "running": s.running,
                 "loop_rate_hz": round(self.loop_rate_hz, 1),
                 "recording": str(s.recording_path) if s.recording_path else None,
+                "exam": self.desk.status(),
                 "clients": len(self.clients), "server_time_s": now}
 
     async def _broadcast(self) -> None:
@@ -280,7 +321,9 @@ class TrainerApp:
                 await c.ws.send_text(text)
 
     # -- WebSocket --------------------------------------------------------------------
-    def _init_message(self) -> dict:
+    def _init_message(self, c: _Client | None = None) -> dict:
+        """What a page learns on connect (``c``: its connection; None: a page without an
+        instructor key, which is blind during an exam)."""
         s = self.session
         cfg = s.config
         g = s.guard
@@ -302,7 +345,9 @@ class TrainerApp:
                            "simulated": s.simulated_finger,
                            "controller": type(s.controller).__name__,
                            "supervisor": type(s.supervisor).__name__},
-                "case": self._case_dict(), "cases": self._list_cases(),
+                "case": self._case_for(c), "case_hidden": self._hidden(c),
+                "cases": self._list_cases(), "role": c.role if c else "user",
+                "exam": self.desk.status(),
                 "notices": list(self.notices),
                 "token_required": self.token is not None}
 
@@ -321,16 +366,25 @@ class TrainerApp:
         t = self.session.tissue
         return (t if t is not None else Tissue()).to_dict()
 
+    def _hidden(self, c: _Client | None) -> bool:
+        """Whether ``c`` may not see the case: an exam runs and it is not the instructor."""
+        return self.desk.active and (c is None or c.role != "instructor")
+
+    def _case_for(self, c: _Client | None) -> dict:
+        """The case as ``c`` may see it: during an exam, without its lumps (blind)."""
+        if self._hidden(c):
+            return {**Tissue().to_dict(), "description": "hidden until the exam ends"}
+        return self._case_dict()
+
     def _list_cases(self) -> list[str]:
         if not self.cases_dir.is_dir():
             return []
         return sorted(p.stem for p in self.cases_dir.glob("*.toml"))[:500]
 
     def _broadcast_case(self, origin: _Client | None) -> None:
-        msg = {"type": "case", "case": self._case_dict(),
-               "origin": origin.id if origin else None}
         for c in list(self.clients):
-            c.post(msg)
+            c.post({"type": "case", "case": self._case_for(c), "hidden": self._hidden(c),
+                    "origin": origin.id if origin else None})
 
     async def websocket(self, ws: WebSocket) -> None:
         if not (self._host_ok(ws.headers) and self._token_ok(ws.query_params.get("token"))
@@ -347,10 +401,11 @@ class TrainerApp:
             self._accepting -= 1
         self._n_clients += 1
         c = _Client(ws, self._n_clients)
+        c.role = self._role(ws)
         self.clients.add(c)
         sender = asyncio.create_task(self._sender(c))
         c.post({"type": "hello", "client": c.id})
-        c.post(self._init_message())
+        c.post(self._init_message(c))
         try:
             while True:
                 msg = await ws.receive()
@@ -391,8 +446,9 @@ class TrainerApp:
             reply = await self._dispatch(c, mtype, f)
         except (ProtocolError, ParameterError) as exc:
             c.post({"type": "error", "message": str(exc)})
-            if mtype in ("set_case", "load_case_toml", "load_case"):
-                c.post({"type": "case", "case": self._case_dict(), "origin": None})  # revert
+            if mtype in ("set_case", "load_case_toml", "load_case"):  # revert the editor
+                c.post({"type": "case", "case": self._case_for(c), "hidden": self._hidden(c),
+                        "origin": None})
             return
         except OSError as exc:  # a file the server writes or reads: no path in the reply
             c.post({"type": "error", "message": f"file error: {exc.strerror or 'I/O error'}"})
@@ -409,6 +465,9 @@ class TrainerApp:
     # branch each), so that every type's handling is in one place.
     async def _dispatch(self, c: _Client, mtype: str, f: dict) -> dict | None:
         s = self.session
+        self._allowed(c, mtype)
+        if mtype in EXAM_MESSAGES:
+            return await self._dispatch_exam(c, mtype, f)
         if mtype == "ping":
             return {"type": "pong"}
         if mtype == "finger":
@@ -426,6 +485,8 @@ class TrainerApp:
             self._apply_case(await asyncio.to_thread(Tissue.from_dict, data), c)
             return None
         if mtype == "get_case_toml":
+            if self._hidden(c):
+                raise ProtocolError("get_case_toml: the case is hidden until the exam ends")
             t = s.tissue if s.tissue is not None else Tissue()
             return {"type": "case_toml", "toml": dumps_tissue(t)}
         if mtype == "save_case":
@@ -471,6 +532,37 @@ class TrainerApp:
             await asyncio.to_thread(s.start)
             return {"type": "reset", "running": s.running}
         raise ProtocolError(f"unhandled message type {mtype!r}")  # pragma: no cover
+
+    def _allowed(self, c: _Client, mtype: str) -> None:
+        """Refuse what ``c``'s role may not do now (ProtocolError, one line)."""
+        if mtype in CASE_EDITS or mtype in ("set_rendering", "record"):
+            if self.desk.active:
+                raise ProtocolError(f"{mtype}: an exam is running; the device's case and "
+                                    "settings stay fixed until it ends")
+        if mtype in CASE_EDITS and c.role == "trainee":
+            raise ProtocolError(f"{mtype}: only the instructor edits cases (the page opened "
+                                "with ?instructor=...)")
+
+    async def _dispatch_exam(self, c: _Client, mtype: str, f: dict) -> dict | None:
+        d = self.desk
+        if mtype == "start_exam":
+            status = await asyncio.to_thread(d.start, c.id, f)
+            self._broadcast_case(None)  # blind from here on
+            self._post_all({"type": "exam", **status, "client": c.id})
+            return None
+        if mtype == "place_marker":
+            return {"type": "markers", "markers": d.place(c.id, f)}
+        if mtype == "remove_marker":
+            return {"type": "markers", "markers": d.remove(c.id, f["index"])}
+        result = await asyncio.to_thread(d.finish, c.id)  # finish_exam
+        c.post({"type": "exam_result", **_finite_tree(result)})
+        self._post_all({"type": "exam", "active": False, "client": c.id})
+        self._broadcast_case(None)  # the truth, to every page
+        return None
+
+    def _post_all(self, msg: dict) -> None:
+        for other in list(self.clients):
+            other.post(msg)
 
     def _new_recording_path(self, c: _Client) -> Path:
         """A name no earlier recording has: time stamp, client and a counter."""

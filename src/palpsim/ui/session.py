@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..analysis.rendering import with_method
+from ..exam.cases import Workspace, validate_case
 from ..params import RENDERING_METHODS, ParameterError
 from ..runtime import ControlLoop, Recorder, StateBus
 from ..runtime.control_loop import bus_layout, recorder_channels
@@ -149,6 +150,9 @@ class TrainerSession:
         self.finger_limit_m = max(1e-3, self.supervisor.limits.soft_limit_m - _EDGE_MARGIN_M)
         self.start_position_m = np.zeros(self.n_axes)
         self.start_position_m[:2] = self._clamp(np.asarray(start_position_m, float)[:2])
+        self.workspace = Workspace(self.supervisor.limits.soft_limit_m,
+                                   (float(self.start_position_m[0]),
+                                    float(self.start_position_m[1])))
         self._depth = 0.0  # 3 axes: intended press depth below the skin (m)
         if self.n_axes == 3:
             self.start_position_m[2] = LIFT_M
@@ -186,8 +190,9 @@ class TrainerSession:
                 return
             self.fault = None
             self.stats = None
-            if self.supervisor.faulted:
-                self.supervisor.reset_fault()
+            # the jump and watchdog references restart with the loop, faulted or not: the
+            # simulated device returns to the start point, a move no encoder makes in a tick
+            self.supervisor.reset_fault()
             if self.simulated_finger:
                 self.device.reset(self.start_position_m)
             self._finger = (float(self.start_position_m[0]), float(self.start_position_m[1]),
@@ -288,13 +293,17 @@ class TrainerSession:
         """Validate a case against this device (raises ParameterError) and queue it for the loop.
 
         Checks: the stiffness guard :attr:`guard` (every Kn, Kt and soft-region
-        Kn; the message gives the limit and why) and the workspace. A refused
-        case changes nothing: the loop keeps rendering the previous one.
+        Kn; the message gives the limit and why), the workspace, and that no lump
+        can drive the loop into a fault (:func:`palpsim.exam.cases.validate_case`: a
+        round lump's edge stays clear of the stroke's soft limit, no lump covers the
+        start point a restart returns to). A refused case changes nothing: the loop
+        keeps rendering the previous one.
         """
         with self._lock:  # not between a method switch's check and its new guard
             if tissue is not None:
                 self.guard.check(tissue)
                 tissue.validate_workspace(self.half_range_m, self.n_axes)
+                validate_case(tissue, self.workspace)
             self.tissue = tissue
             self._tissue_req = tissue
         if not self.running:

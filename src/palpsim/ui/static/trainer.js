@@ -11,6 +11,7 @@ const PLOT_WINDOW_S = 10.0;
 const PLOT_FPS = 15;       // plots redraw slower than the 3-D view: they cost CPU, not GPU
 
 const token = new URLSearchParams(location.search).get("token");
+const instructor = new URLSearchParams(location.search).get("instructor");
 const S = window.__palpsim = {
   lastState: null, init: null, case: null, errors: [], notices: [], fps: 0, frames: 0,
   statesReceived: 0, connected: false, ws: null, send: null,
@@ -19,7 +20,10 @@ const S = window.__palpsim = {
 // ---------------------------------------------------------------- WebSocket
 function connect() {
   const proto = location.protocol === "https:" ? "wss" : "ws";
-  const ws = new WebSocket(`${proto}://${location.host}/ws` + (token ? `?token=${encodeURIComponent(token)}` : ""));
+  const q = new URLSearchParams();
+  if (token) q.set("token", token);
+  if (instructor) q.set("instructor", instructor);
+  const ws = new WebSocket(`${proto}://${location.host}/ws` + (q.toString() ? `?${q}` : ""));
   S.ws = ws;
   ws.onopen = () => { S.connected = true; setStatus("connected", true); };
   ws.onclose = () => { S.connected = false; setStatus("disconnected: reconnecting...", false); setTimeout(connect, 1000); };
@@ -33,7 +37,10 @@ S.send = send;
 function onMessage(m) {
   switch (m.type) {
     case "state": S.lastState = m; S.statesReceived++; onState(m); break;
-    case "init": S.init = m; setupAxes(m.config.n_axes); setCase(m.case); fillCaseList(m.cases); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); break;
+    case "init": S.init = m; setupAxes(m.config.n_axes); setCase(m.case); fillCaseList(m.cases); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); showExam(m.exam); break;
+    case "exam": showExam(m); break;
+    case "markers": showMarkers(m.markers); break;
+    case "exam_result": showResult(m); break;
     case "rendering": showRendering(m); break;
     case "hello": S.clientId = m.client; break;
     case "case": setCase(m.case, m.origin === S.clientId); break;
@@ -255,6 +262,10 @@ function onState(st) {
   const banner = document.getElementById("banner"), reset = document.getElementById("reset");
   banner.hidden = !st.faulted; reset.hidden = !st.faulted;
   if (st.faulted) banner.textContent = `loop stopped in the safe state: ${st.fault || "fault"} - press "restart the loop"`;
+  if (st.exam && st.exam.active) {
+    const t = Math.floor(st.exam.elapsed_s);
+    document.getElementById("exam-timer").textContent = `${Math.floor(t / 60)}:${String(t % 60).padStart(2, "0")}`;
+  }
   const rec = document.getElementById("record");
   rec.classList.toggle("on", !!st.recording);
   rec.textContent = st.recording ? "stop recording" : "start recording";
@@ -582,5 +593,67 @@ function onRecording(m) {
   }
 }
 document.getElementById("reset").onclick = () => send({ type: "reset" });
+
+// ---------------------------------------------------------------- exam (blind: the server hides the lumps)
+S.exam = { active: false, mine: false, markers: [], result: null };
+function showExam(e) {
+  if (!e) return;
+  const mine = e.active && (e.client === undefined ? S.exam.mine : e.client === S.clientId);
+  S.exam.active = !!e.active; S.exam.mine = mine;
+  document.getElementById("exam-idle").hidden = !!e.active;
+  document.getElementById("exam-live").hidden = !mine;
+  if (mine) { document.getElementById("exam-result").hidden = true; showMarkers([]); }
+  if (e.active && !mine) note(`exam of ${e.trainee} running: the case is fixed until it ends`);
+}
+function showMarkers(list) {
+  S.exam.markers = list;
+  const ol = document.getElementById("marker-list"); ol.textContent = "";
+  list.forEach((m, k) => {
+    const li = document.createElement("li");
+    li.textContent = `${(m.x_m * MM).toFixed(1)}, ${(m.y_m * MM).toFixed(1)} mm` + (m.radius_m ? `, ${(2 * m.radius_m * MM).toFixed(0)} mm` : "") + (m.hardness ? `, ${m.hardness}` : "") + " ";
+    const rm = document.createElement("button"); rm.textContent = "remove"; rm.onclick = () => send({ type: "remove_marker", index: k });
+    li.appendChild(rm); ol.appendChild(li);
+  });
+}
+document.getElementById("start-exam").onclick = () => {
+  const seed = document.getElementById("exam-seed").value.trim();
+  const msg = { type: "start_exam", trainee: document.getElementById("trainee").value.trim() || "trainee",
+                difficulty: document.getElementById("exam-difficulty").value };
+  if (seed !== "") msg.seed = parseInt(seed, 10);
+  S.exam.mine = true; send(msg);
+};
+document.getElementById("mark").onclick = () => {
+  const st = S.lastState; if (!st) return;
+  const d = parseFloat(document.getElementById("mark-size").value), h = document.getElementById("mark-hardness").value;
+  const msg = { type: "place_marker", position_m: st.position_m.slice(0, 2) };
+  if (Number.isFinite(d) && d > 0) msg.radius_m = d / 2 / MM;
+  if (h) msg.hardness = h;
+  send(msg);
+};
+document.getElementById("finish-exam").onclick = () => send({ type: "finish_exam" });
+function showResult(r) {
+  S.exam.result = r;
+  const s = r.scores, box = document.getElementById("exam-result"); box.hidden = false; box.textContent = "";
+  const h = document.createElement("h3"); h.textContent = `Result: ${r.trainee}, ${r.case}`; box.appendChild(h);
+  const rows = [["lumps found", `${s.detected} of ${s.n_lumps}`, "detected", s.detected], ["missed", `${s.missed}`, "missed", s.missed],
+    ["false positives", `${s.false_positives}`, "false_positives", s.false_positives],
+    ["localisation error", s.localisation_error_mm == null ? "-" : `${s.localisation_error_mm.toFixed(1)} mm`, "localisation_error_mm", s.localisation_error_mm],
+    ["size error", s.size_error_mm == null ? "-" : `${s.size_error_mm.toFixed(1)} mm`, "size_error_mm", s.size_error_mm],
+    ["coverage", `${(100 * s.coverage_fraction).toFixed(0)} %`, "coverage_fraction", s.coverage_fraction],
+    ["vertical strips", s.strip_adherence.toFixed(2), "strip_adherence", s.strip_adherence],
+    ["time", `${s.duration_s.toFixed(1)} s`, "duration_s", s.duration_s],
+    ["largest force", `${s.force.max_n.toFixed(2)} N`, "max_force_n", s.force.max_n]];
+  const t = document.createElement("table"); t.id = "scores";
+  for (const [label, text, key, value] of rows) {
+    const tr = document.createElement("tr"); tr.dataset.key = key; tr.dataset.value = value == null ? "" : String(value);
+    const a = document.createElement("td"); a.textContent = label; const b = document.createElement("td"); b.textContent = text;
+    tr.appendChild(a); tr.appendChild(b); t.appendChild(tr);
+  }
+  box.appendChild(t);
+  const a = document.createElement("a"); a.id = "exam-recording"; a.dataset.name = r.recording;
+  a.href = `/recordings/${encodeURIComponent(r.recording)}` + (token ? `?token=${encodeURIComponent(token)}` : "");
+  a.textContent = `the exam's recording (${r.recording})`; a.style.color = "#8cf"; box.appendChild(a);
+  document.getElementById("exam-live").hidden = true; document.getElementById("exam-idle").hidden = false;
+}
 
 connect();

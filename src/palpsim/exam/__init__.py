@@ -1,0 +1,1 @@
+"""Training exams: scores, generated cases, simulated trainees and the history."""

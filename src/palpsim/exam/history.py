@@ -1,0 +1,169 @@
+"""The exam history: trainees, exams, markers and scores in SQLite (the standard
+library's ``sqlite3``), with a migration path.
+
+The schema's version is SQLite's ``PRAGMA user_version``; :data:`MIGRATIONS` holds one
+script per version step, applied in order, each in one transaction, when a database
+is opened. A database written by a newer palpsim (a higher version) is refused, not
+rewritten. docs/exam.md lists the tables.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import sqlite3
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from ..params import ParameterError
+
+MIGRATIONS: tuple[str, ...] = (
+    # 1: trainees, exams (case, times, recording, scores), markers
+    """
+    CREATE TABLE trainees (
+        id INTEGER PRIMARY KEY,
+        name TEXT NOT NULL UNIQUE,
+        created_s REAL NOT NULL
+    );
+    CREATE TABLE exams (
+        id INTEGER PRIMARY KEY,
+        trainee_id INTEGER NOT NULL REFERENCES trainees(id),
+        case_name TEXT NOT NULL,
+        case_toml TEXT NOT NULL,
+        started_s REAL NOT NULL,
+        finished_s REAL,
+        recording TEXT,
+        scores_json TEXT
+    );
+    CREATE TABLE markers (
+        id INTEGER PRIMARY KEY,
+        exam_id INTEGER NOT NULL REFERENCES exams(id),
+        x_m REAL NOT NULL,
+        y_m REAL NOT NULL,
+        radius_m REAL,
+        hardness TEXT
+    );
+    CREATE INDEX exams_by_trainee ON exams(trainee_id, started_s);
+    """,
+    # 2: the difficulty of the case an exam used (NULL for hand-made cases)
+    """
+    ALTER TABLE exams ADD COLUMN difficulty TEXT;
+    """,
+)
+SCHEMA_VERSION = len(MIGRATIONS)
+CSV_COLUMNS = ("exam_id", "trainee", "case", "difficulty", "started_s", "duration_s",
+               "detected", "missed", "false_positives", "localisation_error_mm",
+               "size_error_mm", "coverage_fraction", "strip_adherence", "recording")
+
+
+def _migrate(con: sqlite3.Connection) -> None:
+    version = con.execute("PRAGMA user_version").fetchone()[0]
+    if version > SCHEMA_VERSION:
+        raise ParameterError(f"exam history: schema version {version} is newer than this "
+                             f"palpsim's ({SCHEMA_VERSION}); refusing to change it")
+    for v in range(version, SCHEMA_VERSION):  # one transaction per step
+        con.executescript(f"BEGIN; {MIGRATIONS[v]} PRAGMA user_version = {v + 1}; COMMIT;")
+
+
+class History:
+    """One exam database. Each call opens its own connection (``sqlite3`` connections
+    belong to one thread; the trainer's server calls from worker threads) and SQLite
+    serialises the writers."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self._db() as con:
+            _migrate(con)
+
+    @contextlib.contextmanager
+    def _db(self) -> Iterator[sqlite3.Connection]:
+        """A connection for one call (autocommit; a call that writes more than one row
+        opens its own transaction), closed after it."""
+        con = sqlite3.connect(self.path, timeout=10.0, isolation_level=None)
+        try:
+            con.execute("PRAGMA foreign_keys = ON")
+            con.row_factory = sqlite3.Row
+            yield con
+        finally:
+            con.close()
+
+    @property
+    def version(self) -> int:
+        with self._db() as con:
+            return int(con.execute("PRAGMA user_version").fetchone()[0])
+
+    def trainee_id(self, name: str) -> int:
+        """The id of trainee ``name`` (created on first use)."""
+        if not isinstance(name, str) or not name.strip() or len(name) > 80:
+            raise ParameterError(f"trainee: a name of 1-80 characters, got {name!r}")
+        with self._db() as con:
+            con.execute("INSERT OR IGNORE INTO trainees(name, created_s) VALUES (?, ?)",
+                        (name.strip(), time.time()))
+            return int(con.execute("SELECT id FROM trainees WHERE name = ?",
+                                   (name.strip(),)).fetchone()[0])
+
+    def start_exam(self, trainee: str, case_name: str, case_toml: str,
+                   difficulty: str | None = None, started_s: float | None = None) -> int:
+        tid = self.trainee_id(trainee)
+        with self._db() as con:
+            cur = con.execute(
+                "INSERT INTO exams(trainee_id, case_name, case_toml, started_s, difficulty) "
+                "VALUES (?, ?, ?, ?, ?)",
+                (tid, case_name, case_toml, time.time() if started_s is None else started_s,
+                 difficulty))
+            return int(cur.lastrowid)
+
+    def finish_exam(self, exam_id: int, markers: Sequence[dict], scores: dict,
+                    recording: str | None = None, finished_s: float | None = None) -> None:
+        with self._db() as con:
+            con.execute("BEGIN")
+            con.execute("UPDATE exams SET finished_s = ?, scores_json = ?, recording = ? "
+                        "WHERE id = ?", (time.time() if finished_s is None else finished_s,
+                                         json.dumps(scores), recording, exam_id))
+            con.executemany(
+                "INSERT INTO markers(exam_id, x_m, y_m, radius_m, hardness) "
+                "VALUES (?, ?, ?, ?, ?)",
+                [(exam_id, m["x_m"], m["y_m"], m.get("radius_m"), m.get("hardness"))
+                 for m in markers])
+            con.execute("COMMIT")
+
+    def exams(self, trainee: str | None = None) -> list[dict[str, Any]]:
+        """Every finished exam (oldest first), optionally of one trainee."""
+        q = ("SELECT e.*, t.name AS trainee FROM exams e JOIN trainees t ON t.id = "
+             "e.trainee_id WHERE e.finished_s IS NOT NULL")
+        args: tuple = ()
+        if trainee is not None:
+            q += " AND t.name = ?"
+            args = (trainee,)
+        with self._db() as con:
+            rows = [dict(r) for r in con.execute(q + " ORDER BY e.started_s, e.id", args)]
+            for r in rows:
+                r["scores"] = json.loads(r.pop("scores_json") or "{}")
+                r["markers"] = [dict(m) for m in con.execute(
+                    "SELECT x_m, y_m, radius_m, hardness FROM markers WHERE exam_id = ? "
+                    "ORDER BY id", (r["id"],))]
+        return rows
+
+    def trainees(self) -> list[str]:
+        with self._db() as con:
+            return [r[0] for r in con.execute("SELECT name FROM trainees ORDER BY name")]
+
+    def to_csv(self, trainee: str | None = None) -> str:
+        """The finished exams as CSV (:data:`CSV_COLUMNS`)."""
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(CSV_COLUMNS)
+        for e in self.exams(trainee):
+            s = e["scores"]
+            w.writerow([e["id"], e["trainee"], e["case_name"], e["difficulty"] or "",
+                        e["started_s"], s.get("duration_s"), s.get("detected"),
+                        s.get("missed"), s.get("false_positives"),
+                        s.get("localisation_error_mm"), s.get("size_error_mm"),
+                        s.get("coverage_fraction"), s.get("strip_adherence"),
+                        e["recording"] or ""])
+        return buf.getvalue()

@@ -1,0 +1,66 @@
+"""A trainee takes a blind exam in the browser: the page never holds the lumps until the
+end, and the scores it shows equal the ones computed offline from the exam's recording."""
+
+import pytest
+from conftest import open_trainer
+
+from palpsim.exam.cases import generate_case
+from palpsim.exam.scoring import Area, Marker, score_exam
+from palpsim.recording import load_recording
+
+SEED = 5
+
+
+@pytest.fixture
+def trainee_page(server_exam, browser):
+    yield from open_trainer(browser, server_exam.url)
+
+
+def test_a_trainee_exam_in_the_page_scores_as_offline(trainee_page, server_exam):
+    pg = trainee_page
+    truth = generate_case(SEED, "easy")
+    (lump,) = truth.lumps
+    cx, cy = (1e3 * v for v in lump.shape.center_m[:2])
+    pg.fill("#trainee", "Pat")
+    pg.select_option("#exam-difficulty", "easy")
+    pg.fill("#exam-seed", str(SEED))
+    pg.click("#start-exam")
+    pg.wait_for_selector("#exam-live", state="visible", timeout=10000)
+    pg.wait_for_function("window.__palpsim.case && window.__palpsim.case.lumps.length === 0 "
+                         "&& window.__palpsim.lastState.exam.active", timeout=5000)
+    # drag the finger from the start point toward the lump's lower edge, as a hand would
+    x0, y0 = pg.evaluate("window.__palpsim.projectMm(0, -18)")
+    pg.mouse.move(x0, y0)
+    pg.mouse.down()
+    for k in range(1, 31):
+        x, y = pg.evaluate(f"window.__palpsim.projectMm({cx * k / 30}, "
+                           f"{-18 + (cy - 18 - lump.shape.radius_m * 1e3 + 14) * k / 30})")
+        pg.mouse.move(x, y)
+        pg.wait_for_timeout(50)
+    pg.mouse.up()
+    pg.wait_for_timeout(500)
+    assert pg.evaluate("window.__palpsim.case.lumps.length") == 0  # still blind
+    pg.fill("#mark-size", f"{2e3 * lump.shape.radius_m:.0f}")
+    pg.select_option("#mark-hardness", "hard")
+    pg.click("#mark")
+    pg.wait_for_function("window.__palpsim.exam.markers.length === 1", timeout=5000)
+    pg.click("#finish-exam")
+    pg.wait_for_selector("#exam-result", state="visible", timeout=20000)
+    # the truth arrives after the end
+    pg.wait_for_function("window.__palpsim.case.lumps.length === 1", timeout=5000)
+    shown = pg.evaluate("""Object.fromEntries([...document.querySelectorAll('#scores tr')]
+                           .map(r => [r.dataset.key, r.dataset.value]))""")
+    name = pg.get_attribute("#exam-recording", "data-name")
+    result = pg.evaluate("window.__palpsim.exam.result")
+    rec = load_recording(server_exam.recordings_dir / name)
+    offline = score_exam(rec.time_s, rec["encoder_position_m"], rec["reference_force_n"],
+                         [Marker(**m) for m in result["markers"]], truth, Area(0.021))
+    for key in ("detected", "missed", "false_positives", "coverage_fraction",
+                "strip_adherence", "duration_s"):
+        assert float(shown[key]) == pytest.approx(offline[key]), key
+    if offline["localisation_error_mm"] is None:
+        assert shown["localisation_error_mm"] == ""
+    else:
+        assert float(shown["localisation_error_mm"]) == pytest.approx(
+            offline["localisation_error_mm"])
+    assert offline["n_markers"] == 1 and offline["duration_s"] > 1.0
