@@ -3,10 +3,7 @@ end, and the scores it shows equal the ones computed offline from the exam's rec
 
 import pytest
 from conftest import open_trainer
-
-from palpsim.exam.cases import generate_case
-from palpsim.exam.scoring import Area, Marker, score_exam
-from palpsim.recording import load_recording
+from test_exam_ws import exam_case, offline_scores
 
 SEED = 5
 
@@ -18,7 +15,7 @@ def trainee_page(server_exam, browser):
 
 def test_a_trainee_exam_in_the_page_scores_as_offline(trainee_page, server_exam):
     pg = trainee_page
-    truth = generate_case(SEED, "easy")
+    truth = exam_case(server_exam, "easy", SEED)
     (lump,) = truth.lumps
     cx, cy = (1e3 * v for v in lump.shape.center_m[:2])
     pg.fill("#trainee", "Pat")
@@ -46,15 +43,12 @@ def test_a_trainee_exam_in_the_page_scores_as_offline(trainee_page, server_exam)
     pg.wait_for_function("window.__palpsim.exam.markers.length === 1", timeout=5000)
     pg.click("#finish-exam")
     pg.wait_for_selector("#exam-result", state="visible", timeout=20000)
-    # the truth arrives after the end
-    pg.wait_for_function("window.__palpsim.case.lumps.length === 1", timeout=5000)
+    # the truth arrives after the end, beside the marker
+    assert pg.locator("#truth tr").count() == 2  # a header and the one lump
     shown = pg.evaluate("""Object.fromEntries([...document.querySelectorAll('#scores tr')]
                            .map(r => [r.dataset.key, r.dataset.value]))""")
     name = pg.get_attribute("#exam-recording", "data-name")
-    result = pg.evaluate("window.__palpsim.exam.result")
-    rec = load_recording(server_exam.recordings_dir / name)
-    offline = score_exam(rec.time_s, rec["encoder_position_m"], rec["reference_force_n"],
-                         [Marker(**m) for m in result["markers"]], truth, Area(0.021))
+    offline = offline_scores(server_exam.recordings_dir / name, truth)
     for key in ("detected", "missed", "false_positives", "coverage_fraction",
                 "strip_adherence", "duration_s"):
         assert float(shown[key]) == pytest.approx(offline[key]), key

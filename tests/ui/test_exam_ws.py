@@ -14,6 +14,25 @@ from palpsim.exam.cases import generate_case
 from palpsim.exam.history import History
 from palpsim.exam.scoring import Area, Marker, score_exam
 from palpsim.recording import load_recording
+from palpsim.ui.exam import case_seed
+
+
+def exam_case(server, difficulty: str, number: int):
+    """The case the server draws for case ``number`` (through its database's secret)."""
+    return generate_case(case_seed(History(server.history).secret(), difficulty, number),
+                         difficulty)
+
+
+def offline_scores(path, tissue):
+    """Scores from the exam's recording alone: its markers and search area are in it."""
+    import h5py
+
+    with h5py.File(path) as f:
+        markers = [Marker(**m) for m in json.loads(f.attrs["exam_markers_json"])]
+        half = float(f.attrs["exam_area_half_m"])
+    rec = load_recording(path)
+    return score_exam(rec.time_s, rec["encoder_position_m"], rec["reference_force_n"], markers,
+                      tissue, Area(half))
 
 SEED = 11
 
@@ -35,6 +54,17 @@ def _lumps_in(m: dict) -> list:
     return found
 
 
+def _http_status(url: str) -> int:
+    import urllib.error
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(url, timeout=10) as r:
+            return r.status
+    except urllib.error.HTTPError as e:
+        return e.code
+
+
 async def _collect(ws, into, stop):
     while not stop.is_set():
         try:
@@ -44,7 +74,7 @@ async def _collect(ws, into, stop):
 
 
 def test_a_blind_exam_from_start_to_history(server_exam, tmp_path):
-    truth = generate_case(SEED, "easy")
+    truth = exam_case(server_exam, "easy", SEED)
     (lump,) = truth.lumps
     cx, cy = lump.shape.center_m[:2]
 
@@ -61,10 +91,14 @@ def test_a_blind_exam_from_start_to_history(server_exam, tmp_path):
             reader = asyncio.create_task(_collect(tr, trainee_msgs, stop))
             await tr.send(json.dumps({"type": "start_exam", "trainee": "Ann",
                                       "difficulty": "easy", "seed": SEED}))
-            await asyncio.sleep(1.0)
-            # the instructor sees the truth; nobody changes the case during the exam
-            case_i = await _until(ins, "case")
+            # a second exam cannot start beside it, and other pages cannot move the finger
+            await ins.send(json.dumps({"type": "start_exam", "trainee": "Eve"}))
+            assert "one exam at a time" in (await _until(ins, "error"))["message"]
+            # the instructor sees the truth once the exam runs; nobody changes the case
+            case_i = await _until(ins, "case", timeout=10)
             assert len(case_i["case"]["lumps"]) == 1
+            await ins.send(json.dumps({"type": "finger", "position_m": [0.0, 0.0]}))
+            assert "only its page" in (await _until(ins, "error"))["message"]
             await ins.send(json.dumps({"type": "load_case", "name": "x"}))
             assert "exam is running" in (await _until(ins, "error"))["message"]
             # palpate round the lump, mark it, finish
@@ -73,6 +107,10 @@ def test_a_blind_exam_from_start_to_history(server_exam, tmp_path):
                 await tr.send(json.dumps({"type": "finger", "position_m": [x, cy - 0.016]}))
                 await asyncio.sleep(0.025)
             await tr.send(json.dumps({"type": "get_case_toml"}))
+            exam = next(m for m in trainee_msgs if m["type"] == "exam")
+            status = await asyncio.to_thread(_http_status, server_exam.url
+                                             + f"recordings/exam-{exam['id']}.h5")
+            assert status == 403  # the running exam's recording (it holds the case)
             await tr.send(json.dumps({"type": "place_marker", "position_m": [cx + 0.001, cy],
                                       "radius_m": lump.shape.radius_m, "hardness": "hard"}))
             await tr.send(json.dumps({"type": "place_marker", "position_m": [-cx, -cy]}))
@@ -91,19 +129,40 @@ def test_a_blind_exam_from_start_to_history(server_exam, tmp_path):
     assert [m for m in during if _lumps_in(m)] == []
     assert any(m["type"] == "error" and "hidden" in m["message"] for m in during)
     assert any(m["type"] == "markers" and len(m["markers"]) == 2 for m in during)
-    # the reveal and the scores
-    assert len(after["case"]["lumps"]) == 1 and len(result["truth"]["lumps"]) == 1
+    # nothing to rebuild the case from: no case name or number in the exam's messages
+    assert all("case" not in m and str(SEED) not in json.dumps(m)
+               for m in during if m["type"] == "exam")
+    # the truth to the exam's page; every page gets back the case of before
+    assert len(result["truth"]["lumps"]) == 1
+    assert after["case"] == init_t["case"]
     s = result["scores"]
     assert (s["detected"], s["missed"], s["false_positives"]) == (1, 0, 1)
     assert s["localisation_error_mm"] == pytest.approx(1.0, abs=1e-6)
-    # the same scores offline, from the exam's recording
-    rec = load_recording(server_exam.recordings_dir / result["recording"])
-    offline = score_exam(rec.time_s, rec["encoder_position_m"], rec["reference_force_n"],
-                         [Marker(**m) for m in result["markers"]], truth, Area(0.021))
+    # the same scores offline, from the exam's recording alone
+    offline = offline_scores(server_exam.recordings_dir / result["recording"], truth)
     for k in ("detected", "missed", "false_positives", "localisation_error_mm",
               "coverage_fraction", "strip_adherence", "duration_s"):
         assert offline[k] == pytest.approx(s[k]), k
     assert s["duration_s"] > 1.0
+    # the recording carries the exam and its case
+    import h5py
+
+    with h5py.File(server_exam.recordings_dir / result["recording"]) as f:
+        assert f.attrs["trainee"] == "Ann" and int(f.attrs["exam_id"]) == result["id"]
+        assert "[[lumps]]" in f.attrs["case_toml"]
+
+
+def test_an_exam_whose_page_leaves_frees_the_device(server_exam):
+    async def go():
+        async with websockets.connect(server_exam.ws_url) as tr:
+            await tr.send(json.dumps({"type": "start_exam", "trainee": "Gone"}))
+            assert (await _until(tr, "exam"))["active"]
+        async with websockets.connect(server_exam.ws_url) as other:
+            await asyncio.sleep(0.5)
+            return (await _until(other, "state"))["exam"]
+
+    assert _run(go())["active"] is False
+    assert "Gone" not in [e["trainee"] for e in History(server_exam.history).exams()]
 
 
 def test_the_history_survives_a_server_restart(server_exam, tmp_path):

@@ -63,12 +63,16 @@ def cmd_exam(args) -> int:
         doc["case"] = Path(args.case).stem
         report = write(doc, rec, Area(search.half_m + 2e-3), out)
     if args.db:
+        import time
+
         from ..exam.history import History
 
         h = History(args.db)
-        e = h.start_exam(args.trainee, doc["case"], dumps_tissue(tissue), started_s=0.0)
+        now = time.time()  # the simulated exam's times: its duration, ending now
+        e = h.start_exam(args.trainee, doc["case"], dumps_tissue(tissue),
+                         started_s=now - doc["scores"]["duration_s"])
         h.finish_exam(e, doc["markers"], doc["scores"], str(out / "recording.h5"),
-                      finished_s=doc["scores"]["duration_s"])
+                      finished_s=now)
     s = doc["scores"]
     if args.json:
         keep = ("detected", "missed", "false_positives", "localisation_error_mm",

@@ -4,7 +4,8 @@ library's ``sqlite3``), with a migration path.
 The schema's version is SQLite's ``PRAGMA user_version``; :data:`MIGRATIONS` holds one
 script per version step, applied in order, each in one transaction, when a database
 is opened. A database written by a newer palpsim (a higher version) is refused, not
-rewritten. docs/exam.md lists the tables.
+rewritten. Tables: ``trainees``, ``exams`` (case TOML, times, recording, scores as JSON,
+difficulty), ``markers``, ``meta`` (docs/exam.md).
 """
 
 from __future__ import annotations
@@ -53,6 +54,10 @@ MIGRATIONS: tuple[str, ...] = (
     """
     ALTER TABLE exams ADD COLUMN difficulty TEXT;
     """,
+    # 3: the database's own values (the secret generated exam cases are drawn with)
+    """
+    CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+    """,
 )
 SCHEMA_VERSION = len(MIGRATIONS)
 CSV_COLUMNS = ("exam_id", "trainee", "case", "difficulty", "started_s", "duration_s",
@@ -61,12 +66,26 @@ CSV_COLUMNS = ("exam_id", "trainee", "case", "difficulty", "started_s", "duratio
 
 
 def _migrate(con: sqlite3.Connection) -> None:
-    version = con.execute("PRAGMA user_version").fetchone()[0]
-    if version > SCHEMA_VERSION:
-        raise ParameterError(f"exam history: schema version {version} is newer than this "
-                             f"palpsim's ({SCHEMA_VERSION}); refusing to change it")
-    for v in range(version, SCHEMA_VERSION):  # one transaction per step
-        con.executescript(f"BEGIN; {MIGRATIONS[v]} PRAGMA user_version = {v + 1}; COMMIT;")
+    """Apply the missing steps, each in one write transaction that reads the version
+    first (two processes opening an old database do not both apply a step)."""
+    while True:
+        con.execute("BEGIN IMMEDIATE")
+        try:
+            version = con.execute("PRAGMA user_version").fetchone()[0]
+            if version > SCHEMA_VERSION:
+                raise ParameterError(f"exam history: schema version {version} is newer than "
+                                     f"this palpsim's ({SCHEMA_VERSION}); refusing to change it")
+            if version == SCHEMA_VERSION:
+                con.execute("COMMIT")
+                return
+            for stmt in MIGRATIONS[version].split(";"):
+                if stmt.strip():
+                    con.execute(stmt)
+            con.execute(f"PRAGMA user_version = {version + 1}")
+            con.execute("COMMIT")
+        except BaseException:
+            con.execute("ROLLBACK")
+            raise
 
 
 class History:
@@ -148,6 +167,25 @@ class History:
                     "SELECT x_m, y_m, radius_m, hardness FROM markers WHERE exam_id = ? "
                     "ORDER BY id", (r["id"],))]
         return rows
+
+    def delete_exam(self, exam_id: int) -> None:
+        """Remove an exam that never started (a failed start) and its markers."""
+        with self._db() as con:
+            con.execute("BEGIN")
+            con.execute("DELETE FROM markers WHERE exam_id = ?", (exam_id,))
+            con.execute("DELETE FROM exams WHERE id = ?", (exam_id,))
+            con.execute("COMMIT")
+
+    def secret(self) -> str:
+        """This database's secret (made on first use): generated exam cases are drawn
+        from it, so a case number alone does not tell the case."""
+        import secrets
+
+        with self._db() as con:
+            con.execute("INSERT OR IGNORE INTO meta(key, value) VALUES ('case_secret', ?)",
+                        (secrets.token_hex(16),))
+            return con.execute("SELECT value FROM meta WHERE key = 'case_secret'"
+                               ).fetchone()[0]
 
     def trainees(self) -> list[str]:
         with self._db() as con:

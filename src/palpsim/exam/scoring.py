@@ -18,8 +18,9 @@ Definitions (docs/exam.md):
   pattern (Saslow et al. 2004): up and down strips, side by side, overlapping. The
   path is cut at its vertical turning points into strips; ``vertical_fraction`` is
   the share of the path's length travelled vertically (L1), ``strip_order`` the share
-  of successive strips that step sideways in the search's direction by no more than
-  the pad's width (so that they overlap); the adherence is their product.
+  of successive strips that step sideways in the search's direction by at least 1 mm
+  and by no more than the pad's width (so that they overlap); the adherence is their
+  product.
 """
 
 from __future__ import annotations
@@ -171,8 +172,9 @@ def strip_pattern(xy_m: np.ndarray, pad_m: float = FINGER_PAD_RADIUS_M,
         order = 0.0
     else:
         direction = np.sign(np.sum(steps)) or 1.0
-        # each strip steps sideways in the search's direction and overlaps the last
-        ok = (steps * direction >= 0.0) & (np.abs(steps) <= 2 * pad_m)
+        # each strip steps sideways in the search's direction (by at least step_m: going
+        # up and down one line is not a strip pattern) and overlaps the last
+        ok = (steps * direction >= step_m) & (np.abs(steps) <= 2 * pad_m)
         order = float(np.mean(ok))
     return {"vertical_fraction": vertical, "strip_order": order,
             "strip_adherence": vertical * order, "n_strips": len(strips)}

@@ -1,27 +1,38 @@
 """The trainer's blind exam: one at a time on the shared device, kept in the history.
 
-The server, not the page, keeps the exam blind: while an exam runs, every client that
-is not an authenticated instructor receives the case without its lumps (the server's
-``case`` and ``init`` messages are redacted and ``get_case_toml`` is refused), and the
-case cannot be changed by anyone. The exam records the loop to HDF5 from start to
-finish; its scores are :func:`palpsim.exam.scoring.score_exam` of that recording, so
-the feedback page and an offline check of the file agree by construction.
+The server, not the page, keeps the exam blind: while an exam starts or runs, every
+client that is not an authenticated instructor receives the case without its lumps
+(the server's ``case`` and ``init`` messages are redacted, ``get_case_toml`` is refused,
+the running exam's recording is not served), nobody can change the case, and only the
+exam's page moves the finger. A generated case is drawn from the trainee's case number
+through a secret of the history database (HMAC), so neither the number nor the exam's
+name lets anyone rebuild it; at the end the truth goes to the exam's page only and the
+device returns to the case it had before. The exam records the loop from the moment
+the finger is at its start point to the finish, with the markers and the search area
+in the file; its scores are :func:`palpsim.exam.scoring.score_exam` of that file, so
+the feedback page and an offline check of it agree by construction.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
+import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..exam.cases import generate_case
 from ..exam.history import History
-from ..exam.scoring import Area, Marker, score_exam
+from ..exam.scoring import Area, Marker, score_exam, truth_of
 from ..params import ParameterError
 from ..recording import load_recording
 from ..tissue import Tissue, dumps_tissue, load_tissue
 
 MAX_MARKERS = 20
+ARRIVE_TIMEOUT_S = 3.0
+"""How long the start waits for the finger to reach the start point (s)."""
 
 
 @dataclass
@@ -40,10 +51,15 @@ class Exam:
     markers: list[Marker] = field(default_factory=list)
 
     def status(self, now_s: float) -> dict:
-        """What every page may know of the exam (no truth)."""
+        """What every page may know of the exam (no truth, nothing to rebuild it from)."""
         return {"active": True, "id": self.id, "trainee": self.trainee,
-                "case": self.case_name, "elapsed_s": now_s - self.started_s,
-                "n_markers": len(self.markers)}
+                "elapsed_s": now_s - self.started_s, "n_markers": len(self.markers)}
+
+
+def case_seed(secret: str, difficulty: str, number: int) -> int:
+    """The generator seed of case ``number`` of ``difficulty`` under ``secret``."""
+    mac = hmac.new(secret.encode(), f"{difficulty}:{int(number)}".encode(), hashlib.sha256)
+    return int.from_bytes(mac.digest()[:4], "big") & 0x7FFFFFFF
 
 
 class ExamDesk:
@@ -52,7 +68,7 @@ class ExamDesk:
     Parameters
     ----------
     session : the trainer session (its tissue, recorder and finger limit)
-    history : the exam database
+    history : the exam database (it also keeps the secret of generated cases)
     cases_dir, recordings_dir : saved cases (assigned by name) and where exams record
     """
 
@@ -63,47 +79,84 @@ class ExamDesk:
         self.cases_dir = Path(cases_dir)
         self.recordings_dir = Path(recordings_dir)
         self.exam: Exam | None = None
+        self.starting: int | None = None  # the starting page's id, set by the server
+        # before the start's worker thread runs
         self._clock = clock
 
     @property
     def active(self) -> bool:
-        return self.exam is not None
+        return self.exam is not None or self.starting is not None
+
+    def owner(self) -> int | None:
+        return self.exam.client if self.exam is not None else self.starting
 
     def status(self) -> dict:
-        return self.exam.status(self._clock()) if self.exam else {"active": False}
+        if self.exam is not None:
+            return self.exam.status(self._clock())
+        return {"active": self.starting is not None, "starting": self.starting is not None}
 
     def _case(self, f: dict) -> tuple[str, str | None, Tissue]:
         if f.get("case"):
             p = self.cases_dir / f"{f['case']}.toml"
             if not p.is_file():
                 raise ParameterError(f"start_exam: no case named {f['case']!r}")
-            return f["case"], None, load_tissue(p)
+            try:
+                return f["case"], None, load_tissue(p)
+            except ParameterError as exc:  # name the case, not the server's path
+                raise ParameterError(str(exc).replace(str(p), f"case {f['case']!r}")) from None
         diff = f.get("difficulty") or "medium"
-        seed = f.get("seed")
-        seed = int(self._clock() * 1000) % (2**31 - 1) if seed is None else int(seed)
-        name = f"generated-{diff}-{seed}"
-        return name, diff, generate_case(seed, diff,
-                                         stiffness_limit_n_per_m=self.session.guard.limit_n_per_m)
+        number = f.get("seed")
+        if number is None:
+            number = int(self._clock() * 1e6) % (2**31 - 1)
+        seed = case_seed(self.history.secret(), diff, number)
+        tissue = generate_case(seed, diff, self.session.workspace,
+                               stiffness_limit_n_per_m=self.session.guard.limit_n_per_m)
+        return f"generated {diff} no. {number}", diff, tissue
 
     def start(self, client: int, f: dict) -> dict:
-        """Start an exam for ``f['trainee']`` (see :class:`palpsim.ui.protocol.StartExam`)."""
-        if self.exam is not None:
-            raise ParameterError(f"start_exam: an exam of {self.exam.trainee!r} is running; "
-                                 "one exam at a time on this device")
-        if self.session.recording_path is not None:
-            raise ParameterError("start_exam: a recording is running; stop it first (the "
-                                 "exam records the loop itself)")
-        name, diff, tissue = self._case(f)
+        """Start an exam for ``f['trainee']`` (see :class:`palpsim.ui.protocol.StartExam`);
+        the server has set :attr:`starting` to ``client``. On any failure nothing is left
+        behind: the previous case is back and the history has no row."""
         s = self.session
-        previous = s.tissue
-        s.set_tissue(tissue)  # validated: guard, workspace, edge gap, start point
-        s.set_finger(s.start_position_m[:2])
-        eid = self.history.start_exam(f["trainee"], name, dumps_tissue(tissue), diff)
-        rec = self.recordings_dir / f"exam-{eid}.h5"
-        s.start_recording(rec)
-        self.exam = Exam(eid, client, f["trainee"], name, diff, tissue, previous, rec,
-                         self._clock())
-        return self.exam.status(self._clock())
+        previous, eid = s.tissue, None
+        try:
+            if s.recording_path is not None:
+                raise ParameterError("start_exam: a recording is running; stop it first (the "
+                                     "exam records the loop itself)")
+            name, diff, tissue = self._case(f)
+            truth_of(tissue)  # scored lumps only (round): refused now, not at the finish
+            s.set_tissue(tissue)  # validated: guard, workspace, edge gap, start point
+            self._to_start_point()
+            eid = self.history.start_exam(f["trainee"], name, dumps_tissue(tissue), diff)
+            rec = self.recordings_dir / f"exam-{eid}.h5"
+            s.start_recording(rec, {"exam_id": eid, "trainee": f["trainee"],
+                                    "exam_case": name})
+            self.exam = Exam(eid, client, f["trainee"], name, diff, tissue, previous, rec,
+                             self._clock())
+            return self.exam.status(self._clock())
+        except BaseException:
+            if eid is not None:
+                self.history.delete_exam(eid)
+            if s.recording_path is not None and self.exam is None:
+                s.stop_recording()
+            if s.tissue is not previous:
+                s.set_tissue(previous)
+            raise
+        finally:
+            self.starting = None
+
+    def _to_start_point(self) -> None:
+        """Send the finger to the start point and wait (at most ARRIVE_TIMEOUT_S) until the
+        platform is within 2 mm of it: the travel there is not part of the exam."""
+        s = self.session
+        target = s.start_position_m[:2]
+        s.set_finger(target)
+        t_end = time.monotonic() + ARRIVE_TIMEOUT_S
+        while time.monotonic() < t_end and s.running:
+            snap = s.snapshot()
+            if snap is not None and math.hypot(*(snap["position_m"][:2] - target)) < 2e-3:
+                return
+            time.sleep(0.02)
 
     def _mine(self, client: int, what: str) -> Exam:
         if self.exam is None:
@@ -127,22 +180,36 @@ class ExamDesk:
         e.markers.pop(index)
         return [m.to_dict() for m in e.markers]
 
+    def area(self) -> Area:
+        return Area(self.session.finger_limit_m)
+
     def finish(self, client: int) -> dict:
-        """End the exam: stop its recording, score it, keep it; the result with the truth."""
+        """End the exam: close its recording (with the markers and the search area in the
+        file), score it, keep it; the result with the truth. The device returns to its
+        previous case whatever happens."""
         e = self._mine(client, "finish_exam")
-        path = self.session.stop_recording()
-        rec = load_recording(path)
-        scores = score_exam(rec.time_s, rec["encoder_position_m"], rec["reference_force_n"],
-                            e.markers, e.tissue, Area(self.session.finger_limit_m))
         markers = [m.to_dict() for m in e.markers]
-        self.history.finish_exam(e.id, markers, scores, str(path))
-        self.exam = None
+        area = self.area()
+        try:
+            self.session.stop_recording(final_attrs={
+                "exam_markers_json": json.dumps(markers), "exam_area_half_m": area.half_m})
+            rec = load_recording(e.recording)
+            scores = score_exam(rec.time_s, rec["encoder_position_m"],
+                                rec["reference_force_n"], e.markers, e.tissue, area)
+            self.history.finish_exam(e.id, markers, scores, str(e.recording))
+        finally:
+            self.exam = None
+            self.session.set_tissue(e.previous)
         return {"id": e.id, "trainee": e.trainee, "case": e.case_name,
                 "difficulty": e.difficulty, "scores": scores, "markers": markers,
-                "recording": path.name, "truth": e.tissue.to_dict()}
+                "recording": e.recording.name, "truth": e.tissue.to_dict()}
 
     def abandon(self) -> None:
-        """Drop a running exam (the session stops): its recording is closed, no scores."""
-        if self.exam is not None:
-            self.session.stop_recording()
-            self.exam = None
+        """Drop a running exam (its page left, or the loop restarts): its recording is
+        closed, no scores (the history keeps it unfinished), the previous case returns."""
+        e = self.exam
+        if e is None:
+            return
+        self.exam = None
+        self.session.stop_recording()
+        self.session.set_tissue(e.previous)

@@ -253,6 +253,8 @@ class TrainerApp:
         name = request.path_params["name"]
         if not RECORDING_NAME_RE.match(name):
             raise HTTPException(404)
+        if self.desk.exam is not None and name == self.desk.exam.recording.name:
+            raise HTTPException(403)  # the running exam's file holds its case
         try:
             p = (self.recordings_dir / name).resolve(strict=True)
             ok = p.parent == self.recordings_dir.resolve() and p.is_file()
@@ -435,6 +437,11 @@ class TrainerApp:
             pass
         finally:
             self.clients.discard(c)
+            if self.desk.exam is not None and self.desk.owner() == c.id:
+                # the exam's page left: the exam ends unscored, the device is free again
+                await asyncio.to_thread(self.desk.abandon)
+                self._post_all({"type": "exam", "active": False, "abandoned": True})
+                self._broadcast_case(None)
             sender.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await sender
@@ -471,6 +478,9 @@ class TrainerApp:
         if mtype == "ping":
             return {"type": "pong"}
         if mtype == "finger":
+            if self.desk.active and self.desk.owner() not in (None, c.id):
+                raise ProtocolError("finger: an exam is running; only its page moves the "
+                                    "finger")
             s.set_finger(f["position_m"], f.get("press_force_n"), f.get("press_depth_m"))
             return None
         if mtype == "client_stats":
@@ -528,6 +538,10 @@ class TrainerApp:
             if now - self._last_reset_s < RESET_MIN_INTERVAL_S:
                 raise ProtocolError(f"reset: at most one every {RESET_MIN_INTERVAL_S:g} s")
             self._last_reset_s = now
+            if self.desk.exam is not None:  # the loop stopped under it: the exam ends here
+                await asyncio.to_thread(self.desk.abandon)
+                self._post_all({"type": "exam", "active": False, "abandoned": True})
+                self._broadcast_case(None)
             await asyncio.to_thread(s.stop)
             await asyncio.to_thread(s.start)
             return {"type": "reset", "running": s.running}
@@ -546,8 +560,14 @@ class TrainerApp:
     async def _dispatch_exam(self, c: _Client, mtype: str, f: dict) -> dict | None:
         d = self.desk
         if mtype == "start_exam":
-            status = await asyncio.to_thread(d.start, c.id, f)
-            self._broadcast_case(None)  # blind from here on
+            if d.active:
+                raise ProtocolError("start_exam: an exam is running; one exam at a time on "
+                                    "this device")
+            d.starting = c.id  # blind from here on, before the worker thread loads the case
+            try:
+                status = await asyncio.to_thread(d.start, c.id, f)
+            finally:
+                self._broadcast_case(None)
             self._post_all({"type": "exam", **status, "client": c.id})
             return None
         if mtype == "place_marker":
@@ -555,9 +575,9 @@ class TrainerApp:
         if mtype == "remove_marker":
             return {"type": "markers", "markers": d.remove(c.id, f["index"])}
         result = await asyncio.to_thread(d.finish, c.id)  # finish_exam
-        c.post({"type": "exam_result", **_finite_tree(result)})
+        c.post({"type": "exam_result", **_finite_tree(result)})  # the truth: this page only
         self._post_all({"type": "exam", "active": False, "client": c.id})
-        self._broadcast_case(None)  # the truth, to every page
+        self._broadcast_case(None)  # the case the device had before the exam
         return None
 
     def _post_all(self, msg: dict) -> None:

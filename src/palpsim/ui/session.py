@@ -355,8 +355,12 @@ class TrainerSession:
             self.controller.set_rendering(req)
         self._rendering_applied = req
 
-    def start_recording(self, path: str | Path) -> Path:
-        """Record every loop tick to an HDF5 file (``palpsim.runtime.Recorder`` format)."""
+    def start_recording(self, path: str | Path, attrs: dict | None = None) -> Path:
+        """Record every loop tick to an HDF5 file (``palpsim.runtime.Recorder`` format),
+        with the case in use (``case_toml``) and ``attrs`` as file attributes."""
+        from ..tissue import Tissue, dumps_tissue
+
+        case = dumps_tissue(self.tissue if self.tissue is not None else Tissue())
         with self._lock:
             if self._rec_req is not None:
                 raise ParameterError(f"already recording to {self._rec_path}")
@@ -367,15 +371,18 @@ class TrainerSession:
                            config=self.config,
                            attrs={"device": type(self.device).__name__,
                                   "controller": type(self.controller).__name__,
-                                  "source": "palpsim serve"})
+                                  "source": "palpsim serve", "case_toml": case,
+                                  **(attrs or {})})
             self._rec_path = p
             self._rec_req = rec
             if not self.running:
                 self._recorder.attach(rec)
             return p
 
-    def stop_recording(self, timeout_s: float = 1.0) -> Path | None:
-        """Detach the recorder (in the loop thread), then flush and close it here."""
+    def stop_recording(self, timeout_s: float = 1.0,
+                       final_attrs: dict | None = None) -> Path | None:
+        """Detach the recorder (in the loop thread), then flush and close it here, adding
+        ``final_attrs`` to the file."""
         with self._lock:
             rec, path = self._rec_req, self._rec_path
             if rec is None:
@@ -386,7 +393,7 @@ class TrainerSession:
                 time.sleep(self.period_s)
             if self._recorder.active is rec:
                 self._recorder.attach(None)
-            rec.close()
+            rec.close(final_attrs)
             self._rec_path = None
             return path
 

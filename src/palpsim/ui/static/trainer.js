@@ -620,7 +620,7 @@ document.getElementById("start-exam").onclick = () => {
   const msg = { type: "start_exam", trainee: document.getElementById("trainee").value.trim() || "trainee",
                 difficulty: document.getElementById("exam-difficulty").value };
   if (seed !== "") msg.seed = parseInt(seed, 10);
-  S.exam.mine = true; send(msg);
+  send(msg);
 };
 document.getElementById("mark").onclick = () => {
   const st = S.lastState; if (!st) return;
@@ -650,6 +650,19 @@ function showResult(r) {
     tr.appendChild(a); tr.appendChild(b); t.appendChild(tr);
   }
   box.appendChild(t);
+  // the truth beside the markers (the device returns to its previous case)
+  const tt = document.createElement("table"); tt.id = "truth";
+  const hd = document.createElement("tr"); hd.innerHTML = "<th>lump</th><th>x, y mm</th><th>diameter mm</th><th>your marker</th>"; tt.appendChild(hd);
+  for (const l of s.truth) {
+    const m = s.matches.find((q) => q.lump === l.name);
+    const tr = document.createElement("tr");
+    for (const text of [l.name, `${(l.x_m * MM).toFixed(1)}, ${(l.y_m * MM).toFixed(1)}`, (2 * l.radius_m * MM).toFixed(1),
+                        m ? `#${m.marker + 1}, ${m.distance_mm.toFixed(1)} mm off` : "missed"]) {
+      const td = document.createElement("td"); td.textContent = text; tr.appendChild(td);
+    }
+    tt.appendChild(tr);
+  }
+  box.appendChild(tt);
   const a = document.createElement("a"); a.id = "exam-recording"; a.dataset.name = r.recording;
   a.href = `/recordings/${encodeURIComponent(r.recording)}` + (token ? `?token=${encodeURIComponent(token)}` : "");
   a.textContent = `the exam's recording (${r.recording})`; a.style.color = "#8cf"; box.appendChild(a);
