@@ -138,6 +138,11 @@ def test_a_blind_exam_from_start_to_history(server_exam, tmp_path):
     s = result["scores"]
     assert (s["detected"], s["missed"], s["false_positives"]) == (1, 0, 1)
     assert s["localisation_error_mm"] == pytest.approx(1.0, abs=1e-6)
+    # the finished exam's file (it holds the case): its trainee's key or the instructor's
+    url = server_exam.url + f"recordings/{result['recording']}"
+    assert _http_status(url) == 403
+    assert _http_status(url + f"?exam_key={result['recording_key']}") == 200
+    assert _http_status(url + f"?instructor={INSTRUCTOR_KEY}") == 200
     # the same scores offline, from the exam's recording alone
     offline = offline_scores(server_exam.recordings_dir / result["recording"], truth)
     for k in ("detected", "missed", "false_positives", "localisation_error_mm",

@@ -79,6 +79,7 @@ class ExamDesk:
         self.cases_dir = Path(cases_dir)
         self.recordings_dir = Path(recordings_dir)
         self.exam: Exam | None = None
+        self.download_keys: dict[str, str] = {}  # exam file -> its trainee's download key
         self.starting: int | None = None  # the starting page's id, set by the server
         # before the start's worker thread runs
         self._clock = clock
@@ -200,9 +201,13 @@ class ExamDesk:
         finally:
             self.exam = None
             self.session.set_tissue(e.previous)
+        import secrets
+
+        key = self.download_keys[e.recording.name] = secrets.token_urlsafe(12)
         return {"id": e.id, "trainee": e.trainee, "case": e.case_name,
                 "difficulty": e.difficulty, "scores": scores, "markers": markers,
-                "recording": e.recording.name, "truth": e.tissue.to_dict()}
+                "recording": e.recording.name, "recording_key": key,
+                "truth": e.tissue.to_dict()}
 
     def abandon(self) -> None:
         """Drop a running exam (its page left, or the loop restarts): its recording is

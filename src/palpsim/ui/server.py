@@ -73,6 +73,8 @@ def find_node_modules(start: Path | None = None) -> Path:
         f"{candidates[0].parent} and the palpsim checkout): {NPM_HINT}")
 
 
+EXAM_FILE_RE = re.compile(r"^exam-[0-9]+\.h5$")
+"""The recordings of exams (``palpsim.ui.exam``)."""
 CASE_EDITS = ("set_case", "load_case_toml", "save_case", "load_case")
 """Messages that change or store the case: the instructor's (or anyone's without an
 instructor key), never during an exam."""
@@ -255,6 +257,15 @@ class TrainerApp:
             raise HTTPException(404)
         if self.desk.exam is not None and name == self.desk.exam.recording.name:
             raise HTTPException(403)  # the running exam's file holds its case
+        if self.instructor_key is not None and EXAM_FILE_RE.match(name):
+            # an exam's file holds its case (which may be given again): its trainee's
+            # download key or the instructor's
+            q = request.query_params
+            keys = [(q.get("instructor"), self.instructor_key),
+                    (q.get("exam_key"), self.desk.download_keys.get(name))]
+            if not any(g is not None and k is not None
+                       and hmac.compare_digest(g.encode(), k.encode()) for g, k in keys):
+                raise HTTPException(403)
         try:
             p = (self.recordings_dir / name).resolve(strict=True)
             ok = p.parent == self.recordings_dir.resolve() and p.is_file()

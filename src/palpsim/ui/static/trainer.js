@@ -664,7 +664,8 @@ function showResult(r) {
   }
   box.appendChild(tt);
   const a = document.createElement("a"); a.id = "exam-recording"; a.dataset.name = r.recording;
-  a.href = `/recordings/${encodeURIComponent(r.recording)}` + (token ? `?token=${encodeURIComponent(token)}` : "");
+  const dq = new URLSearchParams({ exam_key: r.recording_key }); if (token) dq.set("token", token);
+  a.href = `/recordings/${encodeURIComponent(r.recording)}?${dq}`;
   a.textContent = `the exam's recording (${r.recording})`; a.style.color = "#8cf"; box.appendChild(a);
   document.getElementById("exam-live").hidden = true; document.getElementById("exam-idle").hidden = false;
 }
