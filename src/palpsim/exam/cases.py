@@ -56,7 +56,7 @@ class Workspace:
 def validate_case(tissue: Tissue, ws: Workspace) -> None:
     """Raise ParameterError unless every lump keeps inside ``ws`` (see the constants): no
     lump covers the start point; a round lump's edge keeps its gap to the soft limit."""
-    lim = ws.lump_limit_m
+    lim = ws.lump_limit_m + 1e-9  # an edge exactly at the limit (mm input, float sums)
     sx, sy = ws.start_m
     for i, lump in enumerate(tissue.lumps):
         sh = lump.shape

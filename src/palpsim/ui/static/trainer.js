@@ -43,7 +43,7 @@ function onMessage(m) {
     case "exam_result": showResult(m); break;
     case "rendering": showRendering(m); break;
     case "hello": S.clientId = m.client; break;
-    case "case": setCase(m.case, m.origin === S.clientId); break;
+    case "case": if (m.origin === S.clientId) clearError(); setCase(m.case, m.origin === S.clientId); break;
     case "cases": fillCaseList(m.cases); if (m.saved) note(`saved ${m.saved}`); break;
     case "case_toml": downloadText("case.toml", m.toml); break;
     case "recording": onRecording(m); break;
@@ -271,7 +271,7 @@ function onState(st) {
   rec.textContent = st.recording ? "stop recording" : "start recording";
 }
 function showRates() {
-  const st = S.lastState;
+  const st = S.connected ? S.lastState : null;  // no stale loop rate while disconnected
   document.getElementById("rates").textContent =
     `view ${S.fps.toFixed(0)} fps | loop ${st ? st.loop_rate_hz.toFixed(0) : "-"} Hz | tabs ${st ? st.clients : "-"}`;
 }
@@ -281,6 +281,7 @@ function showError(msg) {
   const el = document.getElementById("errors");
   el.textContent = msg; el.dataset.count = S.errors.length;
 }
+function clearError() { document.getElementById("errors").textContent = ""; }
 function note(msg) { document.getElementById("errors").textContent = ""; document.getElementById("rec-info").textContent = msg; }
 
 // ---------------------------------------------------------------- 3 axes: pressing, tissue with depth, cut view
@@ -306,6 +307,20 @@ function setupAxes(n) {
   document.getElementById("depth-controls").hidden = n !== 3;
   plate.visible = n !== 3;
 }
+const KEY_STEP_MM = 1.0;  // one arrow key press moves the finger's intent this far
+document.addEventListener("keydown", (ev) => {
+  if (ev.target.tagName === "INPUT" || ev.target.tagName === "SELECT" || !S.lastState) return;
+  const dirs = { ArrowLeft: [-1, 0], ArrowRight: [1, 0] };
+  if (S.nAxes !== 3) { dirs.ArrowUp = [0, 1]; dirs.ArrowDown = [0, -1]; }
+  const d = dirs[ev.key];
+  if (!d) return;
+  const lim = (S.init?.config?.finger_limit_m ?? 0.021);
+  const cur = (pendingFinger || S.lastState.intent_position_m).slice();
+  const step = (ev.shiftKey ? 5 : 1) * KEY_STEP_MM / MM;
+  pendingFinger = [Math.max(-lim, Math.min(lim, cur[0] + d[0] * step)),
+                   Math.max(-lim, Math.min(lim, cur[1] + d[1] * step))];
+  ev.preventDefault();
+});
 document.addEventListener("keydown", (ev) => {
   if (S.nAxes !== 3 || ev.target.tagName === "INPUT" || ev.target.tagName === "SELECT") return;
   if (ev.key === "ArrowDown") { setDepth(pressDepthMm() + 0.5); ev.preventDefault(); }
@@ -558,10 +573,24 @@ function renderEditor() {
     box.appendChild(d);
   });
 }
+// where "+ lump" puts a new 8 mm lump: the first grid point clear of the other lumps (by
+// 1 mm), of the finger's start point and of the stroke's edge (the server's validation)
+const NEW_LUMP_R_M = 0.004;
+function freeSpot() {
+  const lim = (S.init?.config?.finger_limit_m ?? 0.021) + 0.002 - 0.005 - NEW_LUMP_R_M - 0.0005;
+  const others = (S.case?.lumps || []).filter((l) => l.center_m && l.radius_m);
+  for (let y = lim; y >= -lim; y -= 0.003) for (let x = -lim; x <= lim; x += 0.003) {
+    if (Math.hypot(x, y + 0.018) < NEW_LUMP_R_M + 0.004) continue;
+    if (others.every((l) => Math.hypot(x - l.center_m[0], y - l.center_m[1]) > l.radius_m + NEW_LUMP_R_M + 0.001)) return [x, y];
+  }
+  return null;
+}
 document.getElementById("add-lump").onclick = () => {
   S.case.lumps ||= [];
-  S.case.lumps.push({ shape: "sphere", name: `lump${S.case.lumps.length + 1}`, center_m: [0.012, 0.012], radius_m: 0.006,
-                      normal_stiffness_n_per_m: newLumpStiffness(), tangential_stiffness_n_per_m: 0 });
+  const at = freeSpot();
+  if (!at) { showError("+ lump: no free place left for an 8 mm lump"); return; }
+  S.case.lumps.push({ shape: "sphere", name: `lump${S.case.lumps.length + 1}`, center_m: [Number(at[0].toFixed(4)), Number(at[1].toFixed(4))],
+                      radius_m: NEW_LUMP_R_M, normal_stiffness_n_per_m: newLumpStiffness(), tangential_stiffness_n_per_m: 0 });
   sendCase(); renderEditor();
 };
 document.getElementById("download").onclick = () => send({ type: "get_case_toml" });
