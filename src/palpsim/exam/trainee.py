@@ -14,14 +14,14 @@ friction and inertia, not the controller's reference). A tick is a contact when 
 force exceeds ``detection_force_n`` (0.5 N, assumed: near the largest free-space force
 of the scripted searches, 0.61 N at 20 mm/s at the turns) while the finger hardly moves
 along it (``held_speed_m_per_s``: a lump holds the finger, which slides round it; a
-finger snapping free of a lump moves fast along the force; docs/exam.md). Contact
-points (the platform's position, which rests on the lump's surface) closer than
-``link_m`` form one find; a
-find of at least ``min_contact_s`` becomes a marker: a round lump pushes the finger
-straight out from its centre, so the marker's centre lies behind the contact points
-against the felt force, at the distance that makes them agree (:func:`_fit`), its
-radius the contact points' distance from there; finds whose centres agree (two arcs of
-one lump) are merged. The simulated trainee does not
+finger snapping free of a lump moves fast along the force; docs/exam.md).
+
+Contact points (the platform's position, which rests on the lump's surface) closer than
+``link_m`` form one find; a find of at least ``min_contact_s`` becomes a marker. A round
+lump pushes the finger straight out from its centre, so the marker's centre lies behind
+the contact points against the felt force, at the distance that makes them agree
+(:func:`_fit`), and its radius is the contact points' distance from there; finds whose
+centres agree (two arcs of one lump) are merged. The simulated trainee does not
 estimate hardness (its markers have none).
 """
 
