@@ -129,9 +129,12 @@ def test_a_blind_exam_from_start_to_history(server_exam, tmp_path):
     assert [m for m in during if _lumps_in(m)] == []
     assert any(m["type"] == "error" and "hidden" in m["message"] for m in during)
     assert any(m["type"] == "markers" and len(m["markers"]) == 2 for m in during)
-    # nothing to rebuild the case from: no case name or number in the exam's messages
-    assert all("case" not in m and str(SEED) not in json.dumps(m)
-               for m in during if m["type"] == "exam")
+    # nothing to rebuild the case from: the exam's messages carry these keys only (no
+    # case name, no case number)
+    allowed = {"type", "active", "id", "trainee", "elapsed_s", "n_markers", "client",
+               "starting", "abandoned"}
+    assert all(set(m) <= allowed for m in during if m["type"] == "exam")
+    assert all(set(m["exam"]) <= allowed for m in during if m["type"] == "state")
     # the truth to the exam's page; every page gets back the case of before
     assert len(result["truth"]["lumps"]) == 1
     assert after["case"] == init_t["case"]
