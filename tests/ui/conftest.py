@@ -80,16 +80,22 @@ class Server:
         self.log.close()
 
 
-@pytest.fixture(scope="session")
-def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("trainer"), _free_port())
+def _serving(tmp_path_factory, name: str, extra: tuple[str, ...] = ()):
+    """Start a ``Server`` in a fresh folder, yield it, stop it (also when it did not come
+    up in time: no orphaned server)."""
+    srv = Server(tmp_path_factory.mktemp(name), _free_port(), extra)
     try:
         srv.start()
     except BaseException:
-        srv.stop()  # no orphaned server when it did not come up in time
+        srv.stop()
         raise
     yield srv
     srv.stop()
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory):
+    yield from _serving(tmp_path_factory, "trainer")
 
 
 def open_trainer(browser, url: str):
@@ -109,14 +115,7 @@ def open_trainer(browser, url: str):
 @pytest.fixture(scope="session")
 def server3(tmp_path_factory):
     """``palpsim serve --axes 3``: the z axis and tissue with depth (a deep carcinoma)."""
-    srv = Server(tmp_path_factory.mktemp("trainer3"), _free_port(), ("--axes", "3"))
-    try:
-        srv.start()
-    except BaseException:
-        srv.stop()
-        raise
-    yield srv
-    srv.stop()
+    yield from _serving(tmp_path_factory, "trainer3", ("--axes", "3"))
 
 
 INSTRUCTOR_KEY = "teach-3141"
@@ -125,16 +124,9 @@ INSTRUCTOR_KEY = "teach-3141"
 @pytest.fixture(scope="session")
 def server_exam(tmp_path_factory):
     """``palpsim serve --instructor-key``: an instructor and trainees, blind exams."""
-    srv = Server(tmp_path_factory.mktemp("trainer_exam"), _free_port(),
-                 ("--instructor-key", INSTRUCTOR_KEY))
-    srv.history = srv.recordings_dir / "exams.db"
-    try:
-        srv.start()
-    except BaseException:
-        srv.stop()
-        raise
-    yield srv
-    srv.stop()
+    for srv in _serving(tmp_path_factory, "trainer_exam", ("--instructor-key", INSTRUCTOR_KEY)):
+        srv.history = srv.recordings_dir / "exams.db"
+        yield srv
 
 
 @pytest.fixture(scope="session")
