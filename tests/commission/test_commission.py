@@ -131,6 +131,49 @@ def test_a_run_a_host_stall_ended_is_run_again(tmp_path, capsys, monkeypatch):
     assert f"ended early {HOST_RETRIES + 1} times, each from a host stall" in text
 
 
+def _device_failing_first_runs(monkeypatch, exc_type, n_runs):
+    """open_device as the steps call it, except that the first ``n_runs`` devices raise
+    ``exc_type`` on their 50th read (a rig that stops answering, or answers garbage)."""
+    from palpsim.commission import steps
+
+    real, opened = steps.open_device, []
+
+    def open_device(*a, **kw):
+        dev = real(*a, **kw)
+        opened.append(dev)
+        if len(opened) <= n_runs:
+            inner, count = dev.read, [0]
+
+            def read():
+                count[0] += 1
+                if count[0] == 50:
+                    raise exc_type("socket://x: no answer (MEASUREMENT) within 50.0 ms")
+                return inner()
+            dev.read = read
+        return dev
+
+    monkeypatch.setattr(steps, "open_device", open_device)
+    return opened
+
+
+def test_a_run_a_reply_timeout_ended_is_run_again(tmp_path, capsys, monkeypatch):
+    """A reply the rig did not send in time (DeviceTimeout: a stalled host or a lossy link)
+    ends the run through the real loop with fault:device_timeout; the step runs it again.
+    Any other DeviceError (garbage, a firmware fault) ends the step at once."""
+    from palpsim.device.contract import DeviceError, DeviceTimeout
+
+    out = tmp_path / "com"
+    opened = _device_failing_first_runs(monkeypatch, DeviceTimeout, 1)
+    assert main(["commission", "--backend", "sim", "--out", str(out), "--step", "sensors"]) == 0
+    text = capsys.readouterr().out
+    assert len(opened) == 2 and "ended early by a host stall" in text
+    assert "fault:device_timeout" in text and (out / "sensors.stalled1.h5").exists()
+    opened = _device_failing_first_runs(monkeypatch, DeviceError, 1)
+    assert main(["commission", "--backend", "sim", "--out", str(out), "--step", "sensors"]) == 1
+    text = capsys.readouterr().out
+    assert len(opened) == 1 and "host stall" not in text and "fault:device_error" in text
+
+
 def test_a_safety_fault_is_not_run_again(tmp_path, capsys, monkeypatch):
     """Any fault other than the watchdog (here the force limit) ends the step at once."""
     from palpsim.commission import steps

@@ -8,7 +8,7 @@ import pytest
 from doubles import FallbackController, FallbackDevice
 
 from palpsim.device import protocol as p
-from palpsim.device.contract import Command, Device, DeviceError
+from palpsim.device.contract import Command, Device, DeviceError, DeviceTimeout
 from palpsim.device.serial_backend import SerialDevice
 from palpsim.device.virtual_rig import RigServer, serve_pty, serve_tcp
 from palpsim.params import preset
@@ -142,9 +142,30 @@ def test_late_frame_is_counted_and_raises(rig, cfg):
 def test_no_answer_times_out(rig, cfg):
     dev = open_dev(rig, cfg, timeout_s=0.05)
     rig.server.outgoing = lambda raw, t: None if t == p.MEASUREMENT else raw
-    with pytest.raises(DeviceError, match="no answer"):
+    with pytest.raises(DeviceTimeout, match="no answer"):
         dev.read()
     assert dev.counters["timeouts"] == 1
+    dev.close()
+
+
+def test_control_loop_over_serial_stops_with_device_timeout_when_no_answer(rig, cfg):
+    """A silent rig is a timeout (fault:device_timeout, a caller may retry); a corrupted
+    frame stays fault:device_error (the test above)."""
+    dev = open_dev(rig, cfg, timeout_s=0.05)
+    loop = ControlLoop(dev, FallbackController(cfg), period_s=cfg.controller.control_period_s,
+                       reference=lambda t, out: out.fill(2.0), handle_signals=False,
+                       max_lateness_s=None)
+    n = [0]
+
+    def silent_after_20(raw, t):
+        if t == p.MEASUREMENT:
+            n[0] += 1
+            return None if n[0] > 20 else raw
+        return raw
+    rig.server.outgoing = silent_after_20
+    stats = loop.run(duration_s=2.0)
+    assert stats.stop_reason == "fault:device_timeout" and stats.ticks == 20
+    assert "no answer" in stats.fault
     dev.close()
 
 

@@ -207,7 +207,8 @@ class Commissioning:
         1.5 times the duration).
 
         A run that a host stall ended (the supervisor's watchdog: no read for 10
-        periods, or the loop's stall watchdog) is run again, up to :data:`HOST_RETRIES`
+        periods, the loop's stall watchdog, or a reply the rig did not send within the
+        reply timeout) is run again, up to :data:`HOST_RETRIES`
         times, with a line that says so (the stalled run's recording is kept as
         ``NAME.stalledN.h5``); any other fault (force, position, a sensor) ends the step
         at once."""
@@ -256,7 +257,8 @@ class Commissioning:
         if s["fault"] is not None or s["stop_reason"] != "completed":
             cause = getattr(getattr(sup, "fault", None), "cause", None)
             text = f"{s['stop_reason']}: {s['fault']}"
-            if cause == FaultCause.WATCHDOG or s["stop_reason"] == "fault:stalled":
+            if (cause == FaultCause.WATCHDOG
+                    or s["stop_reason"] in ("fault:stalled", "fault:device_timeout")):
                 raise _HostStall(text)
             raise CommissionError(f"{name}: the run ended early ({text}); the valves were "
                                   "set to neutral")

@@ -21,6 +21,12 @@ class DeviceError(RuntimeError):
     """The device did not answer, answered garbage, or refused a command."""
 
 
+class DeviceTimeout(DeviceError):
+    """The device did not answer within its reply timeout (nothing, or a frame still
+    incomplete). Unlike garbage or a refusal this can be transient: a stalled host or a
+    lossy link. The runtime stops with ``fault:device_timeout``; a caller may retry."""
+
+
 @runtime_checkable
 class Device(Protocol):
     """open / read / write / close, as on CHAI3D's device contract."""

@@ -30,7 +30,7 @@ import numpy as np
 from ..layout import POSITION
 from ..params.rig import DEFAULT_REPLY_TIMEOUT_S
 from . import protocol as p
-from .contract import Command, DeviceError, Measurement
+from .contract import Command, DeviceError, DeviceTimeout, Measurement
 
 __all__ = ["SerialDevice"]
 
@@ -277,9 +277,9 @@ class SerialDevice:
                 if self._dec.pending:
                     self.counters["short_frames"] += 1
                     self._dec.clear()
-                    raise DeviceError(f"{self.port}: short frame ({what} incomplete after "
+                    raise DeviceTimeout(f"{self.port}: short frame ({what} incomplete after "
                                       f"{timeout_s * 1e3:.1f} ms)")
-                raise DeviceError(f"{self.port}: no answer ({what}) within "
+                raise DeviceTimeout(f"{self.port}: no answer ({what}) within "
                                   f"{timeout_s * 1e3:.1f} ms")
             try:
                 data = self._receive(remaining)

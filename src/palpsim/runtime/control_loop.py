@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ..device.contract import Device, DeviceError
+from ..device.contract import Device, DeviceError, DeviceTimeout
 from ..messages import Command
 from ..recording import CHANNELS
 from .bus import StateBus
@@ -194,7 +194,8 @@ class ControlLoop:
                     raise LoopFault("stalled", self.stalled)
                 io.write(cmd)
             except DeviceError as exc:
-                raise LoopFault("device_error", str(exc)) from exc
+                cause = "device_timeout" if isinstance(exc, DeviceTimeout) else "device_error"
+                raise LoopFault(cause, str(exc)) from exc
             if sup is not None and sup.faulted:
                 raise LoopFault("supervisor", _fault_text(sup))
             if rec is not None:
