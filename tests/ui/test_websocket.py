@@ -61,7 +61,11 @@ def test_bad_messages_get_error_replies_and_loop_keeps_running(server):
             assert (await _until(ws, "error"))["message"]
             s1 = await _until(ws, "state")
             await asyncio.sleep(0.5)
+            # states sent while the bad messages were answered may still be queued:
+            # read on to one the server sent at least 0.4 s after s1
             s2 = await _until(ws, "state")
+            while s2["server_time_s"] < s1["server_time_s"] + 0.4:
+                s2 = await _until(ws, "state")
             return s0, s1, s2
 
     s0, s1, s2 = _run(go())
