@@ -32,7 +32,8 @@ SCHEMA = "palpsim-recording/1"
 # name: (unit, who writes it, meaning). "sensor": what the rig's sensors read (the
 # simulated device gives the same, noise and quantisation included); "controller":
 # what the controller computed; "truth": the simulated plant's state, which no rig
-# has; "loop": the real-time loop's own timing.
+# has; "loop": the real-time loop's own timing; "trainee": what the trainee asked for on
+# the trainer's page (written by ``palpsim serve``).
 CHANNELS: dict[str, tuple[str, str, str]] = {
     "time_s": ("s", "both", "sample time (controller ticks)"),
     "encoder_position_m": ("m", "both", "sensor: wire encoder, platform position"),
@@ -54,6 +55,9 @@ CHANNELS: dict[str, tuple[str, str, str]] = {
     "operator_force_n": ("N", "simulator", "truth: force of the finger on the platform"),
     "lateness_s": ("s", "runtime", "loop: tick start after its deadline"),
     "device_time_s": ("s", "runtime", "loop: the device's time stamp of the sample"),
+    "finger_intent_m": ("m", "trainer", "trainee: where the pointer puts the finger (x, y)"),
+    "press_force_n": ("N", "trainer", "trainee: the pressing force set on the page"),
+    "press_depth_m": ("m", "trainer", "trainee: the pressing depth set on the page (3 axes)"),
 }
 
 

@@ -98,12 +98,16 @@ def server(tmp_path_factory):
     yield from _serving(tmp_path_factory, "trainer")
 
 
-def open_trainer(browser, url: str):
+def open_trainer(browser, url: str, view: str | None = "3d"):
     """A trainer page at ``url`` once it draws a state and a case; yields it, then closes
-    it and fails the test on any page error (used by the page fixtures)."""
+    it and fails the test on any page error (used by the page fixtures). ``view``: the
+    page's view at load (``?view=``); 3-D unless a test asks otherwise, so that a slow
+    software-WebGL frame rate cannot switch a test's page to the 2-D view ("auto")."""
     pg = browser.new_page(viewport={"width": 1100, "height": 700})
     errors = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
+    if view is not None:
+        url += ("&" if "?" in url else "?") + f"view={view}"
     pg.goto(url)
     pg.wait_for_function("window.__palpsim && window.__palpsim.lastState && "
                          "window.__palpsim.case && window.__palpsim.frames > 5", timeout=20000)

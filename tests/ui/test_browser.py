@@ -139,17 +139,20 @@ def test_editing_a_lump_changes_the_force(page):
     # move the lump away from the finger (mm), through the editor: up by 7 mm (its edge
     # at 17 mm; the validation keeps edges 5 mm inside the 23 mm limit)
     cy.fill("7")
+    page.click("#apply-case")  # the editor's draft, sent whole
     page.wait_for_function("Math.abs(window.__palpsim.case.lumps[0].center_m[1] - 0.007) < 1e-9")
     page.wait_for_timeout(1200)
     f_after = abs(_state(page)["reference_force_n"][1])
     assert f_after < 0.05 < f_before, (f_before, f_after)
     page.locator(".lump[data-index='0'] input.cy").fill("0")
+    page.click("#apply-case")
     page.wait_for_function("window.__palpsim.case.lumps[0].center_m[1] === 0")
     # beyond the stiffness guard: refused with the limit and the reason shown to the user
     cfg = page.evaluate("window.__palpsim.init.config")
     lim = cfg["stiffness_limit_n_per_m"]
     kn = page.locator(".lump[data-index='0'] input.kn")
     kn.fill(f"{2.0 * lim / 1000:.2f}")
+    page.click("#apply-case")
     page.wait_for_function("window.__palpsim.errors.length > 0")
     msg = page.locator("#errors").inner_text()
     assert "case refused" in msg and f"{lim / 1000:.3g} N/mm" in msg, msg

@@ -100,8 +100,10 @@ def test_editing_an_inclusion_depth_reaches_the_server(page3):
     pg = page3
     box = pg.locator("#bed .inclusion input.depth")
     box.fill("15")
+    pg.click("#apply-case")
     pg.wait_for_function("Math.abs(window.__palpsim.case.bed.inclusions[0].center_m[2] + "
                          "0.015) < 1e-9", timeout=5000, polling=100)
     box.fill("20")
+    pg.click("#apply-case")
     pg.wait_for_function("Math.abs(window.__palpsim.case.bed.inclusions[0].center_m[2] + "
                          "0.020) < 1e-9", timeout=5000, polling=100)

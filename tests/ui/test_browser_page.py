@@ -50,6 +50,7 @@ def test_new_lump_is_placed_where_the_server_accepts_it(pg):
     _set_ui_lump(pg)
     n_err = pg.evaluate("window.__palpsim.errors.length")
     pg.click("#add-lump")
+    pg.click("#apply-case")
     pg.wait_for_function("window.__palpsim.case.lumps.length === 2", timeout=5000)
     pg.wait_for_timeout(500)
     assert pg.evaluate("window.__palpsim.case.lumps.length") == 2  # not reverted
@@ -64,9 +65,11 @@ def test_an_error_clears_after_a_good_edit(pg):
     lim = pg.evaluate("window.__palpsim.init.config.stiffness_limit_n_per_m")
     kn = pg.locator(".lump[data-index='0'] input.kn")
     kn.fill(f"{2.0 * lim / 1000:.2f}")
+    pg.click("#apply-case")
     pg.wait_for_function("document.getElementById('errors').textContent.includes('refused')",
                          timeout=5000)
     pg.locator(".lump[data-index='0'] input.kn").fill(f"{0.4 * lim / 1000:.2f}")
+    pg.click("#apply-case")
     pg.wait_for_function("document.getElementById('errors').textContent === ''", timeout=5000)
     _set_ui_lump(pg)
 

@@ -165,6 +165,9 @@ class ControlLoop:
                       if a is not None and n in rec.channels]
         if bus is not None:
             bf = {k: bus.field(k) for k in bus.layout}
+            # a new run is not faulted: a bus shared with an earlier run that faulted (the
+            # trainer's "restart the loop") kept faulted = 1 and its banner after restart
+            bf["faulted"][...] = 0.0
         sup_tick = getattr(sup, "tick", None)
         t_start_ns = clock.now_ns()
 

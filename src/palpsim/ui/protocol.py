@@ -80,6 +80,18 @@ class GetCaseToml(StrictModel):
 class SaveCase(StrictModel):
     type: Literal["save_case"]
     name: CaseName
+    overwrite: bool = False  # a saved case of that name is replaced only when asked
+
+
+class DeleteCase(StrictModel):
+    type: Literal["delete_case"]
+    name: CaseName
+
+
+class RenameCase(StrictModel):
+    type: Literal["rename_case"]
+    name: CaseName
+    new_name: CaseName
 
 
 class LoadCase(StrictModel):
@@ -140,10 +152,12 @@ class ClientStats(StrictModel):
     fps: Annotated[float, Field(ge=0.0, le=1000.0)]
 
 
-_MESSAGES = (Ping, Finger, SetCase, LoadCaseToml, GetCaseToml, SaveCase, LoadCase, ListCases,
+_MESSAGES = (Ping, Finger, SetCase, LoadCaseToml, GetCaseToml, SaveCase, DeleteCase,
+             RenameCase, LoadCase, ListCases,
              Record, Reset, SetRendering, ClientStats, StartExam, PlaceMarker, RemoveMarker,
              FinishExam)
-Message = Annotated[Ping | Finger | SetCase | LoadCaseToml | GetCaseToml | SaveCase | LoadCase
+Message = Annotated[Ping | Finger | SetCase | LoadCaseToml | GetCaseToml | SaveCase
+                    | DeleteCase | RenameCase | LoadCase
                     | ListCases | Record | Reset | SetRendering | ClientStats | StartExam
                     | PlaceMarker | RemoveMarker | FinishExam,
                     Field(discriminator="type")]

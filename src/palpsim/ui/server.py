@@ -18,6 +18,7 @@ import math
 import re
 import sys
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
@@ -75,7 +76,8 @@ def find_node_modules(start: Path | None = None) -> Path:
 
 EXAM_FILE_RE = re.compile(r"^exam-[0-9]+\.h5$")
 """The recordings of exams (``palpsim.ui.exam``)."""
-CASE_EDITS = ("set_case", "load_case_toml", "save_case", "load_case")
+CASE_EDITS = ("set_case", "load_case_toml", "save_case", "load_case", "delete_case",
+              "rename_case")
 """Messages that change or store the case: the instructor's (or anyone's without an
 instructor key), never during an exam."""
 EXAM_MESSAGES = ("start_exam", "place_marker", "remove_marker", "finish_exam")
@@ -340,6 +342,7 @@ class TrainerApp:
         s = self.session
         cfg = s.config
         g = s.guard
+        lib = self._cases_message()
         return {"type": "init",
                 "materials": list(MATERIALS),
                 "config": {"n_axes": s.n_axes, "stiffness_limit_n_per_m": g.limit_n_per_m,
@@ -359,7 +362,8 @@ class TrainerApp:
                            "controller": type(s.controller).__name__,
                            "supervisor": type(s.supervisor).__name__},
                 "case": self._case_for(c), "case_hidden": self._hidden(c),
-                "cases": self._list_cases(), "role": c.role if c else "user",
+                "cases": lib["cases"], "case_descriptions": lib["descriptions"],
+                "role": c.role if c else "user",
                 "exam": self.desk.status(),
                 "notices": list(self.notices),
                 "token_required": self.token is not None}
@@ -393,6 +397,43 @@ class TrainerApp:
         if not self.cases_dir.is_dir():
             return []
         return sorted(p.stem for p in self.cases_dir.glob("*.toml"))[:500]
+
+    def _cases_message(self, **extra: Any) -> dict:
+        """The saved cases with their descriptions (a file that does not parse says so)."""
+        names = self._list_cases()
+        desc = {}
+        for n in names:
+            try:
+                with open(self.cases_dir / f"{n}.toml", "rb") as fh:
+                    d = tomllib.load(fh).get("description", "")
+                desc[n] = d if isinstance(d, str) else ""
+            except (OSError, tomllib.TOMLDecodeError):
+                desc[n] = "(not a readable case file)"
+        return {"type": "cases", "cases": names, "descriptions": desc, **extra}
+
+    def _case_file(self, mtype: str, f: dict) -> dict:
+        """save_case (refused over an existing name unless ``overwrite``), delete_case,
+        rename_case (refused onto an existing name): the case files under --cases-dir."""
+        name = f["name"]
+        p = self.cases_dir / f"{name}.toml"
+        if mtype == "save_case":
+            if p.exists() and not f.get("overwrite", False):
+                return {"type": "case_exists", "name": name}
+            self.cases_dir.mkdir(parents=True, exist_ok=True)
+            t = self.session.tissue if self.session.tissue is not None else Tissue()
+            save_tissue(t, p)
+            return self._cases_message(saved=name)
+        if not p.is_file():
+            raise ParameterError(f"{mtype}: no case named {name!r}")
+        if mtype == "delete_case":
+            p.unlink()
+            return self._cases_message(deleted=name)
+        target = self.cases_dir / f"{f['new_name']}.toml"
+        if target.exists():
+            raise ParameterError(f"rename_case: a case named {f['new_name']!r} exists; "
+                                 "delete or rename it first")
+        p.rename(target)
+        return self._cases_message(renamed=[name, f["new_name"]])
 
     def _broadcast_case(self, origin: _Client | None) -> None:
         for c in list(self.clients):
@@ -510,11 +551,8 @@ class TrainerApp:
                 raise ProtocolError("get_case_toml: the case is hidden until the exam ends")
             t = s.tissue if s.tissue is not None else Tissue()
             return {"type": "case_toml", "toml": dumps_tissue(t)}
-        if mtype == "save_case":
-            self.cases_dir.mkdir(parents=True, exist_ok=True)
-            p = self.cases_dir / f"{f['name']}.toml"
-            save_tissue(s.tissue if s.tissue is not None else Tissue(), p)
-            return {"type": "cases", "cases": self._list_cases(), "saved": str(p)}
+        if mtype in ("save_case", "delete_case", "rename_case"):
+            return await asyncio.to_thread(self._case_file, mtype, f)
         if mtype == "load_case":
             p = self.cases_dir / f"{f['name']}.toml"
             if not p.is_file():
@@ -526,7 +564,7 @@ class TrainerApp:
             self._apply_case(tissue, c)
             return None
         if mtype == "list_cases":
-            return {"type": "cases", "cases": self._list_cases()}
+            return self._cases_message()
         if mtype == "set_rendering":
             # the guard of the new method is a linear analysis (0.1-2 s): off the event loop
             await asyncio.to_thread(s.set_rendering, f["method"])

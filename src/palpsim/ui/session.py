@@ -159,7 +159,7 @@ class TrainerSession:
         decim = max(1, round(0.01 / self.period_s))
         self.bus = StateBus(bus_layout(self.n_axes), history=int(history_s / 0.01),
                             history_decimation=decim)
-        self._recorder = _SwitchableRecorder(recorder_channels(self.n_axes, self.controller))
+        self._recorder = self._switchable_recorder()
         self.tissue = None
         # mailboxes: written by viewers, applied by the loop thread
         self._finger = (float(self.start_position_m[0]), float(self.start_position_m[1]), 0.0)
@@ -402,6 +402,18 @@ class TrainerSession:
         return self._rec_path
 
     # -- the loop-thread hook -------------------------------------------------------
+    def _switchable_recorder(self) -> _SwitchableRecorder:
+        """The loop's channels, and what the trainee asks for (written by _apply_mail)."""
+        trainee = {"finger_intent_m": ((2,), "m"), "press_force_n": ((), "N")}
+        if self.n_axes == 3:
+            trainee["press_depth_m"] = ((), "m")
+        rec = _SwitchableRecorder({**recorder_channels(self.n_axes, self.controller),
+                                   **trainee})
+        self._rb_intent = rec.buffer("finger_intent_m")
+        self._rb_press = rec.buffer("press_force_n")
+        self._rb_depth = rec.buffer("press_depth_m") if self.n_axes == 3 else None
+        return rec
+
     def _apply_tissue(self) -> None:
         req = self._tissue_req
         try:
@@ -420,6 +432,10 @@ class TrainerSession:
         if rec is not self._recorder.active:
             self._recorder.attach(rec)
         f = self._finger
+        self._rb_intent[0, 0], self._rb_intent[0, 1] = f[0], f[1]
+        self._rb_press[0] = f[2]
+        if self._rb_depth is not None:
+            self._rb_depth[0] = self._depth
         if f is not self._applied_finger:
             # the intent moves toward the pointer at FINGER_MAX_SPEED_M_PER_S at most
             dx, dy = f[0] - self._intent[0], f[1] - self._intent[1]

@@ -37,14 +37,15 @@ S.send = send;
 function onMessage(m) {
   switch (m.type) {
     case "state": S.lastState = m; S.statesReceived++; onState(m); break;
-    case "init": S.init = m; setupAxes(m.config.n_axes); setCase(m.case); fillCaseList(m.cases); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); showExam(m.exam); break;
+    case "init": S.init = m; setupAxes(m.config.n_axes); setCase(m.case); fillCaseList(m.cases, m.case_descriptions); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); showExam(m.exam); break;
     case "exam": showExam(m); break;
     case "markers": showMarkers(m.markers); break;
     case "exam_result": showResult(m); break;
     case "rendering": showRendering(m); break;
     case "hello": S.clientId = m.client; break;
     case "case": if (m.origin === S.clientId) clearError(); setCase(m.case, m.origin === S.clientId); break;
-    case "cases": fillCaseList(m.cases); if (m.saved) note(`saved ${m.saved}`); break;
+    case "cases": onCases(m); break;
+    case "case_exists": onCaseExists(m); break;
     case "case_toml": downloadText("case.toml", m.toml); break;
     case "recording": onRecording(m); break;
     case "error": showError(m.message); break;
@@ -155,10 +156,118 @@ function resize() {
   }
 }
 
+// ---------------------------------------------------------------- force by colour
+// the finger is coloured by the force it feels: cyan at 0 N to red at FORCE_COLOR_FULL_N
+const FORCE_COLOR_FULL_N = 5.0;
+const fingerColor = new THREE.Color();
+function forceColor(fm) {
+  const t = Math.min(1, Math.max(0, fm / FORCE_COLOR_FULL_N));
+  return fingerColor.setHSL(0.52 * (1 - t), 0.9, 0.55, THREE.SRGBColorSpace);  // as CSS hsl()
+}
+
+// ---------------------------------------------------------------- 2-D top view
+// Chosen by the "view" control, or automatically when the 3-D view stays below
+// AUTO_2D_BELOW_FPS for AUTO_2D_AFTER_S seconds (software WebGL on a busy machine): a
+// plain canvas drawing of the plate, lumps, trail, intent, finger and force, no WebGL.
+const AUTO_2D_BELOW_FPS = 20, AUTO_2D_AFTER_S = 3;
+const view2d = document.getElementById("view2d"), ctx2d = view2d.getContext("2d");
+const viewModeEl = document.getElementById("view-mode"), viewNote = document.getElementById("view-note");
+S.view = "3d";
+let slowSeconds = 0;
+function setView(v, why) {
+  S.view = v;
+  canvas.hidden = v !== "3d"; view2d.hidden = v !== "2d";
+  viewNote.textContent = why || "";
+}
+viewModeEl.addEventListener("change", () => {
+  slowSeconds = 0;
+  setView(viewModeEl.value === "2d" ? "2d" : "3d", "");
+});
+// ?view=auto|3d|2d chooses the view at load (default auto)
+const viewParam = new URLSearchParams(location.search).get("view");
+if (["auto", "3d", "2d"].includes(viewParam)) viewModeEl.value = viewParam;
+setView(viewModeEl.value === "2d" ? "2d" : "3d", "");
+function watchSpeed() {  // once a second, with the measured fps
+  if (viewModeEl.value !== "auto" || S.view !== "3d") return;
+  slowSeconds = S.fps < AUTO_2D_BELOW_FPS ? slowSeconds + 1 : 0;
+  if (slowSeconds >= AUTO_2D_AFTER_S)
+    setView("2d", `2-D top view: the 3-D view ran at ${S.fps.toFixed(0)} fps (below ${AUTO_2D_BELOW_FPS})`);
+}
+const PLATE_HALF_MM = 25;
+function map2d() {  // mm -> css px of the 2-D canvas, y up
+  const w = view2d.clientWidth, h = view2d.clientHeight, k = (0.92 * Math.min(w, h)) / (2 * PLATE_HALF_MM);
+  return { k, cx: w / 2, cy: h / 2, w, h };
+}
+function draw2d(st) {
+  const dpr = Math.min(1.5, window.devicePixelRatio || 1), m = map2d(), c = ctx2d;
+  if (view2d.width !== Math.floor(m.w * dpr) || view2d.height !== Math.floor(m.h * dpr)) {
+    view2d.width = Math.floor(m.w * dpr); view2d.height = Math.floor(m.h * dpr);
+  }
+  const X = (x) => m.cx + x * m.k, Y = (y) => m.cy - y * m.k;
+  c.setTransform(dpr, 0, 0, dpr, 0, 0);
+  c.fillStyle = "#15181c"; c.fillRect(0, 0, m.w, m.h);
+  c.fillStyle = "#e8b8a0"; c.fillRect(X(-PLATE_HALF_MM), Y(PLATE_HALF_MM), 2 * PLATE_HALF_MM * m.k, 2 * PLATE_HALF_MM * m.k);
+  c.strokeStyle = "#aa8877"; c.lineWidth = 1; c.beginPath();
+  for (let g = -PLATE_HALF_MM; g <= PLATE_HALF_MM; g += 5) {
+    c.moveTo(X(g), Y(-PLATE_HALF_MM)); c.lineTo(X(g), Y(PLATE_HALF_MM));
+    c.moveTo(X(-PLATE_HALF_MM), Y(g)); c.lineTo(X(PLATE_HALF_MM), Y(g));
+  }
+  c.stroke();
+  if (lumpGroup.visible && S.case) {
+    c.fillStyle = "rgba(192, 64, 80, 0.55)"; c.strokeStyle = "rgba(192, 64, 80, 0.55)";
+    for (const l of S.case.lumps || []) {
+      if (l.shape === "sphere") {
+        c.beginPath(); c.arc(X(l.center_m[0] * MM), Y(l.center_m[1] * MM), l.radius_m * MM * m.k, 0, 2 * Math.PI); c.fill();
+      } else if (l.shape === "capsule") {
+        c.lineCap = "round"; c.lineWidth = 2 * l.radius_m * MM * m.k; c.beginPath();
+        c.moveTo(X(l.start_m[0] * MM), Y(l.start_m[1] * MM)); c.lineTo(X(l.end_m[0] * MM), Y(l.end_m[1] * MM)); c.stroke();
+      }
+    }
+  }
+  if (trailN > 1) {
+    c.strokeStyle = "rgba(64, 208, 255, 0.6)"; c.lineWidth = 1.5; c.beginPath();
+    c.moveTo(X(trailPos[0]), Y(trailPos[1]));
+    for (let i = 1; i < trailN; i++) c.lineTo(X(trailPos[3 * i]), Y(trailPos[3 * i + 1]));
+    c.stroke();
+  }
+  if (!st || !st.position_m) return;
+  c.strokeStyle = "#ffff80"; c.lineWidth = 2; c.beginPath();
+  c.arc(X(st.intent_position_m[0] * MM), Y(st.intent_position_m[1] * MM), 1.9 * m.k, 0, 2 * Math.PI); c.stroke();
+  const x = st.position_m[0] * MM, y = st.position_m[1] * MM;
+  c.fillStyle = `#${fingerColor.getHexString()}`; c.beginPath(); c.arc(X(x), Y(y), FINGER_R_MM * m.k, 0, 2 * Math.PI); c.fill();
+  const f = st.force_n || [0, 0], fm = Math.hypot(f[0] || 0, f[1] || 0);
+  if (fm > 0.05) {
+    const len = Math.max(3, fm * FORCE_ARROW_MM_PER_N), ux = f[0] / fm, uy = f[1] / fm;
+    const ex = x + ux * len, ey = y + uy * len;
+    c.strokeStyle = "#ffa020"; c.lineWidth = 2; c.beginPath(); c.moveTo(X(x), Y(y)); c.lineTo(X(ex), Y(ey));
+    c.lineTo(X(ex - 2.5 * ux + 1.2 * uy), Y(ey - 2.5 * uy - 1.2 * ux)); c.moveTo(X(ex), Y(ey));
+    c.lineTo(X(ex - 2.5 * ux - 1.2 * uy), Y(ey - 2.5 * uy + 1.2 * ux)); c.stroke();
+  }
+}
+
 let fpsFrames = 0, fpsT0 = performance.now(), lastPlotT = 0;
 function frame(now) {
-  resize();
   const st = S.lastState;
+  if (st && st.force_n) {
+    const f = st.force_n;
+    S.fingerForceN = Math.hypot(f[0] || 0, f[1] || 0, S.nAxes === 3 ? f[2] || 0 : 0);
+    S.fingerColor = `#${forceColor(S.fingerForceN).getHexString()}`;
+    finger.material.color.copy(fingerColor);
+  }
+  if (S.view === "2d") draw2d(st);
+  else draw3d(st);
+  if (echoSeen !== null) { pushSample(S.latency.drawnMs, performance.now() - echoSeen); echoSeen = null; }
+  S.frames++; fpsFrames++;
+  if (now - fpsT0 >= 1000) {
+    S.fps = (fpsFrames * 1000) / (now - fpsT0); fpsFrames = 0; fpsT0 = now;
+    send({ type: "client_stats", fps: Math.round(S.fps * 10) / 10 });
+    showRates(); watchSpeed();
+  }
+  if (now - lastPlotT >= 1000 / PLOT_FPS) { drawPlots(); lastPlotT = now; }
+  requestAnimationFrame(frame);
+}
+function draw3d(st) {
+  resize();
   if (st && st.position_m) {
     const x = st.position_m[0] * MM, y = st.position_m[1] * MM;
     finger.position.x = x; finger.position.y = y;
@@ -178,14 +287,6 @@ function frame(now) {
     }
   }
   renderer.render(scene, camera);
-  S.frames++; fpsFrames++;
-  if (now - fpsT0 >= 1000) {
-    S.fps = (fpsFrames * 1000) / (now - fpsT0); fpsFrames = 0; fpsT0 = now;
-    send({ type: "client_stats", fps: Math.round(S.fps * 10) / 10 });
-    showRates();
-  }
-  if (now - lastPlotT >= 1000 / PLOT_FPS) { drawPlots(); lastPlotT = now; }
-  requestAnimationFrame(frame);
 }
 requestAnimationFrame(frame);
 
@@ -198,11 +299,15 @@ function pressForce() { return parseFloat(pressEl.value); }
 function setPress(v) {
   pressEl.value = Math.max(0, Math.min(5, v)).toFixed(1);
   pressVal.textContent = `${pressForce().toFixed(1)} N`;
-  if (S.lastState) pendingFinger = S.lastState.intent_position_m.slice();
+  if (S.lastState) setFinger(S.lastState.intent_position_m.slice());
 }
 pressEl.addEventListener("input", () => setPress(pressForce()));
 
 function planePoint(ev) {
+  if (S.view === "2d") {
+    const r = view2d.getBoundingClientRect(), m = map2d();
+    return { x: (ev.clientX - r.left - m.cx) / m.k, y: (m.cy - (ev.clientY - r.top)) / m.k };
+  }
   const r = canvas.getBoundingClientRect();
   ndc.set(((ev.clientX - r.left) / r.width) * 2 - 1, -((ev.clientY - r.top) / r.height) * 2 + 1);
   ray.setFromCamera(ndc, camera);
@@ -211,6 +316,10 @@ function planePoint(ev) {
 }
 // exposed for tests and scripting: world point (mm) -> client pixel
 S.projectMm = (xMm, yMm) => {
+  if (S.view === "2d") {
+    const r = view2d.getBoundingClientRect(), m = map2d();
+    return [r.left + m.cx + xMm * m.k, r.top + m.cy - yMm * m.k];
+  }
   const v = new THREE.Vector3(xMm, yMm, 0).project(camera), r = canvas.getBoundingClientRect();
   return [r.left + ((v.x + 1) / 2) * r.width, r.top + ((1 - v.y) / 2) * r.height];
 };
@@ -218,15 +327,18 @@ function fingerTo(ev) {
   const p = planePoint(ev);
   if (!p) return;
   const lim = (S.init?.config?.finger_limit_m ?? 0.021) * MM;
-  pendingFinger = [Math.max(-lim, Math.min(lim, p.x)) / MM, Math.max(-lim, Math.min(lim, p.y)) / MM];
+  setFinger([Math.max(-lim, Math.min(lim, p.x)) / MM, Math.max(-lim, Math.min(lim, p.y)) / MM],
+            ev.timeStamp);
 }
-canvas.addEventListener("contextmenu", (ev) => ev.preventDefault());
-canvas.addEventListener("pointerdown", (ev) => {
-  canvas.setPointerCapture(ev.pointerId);
-  if (ev.button === 2) { rotating = { x: ev.clientX, y: ev.clientY }; return; }
+for (const el of [canvas, view2d]) bindPointer(el);
+function bindPointer(el) {
+el.addEventListener("contextmenu", (ev) => ev.preventDefault());
+el.addEventListener("pointerdown", (ev) => {
+  el.setPointerCapture(ev.pointerId);
+  if (ev.button === 2) { if (el === canvas) rotating = { x: ev.clientX, y: ev.clientY }; return; }
   dragging = true; fingerTo(ev);
 });
-canvas.addEventListener("pointermove", (ev) => {
+el.addEventListener("pointermove", (ev) => {
   if (rotating) {
     camAz -= (ev.clientX - rotating.x) * 0.01;
     camEl = Math.max(0.15, Math.min(1.5, camEl + (ev.clientY - rotating.y) * 0.01));
@@ -234,25 +346,55 @@ canvas.addEventListener("pointermove", (ev) => {
   }
   if (dragging) fingerTo(ev);
 });
-canvas.addEventListener("pointerup", () => { dragging = false; rotating = null; });
-canvas.addEventListener("pointercancel", () => { dragging = false; rotating = null; });
-canvas.addEventListener("wheel", (ev) => {
+el.addEventListener("pointerup", () => { dragging = false; rotating = null; });
+el.addEventListener("pointercancel", () => { dragging = false; rotating = null; });
+el.addEventListener("wheel", (ev) => {
   ev.preventDefault();
   if (S.nAxes === 3 && ev.shiftKey) setDepth(pressDepthMm() + Math.sign(ev.deltaY) * 0.5);
   else setPress(pressForce() - Math.sign(ev.deltaY) * 0.25);
 }, { passive: false });
-// at most one finger message per 16 ms: the server rate-limits floods
-setInterval(() => {
-  if (pendingFinger) {
-    const msg = { type: "finger", position_m: pendingFinger, press_force_n: pressForce() };
-    if (S.nAxes === 3) msg.press_depth_m = pressDepthMm() / MM;
-    send(msg); pendingFinger = null;
+}
+// Finger messages leave from the input event itself, not from the drawing: a slow frame
+// cannot hold them back. At most one per FINGER_MIN_INTERVAL_MS (the server rate-limits
+// floods); a move inside that interval is sent when it ends (the latest position wins).
+const FINGER_MIN_INTERVAL_MS = 16;
+const LATENCY_SAMPLES = 500;
+S.latency = { sendMs: [], drawnMs: [] };  // input event -> message sent / intent drawn
+let lastFingerSendT = -1e9, lastSentFinger = null, fingerTimer = null, pendingEvT = null, echoWanted = null, echoSeen = null;
+function pushSample(list, v) { list.push(v); if (list.length > LATENCY_SAMPLES) list.shift(); }
+function setFinger(pos, evT) {
+  pendingFinger = pos;
+  if (evT !== undefined && pendingEvT === null) pendingEvT = evT;
+  flushFinger();
+}
+function flushFinger() {
+  if (!pendingFinger) return;
+  const now = performance.now(), wait = lastFingerSendT + FINGER_MIN_INTERVAL_MS - now;
+  if (wait > 0) {
+    if (!fingerTimer) fingerTimer = setTimeout(() => { fingerTimer = null; flushFinger(); }, wait);
+    return;
   }
-}, 16);
+  const msg = { type: "finger", position_m: pendingFinger, press_force_n: pressForce() };
+  if (S.nAxes === 3) msg.press_depth_m = pressDepthMm() / MM;
+  send(msg); lastFingerSendT = now; lastSentFinger = pendingFinger.slice();
+  if (pendingEvT !== null) {  // the oldest input event this message answers
+    pushSample(S.latency.sendMs, now - pendingEvT);
+    echoWanted = { pos: pendingFinger.slice(), t: pendingEvT };
+    pendingEvT = null;
+  }
+  pendingFinger = null;
+}
+// the intent the server echoes in its state is drawn by the next frame
+function noteEcho(st) {
+  if (!echoWanted || !st.intent_position_m) return;
+  const d = Math.hypot(st.intent_position_m[0] - echoWanted.pos[0], st.intent_position_m[1] - echoWanted.pos[1]);
+  if (d < 1e-7) { echoSeen = echoWanted.t; echoWanted = null; }
+}
 
 // ---------------------------------------------------------------- state, readouts
 let lastTrailT = -1;
 function onState(st) {
+  noteEcho(st);
   if (st.time_s !== lastTrailT && st.position_m) { pushTrail(st.position_m[0] * MM, st.position_m[1] * MM); lastTrailT = st.time_s; }
   plotPush(st);
   const f = st.force_n || [0, 0];
@@ -282,7 +424,8 @@ function showError(msg) {
   el.textContent = msg; el.dataset.count = S.errors.length;
 }
 function clearError() { document.getElementById("errors").textContent = ""; }
-function note(msg) { document.getElementById("errors").textContent = ""; document.getElementById("rec-info").textContent = msg; }
+// a note about the case (saved, fixed by an exam) shows beside the case controls
+function note(msg) { document.getElementById("errors").textContent = ""; document.getElementById("case-info").textContent = msg; }
 
 // ---------------------------------------------------------------- 3 axes: pressing, tissue with depth, cut view
 const FINGER_R_MM = 2.0;
@@ -299,7 +442,7 @@ function pressDepthMm() { return parseFloat(depthEl.value); }
 function setDepth(v) {
   depthEl.value = Math.max(0, Math.min(20, v)).toFixed(1);
   depthVal.textContent = `${pressDepthMm().toFixed(1)} mm`;
-  pendingFinger = S.lastState ? S.lastState.intent_position_m.slice() : [0, 0];
+  setFinger(S.lastState ? S.lastState.intent_position_m.slice() : [0, 0]);
 }
 depthEl.addEventListener("input", () => setDepth(pressDepthMm()));
 function setupAxes(n) {
@@ -315,10 +458,12 @@ document.addEventListener("keydown", (ev) => {
   const d = dirs[ev.key];
   if (!d) return;
   const lim = (S.init?.config?.finger_limit_m ?? 0.021);
-  const cur = (pendingFinger || S.lastState.intent_position_m).slice();
+  // key presses in quick succession add up before the server's echo comes back
+  const recent = lastSentFinger && performance.now() - lastFingerSendT < 1000 ? lastSentFinger : null;
+  const cur = (pendingFinger || recent || S.lastState.intent_position_m).slice();
   const step = (ev.shiftKey ? 5 : 1) * KEY_STEP_MM / MM;
-  pendingFinger = [Math.max(-lim, Math.min(lim, cur[0] + d[0] * step)),
-                   Math.max(-lim, Math.min(lim, cur[1] + d[1] * step))];
+  setFinger([Math.max(-lim, Math.min(lim, cur[0] + d[0] * step)),
+             Math.max(-lim, Math.min(lim, cur[1] + d[1] * step))], ev.timeStamp);
   ev.preventDefault();
 });
 document.addEventListener("keydown", (ev) => {
@@ -397,15 +542,14 @@ function showDepth(st) {
 }
 function renderBedEditor() {
   const box = document.getElementById("bed"); box.textContent = "";
-  const bed = S.case?.bed;
+  const bed = S.draft?.bed;
   if (!bed) return;
-  // edits go to the case in use (the server's echo replaces S.case), never a stale copy
-  const B = () => S.case.bed;
+  const B = () => S.draft.bed;  // edits go to the draft; "apply" sends it whole
   const mats = S.init?.materials || Object.keys(LAYER_COLORS);
   const pick = (value, onChange, cls) => {
     const sel = document.createElement("select"); if (cls) sel.className = cls;
     for (const n of mats) { const o = document.createElement("option"); o.value = o.textContent = n; sel.appendChild(o); }
-    sel.value = value; sel.addEventListener("change", () => { onChange(sel.value); sendCase(); });
+    sel.value = value; sel.addEventListener("change", () => { onChange(sel.value); markDirty(); });
     return sel;
   };
   const h = document.createElement("div"); h.className = "note";
@@ -519,30 +663,47 @@ function newLumpStiffness() {
   const lim = S.init?.config?.stiffness_limit_n_per_m ?? 1500;
   return Math.min(1500, Math.floor(lim / 20) * 10);
 }
-let editing = false;
-function setCase(c, mine) {
+// The editor edits a draft (S.draft), never the case in use (S.case, what the device
+// renders): "apply" sends the draft whole, so a move through x then y is one edit, checked
+// once; "revert" drops it. The server's case replaces the draft when this page's edit was
+// accepted, and when the draft has no edits.
+S.draft = null; S.dirty = false;
+function copyCase(c) { return JSON.parse(JSON.stringify(c || { lumps: [] })); }
+function setCase(c, mine, hidden) {
   S.case = c; rebuildLumps();
-  if (!(editing || mine)) { renderEditor(); renderBedEditor(); }
+  if (mine || !S.dirty) {
+    S.draft = copyCase(c); S.dirty = false; renderEditor(); renderBedEditor();
+    showDraft("");
+  } else {
+    showDraft("the case in use changed meanwhile (another page, a load or an exam): 'revert' shows it");
+  }
 }
-function sendCase() { send({ type: "set_case", case: S.case }); rebuildLumps(); }
-let caseTimer = null;
-function sendCaseSoon() { clearTimeout(caseTimer); caseTimer = setTimeout(() => { sendCase(); editing = false; }, 120); }
+function markDirty() { S.dirty = true; showDraft(""); }
+function showDraft(msg) {
+  document.getElementById("draft-state").textContent = msg || (S.dirty ? "draft: not applied yet" : "");
+  document.getElementById("apply-case").disabled = !S.dirty;
+  document.getElementById("revert-case").disabled = !S.dirty;
+}
+document.getElementById("apply-case").onclick = () => send({ type: "set_case", case: S.draft });
+document.getElementById("revert-case").onclick = () => {
+  S.draft = copyCase(S.case); S.dirty = false; renderEditor(); renderBedEditor(); showDraft(""); clearError();
+};
 
 function num(label, value, step, onChange, cls) {
   const l = document.createElement("label"); l.textContent = label + " ";
   const i = document.createElement("input"); i.type = "number"; i.step = step; i.value = value; if (cls) i.className = cls;
-  i.addEventListener("input", () => { const v = parseFloat(i.value); if (Number.isFinite(v)) { editing = true; onChange(v); sendCaseSoon(); } });
+  i.addEventListener("input", () => { const v = parseFloat(i.value); if (Number.isFinite(v)) { onChange(v); markDirty(); } });
   l.appendChild(i); return l;
 }
 function renderEditor() {
   const box = document.getElementById("lumps"); box.textContent = "";
-  (S.case?.lumps || []).forEach((l, k) => {
-    const L = () => S.case.lumps[k];
+  (S.draft?.lumps || []).forEach((l, k) => {
+    const L = () => S.draft.lumps[k];
     const d = document.createElement("div"); d.className = "lump"; d.dataset.index = k;
     const title = document.createElement("div");
     title.textContent = `#${k} ${l.name || ""} (${l.shape})`;
     const del = document.createElement("button"); del.textContent = "remove"; del.className = "remove";
-    del.onclick = () => { S.case.lumps.splice(k, 1); sendCase(); renderEditor(); };
+    del.onclick = () => { S.draft.lumps.splice(k, 1); markDirty(); renderEditor(); };
     title.appendChild(document.createTextNode(" ")); title.appendChild(del); d.appendChild(title);
     if (l.shape === "sphere") {
       d.appendChild(num("x mm", (l.center_m[0] * MM).toFixed(1), 0.5, (v) => { L().center_m[0] = v / MM; }, "cx"));
@@ -561,13 +722,13 @@ function renderEditor() {
       s.appendChild(num("half-angle deg", ((sr.half_angle_rad * 180) / Math.PI).toFixed(0), 5, (v) => { R().half_angle_rad = (v * Math.PI) / 180; }));
       s.appendChild(num("Kn N/mm", (sr.normal_stiffness_n_per_m / 1000).toFixed(2), 0.1, (v) => { R().normal_stiffness_n_per_m = v * 1000; }));
       const rm = document.createElement("button"); rm.textContent = "x";
-      rm.onclick = () => { const c = L(); c.soft_regions.splice(j, 1); if (!c.soft_regions.length) delete c.soft_regions; sendCase(); renderEditor(); };
+      rm.onclick = () => { const c = L(); c.soft_regions.splice(j, 1); if (!c.soft_regions.length) delete c.soft_regions; markDirty(); renderEditor(); };
       s.appendChild(rm); d.appendChild(s);
     });
     const addSoft = document.createElement("button"); addSoft.textContent = "+ soft region";
     addSoft.onclick = () => {
       const c = L(); (c.soft_regions ||= []).push({ axis: [0, 1], half_angle_rad: Math.PI / 4, normal_stiffness_n_per_m: c.normal_stiffness_n_per_m / 2 });
-      sendCase(); renderEditor();
+      markDirty(); renderEditor();
     };
     d.appendChild(addSoft);
     box.appendChild(d);
@@ -578,7 +739,7 @@ function renderEditor() {
 const NEW_LUMP_R_M = 0.004;
 function freeSpot() {
   const lim = (S.init?.config?.finger_limit_m ?? 0.021) + 0.002 - 0.005 - NEW_LUMP_R_M - 0.0005;
-  const others = (S.case?.lumps || []).filter((l) => l.center_m && l.radius_m);
+  const others = (S.draft?.lumps || []).filter((l) => l.center_m && l.radius_m);
   for (let y = lim; y >= -lim; y -= 0.003) for (let x = -lim; x <= lim; x += 0.003) {
     if (Math.hypot(x, y + 0.018) < NEW_LUMP_R_M + 0.004) continue;
     if (others.every((l) => Math.hypot(x - l.center_m[0], y - l.center_m[1]) > l.radius_m + NEW_LUMP_R_M + 0.001)) return [x, y];
@@ -586,24 +747,68 @@ function freeSpot() {
   return null;
 }
 document.getElementById("add-lump").onclick = () => {
-  S.case.lumps ||= [];
+  S.draft.lumps ||= [];
   const at = freeSpot();
   if (!at) { showError("+ lump: no free place left for an 8 mm lump"); return; }
-  S.case.lumps.push({ shape: "sphere", name: `lump${S.case.lumps.length + 1}`, center_m: [Number(at[0].toFixed(4)), Number(at[1].toFixed(4))],
+  S.draft.lumps.push({ shape: "sphere", name: `lump${S.draft.lumps.length + 1}`, center_m: [Number(at[0].toFixed(4)), Number(at[1].toFixed(4))],
                       radius_m: NEW_LUMP_R_M, normal_stiffness_n_per_m: newLumpStiffness(), tangential_stiffness_n_per_m: 0 });
-  sendCase(); renderEditor();
+  markDirty(); renderEditor();
 };
 document.getElementById("download").onclick = () => send({ type: "get_case_toml" });
 document.getElementById("upload").addEventListener("change", async (ev) => {
   const f = ev.target.files[0]; if (!f) return;
   send({ type: "load_case_toml", toml: await f.text() }); ev.target.value = "";
 });
-document.getElementById("save-case").onclick = () => send({ type: "save_case", name: document.getElementById("case-name").value.trim() });
-document.getElementById("load-case").onclick = () => { const v = document.getElementById("case-list").value; if (v) send({ type: "load_case", name: v }); };
-function fillCaseList(names) {
-  const sel = document.getElementById("case-list"); sel.textContent = "";
-  for (const n of names || []) { const o = document.createElement("option"); o.value = o.textContent = n; sel.appendChild(o); }
+// the case library: save (the case in use; a saved name is replaced only after a
+// confirmation), load, rename, delete (after a confirmation), with each case's description
+const caseName = () => document.getElementById("case-name").value.trim();
+const chosenCase = () => document.getElementById("case-list").value;
+function ask(rowId, text, onYes) {
+  const row = document.getElementById(rowId);
+  row.querySelector(".ask-text").textContent = text; row.hidden = false;
+  row.querySelector(".ask-yes").onclick = () => { row.hidden = true; onYes(); };
+  row.querySelector(".ask-no").onclick = () => { row.hidden = true; };
 }
+document.getElementById("save-case").onclick = () => {
+  if (S.dirty) { showError("save: apply the draft first (the server saves the case in use)"); return; }
+  if (!caseName()) { showError("save: give the case a name"); return; }
+  send({ type: "save_case", name: caseName() });
+};
+document.getElementById("load-case").onclick = () => { if (chosenCase()) send({ type: "load_case", name: chosenCase() }); };
+document.getElementById("rename-case").onclick = () => {
+  if (!chosenCase() || !caseName()) { showError("rename: choose a saved case and type the new name"); return; }
+  send({ type: "rename_case", name: chosenCase(), new_name: caseName() });
+};
+document.getElementById("delete-case").onclick = () => {
+  const n = chosenCase(); if (!n) return;
+  ask("delete-row", `delete the saved case ${n}?`, () => send({ type: "delete_case", name: n }));
+};
+function onCaseExists(m) {
+  ask("overwrite-row", `a case named ${m.name} is saved already: replace it?`,
+      () => send({ type: "save_case", name: m.name, overwrite: true }));
+}
+function onCases(m) {
+  fillCaseList(m.cases, m.descriptions);
+  if (m.saved) note(`saved ${m.saved}`);
+  if (m.deleted) note(`deleted ${m.deleted}`);
+  if (m.renamed) note(`renamed ${m.renamed[0]} to ${m.renamed[1]}`);
+}
+S.caseDescriptions = {};
+function fillCaseList(names, descriptions) {
+  const sel = document.getElementById("case-list"), keep = sel.value; sel.textContent = "";
+  S.caseDescriptions = descriptions || {};
+  for (const n of names || []) {
+    const o = document.createElement("option"); o.value = o.textContent = n;
+    o.title = S.caseDescriptions[n] || ""; sel.appendChild(o);
+  }
+  if ((names || []).includes(keep)) sel.value = keep;
+  describeChosen();
+}
+function describeChosen() {
+  const n = chosenCase();
+  document.getElementById("case-description").textContent = n ? (S.caseDescriptions[n] || "(no description)") : "";
+}
+document.getElementById("case-list").addEventListener("change", describeChosen);
 function downloadText(name, text) {
   const a = document.createElement("a");
   a.href = URL.createObjectURL(new Blob([text], { type: "application/toml" })); a.download = name; a.click();
