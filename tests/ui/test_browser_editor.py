@@ -98,10 +98,13 @@ def test_the_case_library_confirms_replacing_and_deleting(pg, server):
     # the same name again: asked first; "keep" leaves the file as it was
     second = dict(first, description="library test: the second version")
     _use(pg, second)
+    assert pg.locator("#overwrite-row").is_hidden() and pg.locator("#delete-row").is_hidden()
     pg.click("#save-case")
     pg.wait_for_selector("#overwrite-row:not([hidden])", timeout=5000)
     assert "lib-a" in pg.locator("#overwrite-row .ask-text").inner_text()
+    assert pg.locator("#overwrite-row").is_visible()
     pg.click("#overwrite-row .ask-no")
+    assert pg.locator("#overwrite-row").is_hidden()
     pg.wait_for_timeout(300)
     assert (server.cases_dir / "lib-a.toml").read_text() == saved
     pg.click("#save-case")

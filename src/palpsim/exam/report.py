@@ -83,6 +83,10 @@ def progress_figure(exams: list[dict], path: Path) -> Path:
     a2.set_xlabel("exam")
     a2.set_ylabel("coverage (%)")
     a2.set_ylim(0, 105)
+    from matplotlib.ticker import MaxNLocator
+
+    for a in (a1, a2):
+        a.xaxis.set_major_locator(MaxNLocator(integer=True))
     a1.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -184,6 +184,9 @@ class TrainerApp:
             routes=[
                 Route("/", self.page),
                 Route("/recordings/{name}", self.recording_file),
+                Route("/instructor", self.instructor_page),
+                Route("/instructor/exams.csv", self.instructor_csv),
+                Route("/instructor/progress.png", self.instructor_progress),
                 WebSocketRoute("/ws", self.websocket),
                 Mount("/static", StaticFiles(directory=STATIC_DIR), name="static"),
                 Mount("/vendor/three/build", StaticFiles(
@@ -249,6 +252,48 @@ class TrainerApp:
                                 status_code=403)
         html = (STATIC_DIR / "index.html").read_text()
         return HTMLResponse(html, headers={"Cache-Control": "no-store"})
+
+    # -- the instructor's pages: every trainee's exams -------------------------------
+    def _instructor_ok(self, request: Request) -> bool:
+        """The loopback host (or the token) and, with --instructor-key, that key."""
+        q = request.query_params
+        if not (self._host_ok(request.headers) and self._token_ok(q.get("token"))):
+            return False
+        if self.instructor_key is None:
+            return True
+        given = q.get("instructor")
+        return given is not None and hmac.compare_digest(given.encode(),
+                                                         self.instructor_key.encode())
+
+    def _instructor_exams(self, request: Request) -> tuple[list[dict], str | None]:
+        if not self._instructor_ok(request):
+            raise HTTPException(403, "the instructor's page needs ?instructor=KEY")
+        trainee = request.query_params.get("trainee") or None
+        return self.history.exams(trainee), trainee
+
+    async def instructor_page(self, request: Request) -> Response:
+        from .._templates import render
+        from .instructor import page_context
+
+        exams, trainee = await asyncio.to_thread(self._instructor_exams, request)
+        keep = {k: v for k, v in request.query_params.items() if k in ("instructor", "token")}
+        html = render("palpsim.ui", "instructor.html.j2",
+                      **page_context(exams, trainee, keep, self.history.path.name))
+        return HTMLResponse(html, headers={"Cache-Control": "no-store"})
+
+    async def instructor_csv(self, request: Request) -> Response:
+        exams, trainee = await asyncio.to_thread(self._instructor_exams, request)
+        text = await asyncio.to_thread(self.history.to_csv, trainee)
+        return Response(text, media_type="text/csv", headers={
+            "Content-Disposition": 'attachment; filename="exams.csv"',
+            "Cache-Control": "no-store"})
+
+    async def instructor_progress(self, request: Request) -> Response:
+        from .instructor import progress_png
+
+        exams, _ = await asyncio.to_thread(self._instructor_exams, request)
+        png = await asyncio.to_thread(progress_png, exams)
+        return Response(png, media_type="image/png", headers={"Cache-Control": "no-store"})
 
     async def recording_file(self, request: Request) -> Response:
         if not self._host_ok(request.headers) or \

@@ -37,7 +37,7 @@ S.send = send;
 function onMessage(m) {
   switch (m.type) {
     case "state": S.lastState = m; S.statesReceived++; onState(m); break;
-    case "init": S.init = m; setupAxes(m.config.n_axes); setCase(m.case); fillCaseList(m.cases, m.case_descriptions); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); showExam(m.exam); break;
+    case "init": S.init = m; setupAxes(m.config.n_axes); setCase(m.case); fillCaseList(m.cases, m.case_descriptions); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); showExam(m.exam); showInstructorLink(m.role); break;
     case "exam": showExam(m); break;
     case "markers": showMarkers(m.markers); break;
     case "exam_result": showResult(m); break;
@@ -231,10 +231,10 @@ function draw2d(st) {
     c.stroke();
   }
   if (!st || !st.position_m) return;
-  c.strokeStyle = "#ffff80"; c.lineWidth = 2; c.beginPath();
-  c.arc(X(st.intent_position_m[0] * MM), Y(st.intent_position_m[1] * MM), 1.9 * m.k, 0, 2 * Math.PI); c.stroke();
   const x = st.position_m[0] * MM, y = st.position_m[1] * MM;
   c.fillStyle = `#${fingerColor.getHexString()}`; c.beginPath(); c.arc(X(x), Y(y), FINGER_R_MM * m.k, 0, 2 * Math.PI); c.fill();
+  c.strokeStyle = "#ffff80"; c.lineWidth = 2; c.beginPath();  // the intent, over the finger
+  c.arc(X(st.intent_position_m[0] * MM), Y(st.intent_position_m[1] * MM), 2.6 * m.k, 0, 2 * Math.PI); c.stroke();
   const f = st.force_n || [0, 0], fm = Math.hypot(f[0] || 0, f[1] || 0);
   if (fm > 0.05) {
     const len = Math.max(3, fm * FORCE_ARROW_MM_PER_N), ux = f[0] / fm, uy = f[1] / fm;
@@ -830,6 +830,14 @@ document.getElementById("reset").onclick = () => send({ type: "reset" });
 
 // ---------------------------------------------------------------- exam (blind: the server hides the lumps)
 S.exam = { active: false, mine: false, markers: [], result: null };
+// the instructor's page across trainees: for the instructor, or everyone without roles
+function showInstructorLink(role) {
+  const a = document.getElementById("instructor-link"), q = new URLSearchParams();
+  if (token) q.set("token", token);
+  if (instructor) q.set("instructor", instructor);
+  a.href = "/instructor" + (q.toString() ? `?${q}` : "");
+  a.hidden = !(role === "instructor" || role === "user");
+}
 function showExam(e) {
   if (!e) return;
   const mine = e.active && (e.client === undefined ? S.exam.mine : e.client === S.clientId);

@@ -1,0 +1,103 @@
+"""The instructor's page across trainees (issue 17, item 4): every finished exam of every
+trainee from the database, per-trainee sums that equal the stored scores, a progress
+plot, CSV; only with the instructor's key; linked from the instructor's trainer page."""
+
+import asyncio
+import csv
+import io
+import json
+import re
+import urllib.error
+import urllib.request
+
+import pytest
+import websockets
+from conftest import INSTRUCTOR_KEY, open_trainer
+from test_exam_ws import exam_case
+from test_websocket import _run, _until
+
+from palpsim.exam.history import History
+
+
+def _get(url: str) -> tuple[int, bytes]:
+    try:
+        with urllib.request.urlopen(url, timeout=20) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, b""
+
+
+def _exam(server, trainee: str, seed: int, mark: bool) -> None:
+    """A short blind exam over the WebSocket: a few moves, one marker on the lump or none."""
+    (lump,) = exam_case(server, "easy", seed).lumps
+    cx, cy = lump.shape.center_m[:2]
+
+    async def go():
+        async with websockets.connect(server.ws_url) as tr:
+            await _until(tr, "init")
+            await tr.send(json.dumps({"type": "start_exam", "trainee": trainee,
+                                      "difficulty": "easy", "seed": seed}))
+            await _until(tr, "exam", timeout=20)
+            for k in range(10):
+                await tr.send(json.dumps({"type": "finger",
+                                          "position_m": [cx + 0.002 * (k % 3), cy - 0.015]}))
+                await asyncio.sleep(0.03)
+            if mark:
+                await tr.send(json.dumps({"type": "place_marker", "position_m": [cx, cy]}))
+                await _until(tr, "markers")
+            await tr.send(json.dumps({"type": "finish_exam"}))
+            return await _until(tr, "exam_result", timeout=20)
+    return _run(go())
+
+
+@pytest.fixture(scope="module")
+def two_trainees(server_exam):
+    return [_exam(server_exam, "Quinn", 21, True), _exam(server_exam, "Quinn", 22, False),
+            _exam(server_exam, "Ravi", 23, True)]
+
+
+def test_the_instructor_page_lists_every_trainee_from_the_database(server_exam, two_trainees):
+    base = server_exam.url + "instructor"
+    assert _get(base)[0] == 403 and _get(base + "?instructor=wrong")[0] == 403
+    status, body = _get(base + f"?instructor={INSTRUCTOR_KEY}")
+    assert status == 200
+    html = body.decode()
+    stored = History(server_exam.history).exams()
+    for name in ("Quinn", "Ravi"):
+        mine = [e["scores"] for e in stored if e["trainee"] == name]
+        row = re.search(rf'<tr data-trainee="{name}">(.*?)</tr>', html, re.S).group(1)
+        cells = re.findall(r"<td[^>]*>(.*?)</td>", row, re.S)
+        assert cells[1] == str(len(mine))
+        found = sum(s["detected"] for s in mine)
+        assert cells[2] == f"{found} / {sum(s['n_lumps'] for s in mine)}"
+    for e in stored:  # every exam has its row, with its recording linked with the key
+        assert f'<tr data-id="{e["id"]}">' in html
+    rec = two_trainees[0]["recording"]
+    assert f'href="/recordings/{rec}?instructor={INSTRUCTOR_KEY}"' in html
+    # one trainee only
+    html_q = _get(base + f"?instructor={INSTRUCTOR_KEY}&trainee=Quinn")[1].decode()
+    assert 'data-trainee="Ravi"' not in html_q and 'data-trainee="Quinn"' in html_q
+
+
+def test_csv_and_progress_plot_need_the_key(server_exam, two_trainees):
+    base = server_exam.url + "instructor/"
+    assert _get(base + "exams.csv")[0] == 403 and _get(base + "progress.png")[0] == 403
+    status, body = _get(base + f"exams.csv?instructor={INSTRUCTOR_KEY}&trainee=Ravi")
+    rows = list(csv.DictReader(io.StringIO(body.decode())))
+    assert status == 200 and rows and {r["trainee"] for r in rows} == {"Ravi"}
+    status, png = _get(base + f"progress.png?instructor={INSTRUCTOR_KEY}")
+    assert status == 200 and png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_instructor_trainer_page_links_to_it(server_exam, browser, two_trainees):
+    for pg in open_trainer(browser, server_exam.url + f"?instructor={INSTRUCTOR_KEY}"):
+        link = pg.locator("#instructor-link")
+        assert link.is_visible()
+        href = link.get_attribute("href")
+        assert href == f"/instructor?instructor={INSTRUCTOR_KEY}"
+        other = browser.new_page()
+        other.goto(server_exam.url.rstrip("/") + href)
+        assert other.locator("#trainees tr[data-trainee]").count() >= 2
+        other.close()
+    for pg in open_trainer(browser, server_exam.url):  # a trainee: no link
+        assert pg.locator("#instructor-link").is_hidden()
