@@ -41,12 +41,17 @@ def test_a_trainee_exam_in_the_page_scores_as_offline(trainee_page, server_exam)
     pg.select_option("#mark-hardness", "hard")
     pg.click("#mark")
     pg.wait_for_function("window.__palpsim.exam.markers.length === 1", timeout=5000)
+    # the marker is drawn; no truth before the end
+    assert pg.evaluate("window.__palpsim.overlay") == {"markers": 1, "truth": 0, "pairs": 0}
     pg.click("#finish-exam")
     pg.wait_for_selector("#exam-result", state="visible", timeout=20000)
+    # then the truth is drawn beside it, a matched pair joined
+    overlay = pg.evaluate("window.__palpsim.overlay")
     # the truth arrives after the end, beside the marker
     assert pg.locator("#truth tr").count() == 2  # a header and the one lump
     shown = pg.evaluate("""Object.fromEntries([...document.querySelectorAll('#scores tr')]
                            .map(r => [r.dataset.key, r.dataset.value]))""")
+    assert overlay == {"markers": 1, "truth": 1, "pairs": int(float(shown["detected"]))}
     name = pg.get_attribute("#exam-recording", "data-name")
     offline = offline_scores(server_exam.recordings_dir / name, truth)
     for key in ("detected", "missed", "false_positives", "coverage_fraction",

@@ -79,6 +79,13 @@ grid.rotation.x = Math.PI / 2; grid.position.z = 0.02; scene.add(grid);
 const axes = new THREE.AxesHelper(8); axes.position.set(-25, -25, 0.05); scene.add(axes);
 
 const lumpGroup = new THREE.Group(); scene.add(lumpGroup);
+// the exam's markers (blue rings) and, after "finish", the truth (red rings) with a
+// line from each matched marker to its lump; drawn in both views
+const overlayGroup = new THREE.Group(); scene.add(overlayGroup);
+const MARKER_DEFAULT_R_MM = 3.0;  // a marker placed without a size
+const markerMat = new THREE.MeshBasicMaterial({ color: 0x4080ff, side: THREE.DoubleSide });
+const truthMat = new THREE.MeshBasicMaterial({ color: 0xff4040, side: THREE.DoubleSide });
+const pairMat = new THREE.LineBasicMaterial({ color: 0xffffff });
 const lumpMat = new THREE.MeshStandardMaterial({ color: 0xc04050, transparent: true, opacity: 0.55 });
 const softMat = new THREE.LineBasicMaterial({ color: 0x60c0ff });
 
@@ -230,6 +237,7 @@ function draw2d(st) {
     for (let i = 1; i < trailN; i++) c.lineTo(X(trailPos[3 * i]), Y(trailPos[3 * i + 1]));
     c.stroke();
   }
+  drawOverlay2d(c, X, Y, m.k);
   if (!st || !st.position_m) return;
   const x = st.position_m[0] * MM, y = st.position_m[1] * MM;
   c.fillStyle = `#${fingerColor.getHexString()}`; c.beginPath(); c.arc(X(x), Y(y), FINGER_R_MM * m.k, 0, 2 * Math.PI); c.fill();
@@ -829,7 +837,8 @@ function onRecording(m) {
 document.getElementById("reset").onclick = () => send({ type: "reset" });
 
 // ---------------------------------------------------------------- exam (blind: the server hides the lumps)
-S.exam = { active: false, mine: false, markers: [], result: null };
+S.exam = { active: false, mine: false, markers: [], result: null, shownResult: null };
+S.overlay = { markers: 0, truth: 0, pairs: 0 };
 // the instructor's page across trainees: for the instructor, or everyone without roles
 function showInstructorLink(role) {
   const a = document.getElementById("instructor-link"), q = new URLSearchParams();
@@ -844,11 +853,49 @@ function showExam(e) {
   S.exam.active = !!e.active; S.exam.mine = mine;
   document.getElementById("exam-idle").hidden = !!e.active;
   document.getElementById("exam-live").hidden = !mine;
-  if (mine) { document.getElementById("exam-result").hidden = true; showMarkers([]); }
+  if (mine) { document.getElementById("exam-result").hidden = true; S.exam.shownResult = null; showMarkers([]); }
   if (e.active && !mine) note(`exam of ${e.trainee} running: the case is fixed until it ends`);
 }
+// what the overlay shows: [{x, y, r} in mm] of markers and truth, and matched pairs
+function overlayItems() {
+  const r = S.exam.shownResult;
+  const mk = (r ? r.markers : S.exam.markers) || [];
+  const markers = mk.map((m) => ({ x: m.x_m * MM, y: m.y_m * MM, r: m.radius_m ? m.radius_m * MM : MARKER_DEFAULT_R_MM }));
+  const truth = r ? r.scores.truth.map((l) => ({ name: l.name, x: l.x_m * MM, y: l.y_m * MM, r: l.radius_m * MM })) : [];
+  const pairs = [];
+  if (r) for (const q of r.scores.matches) {
+    const l = truth.find((t) => t.name === q.lump), m = markers[q.marker];
+    if (l && m) pairs.push([m, l]);
+  }
+  return { markers, truth, pairs };
+}
+function rebuildOverlay() {
+  for (const ch of [...overlayGroup.children]) { overlayGroup.remove(ch); ch.geometry?.dispose(); }
+  const o = overlayItems();
+  const ring = (c, mat) => {
+    const m = new THREE.Mesh(new THREE.RingGeometry(Math.max(0.3, c.r - 0.4), c.r + 0.4, 48), mat);
+    m.position.set(c.x, c.y, 0.25); overlayGroup.add(m);
+  };
+  o.markers.forEach((c) => ring(c, markerMat));
+  o.truth.forEach((c) => ring(c, truthMat));
+  for (const [m, l] of o.pairs)
+    overlayGroup.add(new THREE.Line(new THREE.BufferGeometry().setFromPoints(
+      [new THREE.Vector3(m.x, m.y, 0.3), new THREE.Vector3(l.x, l.y, 0.3)]), pairMat));
+  S.overlay = { markers: o.markers.length, truth: o.truth.length, pairs: o.pairs.length };
+}
+function drawOverlay2d(c, X, Y, k) {
+  const o = overlayItems();
+  c.lineWidth = 2;
+  for (const [list, colour] of [[o.markers, "#4080ff"], [o.truth, "#ff4040"]]) {
+    c.strokeStyle = colour;
+    for (const q of list) { c.beginPath(); c.arc(X(q.x), Y(q.y), q.r * k, 0, 2 * Math.PI); c.stroke(); }
+  }
+  c.strokeStyle = "#ffffff"; c.beginPath();
+  for (const [m, l] of o.pairs) { c.moveTo(X(m.x), Y(m.y)); c.lineTo(X(l.x), Y(l.y)); }
+  c.stroke();
+}
 function showMarkers(list) {
-  S.exam.markers = list;
+  S.exam.markers = list; rebuildOverlay();
   const ol = document.getElementById("marker-list"); ol.textContent = "";
   list.forEach((m, k) => {
     const li = document.createElement("li");
@@ -874,7 +921,7 @@ document.getElementById("mark").onclick = () => {
 };
 document.getElementById("finish-exam").onclick = () => send({ type: "finish_exam" });
 function showResult(r) {
-  S.exam.result = r;
+  S.exam.result = r; S.exam.shownResult = r; rebuildOverlay();
   const s = r.scores, box = document.getElementById("exam-result"); box.hidden = false; box.textContent = "";
   const h = document.createElement("h3"); h.textContent = `Result: ${r.trainee}, ${r.case}`; box.appendChild(h);
   const rows = [["lumps found", `${s.detected} of ${s.n_lumps}`, "detected", s.detected], ["missed", `${s.missed}`, "missed", s.missed],
