@@ -174,6 +174,30 @@ def test_a_run_a_reply_timeout_ended_is_run_again(tmp_path, capsys, monkeypatch)
     assert len(opened) == 1 and "host stall" not in text and "fault:device_error" in text
 
 
+def test_a_reply_timeout_at_open_is_run_again_too(tmp_path, capsys, monkeypatch):
+    """A DeviceTimeout before the loop runs (the HELLO at open, the warm-up read) escapes
+    run_system as an exception; the step runs it again all the same."""
+    from palpsim.commission import steps
+    from palpsim.device.contract import DeviceTimeout
+
+    real, opened = steps.open_device, []
+
+    def open_device(*a, **kw):
+        dev = real(*a, **kw)
+        opened.append(dev)
+        if len(opened) == 1:
+            def silent_open():
+                raise DeviceTimeout("socket://x: no answer (VERSION) within 1000.0 ms")
+            dev.open = silent_open
+        return dev
+
+    monkeypatch.setattr(steps, "open_device", open_device)
+    out = tmp_path / "com"
+    assert main(["commission", "--backend", "sim", "--out", str(out), "--step", "sensors"]) == 0
+    text = capsys.readouterr().out
+    assert len(opened) == 2 and "ended early by a host stall" in text and "VERSION" in text
+
+
 def test_a_safety_fault_is_not_run_again(tmp_path, capsys, monkeypatch):
     """Any fault other than the watchdog (here the force limit) ends the step at once."""
     from palpsim.commission import steps

@@ -140,3 +140,19 @@ def test_saving_with_a_draft_not_applied_is_refused_in_the_page(pg):
     assert "apply the draft first" in pg.locator("#errors").inner_text()
     pg.click("#revert-case")
     assert "never-saved" not in _listed(pg)
+
+
+def test_a_refused_draft_stays_to_be_corrected(pg):
+    init = pg.evaluate("window.__palpsim.init")
+    _use(pg, ui_lump_case(init))
+    lim = init["config"]["stiffness_limit_n_per_m"]
+    pg.locator(".lump[data-index='0'] input.kn").fill(f"{2.0 * lim / 1000:.2f}")
+    pg.click("#apply-case")
+    pg.wait_for_function("document.getElementById('errors').textContent.includes('refused')",
+                         timeout=5000)
+    pg.wait_for_timeout(300)
+    assert pg.evaluate("window.__palpsim.dirty")
+    assert pg.locator(".lump[data-index='0'] input.kn").input_value() == f"{2.0 * lim / 1000:.2f}"
+    assert "changed meanwhile" not in pg.locator("#draft-state").inner_text()
+    pg.click("#revert-case")
+    assert not pg.evaluate("window.__palpsim.dirty")

@@ -101,3 +101,37 @@ def test_the_instructor_trainer_page_links_to_it(server_exam, browser, two_train
         other.close()
     for pg in open_trainer(browser, server_exam.url):  # a trainee: no link
         assert pg.locator("#instructor-link").is_hidden()
+
+
+def test_a_trainee_gets_no_case_descriptions_and_every_page_sees_the_new_list(server_exam,
+                                                                            server):
+    """A saved case may be given as an exam and its description may tell its lumps: a
+    trainee's page gets the names only. After a save every page's list follows."""
+    async def roles():
+        async with websockets.connect(server_exam.ws_url) as tr, \
+                websockets.connect(server_exam.ws_url + f"?instructor={INSTRUCTOR_KEY}") as ins:
+            t, i = await _until(tr, "init"), await _until(ins, "init")
+            await ins.send(json.dumps({"type": "save_case", "name": "described",
+                                       "overwrite": True}))
+            mine = await _until(ins, "cases")
+            theirs = await _until(tr, "cases")
+            await tr.send(json.dumps({"type": "list_cases"}))
+            listed = await _until(tr, "cases")
+            return t, i, mine, theirs, listed
+    t, i, mine, theirs, listed = _run(roles())
+    assert t["role"] == "trainee" and t["case_descriptions"] == {}
+    assert i["role"] == "instructor"
+    assert "described" in mine["cases"] and "described" in mine["descriptions"]
+    assert "described" in theirs["cases"] and theirs["descriptions"] == {}
+    assert listed["descriptions"] == {}
+
+    async def two_pages():  # without roles: the other page's list follows a save
+        async with websockets.connect(server.ws_url) as a, \
+                websockets.connect(server.ws_url) as b:
+            await _until(a, "init")
+            await _until(b, "init")
+            await a.send(json.dumps({"type": "save_case", "name": "seen-by-b",
+                                     "overwrite": True}))
+            return await _until(b, "cases")
+    seen = _run(two_pages())
+    assert "seen-by-b" in seen["cases"] and "seen-by-b" in seen["descriptions"]

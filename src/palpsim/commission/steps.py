@@ -15,6 +15,7 @@ from .. import __version__
 from ..assemble import STALL_TIMEOUT_S, free_platform, open_device
 from ..control import ForceController
 from ..control.excitation import Excitation
+from ..device.contract import DeviceTimeout
 from ..device.safety import FaultCause, SafetyLimits, SafetySupervisor
 from ..layout import HEAD_PRESSURE, ROD_PRESSURE
 from ..messages import Command
@@ -251,9 +252,12 @@ class Commissioning:
             from ..analysis.identify import PacedSimClock
             kw["clock"] = PacedSimClock()
         self.progress(f"  {name}: {duration_s:.1f} s on {type(dev).__name__} -> {path.name}")
-        s = run_system(cfg, dev, controller, sup, 1.5 * duration_s + 1.0, path,
-                       n_ticks=n_ticks, realtime=True, handle_signals=True,
-                       stall_timeout_s=STALL_TIMEOUT_S, **kw)
+        try:
+            s = run_system(cfg, dev, controller, sup, 1.5 * duration_s + 1.0, path,
+                           n_ticks=n_ticks, realtime=True, handle_signals=True,
+                           stall_timeout_s=STALL_TIMEOUT_S, **kw)
+        except DeviceTimeout as exc:  # at open or warm-up, before the loop ran
+            raise _HostStall(f"device_timeout: {exc}") from None
         if s["fault"] is not None or s["stop_reason"] != "completed":
             cause = getattr(getattr(sup, "fault", None), "cause", None)
             text = f"{s['stop_reason']}: {s['fault']}"

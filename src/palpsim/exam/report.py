@@ -62,13 +62,13 @@ def write(doc: dict, recording, area: Area, out_dir: str | Path) -> Path:
 
 
 def progress_figure(exams: list[dict], path: Path) -> Path:
-    """Per trainee, over their exams: the share of lumps found and the coverage."""
-    import matplotlib
+    """Per trainee, over their exams: the share of lumps found and the coverage. Drawn
+    on a :class:`matplotlib.figure.Figure`, not through pyplot's global state: the
+    trainer's server draws it in worker threads."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.6))
+    fig = Figure(figsize=(9, 3.6))
+    a1, a2 = fig.subplots(1, 2)
     for i, name in enumerate(sorted({e["trainee"] for e in exams})):
         mine = [e["scores"] for e in exams if e["trainee"] == name]
         n = range(1, len(mine) + 1)
@@ -90,5 +90,4 @@ def progress_figure(exams: list[dict], path: Path) -> Path:
     a1.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

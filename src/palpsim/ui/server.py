@@ -178,6 +178,7 @@ class TrainerApp:
         self._global_limiter = RateLimiter(GLOBAL_RATE_PER_S, GLOBAL_BURST)
         self._accepting = 0
         self._last_reset_s = -math.inf
+        self._descriptions: dict[str, tuple[int, str]] = {}
         self.loop_rate_hz = 0.0
         self.sent_states = 0
         self.app = Starlette(
@@ -387,7 +388,7 @@ class TrainerApp:
         s = self.session
         cfg = s.config
         g = s.guard
-        lib = self._cases_message()
+        lib = self._cases_message(c)
         return {"type": "init",
                 "materials": list(MATERIALS),
                 "config": {"n_axes": s.n_axes, "stiffness_limit_n_per_m": g.limit_n_per_m,
@@ -443,17 +444,29 @@ class TrainerApp:
             return []
         return sorted(p.stem for p in self.cases_dir.glob("*.toml"))[:500]
 
-    def _cases_message(self, **extra: Any) -> dict:
-        """The saved cases with their descriptions (a file that does not parse says so)."""
+    def _description(self, name: str) -> str:
+        """A saved case's description, cached by the file's modification time (a file that
+        does not parse says so)."""
+        p = self.cases_dir / f"{name}.toml"
+        try:
+            mtime = p.stat().st_mtime_ns
+            hit = self._descriptions.get(name)
+            if hit is not None and hit[0] == mtime:
+                return hit[1]
+            with open(p, "rb") as fh:
+                d = tomllib.load(fh).get("description", "")
+            d = d if isinstance(d, str) else ""
+        except (OSError, tomllib.TOMLDecodeError):
+            return "(not a readable case file)"
+        self._descriptions[name] = (mtime, d)
+        return d
+
+    def _cases_message(self, c: _Client | None = None, **extra: Any) -> dict:
+        """The saved cases, with their descriptions except for a trainee (a saved case
+        may be given as an exam, and its description may tell its lumps)."""
         names = self._list_cases()
-        desc = {}
-        for n in names:
-            try:
-                with open(self.cases_dir / f"{n}.toml", "rb") as fh:
-                    d = tomllib.load(fh).get("description", "")
-                desc[n] = d if isinstance(d, str) else ""
-            except (OSError, tomllib.TOMLDecodeError):
-                desc[n] = "(not a readable case file)"
+        trainee = c is not None and c.role == "trainee"
+        desc = {} if trainee else {n: self._description(n) for n in names}
         return {"type": "cases", "cases": names, "descriptions": desc, **extra}
 
     def _case_file(self, mtype: str, f: dict) -> dict:
@@ -467,18 +480,18 @@ class TrainerApp:
             self.cases_dir.mkdir(parents=True, exist_ok=True)
             t = self.session.tissue if self.session.tissue is not None else Tissue()
             save_tissue(t, p)
-            return self._cases_message(saved=name)
+            return self._cases_message(None, saved=name)
         if not p.is_file():
             raise ParameterError(f"{mtype}: no case named {name!r}")
         if mtype == "delete_case":
             p.unlink()
-            return self._cases_message(deleted=name)
+            return self._cases_message(None, deleted=name)
         target = self.cases_dir / f"{f['new_name']}.toml"
         if target.exists():
             raise ParameterError(f"rename_case: a case named {f['new_name']!r} exists; "
                                  "delete or rename it first")
         p.rename(target)
-        return self._cases_message(renamed=[name, f["new_name"]])
+        return self._cases_message(None, renamed=[name, f["new_name"]])
 
     def _broadcast_case(self, origin: _Client | None) -> None:
         for c in list(self.clients):
@@ -550,9 +563,9 @@ class TrainerApp:
             reply = await self._dispatch(c, mtype, f)
         except (ProtocolError, ParameterError) as exc:
             c.post({"type": "error", "message": str(exc)})
-            if mtype in ("set_case", "load_case_toml", "load_case"):  # revert the editor
+            if mtype in ("set_case", "load_case_toml", "load_case"):  # the case in use
                 c.post({"type": "case", "case": self._case_for(c), "hidden": self._hidden(c),
-                        "origin": None})
+                        "origin": c.id, "refused": True})
             return
         except OSError as exc:  # a file the server writes or reads: no path in the reply
             c.post({"type": "error", "message": f"file error: {exc.strerror or 'I/O error'}"})
@@ -597,7 +610,12 @@ class TrainerApp:
             t = s.tissue if s.tissue is not None else Tissue()
             return {"type": "case_toml", "toml": dumps_tissue(t)}
         if mtype in ("save_case", "delete_case", "rename_case"):
-            return await asyncio.to_thread(self._case_file, mtype, f)
+            reply = await asyncio.to_thread(self._case_file, mtype, f)
+            if reply["type"] == "cases":  # every page's list follows
+                for other in list(self.clients):
+                    if other is not c:
+                        other.post(self._cases_message(other))
+            return reply
         if mtype == "load_case":
             p = self.cases_dir / f"{f['name']}.toml"
             if not p.is_file():
@@ -609,7 +627,7 @@ class TrainerApp:
             self._apply_case(tissue, c)
             return None
         if mtype == "list_cases":
-            return self._cases_message()
+            return self._cases_message(c)
         if mtype == "set_rendering":
             # the guard of the new method is a linear analysis (0.1-2 s): off the event loop
             await asyncio.to_thread(s.set_rendering, f["method"])

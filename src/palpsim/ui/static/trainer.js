@@ -37,13 +37,13 @@ S.send = send;
 function onMessage(m) {
   switch (m.type) {
     case "state": S.lastState = m; S.statesReceived++; onState(m); break;
-    case "init": S.init = m; setupAxes(m.config.n_axes); setCase(m.case); fillCaseList(m.cases, m.case_descriptions); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); showExam(m.exam); showInstructorLink(m.role); break;
+    case "init": S.init = m; setupAxes(m.config.n_axes); setCase(m.case, false, m.case_hidden); fillCaseList(m.cases, m.case_descriptions); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); showExam(m.exam); showInstructorLink(m.role); break;
     case "exam": showExam(m); break;
     case "markers": showMarkers(m.markers); break;
     case "exam_result": showResult(m); break;
     case "rendering": showRendering(m); break;
     case "hello": S.clientId = m.client; break;
-    case "case": if (m.origin === S.clientId) clearError(); setCase(m.case, m.origin === S.clientId); break;
+    case "case": if (m.origin === S.clientId && !m.refused) clearError(); setCase(m.case, m.origin === S.clientId, m.hidden, m.refused); break;
     case "cases": onCases(m); break;
     case "case_exists": onCaseExists(m); break;
     case "case_toml": downloadText("case.toml", m.toml); break;
@@ -231,6 +231,16 @@ function draw2d(st) {
       }
     }
   }
+  const bed = S.case?.bed;
+  if (lumpGroup.visible && bed) {  // 3 axes: the inclusions seen from above
+    c.fillStyle = "rgba(144, 32, 32, 0.5)";
+    for (const inc of bed.inclusions || []) {
+      c.beginPath();
+      c.ellipse(X(inc.center_m[0] * MM), Y(inc.center_m[1] * MM), inc.semi_axes_m[0] * MM * m.k,
+                inc.semi_axes_m[1] * MM * m.k, 0, 0, 2 * Math.PI);
+      c.fill();
+    }
+  }
   if (trailN > 1) {
     c.strokeStyle = "rgba(64, 208, 255, 0.6)"; c.lineWidth = 1.5; c.beginPath();
     c.moveTo(X(trailPos[0]), Y(trailPos[1]));
@@ -307,7 +317,7 @@ function pressForce() { return parseFloat(pressEl.value); }
 function setPress(v) {
   pressEl.value = Math.max(0, Math.min(5, v)).toFixed(1);
   pressVal.textContent = `${pressForce().toFixed(1)} N`;
-  if (S.lastState) setFinger(S.lastState.intent_position_m.slice());
+  const cur = fingerTarget(); if (cur) setFinger(cur);
 }
 pressEl.addEventListener("input", () => setPress(pressForce()));
 
@@ -369,6 +379,14 @@ const FINGER_MIN_INTERVAL_MS = 16;
 const LATENCY_SAMPLES = 500;
 S.latency = { sendMs: [], drawnMs: [] };  // input event -> message sent / intent drawn
 let lastFingerSendT = -1e9, lastSentFinger = null, fingerTimer = null, pendingEvT = null, echoWanted = null, echoSeen = null;
+// where this page last asked the finger to go: the pending move, else the last one sent
+// within a second (the server's echo may not be back: key presses in quick succession add
+// up, a wheel tick during a drag keeps the drag's position), else the server's intent
+function fingerTarget() {
+  if (pendingFinger) return pendingFinger.slice();
+  if (lastSentFinger && performance.now() - lastFingerSendT < 1000) return lastSentFinger.slice();
+  return S.lastState ? S.lastState.intent_position_m.slice() : null;
+}
 function pushSample(list, v) { list.push(v); if (list.length > LATENCY_SAMPLES) list.shift(); }
 function setFinger(pos, evT) {
   pendingFinger = pos;
@@ -450,7 +468,7 @@ function pressDepthMm() { return parseFloat(depthEl.value); }
 function setDepth(v) {
   depthEl.value = Math.max(0, Math.min(20, v)).toFixed(1);
   depthVal.textContent = `${pressDepthMm().toFixed(1)} mm`;
-  setFinger(S.lastState ? S.lastState.intent_position_m.slice() : [0, 0]);
+  const cur = fingerTarget(); if (cur) setFinger(cur);
 }
 depthEl.addEventListener("input", () => setDepth(pressDepthMm()));
 function setupAxes(n) {
@@ -466,9 +484,7 @@ document.addEventListener("keydown", (ev) => {
   const d = dirs[ev.key];
   if (!d) return;
   const lim = (S.init?.config?.finger_limit_m ?? 0.021);
-  // key presses in quick succession add up before the server's echo comes back
-  const recent = lastSentFinger && performance.now() - lastFingerSendT < 1000 ? lastSentFinger : null;
-  const cur = (pendingFinger || recent || S.lastState.intent_position_m).slice();
+  const cur = fingerTarget();
   const step = (ev.shiftKey ? 5 : 1) * KEY_STEP_MM / MM;
   setFinger([Math.max(-lim, Math.min(lim, cur[0] + d[0] * step)),
              Math.max(-lim, Math.min(lim, cur[1] + d[1] * step))], ev.timeStamp);
@@ -677,22 +693,30 @@ function newLumpStiffness() {
 // accepted, and when the draft has no edits.
 S.draft = null; S.dirty = false;
 function copyCase(c) { return JSON.parse(JSON.stringify(c || { lumps: [] })); }
-function setCase(c, mine, hidden) {
-  S.case = c; rebuildLumps();
-  if (mine || !S.dirty) {
-    S.draft = copyCase(c); S.dirty = false; renderEditor(); renderBedEditor();
+// hidden: the case of a running exam, shown without its lumps: nothing to edit
+let sentDraft = null;  // the draft as "apply" sent it
+function setCase(c, mine, hidden, refused) {
+  S.case = c; S.caseHidden = !!hidden; rebuildLumps();
+  if (refused) { showDraft(""); return; }  // this page's edit was refused: keep its draft
+  // this page's accepted edit replaces the draft unless it was edited after "apply"
+  const ownEcho = mine && sentDraft !== null && JSON.stringify(S.draft) === sentDraft;
+  if (S.caseHidden || ownEcho || !S.dirty) {
+    S.draft = copyCase(c); S.dirty = false; sentDraft = null; renderEditor(); renderBedEditor();
     showDraft("");
-  } else {
+  } else if (!mine) {
     showDraft("the case in use changed meanwhile (another page, a load or an exam): 'revert' shows it");
   }
 }
 function markDirty() { S.dirty = true; showDraft(""); }
 function showDraft(msg) {
   document.getElementById("draft-state").textContent = msg || (S.dirty ? "draft: not applied yet" : "");
-  document.getElementById("apply-case").disabled = !S.dirty;
+  document.getElementById("apply-case").disabled = !S.dirty || S.caseHidden;
+  document.getElementById("add-lump").disabled = !!S.caseHidden;
   document.getElementById("revert-case").disabled = !S.dirty;
 }
-document.getElementById("apply-case").onclick = () => send({ type: "set_case", case: S.draft });
+document.getElementById("apply-case").onclick = () => {
+  sentDraft = JSON.stringify(S.draft); send({ type: "set_case", case: S.draft });
+};
 document.getElementById("revert-case").onclick = () => {
   S.draft = copyCase(S.case); S.dirty = false; renderEditor(); renderBedEditor(); showDraft(""); clearError();
 };
@@ -853,7 +877,10 @@ function showExam(e) {
   S.exam.active = !!e.active; S.exam.mine = mine;
   document.getElementById("exam-idle").hidden = !!e.active;
   document.getElementById("exam-live").hidden = !mine;
-  if (mine) { document.getElementById("exam-result").hidden = true; S.exam.shownResult = null; showMarkers([]); }
+  // a new exam (of any page), or one that ended without a result here: no old overlay
+  if (e.active || e.abandoned) {
+    document.getElementById("exam-result").hidden = true; S.exam.shownResult = null; showMarkers([]);
+  }
   if (e.active && !mine) note(`exam of ${e.trainee} running: the case is fixed until it ends`);
 }
 // what the overlay shows: [{x, y, r} in mm] of markers and truth, and matched pairs
