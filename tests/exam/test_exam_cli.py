@@ -74,3 +74,21 @@ def test_cases_writes_a_seeded_set(tmp_path, capsys):
     for p in tmp_path.glob("*.toml"):
         load_tissue(p)
     assert main(["cases", "--difficulty", "nope", "--out", str(tmp_path)]) == 2
+
+
+def test_cases_with_depth_are_bed_inclusions_within_the_3_axis_guard(tmp_path, capsys):
+    from palpsim.cli import main
+    from palpsim.params import three_axis
+    from palpsim.tissue import load_tissue
+    from palpsim.tissue.model import BED_GUARD_DEPTH_M
+    from palpsim.ui.guard import stiffness_guard
+
+    assert main(["cases", "--difficulty", "easy", "--n", "3", "--depth", "--seed", "7",
+                 "--out", str(tmp_path)]) == 0
+    assert "generated with depth: easy" in capsys.readouterr().out
+    limit = stiffness_guard(three_axis()).limit_n_per_m
+    for i in (1, 2, 3):
+        t = load_tissue(tmp_path / f"easy-0{i}.toml")
+        assert t.lumps == () and len(t.bed.inclusions) == 1
+        assert t.bed.normal_stiffness_n_per_m(BED_GUARD_DEPTH_M) <= 0.95 * limit
+        t.check_stiffness(limit)  # what the 3-axis trainer checks: accepted

@@ -35,6 +35,10 @@ def register(sub) -> None:
     c.add_argument("--n", type=int, default=5, help="how many cases (default 5)")
     c.add_argument("--name", default=None, help="set name (default: the difficulty)")
     c.add_argument("--out", default="cases", metavar="DIR", help="folder (default: %(default)s)")
+    c.add_argument("--depth", action="store_true",
+                   help="cases for the 3-axis trainer (palpsim serve --axes 3): the lumps "
+                   "become inclusions of the layered breast bed, within that device's "
+                   "stiffness guard")
     c.set_defaults(func=cmd_cases)
 
     h = sub.add_parser("history", help="the exam history of a database: per-trainee table, "
@@ -97,7 +101,14 @@ def cmd_cases(args) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    cases = generate_set(args.name or args.difficulty, args.seed, args.n, args.difficulty)
+    limit = None
+    if args.depth:  # the guard the 3-axis trainer checks each case against
+        from ..params import three_axis
+        from ..ui.guard import stiffness_guard
+
+        limit = stiffness_guard(three_axis()).limit_n_per_m
+    cases = generate_set(args.name or args.difficulty, args.seed, args.n, args.difficulty,
+                         depth=args.depth, stiffness_limit_n_per_m=limit)
     for name, t in cases.items():
         save_tissue(t, out / f"{name}.toml")
         print(f"{out / (name + '.toml')}: {t.description}")

@@ -10,6 +10,15 @@ near the device's stable maximum, benign (fibroadenoma-like) ones softer: the or
 Krouskop et al. 1998 (carcinoma several times stiffer than fibroglandular tissue and
 fibroadenoma) compressed into what the device renders stably (at most the stiffness
 guard; the paper: 2 N/mm). Every range is in :data:`DIFFICULTIES`.
+
+With depth (the 3-axis device, ``generate_case(..., depth=True)``) the same draws place
+inclusions in the layered breast bed (:func:`palpsim.tissue.depth.breast_bed`): a
+suspicious lump is a carcinoma, a benign one a fibroadenoma (the materials' moduli,
+Krouskop et al. 1998), its centre at a depth under the skin drawn uniformly from the
+difficulty's range in :data:`DEPTHS_M` (assumed: shallow for easy, down towards the
+chest wall for hard, so that the three pressing levels of clinical breast
+examination, Saslow et al. 2004, matter), the whole inclusion below the skin and
+above the chest wall by :data:`BED_MARGIN_M`.
 """
 
 from __future__ import annotations
@@ -21,6 +30,7 @@ import numpy as np
 
 from ..params import ParameterError
 from ..tissue import Lump, Tissue
+from ..tissue.depth import Inclusion, breast_bed
 from ..tissue.geometry import Sphere
 
 EDGE_GAP_M = 5e-3
@@ -38,6 +48,11 @@ DIFFICULTIES = {
     "medium": ((0.010, 0.020), (0, 2), (1200.0, 2000.0), (600.0, 1000.0), 0.5),
     "hard": ((0.005, 0.012), (0, 3), (1000.0, 1600.0), (300.0, 700.0), 0.4),
 }
+
+DEPTHS_M = {"easy": (0.008, 0.012), "medium": (0.010, 0.020), "hard": (0.015, 0.025)}
+"""Depth range of an inclusion's centre under the skin (m), per difficulty (assumed)."""
+BED_MARGIN_M = 2e-3
+"""An inclusion keeps this far below the skin and above the chest wall."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +73,9 @@ def validate_case(tissue: Tissue, ws: Workspace) -> None:
     lump covers the start point; a round lump's edge keeps its gap to the soft limit."""
     lim = ws.lump_limit_m + 1e-9  # an edge exactly at the limit (mm input, float sums)
     sx, sy = ws.start_m
+    bed = getattr(tissue, "bed", None)
+    for i, inc in enumerate(bed.inclusions if bed is not None else ()):
+        _validate_inclusion(inc, i, bed, ws, lim)
     for i, lump in enumerate(tissue.lumps):
         sh = lump.shape
         name = lump.name or f"lumps[{i}]"
@@ -76,6 +94,31 @@ def validate_case(tissue: Tissue, ws: Workspace) -> None:
                 f"{1e3 * max(abs(lo[0]), abs(lo[1]), hi[0], hi[1]):.1f} mm)")
 
 
+def _validate_inclusion(inc, i: int, bed, ws: Workspace, lim: float) -> None:
+    """An inclusion seen from above is an ellipse (its x and y semi-axes): its edge keeps
+    the gap to the soft limit, it keeps clear of the start point, and it lies in the bed."""
+    name = inc.name or f"bed.inclusions[{i}]"
+    (cx, cy, cz), (ax, ay, az) = inc.center_m, inc.semi_axes_m
+    reach = max(abs(cx) + ax, abs(cy) + ay)
+    if reach > lim:
+        raise ParameterError(
+            f"{name}: its edge must stay {EDGE_GAP_M * 1e3:g} mm inside the stroke's soft "
+            f"limit (|x|, |y| <= {lim * 1e3:g} mm for the edge; it reaches "
+            f"{reach * 1e3:.1f} mm)")
+    sx, sy = ws.start_m
+    if math.hypot(sx - cx, sy - cy) < max(ax, ay) + START_CLEARANCE_M:
+        raise ParameterError(
+            f"{name}: covers or touches the loop's start point ({sx * 1e3:g}, {sy * 1e3:g}) "
+            f"mm (clearance {START_CLEARANCE_M * 1e3:g} mm): a restart would begin over it")
+    top = bed.surface_z_m - (cz + az)
+    bottom = bed.surface_z_m - bed.thickness_m
+    if top < BED_MARGIN_M - 1e-9 or (cz - az) - bottom < BED_MARGIN_M - 1e-9:
+        raise ParameterError(
+            f"{name}: must lie {BED_MARGIN_M * 1e3:g} mm below the skin and above the "
+            f"chest wall (its top is {top * 1e3:.1f} mm under the skin, its bottom "
+            f"{((cz - az) - bottom) * 1e3:.1f} mm above the chest wall)")
+
+
 def _bounds(sh) -> tuple[np.ndarray, np.ndarray]:
     r = float(sh.radius_m)
     if hasattr(sh, "center_m"):
@@ -86,11 +129,12 @@ def _bounds(sh) -> tuple[np.ndarray, np.ndarray]:
 
 
 def generate_case(seed: int, difficulty: str = "medium", ws: Workspace | None = None,
-                  stiffness_limit_n_per_m: float | None = None) -> Tissue:
+                  stiffness_limit_n_per_m: float | None = None, depth: bool = False) -> Tissue:
     """A seeded case of ``difficulty`` (``easy``, ``medium``, ``hard``), valid for ``ws``.
 
     ``stiffness_limit_n_per_m`` caps every Kn (the trainer's guard); default: the ranges
-    as tabled (at most the paper's 2 N/mm)."""
+    as tabled (at most the paper's 2 N/mm). ``depth``: the lumps become inclusions of
+    the layered breast bed at depths of :data:`DEPTHS_M` (the 3-axis device)."""
     if difficulty not in DIFFICULTIES:
         raise ParameterError(f"difficulty: one of {', '.join(DIFFICULTIES)}, got "
                              f"{difficulty!r}")
@@ -121,15 +165,56 @@ def generate_case(seed: int, difficulty: str = "medium", ws: Workspace | None = 
                               name=f"{'suspicious' if suspicious else 'benign'} "
                                    f"{len(lumps) + 1}"))
             break
-    t = Tissue(lumps=tuple(lumps), description=f"generated: {difficulty}, seed {seed}, "
-                                                f"{len(lumps)} lump(s)")
+    if depth:
+        t = _with_depth(lumps, difficulty, rng, f"generated with depth: {difficulty}, seed "
+                                                f"{seed}, {len(lumps)} inclusion(s)",
+                        stiffness_limit_n_per_m)
+    else:
+        t = Tissue(lumps=tuple(lumps), description=f"generated: {difficulty}, seed {seed}, "
+                                                    f"{len(lumps)} lump(s)")
     validate_case(t, ws)
     return t
 
 
+def _with_depth(lumps: list[Lump], difficulty: str, rng, description: str,
+                stiffness_limit_n_per_m: float | None) -> Tissue:
+    """The drawn lumps as inclusions of the breast bed (same x, y, radius and kind).
+
+    With ``stiffness_limit_n_per_m`` (the trainer's guard, which checks the bed's normal
+    stiffness at a 20 mm press) an inclusion too stiff where it was drawn moves down in
+    1 mm steps until the bed keeps within 95 % of the limit (a large shallow carcinoma
+    is stiffer under the finger than the device renders stably); at the chest wall the
+    case goes to the validation as it is, which refuses it by name."""
+    from ..tissue.model import BED_GUARD_DEPTH_M
+
+    bed = breast_bed()
+    lo, hi = DEPTHS_M[difficulty]
+    incl: list[Inclusion] = []
+    for lump in lumps:
+        (x, y), r = lump.shape.center_m[:2], lump.shape.radius_m
+        d_min = max(lo, r + BED_MARGIN_M)
+        d_bottom = bed.thickness_m - r - BED_MARGIN_M
+        d_max = max(d_min, min(hi, d_bottom))
+        d = round(float(rng.uniform(d_min, d_max)), 4)
+        material = "carcinoma" if lump.name.startswith("suspicious") else "fibroadenoma"
+        while True:
+            inc = Inclusion((x, y, bed.surface_z_m - d), (r, r, r), material, name=lump.name)
+            if stiffness_limit_n_per_m is None or d + 1e-3 > d_bottom + 1e-9 or \
+                    breast_bed((*incl, inc)).normal_stiffness_n_per_m(BED_GUARD_DEPTH_M) \
+                    <= 0.95 * float(stiffness_limit_n_per_m):
+                break
+            d = round(d + 1e-3, 4)
+        incl.append(inc)
+    return Tissue(bed=breast_bed(tuple(incl)), description=description)
+
+
 def generate_set(name: str, seed: int, n: int, difficulty: str,
-                 ws: Workspace | None = None) -> dict[str, Tissue]:
-    """A named set of ``n`` cases (``{name}-{i:02d}`` -> case), seeds ``seed + i``."""
+                 ws: Workspace | None = None, *, depth: bool = False,
+                 stiffness_limit_n_per_m: float | None = None) -> dict[str, Tissue]:
+    """A named set of ``n`` cases (``{name}-{i:02d}`` -> case), seeds ``seed + i``
+    (``depth`` and ``stiffness_limit_n_per_m`` as in :func:`generate_case`)."""
     if not (isinstance(n, int) and 1 <= n <= 200):
         raise ParameterError(f"n: 1..200 cases, got {n!r}")
-    return {f"{name}-{i + 1:02d}": generate_case(seed + i, difficulty, ws) for i in range(n)}
+    return {f"{name}-{i + 1:02d}": generate_case(seed + i, difficulty, ws,
+                                                 stiffness_limit_n_per_m, depth=depth)
+            for i in range(n)}

@@ -84,7 +84,8 @@ class Area:
 
 
 def truth_of(tissue) -> list[tuple[float, float, float, str]]:
-    """(x, y, radius, name) of each round lump of a :class:`palpsim.tissue.Tissue`."""
+    """(x, y, radius, name) of each round lump of a :class:`palpsim.tissue.Tissue`, then
+    of each inclusion of its bed (seen from above: the x semi-axis as the radius)."""
     out = []
     for i, lump in enumerate(tissue.lumps):
         sh = lump.shape
@@ -94,6 +95,10 @@ def truth_of(tissue) -> list[tuple[float, float, float, str]]:
         c = (np.asarray(sh.center_m, float) if hasattr(sh, "center_m") else
              (np.asarray(sh.start_m, float) + np.asarray(sh.end_m, float)) / 2)
         out.append((float(c[0]), float(c[1]), float(sh.radius_m), lump.name or f"lump {i}"))
+    bed = getattr(tissue, "bed", None)
+    for i, inc in enumerate(bed.inclusions if bed is not None else ()):
+        out.append((float(inc.center_m[0]), float(inc.center_m[1]), float(inc.semi_axes_m[0]),
+                    inc.name or f"inclusion {i}"))
     return out
 
 
@@ -197,8 +202,7 @@ def score_exam(time_s: np.ndarray, position_m: np.ndarray, felt_force_n: np.ndar
     """
     t = np.asarray(time_s, float)
     pos = np.asarray(position_m, float)
-    f = np.linalg.norm(np.asarray(felt_force_n, float)[:, :2], axis=1) if len(t) else \
-        np.zeros(0)
+    f = np.linalg.norm(np.asarray(felt_force_n, float), axis=1) if len(t) else np.zeros(0)
     truth = truth_of(tissue)
     pairs = match(markers, truth)
     hit = {j for _, j, _ in pairs}

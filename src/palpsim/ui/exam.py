@@ -23,6 +23,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from ..exam.cases import generate_case
 from ..exam.history import History
 from ..exam.scoring import Area, Marker, score_exam, truth_of
@@ -60,6 +62,16 @@ def case_seed(secret: str, difficulty: str, number: int) -> int:
     """The generator seed of case ``number`` of ``difficulty`` under ``secret``."""
     mac = hmac.new(secret.encode(), f"{difficulty}:{int(number)}".encode(), hashlib.sha256)
     return int.from_bytes(mac.digest()[:4], "big") & 0x7FFFFFFF
+
+
+def levels_of(rec, tissue) -> np.ndarray | None:
+    """Each tick's pressing level (3 axes with a bed: the bed's level of the indentation
+    the encoder's z gives, as the trainer shows it live), else None."""
+    bed = getattr(tissue, "bed", None)
+    pos = np.asarray(rec["encoder_position_m"])
+    if bed is None or pos.ndim != 2 or pos.shape[1] < 3:
+        return None
+    return np.array([bed.level(bed.surface_z_m - z) for z in pos[:, 2]])
 
 
 class ExamDesk:
@@ -111,7 +123,8 @@ class ExamDesk:
             number = int(self._clock() * 1e6) % (2**31 - 1)
         seed = case_seed(self.history.secret(), diff, number)
         tissue = generate_case(seed, diff, self.session.workspace,
-                               stiffness_limit_n_per_m=self.session.guard.limit_n_per_m)
+                               stiffness_limit_n_per_m=self.session.guard.limit_n_per_m,
+                               depth=self.session.n_axes == 3)
         return f"generated {diff} no. {number}", diff, tissue
 
     def start(self, client: int, f: dict) -> dict:
@@ -196,7 +209,8 @@ class ExamDesk:
                 "exam_markers_json": json.dumps(markers), "exam_area_half_m": area.half_m})
             rec = load_recording(e.recording)
             scores = score_exam(rec.time_s, rec["encoder_position_m"],
-                                rec["reference_force_n"], e.markers, e.tissue, area)
+                                rec["reference_force_n"], e.markers, e.tissue, area,
+                                levels=levels_of(rec, e.tissue))
             self.history.finish_exam(e.id, markers, scores, str(e.recording))
         finally:
             self.exam = None

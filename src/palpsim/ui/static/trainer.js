@@ -956,6 +956,8 @@ function showResult(r) {
     ["localisation error", s.localisation_error_mm == null ? "-" : `${s.localisation_error_mm.toFixed(1)} mm`, "localisation_error_mm", s.localisation_error_mm],
     ["size error", s.size_error_mm == null ? "-" : `${s.size_error_mm.toFixed(1)} mm`, "size_error_mm", s.size_error_mm],
     ["coverage", `${(100 * s.coverage_fraction).toFixed(0)} %`, "coverage_fraction", s.coverage_fraction],
+    ...Object.entries(s.coverage_by_level || {}).map(([lv, v]) =>
+      [`coverage, ${lv} pressing`, `${(100 * v).toFixed(0)} %`, `coverage_${lv}`, v]),
     ["vertical strips", s.strip_adherence.toFixed(2), "strip_adherence", s.strip_adherence],
     ["time", `${s.duration_s.toFixed(1)} s`, "duration_s", s.duration_s],
     ["largest force", `${s.force.max_n.toFixed(2)} N`, "max_force_n", s.force.max_n]];
