@@ -52,6 +52,11 @@ def test_a_trainee_exam_in_the_page_scores_as_offline(trainee_page, server_exam)
     shown = pg.evaluate("""Object.fromEntries([...document.querySelectorAll('#scores tr')]
                            .map(r => [r.dataset.key, r.dataset.value]))""")
     assert overlay == {"markers": 1, "truth": 1, "pairs": int(float(shown["detected"]))}
+    # the feedback map: as many covered cells as the coverage score says
+    cells = pg.evaluate("""[...document.querySelectorAll('canvas.coverage-map')]
+                           .map(c => [c.dataset.level, +c.dataset.covered, +c.dataset.cells])""")
+    assert [c[0] for c in cells] == ["all"]  # 2 axes: no pressing levels
+    assert cells[0][1] / cells[0][2] == pytest.approx(float(shown["coverage_fraction"]))
     name = pg.get_attribute("#exam-recording", "data-name")
     offline = offline_scores(server_exam.recordings_dir / name, truth)
     for key in ("detected", "missed", "false_positives", "coverage_fraction",

@@ -91,3 +91,9 @@ def test_a_depth_exam_scores_each_pressing_level_as_offline(server3):
         assert s[key] == pytest.approx(offline[key]), key
     for lv, v in offline["coverage_by_level"].items():
         assert s["coverage_by_level"][lv] == pytest.approx(v), lv
+    # the feedback maps, overall and per level, hold the covered cells the scores count
+    maps = result["coverage_map"]
+    for rows, frac in [(maps["rows"], s["coverage_fraction"])] + \
+            [(maps["by_level"][lv], s["coverage_by_level"][lv]) for lv in maps["by_level"]]:
+        assert sum(r.count("1") for r in rows) / sum(len(r) for r in rows) == \
+            pytest.approx(frac)

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..exam.cases import generate_case
 from ..exam.history import History
-from ..exam.scoring import Area, Marker, score_exam, truth_of
+from ..exam.scoring import COVERAGE_CELL_M, Area, Marker, coverage_map, score_exam, truth_of
 from ..params import ParameterError
 from ..recording import load_recording
 from ..tissue import Tissue, dumps_tissue, load_tissue
@@ -62,6 +62,22 @@ def case_seed(secret: str, difficulty: str, number: int) -> int:
     """The generator seed of case ``number`` of ``difficulty`` under ``secret``."""
     mac = hmac.new(secret.encode(), f"{difficulty}:{int(number)}".encode(), hashlib.sha256)
     return int.from_bytes(mac.digest()[:4], "big") & 0x7FFFFFFF
+
+
+def _rows(covered: np.ndarray) -> list[str]:
+    return ["".join("1" if c else "0" for c in row) for row in covered]
+
+
+def coverage_maps(position_m: np.ndarray, area: Area, levels: np.ndarray | None) -> dict:
+    """The feedback page's maps: the cells the pad covered (rows from -y to +y, "1" =
+    covered; :func:`palpsim.exam.scoring.coverage_map`), overall and per pressing level."""
+    xy = position_m[:, :2]
+    out = {"half_m": area.half_m, "cell_m": COVERAGE_CELL_M,
+           "rows": _rows(coverage_map(xy, area)), "by_level": {}}
+    if levels is not None:
+        for lv in ("light", "medium", "deep"):
+            out["by_level"][lv] = _rows(coverage_map(xy[levels == lv], area))
+    return out
 
 
 def levels_of(rec, tissue) -> np.ndarray | None:
@@ -208,9 +224,11 @@ class ExamDesk:
             self.session.stop_recording(final_attrs={
                 "exam_markers_json": json.dumps(markers), "exam_area_half_m": area.half_m})
             rec = load_recording(e.recording)
+            levels = levels_of(rec, e.tissue)
             scores = score_exam(rec.time_s, rec["encoder_position_m"],
                                 rec["reference_force_n"], e.markers, e.tissue, area,
-                                levels=levels_of(rec, e.tissue))
+                                levels=levels)
+            maps = coverage_maps(np.asarray(rec["encoder_position_m"]), area, levels)
             self.history.finish_exam(e.id, markers, scores, str(e.recording))
         finally:
             self.exam = None
@@ -221,7 +239,7 @@ class ExamDesk:
         return {"id": e.id, "trainee": e.trainee, "case": e.case_name,
                 "difficulty": e.difficulty, "scores": scores, "markers": markers,
                 "recording": e.recording.name, "recording_key": key,
-                "truth": e.tissue.to_dict()}
+                "truth": e.tissue.to_dict(), "coverage_map": maps}
 
     def abandon(self) -> None:
         """Drop a running exam (its page left, or the loop restarts): its recording is

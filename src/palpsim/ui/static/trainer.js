@@ -947,6 +947,29 @@ document.getElementById("mark").onclick = () => {
   send(msg);
 };
 document.getElementById("finish-exam").onclick = () => send({ type: "finish_exam" });
+// the feedback maps: covered cells (green), the lumps (red), the markers (blue), mm
+function coverageFigure(r, level, title) {
+  const m = r.coverage_map, rows = level ? m.by_level[level] : m.rows, n = rows.length;
+  const fig = document.createElement("figure"), cap = document.createElement("figcaption");
+  cap.textContent = `coverage map: ${title} (green; lumps red, markers blue; +-${(m.half_m * MM).toFixed(0)} mm)`;
+  const cv = document.createElement("canvas"); cv.width = cv.height = 200;
+  cv.className = "coverage-map"; cv.dataset.level = level || "all";
+  cv.dataset.covered = String(rows.reduce((k, row) => k + [...row].filter((c) => c === "1").length, 0));
+  cv.dataset.cells = String(n * n); cv.setAttribute("aria-label", cap.textContent);
+  const c = cv.getContext("2d"), px = 200 / n, X = (x) => ((x + m.half_m) / (2 * m.half_m)) * 200,
+        Y = (y) => 200 - ((y + m.half_m) / (2 * m.half_m)) * 200;
+  c.fillStyle = "#0e1013"; c.fillRect(0, 0, 200, 200); c.fillStyle = "#3c8c4c";
+  rows.forEach((row, i) => { for (let j = 0; j < n; j++) if (row[j] === "1") c.fillRect(j * px, 200 - (i + 1) * px, px + 0.5, px + 0.5); });
+  c.lineWidth = 2;
+  for (const [list, colour] of [[r.scores.truth, "#ff4040"], [r.markers, "#4080ff"]]) {
+    c.strokeStyle = colour;
+    for (const q of list) {
+      const rad = (q.radius_m || MARKER_DEFAULT_R_MM / MM) / (2 * m.half_m) * 200;
+      c.beginPath(); c.arc(X(q.x_m), Y(q.y_m), rad, 0, 2 * Math.PI); c.stroke();
+    }
+  }
+  fig.appendChild(cap); fig.appendChild(cv); return fig;
+}
 function showResult(r) {
   S.exam.result = r; S.exam.shownResult = r; rebuildOverlay();
   const s = r.scores, box = document.getElementById("exam-result"); box.hidden = false; box.textContent = "";
@@ -981,6 +1004,9 @@ function showResult(r) {
     tt.appendChild(tr);
   }
   box.appendChild(tt);
+  if (r.coverage_map) box.appendChild(coverageFigure(r, "", "where the fingertip's pad passed"));
+  for (const lv of Object.keys(r.coverage_map?.by_level || {}))
+    box.appendChild(coverageFigure(r, lv, `${lv} pressing`));
   const a = document.createElement("a"); a.id = "exam-recording"; a.dataset.name = r.recording;
   const dq = new URLSearchParams({ exam_key: r.recording_key }); if (token) dq.set("token", token);
   a.href = `/recordings/${encodeURIComponent(r.recording)}?${dq}`;
