@@ -99,3 +99,4 @@ def test_under_a_stiffness_limit_a_too_stiff_inclusion_moves_down():
                            b.semi_axes_m, b.material, name=b.name)
             assert breast_bed((up,)).normal_stiffness_n_per_m(BED_GUARD_DEPTH_M) > 0.95 * limit
     assert moved > 0
+

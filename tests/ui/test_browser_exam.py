@@ -57,6 +57,10 @@ def test_a_trainee_exam_in_the_page_scores_as_offline(trainee_page, server_exam)
                            .map(c => [c.dataset.level, +c.dataset.covered, +c.dataset.cells])""")
     assert [c[0] for c in cells] == ["all"]  # 2 axes: no pressing levels
     assert cells[0][1] / cells[0][2] == pytest.approx(float(shown["coverage_fraction"]))
+    # the force profile: its peak is the largest force the scores give
+    prof = pg.evaluate("[+document.querySelector('canvas.force-profile').dataset.points, "
+                       "+document.querySelector('canvas.force-profile').dataset.max]")
+    assert 10 < prof[0] <= 400 and prof[1] == pytest.approx(float(shown["max_force_n"]))
     name = pg.get_attribute("#exam-recording", "data-name")
     offline = offline_scores(server_exam.recordings_dir / name, truth)
     for key in ("detected", "missed", "false_positives", "coverage_fraction",

@@ -64,6 +64,23 @@ def case_seed(secret: str, difficulty: str, number: int) -> int:
     return int.from_bytes(mac.digest()[:4], "big") & 0x7FFFFFFF
 
 
+FORCE_PROFILE_POINTS = 400
+"""At most this many points of the feedback page's force profile."""
+
+
+def force_profile(time_s: np.ndarray, felt_force_n: np.ndarray) -> dict:
+    """|force on the finger| over the exam for the feedback page, at most
+    FORCE_PROFILE_POINTS points: the largest value of each run of ticks (so the peak the
+    scores give is the profile's peak) at the run's first time."""
+    t = np.asarray(time_s, float)
+    f = np.linalg.norm(np.asarray(felt_force_n, float), axis=1) if len(t) else np.zeros(0)
+    step = max(1, -(-len(t) // FORCE_PROFILE_POINTS))
+    idx = np.arange(0, len(t), step)
+    peaks = np.maximum.reduceat(f, idx) if len(t) else f
+    return {"time_s": [round(float(v - t[0]), 4) for v in t[idx]] if len(t) else [],
+            "force_n": [float(v) for v in peaks]}
+
+
 def _rows(covered: np.ndarray) -> list[str]:
     return ["".join("1" if c else "0" for c in row) for row in covered]
 
@@ -229,6 +246,7 @@ class ExamDesk:
                                 rec["reference_force_n"], e.markers, e.tissue, area,
                                 levels=levels)
             maps = coverage_maps(np.asarray(rec["encoder_position_m"]), area, levels)
+            profile = force_profile(rec.time_s, rec["reference_force_n"])
             self.history.finish_exam(e.id, markers, scores, str(e.recording))
         finally:
             self.exam = None
@@ -239,7 +257,7 @@ class ExamDesk:
         return {"id": e.id, "trainee": e.trainee, "case": e.case_name,
                 "difficulty": e.difficulty, "scores": scores, "markers": markers,
                 "recording": e.recording.name, "recording_key": key,
-                "truth": e.tissue.to_dict(), "coverage_map": maps}
+                "truth": e.tissue.to_dict(), "coverage_map": maps, "force_profile": profile}
 
     def abandon(self) -> None:
         """Drop a running exam (its page left, or the loop restarts): its recording is

@@ -947,6 +947,25 @@ document.getElementById("mark").onclick = () => {
   send(msg);
 };
 document.getElementById("finish-exam").onclick = () => send({ type: "finish_exam" });
+// the force profile of the exam: |force on the finger| (N) over time (s), the mean in
+// contact dashed
+function forceProfileFigure(r) {
+  const p = r.force_profile, fig = document.createElement("figure"), cap = document.createElement("figcaption");
+  cap.textContent = "force on the finger (N) over the exam (s); dashed: the mean in contact";
+  const cv = document.createElement("canvas"); cv.width = 360; cv.height = 120; cv.className = "force-profile";
+  cv.dataset.points = String(p.force_n.length); cv.dataset.max = String(Math.max(0, ...p.force_n));
+  cv.setAttribute("aria-label", cap.textContent);
+  const c = cv.getContext("2d"), T = Math.max(1e-3, p.time_s[p.time_s.length - 1] || 0);
+  const F = Math.max(0.5, ...p.force_n) * 1.1, X = (t) => 30 + (t / T) * 320, Y = (f) => 110 - (f / F) * 100;
+  c.fillStyle = "#0e1013"; c.fillRect(0, 0, 360, 120);
+  c.fillStyle = "#99a"; c.font = "10px sans-serif"; c.fillText(`${F.toFixed(1)} N`, 2, 14); c.fillText(`${T.toFixed(0)} s`, 330, 118);
+  c.strokeStyle = "#ffa020"; c.lineWidth = 1.5; c.beginPath();
+  p.force_n.forEach((f, i) => (i ? c.lineTo(X(p.time_s[i]), Y(f)) : c.moveTo(X(p.time_s[i]), Y(f))));
+  c.stroke();
+  const mean = r.scores.force.mean_in_contact_n;
+  if (mean > 0) { c.setLineDash([4, 3]); c.strokeStyle = "#ddd"; c.beginPath(); c.moveTo(30, Y(mean)); c.lineTo(350, Y(mean)); c.stroke(); c.setLineDash([]); }
+  fig.appendChild(cap); fig.appendChild(cv); return fig;
+}
 // the feedback maps: covered cells (green), the lumps (red), the markers (blue), mm
 function coverageFigure(r, level, title) {
   const m = r.coverage_map, rows = level ? m.by_level[level] : m.rows, n = rows.length;
@@ -983,7 +1002,9 @@ function showResult(r) {
       [`coverage, ${lv} pressing`, `${(100 * v).toFixed(0)} %`, `coverage_${lv}`, v]),
     ["vertical strips", s.strip_adherence.toFixed(2), "strip_adherence", s.strip_adherence],
     ["time", `${s.duration_s.toFixed(1)} s`, "duration_s", s.duration_s],
-    ["largest force", `${s.force.max_n.toFixed(2)} N`, "max_force_n", s.force.max_n]];
+    ["largest force", `${s.force.max_n.toFixed(2)} N`, "max_force_n", s.force.max_n],
+    ["mean force in contact", `${s.force.mean_in_contact_n.toFixed(2)} N`, "mean_in_contact_n", s.force.mean_in_contact_n],
+    ["time in contact", `${s.force.contact_time_s.toFixed(1)} s`, "contact_time_s", s.force.contact_time_s]];
   const t = document.createElement("table"); t.id = "scores";
   for (const [label, text, key, value] of rows) {
     const tr = document.createElement("tr"); tr.dataset.key = key; tr.dataset.value = value == null ? "" : String(value);
@@ -1004,6 +1025,7 @@ function showResult(r) {
     tt.appendChild(tr);
   }
   box.appendChild(tt);
+  if (r.force_profile) box.appendChild(forceProfileFigure(r));
   if (r.coverage_map) box.appendChild(coverageFigure(r, "", "where the fingertip's pad passed"));
   for (const lv of Object.keys(r.coverage_map?.by_level || {}))
     box.appendChild(coverageFigure(r, lv, `${lv} pressing`));
