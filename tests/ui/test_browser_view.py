@@ -145,3 +145,29 @@ def test_a_saved_case_is_confirmed_beside_the_case_controls(pg):
                          ".startsWith('saved ') && document.getElementById('case-info')"
                          ".textContent.includes('view-test-case')", timeout=5000)
     assert "saved" not in pg.locator("#rec-info").inner_text()
+
+
+def test_the_fault_banner_goes_with_the_first_restart(server, browser):
+    """A host stall (the server process stopped 3 s, past the supervisor's 2 s watchdog)
+    faults the loop: the banner shows; the first "restart the loop" clears it (the bus
+    kept faulted = 1 after a restart, and the banner with it)."""
+    import os
+    import signal
+    import time
+
+    for pg in open_trainer(browser, server.url):
+        os.kill(server.proc.pid, signal.SIGSTOP)
+        try:
+            time.sleep(3.0)
+        finally:
+            os.kill(server.proc.pid, signal.SIGCONT)
+        pg.wait_for_selector("#banner:not([hidden])", timeout=10000)
+        assert "safe state" in pg.locator("#banner").inner_text()
+        assert pg.locator("#reset").is_visible()
+        pg.click("#reset")
+        pg.wait_for_function("(() => { const s = window.__palpsim.lastState; return s.running "
+                             "&& !s.faulted && document.getElementById('banner').hidden; })()",
+                             timeout=10000)
+        pg.wait_for_timeout(1000)
+        assert pg.locator("#banner").is_hidden() and pg.locator("#reset").is_hidden()
+        assert not pg.evaluate("window.__palpsim.lastState.faulted")
