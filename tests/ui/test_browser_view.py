@@ -171,3 +171,14 @@ def test_the_fault_banner_goes_with_the_first_restart(server, browser):
         pg.wait_for_timeout(1000)
         assert pg.locator("#banner").is_hidden() and pg.locator("#reset").is_hidden()
         assert not pg.evaluate("window.__palpsim.lastState.faulted")
+
+
+def test_the_vertical_strip_guide_spans_the_search_area(pg):
+    cfg = pg.evaluate("window.__palpsim.init.config")
+    assert pg.evaluate("window.__palpsim.guide.strips") == 0  # off by default
+    pg.check("#strip-guide")
+    half, step = cfg["search_area_half_m"], cfg["strip_guide_step_m"]
+    n = pg.evaluate("window.__palpsim.guide.strips")
+    assert n == int(2 * half / step + 1e-9) + 1 and n > 3  # from -half, one step apart
+    pg.uncheck("#strip-guide")
+    assert pg.evaluate("window.__palpsim.guide.strips") == 0

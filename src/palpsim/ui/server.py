@@ -31,6 +31,7 @@ from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
+from ..exam.scoring import FINGER_PAD_RADIUS_M
 from ..params import RENDERING_METHODS, ParameterError
 from ..params.io import parse_toml
 from ..tissue import Tissue, dumps_tissue, load_tissue, save_tissue
@@ -401,7 +402,11 @@ class TrainerApp:
                            "finger_damping_n_s_per_m": s.finger_damping_n_s_per_m,
                            "force_limit_n": cfg.controller.force_limit_n,
                            "max_message_chars": MAX_MESSAGE_CHARS,
-                           "ui_rate_hz": self.ui_rate_hz},
+                           "ui_rate_hz": self.ui_rate_hz,
+                           # the vertical-strip guide: strips one pad radius apart, so
+                           # each overlaps the last by half the pad (the scored pattern)
+                           "strip_guide_step_m": FINGER_PAD_RADIUS_M,
+                           "search_area_half_m": self.desk.area().half_m},
                 "rendering": self._rendering_dict(),
                 "device": {"name": type(s.device).__name__,
                            "simulated": s.simulated_finger,

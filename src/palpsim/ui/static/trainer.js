@@ -37,7 +37,7 @@ S.send = send;
 function onMessage(m) {
   switch (m.type) {
     case "state": S.lastState = m; S.statesReceived++; onState(m); break;
-    case "init": S.init = m; setupAxes(m.config.n_axes); setCase(m.case, false, m.case_hidden); fillCaseList(m.cases, m.case_descriptions); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); showExam(m.exam); showInstructorLink(m.role); break;
+    case "init": S.init = m; setupAxes(m.config.n_axes); setCase(m.case, false, m.case_hidden); fillCaseList(m.cases, m.case_descriptions); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); showExam(m.exam); showInstructorLink(m.role); rebuildGuide(); break;
     case "exam": showExam(m); break;
     case "markers": showMarkers(m.markers); break;
     case "exam_result": showResult(m); break;
@@ -82,6 +82,29 @@ const lumpGroup = new THREE.Group(); scene.add(lumpGroup);
 // the exam's markers (blue rings) and, after "finish", the truth (red rings) with a
 // line from each matched marker to its lump; drawn in both views
 const overlayGroup = new THREE.Group(); scene.add(overlayGroup);
+// the vertical-strip guide (the search pattern the exam scores): strips across the search
+// area, one pad radius apart (init.config.strip_guide_step_m), each overlapping the last
+const guideGroup = new THREE.Group(); scene.add(guideGroup);
+const guideMat = new THREE.LineDashedMaterial({ color: 0x80ffa0, dashSize: 1.5, gapSize: 1.5 });
+S.guide = { strips: 0 };
+function guideStrips() {
+  const c = S.init?.config;
+  if (!c || !document.getElementById("strip-guide").checked) return [];
+  const half = c.search_area_half_m * MM, step = c.strip_guide_step_m * MM, xs = [];
+  for (let x = -half; x <= half + 1e-9; x += step) xs.push(x);
+  return xs.map((x) => [x, -half, half]);
+}
+function rebuildGuide() {
+  for (const ch of [...guideGroup.children]) { guideGroup.remove(ch); ch.geometry?.dispose(); }
+  const strips = guideStrips();
+  for (const [x, y0, y1] of strips) {
+    const l = new THREE.Line(new THREE.BufferGeometry().setFromPoints(
+      [new THREE.Vector3(x, y0, 0.15), new THREE.Vector3(x, y1, 0.15)]), guideMat);
+    l.computeLineDistances(); guideGroup.add(l);
+  }
+  S.guide = { strips: strips.length };
+}
+document.getElementById("strip-guide").addEventListener("change", rebuildGuide);
 const MARKER_DEFAULT_R_MM = 3.0;  // a marker placed without a size
 const markerMat = new THREE.MeshBasicMaterial({ color: 0x4080ff, side: THREE.DoubleSide });
 const truthMat = new THREE.MeshBasicMaterial({ color: 0xff4040, side: THREE.DoubleSide });
@@ -246,6 +269,12 @@ function draw2d(st) {
     c.moveTo(X(trailPos[0]), Y(trailPos[1]));
     for (let i = 1; i < trailN; i++) c.lineTo(X(trailPos[3 * i]), Y(trailPos[3 * i + 1]));
     c.stroke();
+  }
+  const strips = guideStrips();
+  if (strips.length) {
+    c.strokeStyle = "#80ffa0"; c.lineWidth = 1; c.setLineDash([4, 4]); c.beginPath();
+    for (const [x, y0, y1] of strips) { c.moveTo(X(x), Y(y0)); c.lineTo(X(x), Y(y1)); }
+    c.stroke(); c.setLineDash([]);
   }
   drawOverlay2d(c, X, Y, m.k);
   if (!st || !st.position_m) return;
