@@ -88,3 +88,19 @@ def test_bad_markers_are_refused():
         Marker(float("nan"), 0.0)
     with pytest.raises(ParameterError, match="marker.hardness"):
         Marker(0.0, 0.0, None, "rock")
+
+
+def test_matches_name_the_lump_by_index_when_names_repeat():
+    """Two lumps both named "lump": each match points at its own truth entry."""
+    tissue = Tissue(lumps=(Lump(Sphere((-0.01, 0.0), 0.004), 1000.0, name="lump"),
+                           Lump(Sphere((0.01, 0.0), 0.004), 1000.0, name="lump")))
+    markers = [Marker(0.0101, 0.0), Marker(-0.0098, 0.0)]
+    t = np.linspace(0.0, 1.0, 11)
+    s = score_exam(t, np.zeros((11, 2)), np.zeros((11, 2)), markers, tissue, Area(0.02))
+    by_marker = {m["marker"]: m["lump_index"] for m in s["matches"]}
+    assert by_marker == {0: 1, 1: 0}
+    for m in s["matches"]:
+        lump = s["truth"][m["lump_index"]]
+        mk = markers[m["marker"]]
+        assert math.hypot(lump["x_m"] - mk.x_m, lump["y_m"] - mk.y_m) * 1e3 == \
+            pytest.approx(m["distance_mm"])

@@ -232,7 +232,7 @@ def score_exam(time_s: np.ndarray, position_m: np.ndarray, felt_force_n: np.ndar
         "force": {"max_n": float(f.max()) if len(f) else 0.0,
                   "mean_in_contact_n": float(f[contact].mean()) if contact.any() else 0.0,
                   "contact_time_s": float(np.sum(dt[contact]))},
-        "matches": [{"marker": i, "lump": truth[j][3], "distance_mm": 1e3 * dist}
-                    for i, j, dist in pairs],
+        "matches": [{"marker": i, "lump": truth[j][3], "lump_index": j,
+                     "distance_mm": 1e3 * dist} for i, j, dist in pairs],
         "truth": [{"x_m": x, "y_m": y, "radius_m": r, "name": n} for x, y, r, n in truth],
     }

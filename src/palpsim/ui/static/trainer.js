@@ -920,7 +920,7 @@ function overlayItems() {
   const truth = r ? r.scores.truth.map((l) => ({ name: l.name, x: l.x_m * MM, y: l.y_m * MM, r: l.radius_m * MM })) : [];
   const pairs = [];
   if (r) for (const q of r.scores.matches) {
-    const l = truth.find((t) => t.name === q.lump), m = markers[q.marker];
+    const l = truth[q.lump_index], m = markers[q.marker];  // by index: names may repeat
     if (l && m) pairs.push([m, l]);
   }
   return { markers, truth, pairs };
@@ -1045,7 +1045,7 @@ function showResult(r) {
   const tt = document.createElement("table"); tt.id = "truth";
   const hd = document.createElement("tr"); hd.innerHTML = "<th>lump</th><th>x, y mm</th><th>diameter mm</th><th>your marker</th>"; tt.appendChild(hd);
   for (const l of s.truth) {
-    const m = s.matches.find((q) => q.lump === l.name);
+    const m = s.matches.find((q) => q.lump_index === s.truth.indexOf(l));
     const tr = document.createElement("tr");
     for (const text of [l.name, `${(l.x_m * MM).toFixed(1)}, ${(l.y_m * MM).toFixed(1)}`, (2 * l.radius_m * MM).toFixed(1),
                         m ? `#${m.marker + 1}, ${m.distance_mm.toFixed(1)} mm off` : "missed"]) {
