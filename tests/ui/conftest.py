@@ -34,6 +34,14 @@ def ui_lump_case(init: dict) -> dict:
                        "tangential_stiffness_n_per_m": 0.0}]}
 
 
+def set_ui_lump(pg) -> None:
+    """Put the UI tests' lump (:func:`ui_lump_case`) in use from page ``pg`` and wait for it."""
+    init = pg.evaluate("window.__palpsim.init")
+    pg.evaluate("(c) => window.__palpsim.send({type: 'set_case', case: c})", ui_lump_case(init))
+    pg.wait_for_function("window.__palpsim.case.lumps.length === 1 && "
+                         "window.__palpsim.case.lumps[0].center_m[0] === 0", timeout=5000)
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -3,19 +3,12 @@ the finger, "+ lump" lands where the server accepts it, an error clears after a 
 edit, plots have titles with units, no stale loop rate while disconnected."""
 
 import pytest
-from conftest import open_trainer, ui_lump_case
+from conftest import open_trainer, set_ui_lump
 
 
 @pytest.fixture
 def pg(server, browser):
     yield from open_trainer(browser, server.url)
-
-
-def _set_ui_lump(pg):
-    init = pg.evaluate("window.__palpsim.init")
-    pg.evaluate("(c) => window.__palpsim.send({type: 'set_case', case: c})", ui_lump_case(init))
-    pg.wait_for_function("window.__palpsim.case.lumps.length === 1 && "
-                         "window.__palpsim.case.lumps[0].center_m[0] === 0", timeout=5000)
 
 
 UNNAMED = """() => [...document.querySelectorAll('input, select, button, canvas')].filter((e) => {
@@ -36,7 +29,7 @@ def test_every_control_has_a_name_and_plots_have_titles(pg):
 
 
 def test_arrow_keys_move_the_finger(pg):
-    _set_ui_lump(pg)
+    set_ui_lump(pg)
     x0 = pg.evaluate("window.__palpsim.lastState.intent_position_m[0]")
     pg.locator("canvas#view").focus()
     for _ in range(3):
@@ -47,7 +40,7 @@ def test_arrow_keys_move_the_finger(pg):
 
 
 def test_new_lump_is_placed_where_the_server_accepts_it(pg):
-    _set_ui_lump(pg)
+    set_ui_lump(pg)
     n_err = pg.evaluate("window.__palpsim.errors.length")
     pg.click("#add-lump")
     pg.click("#apply-case")
@@ -57,11 +50,11 @@ def test_new_lump_is_placed_where_the_server_accepts_it(pg):
     assert pg.evaluate("window.__palpsim.errors.length") == n_err
     c = pg.evaluate("window.__palpsim.case.lumps[1].center_m")
     assert abs(c[0]) + 0.004 <= 0.018 + 1e-9 and abs(c[1]) + 0.004 <= 0.018 + 1e-9
-    _set_ui_lump(pg)
+    set_ui_lump(pg)
 
 
 def test_an_error_clears_after_a_good_edit(pg):
-    _set_ui_lump(pg)
+    set_ui_lump(pg)
     lim = pg.evaluate("window.__palpsim.init.config.stiffness_limit_n_per_m")
     kn = pg.locator(".lump[data-index='0'] input.kn")
     kn.fill(f"{2.0 * lim / 1000:.2f}")
@@ -71,7 +64,7 @@ def test_an_error_clears_after_a_good_edit(pg):
     pg.locator(".lump[data-index='0'] input.kn").fill(f"{0.4 * lim / 1000:.2f}")
     pg.click("#apply-case")
     pg.wait_for_function("document.getElementById('errors').textContent === ''", timeout=5000)
-    _set_ui_lump(pg)
+    set_ui_lump(pg)
 
 
 def test_no_stale_loop_rate_while_disconnected(pg):

@@ -6,19 +6,12 @@ beside the case controls."""
 import colorsys
 
 import pytest
-from conftest import open_trainer, ui_lump_case
+from conftest import open_trainer, set_ui_lump
 
 
 @pytest.fixture
 def pg(server, browser):
     yield from open_trainer(browser, server.url)
-
-
-def _set_ui_lump(pg):
-    init = pg.evaluate("window.__palpsim.init")
-    pg.evaluate("(c) => window.__palpsim.send({type: 'set_case', case: c})", ui_lump_case(init))
-    pg.wait_for_function("window.__palpsim.case.lumps.length === 1 && "
-                         "window.__palpsim.case.lumps[0].center_m[0] === 0", timeout=5000)
 
 
 # a drag on the 3-D canvas dispatched from script; the WebSocket's send is watched: the
@@ -64,7 +57,7 @@ def _colour_and_force(pg):
 
 
 def test_the_finger_is_coloured_by_its_force(pg):
-    _set_ui_lump(pg)
+    set_ui_lump(pg)
     pg.evaluate("window.__palpsim.send({type: 'finger', position_m: [0.018, 0.0], "
                 "press_force_n: 0})")
     pg.wait_for_function("window.__palpsim.fingerForceN < 0.05 && "
@@ -81,7 +74,7 @@ def test_the_finger_is_coloured_by_its_force(pg):
     h_free = colorsys.rgb_to_hls(*(c / 255 for c in _rgb(free)))[0]
     h_pressed = colorsys.rgb_to_hls(*(c / 255 for c in _rgb(pressed)))[0]
     assert h_pressed < h_free - 0.05  # away from cyan, towards red
-    _set_ui_lump(pg)
+    set_ui_lump(pg)
 
 
 SLOW_FRAMES = """() => {  // each frame costs 90 ms more: about 10 fps

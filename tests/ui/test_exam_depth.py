@@ -8,7 +8,7 @@ import json
 
 import pytest
 import websockets
-from test_exam_ws import _collect
+from test_exam_ws import _collect, nested
 from test_websocket import _run, _until
 
 from palpsim.exam.cases import generate_case
@@ -21,19 +21,7 @@ SEED = 4
 
 
 def _inclusions_in(m) -> list:
-    found = []
-
-    def walk(v):
-        if isinstance(v, dict):
-            if isinstance(v.get("inclusions"), list):
-                found.extend(v["inclusions"])
-            for x in v.values():
-                walk(x)
-        elif isinstance(v, list):
-            for x in v:
-                walk(x)
-    walk(m)
-    return found
+    return nested(m, "inclusions")
 
 
 def test_a_depth_exam_scores_each_pressing_level_as_offline(server3):

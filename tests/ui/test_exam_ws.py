@@ -37,14 +37,15 @@ def offline_scores(path, tissue):
 SEED = 11
 
 
-def _lumps_in(m: dict) -> list:
-    """Every lump a message carries (in a case, a truth or anywhere nested)."""
+def nested(m, key: str) -> list:
+    """Every item of every list under ``key`` anywhere in message ``m`` (a case, a truth
+    or nested deeper)."""
     found = []
 
     def walk(v):
         if isinstance(v, dict):
-            if "lumps" in v and isinstance(v["lumps"], list):
-                found.extend(v["lumps"])
+            if isinstance(v.get(key), list):
+                found.extend(v[key])
             for x in v.values():
                 walk(x)
         elif isinstance(v, list):
@@ -52,6 +53,11 @@ def _lumps_in(m: dict) -> list:
                 walk(x)
     walk(m)
     return found
+
+
+def _lumps_in(m: dict) -> list:
+    """Every lump a message carries."""
+    return nested(m, "lumps")
 
 
 def _http_status(url: str) -> int:
