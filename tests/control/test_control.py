@@ -177,3 +177,33 @@ def test_a_new_tissue_keeps_the_arrays_a_running_loop_holds():
     # (which then pushes the platform out)
     assert np.any(held_ref != 0.0)
     np.testing.assert_array_equal(held_ref, ctl.reference_force_n)
+
+
+def test_a_tissue_changed_in_place_renders_all_its_lumps_and_only_them():
+    """The compiled step visits only the lump rows in use (the padding is skipped). A case
+    changed in place from three lumps to one and back must render exactly the lumps of the
+    current case (a stale row count would drop a lump or keep an old one), checked against
+    the pure-Python reference ``Tissue.force_n``."""
+    from palpsim.messages import Measurement
+    from palpsim.tissue import Lump, Sphere, Tissue
+
+    centres = ((-0.012, 0.0), (0.0, 0.012), (0.012, -0.004))
+    lumps = tuple(Lump(Sphere(c, 0.006), 1000.0 * (i + 1), 0.0, name=f"l{i}")
+                  for i, c in enumerate(centres))
+    three, one = Tissue(lumps=lumps), Tissue(lumps=lumps[2:])
+    probes = [(cx + 0.002, cy - 0.001) for cx, cy in centres] + [(0.0, -0.02)]
+    ctl = ForceController(preset())
+    meas = Measurement(2)
+    meas.data[:] = 0.0
+    meas.data[0], meas.data[1] = 3.0e5, 2.0e5  # any pressures: fr does not depend on them
+    seen = 0
+    for tissue in (three, one, three, None, one):
+        ctl.set_tissue(tissue)
+        for p in probes:
+            ctl.reset()  # first step after reset: zero velocity, so no contact damping
+            meas.data[2] = p
+            ctl.step(meas)
+            want = tissue.force_n(p)[:2] if tissue is not None else np.zeros(2)
+            np.testing.assert_allclose(ctl.reference_force_n, want, rtol=1e-12, atol=1e-12)
+            seen += bool(np.any(want))
+    assert seen == 3 + 1 + 3 + 0 + 1  # every probe inside a current lump felt it

@@ -16,14 +16,20 @@ from ..layout import (
 )
 from ..messages import Command, Measurement
 from ..params import DeviceConfig, ParameterError
-from ..tissue.kernel import empty_tables
+from ..tissue.kernel import KIND_NONE, L_KIND, empty_tables
 from ..tissue.schema import MAX_LUMPS, MAX_SOFT_REGIONS
-from .dob import WS_HEADER, controller_consts, controller_tick_packed, workspace_size
+from .dob import WS_ACTIVE, WS_HEADER, controller_consts, controller_tick_packed, workspace_size
 
 TISSUE_ROWS = (MAX_LUMPS, MAX_LUMPS * MAX_SOFT_REGIONS)
 """The tissue tables are padded to this many rows (ignored rows cost a type check per
 tick), so a new case is written into the workspace in place: a loop that holds
 ``force_n`` or the command keeps reading the live arrays."""
+
+
+def _active_rows(lumps: np.ndarray) -> int:
+    """Rows up to the last one in use (the kernel visits no padding after it)."""
+    used = np.flatnonzero(lumps[:, L_KIND] != KIND_NONE)
+    return int(used[-1]) + 1 if used.size else 0
 
 
 class ForceController:
@@ -76,6 +82,7 @@ class ForceController:
         else:
             out[CO_VOLT] = self.config.valve.neutral_voltage_v
         lv[:], rv[:] = lumps, regions
+        ws[WS_ACTIVE] = _active_rows(lumps)
         self._ws, self._cc, self._cs, self._tissue_out, self._out = ws, cc, cs, tout, out
         self._lumps, self._regions = lv, rv
         # the command *is* the tick's voltage row (a view): no copy per step
@@ -96,6 +103,7 @@ class ForceController:
             # in place: the views a running loop holds (force_n, the command) stay valid
             self._lumps[:] = lumps
             self._regions[:] = regions
+            self._ws[WS_ACTIVE] = _active_rows(lumps)
         else:  # first call, or a tissue beyond the padded size: a new workspace
             self._pack(lumps, regions)
         self.tissue = tissue

@@ -372,7 +372,10 @@ def controller_tick(cc, cs, j, meas, fr_ext, lumps, regions, tissue_out, out):
 
 WS_HEADER = 8
 """Slots at the front of a packed workspace: n_cc, n_axes, n_state, n_out, n_lumps,
-n_regions (as floats), two spare."""
+n_regions, n_active (as floats), one spare. ``n_active`` (slot WS_ACTIVE) is the number of
+lump rows in use: the padding after them (ignored rows) is not visited."""
+
+WS_ACTIVE = 6
 
 
 def workspace_size(n_cc: int, n_axes: int, n_state: int, n_out: int, n_lumps: int,
@@ -387,7 +390,9 @@ def controller_tick_packed(ws, meas, fr_ext):
     (1-D float64: header, cc, cs, tissue_out, out, lumps, regions, in that order; see
     :class:`palpsim.control.ForceController`). A Python call unboxes each array argument
     (about 0.5-1 us each when the caches are cold, as they are at a 1 kHz tick after the
-    loop slept): three arguments instead of nine make the step several times cheaper."""
+    loop slept): three arguments instead of nine make the step several times cheaper.
+    Only the first ``ws[WS_ACTIVE]`` lump rows are visited: at a 1 kHz tick the padded
+    rows cost about 1.3 us (each is a kind check, and 16 rows are 10 cache lines)."""
     n_cc, n_axes, n_state = int(ws[0]), int(ws[1]), int(ws[2])
     n_out, n_l, n_r = int(ws[3]), int(ws[4]), int(ws[5])
     o = WS_HEADER
@@ -399,7 +404,8 @@ def controller_tick_packed(ws, meas, fr_ext):
     o += 3
     out = ws[o:o + n_out * n_axes].reshape((1, n_out, n_axes))
     o += n_out * n_axes
-    lumps = ws[o:o + n_l * NL].reshape((n_l, NL))
+    n_active = int(ws[WS_ACTIVE])
+    lumps = ws[o:o + n_active * NL].reshape((n_active, NL))
     o += n_l * NL
     regions = ws[o:o + n_r * NR].reshape((n_r, NR))
     controller_ticks(cc, cs, 0, 1, meas.reshape((1, meas.shape[0], meas.shape[1])),
