@@ -29,6 +29,7 @@ COMMAND_MODULES = [
     "palpsim.cli.depth",
     "palpsim.cli.breast_model",
     "palpsim.cli.exam",
+    "palpsim.cli.sweep",
 ]
 
 

@@ -1,0 +1,229 @@
+"""Run a study's chunks: in this process, on local worker processes, or on a Dask cluster.
+
+One implementation for every study: the variants are cut into chunks of ``chunk_size``
+(one batch-kernel call each, :func:`palpsim.sweep.evaluate.run_chunk`) and the chunks run
+
+* ``inline``: one after the other in this process (the calibration's default: no
+  process start-up, the same numbers as one batch of all variants);
+* on a local Dask cluster of ``workers`` processes (``palpsim sweep``'s default, all
+  cores), or on the Dask cluster at ``scheduler`` (``tcp://HOST:PORT``).
+
+Dask (``distributed`` from PyPI) schedules the chunks; at most a few per worker are in
+flight, so the driver's memory is bounded by the chunk size, not by the study's. Each
+finished chunk is handed to ``on_result`` (the store writes it) and dropped. A chunk
+whose evaluation raises is reported to ``on_error`` with the error's text and the study
+goes on; a chunk that kills its workers repeatedly (Dask's ``allowed-failures``) is
+reported the same way. A worker lost mid-chunk is not a failure: Dask runs the chunk
+again on another worker.
+
+Numba on workers: the kernels are compiled with ``cache=True`` next to the package, so
+each worker process loads the machine code once, at its first chunk, and reuses it for
+all later ones (no compile per task).
+"""
+
+from __future__ import annotations
+
+import os
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..params import ParameterError
+from .evaluate import VariantSpace, run_chunk
+
+IN_FLIGHT_PER_WORKER = 2
+"""Chunks queued per worker beyond the one it runs: enough to hide the scheduling
+round trip, few enough that the results waiting in memory stay a handful of chunks."""
+
+
+@dataclass(frozen=True)
+class Chunk:
+    index: int
+    start: int
+    stop: int
+
+
+def chunks_of(n_variants: int, chunk_size: int) -> list[Chunk]:
+    """Consecutive chunks of ``chunk_size`` variants (the last may be shorter)."""
+    if not (isinstance(chunk_size, int) and chunk_size >= 1):
+        raise ParameterError(f"chunk_size: must be an integer >= 1, got {chunk_size!r}")
+    return [Chunk(c, s, min(s + chunk_size, n_variants))
+            for c, s in enumerate(range(0, n_variants, chunk_size))]
+
+
+def safe_chunk(space: VariantSpace, evaluation, i0: int, values: np.ndarray
+               ) -> tuple[str, Any]:
+    """:func:`run_chunk` with its error caught: ("ok", results) or ("error", text)."""
+    try:
+        return "ok", run_chunk(space, evaluation, i0, values)
+    except Exception as exc:  # noqa: BLE001 -- a failed chunk is recorded, not fatal
+        tb = traceback.extract_tb(exc.__traceback__)
+        where = f" (at {tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
+        return "error", f"{type(exc).__name__}: {exc}{where}"
+
+
+def default_workers() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+class Engine:
+    """Where chunks run: ``Engine()`` inline, ``Engine(workers=N)`` on a local Dask
+    cluster of N processes, ``Engine(scheduler="tcp://...")`` on a running cluster.
+    Use as a context manager (the local cluster is stopped on exit)."""
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None,
+                 inline: bool | None = None) -> None:
+        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                    or workers < 1):
+            raise ParameterError(f"workers: must be an integer >= 1, got {workers!r}")
+        if scheduler is not None and workers is not None:
+            raise ParameterError("give either a scheduler address or a number of local "
+                                 "workers, not both")
+        if scheduler is not None and not str(scheduler).startswith(("tcp://", "tls://",
+                                                                     "inproc://")):
+            raise ParameterError(f"scheduler: expected an address like tcp://HOST:PORT, "
+                                 f"got {scheduler!r}")
+        self.inline = inline if inline is not None else (workers is None and scheduler is None)
+        self.workers, self.scheduler = workers, scheduler
+        self._client = self._cluster = None
+
+    @property
+    def where(self) -> str:
+        if self.inline:
+            return "inline (this process)"
+        if self.scheduler is not None:
+            return f"Dask cluster at {self.scheduler}"
+        return f"local Dask cluster of {self.workers} worker processes"
+
+    def __enter__(self) -> Engine:
+        if self.inline:
+            return self
+        from distributed import Client, LocalCluster
+
+        if self.scheduler is not None:
+            try:
+                self._client = Client(self.scheduler, timeout="10s")
+            except OSError as exc:
+                raise ParameterError(f"scheduler {self.scheduler}: cannot connect "
+                                     f"({exc})") from None
+        else:
+            self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                         processes=True, host="127.0.0.1",
+                                         dashboard_address=None)
+            self._client = Client(self._cluster)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._client is not None:
+            self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+        self._client = self._cluster = None
+
+    @contextmanager
+    def session(self):
+        """This engine, started for the block unless it already runs (or is inline)."""
+        if self.inline or self._client is not None:
+            yield self
+            return
+        with self:
+            yield self
+
+    def n_workers(self) -> int:
+        if self.inline:
+            return 1
+        return max(1, len(self._client.scheduler_info().get("workers", {})))
+
+    def run(self, space: VariantSpace, evaluation, values: np.ndarray,
+            todo: Sequence[Chunk], on_result: Callable[[Chunk, list], None],
+            on_error: Callable[[Chunk, str], None] | None = None,
+            progress: Callable[[int], None] | None = None) -> None:
+        """Run the chunks ``todo`` of ``values`` (one row per variant); each finished
+        chunk goes to ``on_result(chunk, results)`` or ``on_error(chunk, text)`` (raised
+        when ``on_error`` is None); ``progress(n_done)`` after each."""
+        values = np.asarray(values, float)
+
+        def finish(chunk: Chunk, status: str, payload: Any, done: int) -> None:
+            if status == "ok":
+                on_result(chunk, payload)
+            elif on_error is None:
+                raise RuntimeError(f"chunk {chunk.index}: {payload}")
+            else:
+                on_error(chunk, payload)
+            if progress is not None:
+                progress(done)
+
+        if self.inline:
+            for k, ch in enumerate(todo):
+                st, payload = safe_chunk(space, evaluation, ch.start, values[ch.start:ch.stop])
+                finish(ch, st, payload, k + 1)
+            return
+        self._run_dask(space, evaluation, values, list(todo), finish)
+
+    def _run_dask(self, space, evaluation, values, todo: list[Chunk], finish) -> None:
+        from distributed import as_completed
+
+        client = self._client
+        [space_f] = client.scatter([space], broadcast=True, hash=False)
+        queue = iter(todo)
+        limit = self.n_workers() * (1 + IN_FLIGHT_PER_WORKER)
+        by_key: dict[str, Chunk] = {}
+
+        def submit(ch: Chunk):
+            f = client.submit(safe_chunk, space_f, evaluation, ch.start,
+                              values[ch.start:ch.stop], pure=False)
+            by_key[f.key] = ch
+            return f
+
+        ac = as_completed([submit(ch) for ch in _take(queue, limit)])
+        done = 0
+        for fut in ac:
+            ch = by_key.pop(fut.key)
+            try:
+                status, payload = fut.result()
+            except Exception as exc:  # noqa: BLE001 -- e.g. KilledWorker: recorded
+                status, payload = "error", f"{type(exc).__name__}: {exc}"
+            fut.release()
+            done += 1
+            finish(ch, status, payload, done)
+            for nxt in _take(queue, 1):
+                ac.add(submit(nxt))
+
+
+def _take(it: Iterable, n: int) -> list:
+    out = []
+    for x in it:
+        out.append(x)
+        if len(out) >= n:
+            break
+    return out
+
+
+def run_all(space: VariantSpace, evaluation, values: np.ndarray, chunk_size: int | None = None,
+            engine: Engine | None = None,
+            progress: Callable[[float], None] | None = None) -> list:
+    """Every variant's result, in order (failures raise): what the calibration's search,
+    its Monte Carlo and the Z-width map call. ``chunk_size`` None: one chunk of all
+    variants (one batch, as before the engine existed)."""
+    values = np.asarray(values, float).reshape(len(values), len(space.keys))
+    n = len(values)
+    todo = chunks_of(n, chunk_size or max(n, 1))
+    out: list = [None] * n
+
+    def keep(ch: Chunk, res: list) -> None:
+        out[ch.start:ch.stop] = res
+
+    def prog(done: int) -> None:
+        if progress is not None:
+            progress(done / len(todo))
+
+    with (engine if engine is not None else Engine()).session() as eng:
+        eng.run(space, evaluation, values, todo, keep, None, prog)
+    return out

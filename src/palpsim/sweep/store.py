@@ -1,0 +1,217 @@
+"""A study's results on disk: a labelled dataset in a Zarr store, written chunk by chunk.
+
+Why Zarr (through xarray): a study's chunk is one Zarr chunk of every variable, a file
+of its own, so each finished chunk is written without rewriting anything else, the
+driver never holds more than one chunk's results, and a study killed mid-write loses
+at most the chunk being written (its status is set only after its data). xarray opens
+the store as a labelled dataset (``open_results``): dimension ``variant`` with one
+coordinate per varied parameter (a grid study unstacks to one dimension per
+parameter), ``setting`` and ``axis`` (an experiment's metric rows) or
+``stiffness_n_per_m`` (the limit search's grid), one variable per metric and, where
+the paper gives the value, ``<metric>_agrees`` (1 agrees, 0 differs: the experiments'
+one verdict). The spec's text, its digest and the palpsim version are attributes.
+
+``chunk_status`` is 0 for a chunk not yet computed, 1 done, 2 failed (its error text in
+the attribute ``chunk_errors``). A resumed study computes every chunk not done.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..params import ParameterError
+from .spec import LIMIT_EVALUATION, SweepSpec, n_variants
+
+MISSING, DONE, FAILED = 0, 1, 2
+STORE_NAME = "results.zarr"
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("palpsim")
+    except PackageNotFoundError:  # pragma: no cover - running from a source tree
+        return "unknown"
+
+
+def _tables_of_rows(results: list, metrics: tuple[str, ...] | None) -> dict:
+    """Experiment rows of a chunk as arrays: ``{name: (dims, array)}`` and coordinates."""
+    first = results[0]
+    names = [m for m in dict.fromkeys(r.metric for r in first)
+             if metrics is None or m in metrics]
+    if metrics is not None:
+        missing = [m for m in metrics if m not in names]
+        if missing:
+            have = ", ".join(dict.fromkeys(r.metric for r in first))
+            raise ParameterError(f"sweep.metrics: {missing[0]!r} is not a metric of this "
+                                 f"evaluation (it reports: {have})")
+    settings = list(dict.fromkeys(r.setting for r in first if r.metric in names))
+    axes = list(dict.fromkeys(r.axis for r in first if r.metric in names))
+    si = {s: i for i, s in enumerate(settings)}
+    ai = {a: i for i, a in enumerate(axes)}
+    shape = (len(results), len(settings), len(axes))
+    out: dict[str, Any] = {}
+    judged = {r.metric for r in first if r.verdict != "n/a" and r.metric in names}
+    for name in names:
+        out[name] = np.full(shape, np.nan)
+        if name in judged:
+            out[f"{name}_agrees"] = np.full(shape, np.nan)
+    for j, rows in enumerate(results):
+        for r in rows:
+            if r.metric not in out:
+                continue
+            k = (j, si[r.setting], ai[r.axis])
+            out[r.metric][k] = _float(r.value)
+            if r.metric in judged and r.verdict != "n/a":
+                out[f"{r.metric}_agrees"][k] = 1.0 if r.verdict == "agrees" else 0.0
+    dims = ("variant", "setting", "axis")
+    return {"vars": {k: (dims, v) for k, v in out.items()},
+            "coords": {"setting": np.array(settings, dtype=object),
+                       "axis": np.array(axes, dtype=object)}}
+
+
+def _tables_of_limits(results: list, metrics: tuple[str, ...] | None) -> dict:
+    grid = list(results[0]["grid_n_per_m"])
+    want = metrics or ("limit_n_per_m", "stable", "measured_stiffness_n_per_mm")
+    out = {}
+    if "limit_n_per_m" in want:
+        out["limit_n_per_m"] = (("variant",), np.array([r["limit_n_per_m"] for r in results]))
+        out["limit_stable_n_per_m"] = (("variant",),
+                                       np.array([r["stable_n_per_m"] for r in results]))
+    if "stable" in want:
+        out["stable"] = (("variant", "stiffness_n_per_m"),
+                         np.array([r["grid_stable"] for r in results], float))
+    if "measured_stiffness_n_per_mm" in want:
+        out["measured_stiffness_n_per_mm"] = (
+            ("variant", "stiffness_n_per_m"),
+            np.array([r["grid_slope_n_per_mm"] for r in results], float))
+    return {"vars": out, "coords": {"stiffness_n_per_m": grid}}
+
+
+def tables(spec: SweepSpec, results: list) -> dict:
+    """A chunk's results as the store's variables (``vars``) and their coordinates."""
+    if spec.evaluation == LIMIT_EVALUATION:
+        return _tables_of_limits(results, spec.metrics)
+    return _tables_of_rows(results, spec.metrics)
+
+
+def _float(v: Any) -> float:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return math.nan
+    return f
+
+
+class ResultStore:
+    """The Zarr store of one study at ``path`` (a directory ending in .zarr)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    # -- creating and opening ---------------------------------------------------
+    def create(self, spec: SweepSpec, values: np.ndarray, n_chunks: int) -> None:
+        import xarray as xr
+
+        n = n_variants(spec)
+        coords: dict[str, Any] = {"variant": np.arange(n)}
+        for i, key in enumerate(spec.keys):
+            coords[key] = ("variant", np.asarray(values[:, i], float))
+        ds = xr.Dataset({"chunk_status": (("chunk",), np.zeros(n_chunks, np.int8))},
+                        coords=coords)
+        ds.attrs.update({
+            "spec": spec.text, "spec_digest": spec.digest, "palpsim_version": _version(),
+            "evaluation": spec.evaluation, "sampling": spec.sampling,
+            "parameters": json.dumps(list(spec.keys)), "chunk_size": spec.chunk_size,
+            "n_variants": n, "created_utc": _dt.datetime.now(_dt.UTC).isoformat(),
+            "chunk_errors": "{}", "title": spec.title, "spec_dir": spec.spec_dir})
+        enc = {"chunk_status": {"chunks": (1,)}, "variant": {"chunks": (spec.chunk_size,)}}
+        enc.update({k: {"chunks": (spec.chunk_size,)} for k in spec.keys})
+        ds.to_zarr(self.path, mode="w", consolidated=False, encoding=enc)
+
+    def exists(self) -> bool:
+        return (self.path / "zarr.json").is_file()
+
+    def _group(self, mode: str = "r+"):
+        import zarr
+
+        return zarr.open_group(self.path, mode=mode)
+
+    def attrs(self) -> dict:
+        return dict(self._group("r").attrs)
+
+    def check_same_spec(self, spec: SweepSpec) -> None:
+        a = self.attrs()
+        if a.get("spec_digest") != spec.digest:
+            raise ParameterError(f"{self.path}: holds results of another spec (digest "
+                                 f"{a.get('spec_digest')}, this spec {spec.digest}); "
+                                 "use another --out or --overwrite")
+
+    def status(self) -> np.ndarray:
+        return np.asarray(self._group("r")["chunk_status"][:])
+
+    def errors(self) -> dict[int, str]:
+        return {int(k): v for k, v in json.loads(self.attrs().get("chunk_errors", "{}")).items()}
+
+    # -- writing a chunk --------------------------------------------------------
+    def _ensure_variables(self, spec: SweepSpec, tab: dict) -> None:
+        import dask.array as da
+        import xarray as xr
+
+        g = self._group("r")
+        have = set(g.array_keys())
+        new = {k: v for k, v in tab["vars"].items() if k not in have}
+        if not new:
+            return
+        n = n_variants(spec)
+        data, enc = {}, {}
+        for name, (dims, arr) in new.items():
+            shape = (n, *arr.shape[1:])
+            chunks = (spec.chunk_size, *arr.shape[1:])
+            data[name] = (dims, da.full(shape, np.nan, chunks=chunks))
+            enc[name] = {"chunks": chunks}
+        coords = {k: v for k, v in tab["coords"].items() if k not in have}
+        # the study's attributes go along: xarray's append replaces the group's attributes
+        ds = xr.Dataset(data, coords=coords, attrs=dict(g.attrs))
+        ds.to_zarr(self.path, mode="a", compute=False, consolidated=False, encoding=enc)
+
+    def write(self, spec: SweepSpec, chunk, results: list) -> None:
+        tab = tables(spec, results)
+        self._ensure_variables(spec, tab)
+        g = self._group()
+        for name, (_, arr) in tab["vars"].items():
+            g[name][chunk.start:chunk.stop] = arr
+        g["chunk_status"][chunk.index] = DONE  # after the data: a kill before it recomputes
+
+    def fail(self, chunk, text: str) -> None:
+        g = self._group()
+        errs = json.loads(g.attrs.get("chunk_errors", "{}"))
+        errs[str(chunk.index)] = text
+        g.attrs["chunk_errors"] = json.dumps(errs)
+        g["chunk_status"][chunk.index] = FAILED
+
+
+def open_results(path: str | Path):
+    """The study at ``path`` (a .zarr store or the --out directory) as an xarray Dataset;
+    a grid study has one dimension per varied parameter."""
+    import xarray as xr
+
+    p = Path(path)
+    if (p / STORE_NAME).is_dir():
+        p = p / STORE_NAME
+    if not (p / "zarr.json").is_file():
+        raise ParameterError(f"{path}: no study results here")
+    ds = xr.open_zarr(p, consolidated=False)
+    keys = json.loads(ds.attrs["parameters"])
+    if ds.attrs.get("sampling") == "grid" and "variant" in ds.dims:
+        status = ds["chunk_status"]
+        ds = ds.drop_vars("chunk_status").set_index(variant=keys).unstack("variant")
+        ds["chunk_status"] = status
+    return ds
