@@ -21,15 +21,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..experiments import registry
 from ..params import DeviceConfig, ParameterError
+from ..sweep import ConfigSpace, Engine, ExperimentEvaluation, run_all
 from ..targets import Target, Targets, apply_values, get_value
 
 FIT_EXPERIMENTS = ("force_step", "force_sine")
 
 
-def _row_value(result, target: Target, axis: str) -> float:
-    for r in result.rows:
+def _row_value(rows, target: Target, axis: str) -> float:
+    for r in rows:
         if r.metric == target.metric and r.axis == axis and (
                 target.setting is None or r.setting == target.setting):
             return float(r.value)
@@ -41,27 +41,28 @@ def residual_labels(targets: Sequence[Target]) -> list[str]:
     return [f"{t.id}[{ax}]" for t in targets for ax in t.axes]
 
 
-def evaluate(cfgs: Sequence[DeviceConfig], targets: Sequence[Target]) -> np.ndarray:
+def evaluate(cfgs: Sequence[DeviceConfig], targets: Sequence[Target],
+             engine: Engine | None = None) -> np.ndarray:
     """Metric values (n_cfg, n_residuals) of the fit targets, one batch per setting.
 
     The scenarios are the experiments' full scenarios, the same ones ``palpsim
-    reproduce`` runs, so a fitted value is the value the report shows.
+    reproduce`` runs, so a fitted value is the value the report shows. The batches run
+    on the study engine (:mod:`palpsim.sweep.engine`; inline, one chunk, by default).
     """
     exps = sorted({t.experiment for t in targets})
     for e in exps:
         if e not in FIT_EXPERIMENTS:
             raise ParameterError(f"fit target experiment {e!r}: only {FIT_EXPERIMENTS} can be "
                                  "fitted (they run without tissue in one batch)")
-    results = {}
-    for e in exps:
-        exp = registry.get(e)
-        results[e] = exp.run_batch(exp.full(None), list(cfgs))
+    space = ConfigSpace(tuple(cfgs))
+    rows = {e: run_all(space, ExperimentEvaluation(e), space.indices(), engine=engine)
+            for e in exps}
     out = np.empty((len(cfgs), sum(len(t.axes) for t in targets)))
     for j in range(len(cfgs)):
         col = 0
         for t in targets:
             for ax in t.axes:
-                out[j, col] = _row_value(results[t.experiment][j], t, ax)
+                out[j, col] = _row_value(rows[t.experiment][j], t, ax)
                 col += 1
     return out
 

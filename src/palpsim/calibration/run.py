@@ -18,6 +18,7 @@ import numpy as np
 from .._templates import render as render_template
 from ..params import DeviceConfig, dumps_config
 from ..params import preset as load_preset
+from ..sweep import Engine, ExperimentEvaluation, LimitEvaluation, VariantSpace, run_all
 from ..targets import Targets, apply_values, get_value
 from ..targets.verdicts import describe, holds, target_value
 from .fit import FitResult, fit, visibility
@@ -132,12 +133,13 @@ def one_at_a_time(cfg: DeviceConfig, targets: Targets, derived: bool = True) -> 
             for i, a in enumerate(targets.assumed)]
 
 
-def _stiffness_rows(lim, targets: Targets, j: int) -> list:
-    """The stiffness experiment's rows of draw ``j``, read off the limit scan's grid at
-    the stiffnesses the targets name (stable verdict, measured slope)."""
+def _stiffness_rows(lim: dict, targets: Targets) -> list:
+    """The stiffness experiment's rows of one draw, read off its limit scan's grid
+    (:class:`palpsim.sweep.LimitEvaluation`) at the stiffnesses the targets name
+    (stable verdict, measured slope)."""
     from ..experiments.base import MetricRow
 
-    grid = list(lim.grid_n_per_m)
+    grid = list(lim["grid_n_per_m"])
     out = []
     for t in (*targets.fit, *targets.predict):
         if t.experiment != "stiffness" or not t.setting:
@@ -148,10 +150,10 @@ def _stiffness_rows(lim, targets: Targets, j: int) -> list:
         g = grid.index(k)
         if t.metric == "stable":
             out.append(MetricRow("stiffness", t.setting, "x", "stable",
-                                 bool(lim.grid_stable[g, j]), "bool", None, "n/a"))
+                                 bool(lim["grid_stable"][g]), "bool", None, "n/a"))
         elif t.metric == "measured_stiffness_n_per_mm":
             out.append(MetricRow("stiffness", t.setting, "x", t.metric,
-                                 float(lim.grid_slope_n_per_mm[g, j]), "N/mm", None, "n/a"))
+                                 float(lim["grid_slope_n_per_mm"][g]), "N/mm", None, "n/a"))
     return out
 
 
@@ -174,38 +176,38 @@ def _fractions(targets: Targets, rows: list[list], x: np.ndarray) -> list[dict]:
 
 
 def monte_carlo(base: DeviceConfig, targets: Targets, n_draws: int, seed: int,
-                progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+                progress: Callable[[float], None] | None = None,
+                engine: Engine | None = None, chunk_size: int | None = None) -> dict[str, Any]:
     """Fraction of draws in which each paper verdict holds; the stiffness limit per draw.
 
-    Every experiment runs as one batch over the draws (variants innermost in the
-    kernel); the stiffness verdicts come from the limit scan's grid points.
+    The draws are a study on the one engine (:mod:`palpsim.sweep.engine`): each
+    experiment, then the limit search, over all draws; inline in one chunk by default
+    (one batch over the draws, variants innermost in the kernel), or in chunks on a
+    Dask cluster. The stiffness verdicts come from the limit scan's grid points.
     """
     from ..experiments import registry
-    from ..experiments.limit import simulated_stiffness_limits
 
-    cfgs, x = draw_assumed(base, targets, n_draws, seed)
-    rows = [[] for _ in cfgs]
+    space = VariantSpace(base, tuple(a.key for a in targets.assumed), targets)
+    x = draw_assumed(base, targets, n_draws, seed)[1]
+    rows = [[] for _ in range(n_draws)]
     names = [n for n, e in registry.EXPERIMENTS.items() if e.run_batch is not None
              and any(t.experiment == n for t in targets.fit + targets.predict)]
     steps = 2 * len(names)  # the limit search costs about as much as the experiments
+
+    def part(i0: float, share: float):
+        return None if progress is None else (lambda f: progress((i0 + share * f) / steps))
+
     for i, n in enumerate(names):
-        e = registry.get(n)
-        for j, r in enumerate(e.run_batch(e.full(None), cfgs)):
-            rows[j] += list(r.rows)
-        if progress is not None:
-            progress((i + 1) / steps)
-
-    def lim_progress(f):
-        if progress is not None:
-            progress((len(names) + f * len(names)) / steps)
-
-    lim = simulated_stiffness_limits(cfgs, grid_n_per_m=MC_GRID_N_PER_M, n_refine=MC_REFINE,
-                                     progress=lim_progress)
-    for j in range(len(cfgs)):
-        rows[j] += _stiffness_rows(lim, targets, j)
+        for j, r in enumerate(run_all(space, ExperimentEvaluation(n), x, chunk_size, engine,
+                                      part(i, 1.0))):
+            rows[j] += list(r)
+    lims = run_all(space, LimitEvaluation(MC_GRID_N_PER_M, MC_REFINE), x, chunk_size, engine,
+                   part(len(names), len(names)))
+    for j in range(n_draws):
+        rows[j] += _stiffness_rows(lims[j], targets)
     frac = _fractions(targets, rows, x)
     return {"n_draws": n_draws, "seed": seed, "fractions": frac,
-            "limits_n_per_m": [float(v) for v in lim.limit_n_per_m],
+            "limits_n_per_m": [r["limit_n_per_m"] for r in lims],
             "assumed_keys": [a.key for a in targets.assumed], "draws": x.tolist()}
 
 

@@ -39,6 +39,7 @@ from ..analysis.stability import K_CAP_N_PER_M, linear_stiffness_limit
 from ..experiments import lump_trace
 from ..experiments import rendering as er
 from ..params import RENDERING_METHODS, DeviceConfig, dumps_config, preset
+from ..sweep import ConfigSpace, LimitEvaluation, run_all
 
 PERIODS_S = (0.005, 0.001)
 """The paper's 5 ms and the 1 kHz the runtime holds (``palpsim rt-check``)."""
@@ -170,12 +171,15 @@ def _z_width(d: DeviceConfig, st: Settings) -> list[dict]:
         for b in values:
             items.append((m, key, b))
             cfgs.append(with_method(d, m, **({key: float(b)} if key else {})))
-    lim = er.stiffness_limits(cfgs, st.grid_n_per_m, st.n_refine)
+    # a stability map: the limit search of every variant, on the one study engine
+    space = ConfigSpace(tuple(cfgs))
+    lims = run_all(space, LimitEvaluation(tuple(st.grid_n_per_m), st.n_refine),
+                   space.indices())
     out = []
     for m in RENDERING_METHODS:
         key = Z_WIDTH_PARAMETER[m]
         values = [b for mm, _, b in items if mm == m]
-        sim = [float(lim.limit_n_per_m[i]) for i, it in enumerate(items) if it[0] == m]
+        sim = [lims[i]["limit_n_per_m"] for i, it in enumerate(items) if it[0] == m]
         lin = linear_z_width(d, m, values)
         out.append({"method": m, "control_period_s": period_s, "parameter": key,
                     "damping_n_s_per_m": values,

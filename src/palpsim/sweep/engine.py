@@ -79,7 +79,7 @@ class Engine:
     Use as a context manager (the local cluster is stopped on exit)."""
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None,
-                 inline: bool | None = None) -> None:
+                 inline: bool | None = None, connect_timeout_s: float = 10.0) -> None:
         if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                     or workers < 1):
             raise ParameterError(f"workers: must be an integer >= 1, got {workers!r}")
@@ -92,6 +92,7 @@ class Engine:
                                  f"got {scheduler!r}")
         self.inline = inline if inline is not None else (workers is None and scheduler is None)
         self.workers, self.scheduler = workers, scheduler
+        self.connect_timeout_s = connect_timeout_s
         self._client = self._cluster = None
 
     @property
@@ -109,7 +110,7 @@ class Engine:
 
         if self.scheduler is not None:
             try:
-                self._client = Client(self.scheduler, timeout="10s")
+                self._client = Client(self.scheduler, timeout=f"{self.connect_timeout_s}s")
             except OSError as exc:
                 raise ParameterError(f"scheduler {self.scheduler}: cannot connect "
                                      f"({exc})") from None
