@@ -33,7 +33,7 @@ def flat_outputs(store: ResultStore) -> tuple[dict[str, np.ndarray], np.ndarray]
     x = np.column_stack([np.asarray(ds[k].values, float) for k in keys])
     out: dict[str, np.ndarray] = {}
     for name in ds.data_vars:
-        if name == "chunk_status":
+        if name in ("chunk_status", "chunk_compute_s"):
             continue
         v = ds[name]
         a = np.asarray(v.values, float)

@@ -24,6 +24,7 @@ all later ones (no compile per task).
 from __future__ import annotations
 
 import os
+import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
 from contextlib import contextmanager
@@ -34,6 +35,17 @@ import numpy as np
 
 from ..params import ParameterError
 from .evaluate import VariantSpace, run_chunk
+
+LOCAL_DASK_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+"""A local cluster's settings (Dask's defaults are for interactive work): no statistical
+profiler sampling each worker's stack every 10 ms, and the event-loop watchdog and memory
+monitor ticking at 0.5-1 s instead of 20-100 ms. On a 2-core machine whose cores run
+the workers, Dask's own background work at the defaults took about 8 % of a core. A
+remote cluster keeps its own configuration."""
 
 IN_FLIGHT_PER_WORKER = 2
 """Chunks queued per worker beyond the one it runs: enough to hide the scheduling
@@ -56,14 +68,17 @@ def chunks_of(n_variants: int, chunk_size: int) -> list[Chunk]:
 
 
 def safe_chunk(space: VariantSpace, evaluation, i0: int, values: np.ndarray
-               ) -> tuple[str, Any]:
-    """:func:`run_chunk` with its error caught: ("ok", results) or ("error", text)."""
+               ) -> tuple[str, Any, float]:
+    """:func:`run_chunk` with its error caught: ("ok", results, s) or ("error", text, s),
+    with the seconds it took where it ran (the study's compute time, without the
+    scheduling and transfer around it)."""
+    t0 = time.perf_counter()
     try:
-        return "ok", run_chunk(space, evaluation, i0, values)
+        return "ok", run_chunk(space, evaluation, i0, values), time.perf_counter() - t0
     except Exception as exc:  # noqa: BLE001 -- a failed chunk is recorded, not fatal
         tb = traceback.extract_tb(exc.__traceback__)
         where = f" (at {tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
-        return "error", f"{type(exc).__name__}: {exc}{where}"
+        return "error", f"{type(exc).__name__}: {exc}{where}", time.perf_counter() - t0
 
 
 def default_workers() -> int:
@@ -115,10 +130,13 @@ class Engine:
                 raise ParameterError(f"scheduler {self.scheduler}: cannot connect "
                                      f"({exc})") from None
         else:
-            self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
-                                         processes=True, host="127.0.0.1",
-                                         dashboard_address=None)
-            self._client = Client(self._cluster)
+            import dask
+
+            with dask.config.set(LOCAL_DASK_CONFIG):
+                self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                             processes=True, host="127.0.0.1",
+                                             dashboard_address=None)
+                self._client = Client(self._cluster)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -143,32 +161,39 @@ class Engine:
         return max(1, len(self._client.scheduler_info().get("workers", {})))
 
     def run(self, space: VariantSpace, evaluation, values: np.ndarray,
-            todo: Sequence[Chunk], on_result: Callable[[Chunk, list], None],
-            on_error: Callable[[Chunk, str], None] | None = None,
-            progress: Callable[[int], None] | None = None) -> None:
+            todo: Sequence[Chunk], on_result: Callable[[Chunk, list, float], None],
+            on_error: Callable[[Chunk, str, float], None] | None = None,
+            progress: Callable[[int], None] | None = None,
+            on_submitted: Callable[[], None] | None = None) -> None:
         """Run the chunks ``todo`` of ``values`` (one row per variant); each finished
-        chunk goes to ``on_result(chunk, results)`` or ``on_error(chunk, text)`` (raised
-        when ``on_error`` is None); ``progress(n_done)`` after each."""
+        chunk goes to ``on_result(chunk, results, compute_s)`` or ``on_error(chunk, text,
+        compute_s)`` (raised when ``on_error`` is None); ``progress(n_done)`` after each.
+        ``on_submitted()`` runs once the first chunks are on their way, before any result
+        is handed over (the store is created there, while the workers compute)."""
         values = np.asarray(values, float)
 
-        def finish(chunk: Chunk, status: str, payload: Any, done: int) -> None:
+        def finish(chunk: Chunk, status: str, payload: Any, compute_s: float,
+                   done: int) -> None:
             if status == "ok":
-                on_result(chunk, payload)
+                on_result(chunk, payload, compute_s)
             elif on_error is None:
                 raise RuntimeError(f"chunk {chunk.index}: {payload}")
             else:
-                on_error(chunk, payload)
+                on_error(chunk, payload, compute_s)
             if progress is not None:
                 progress(done)
 
         if self.inline:
+            if on_submitted is not None:
+                on_submitted()
             for k, ch in enumerate(todo):
-                st, payload = safe_chunk(space, evaluation, ch.start, values[ch.start:ch.stop])
-                finish(ch, st, payload, k + 1)
+                finish(ch, *safe_chunk(space, evaluation, ch.start, values[ch.start:ch.stop]),
+                       k + 1)
             return
-        self._run_dask(space, evaluation, values, list(todo), finish)
+        self._run_dask(space, evaluation, values, list(todo), finish, on_submitted)
 
-    def _run_dask(self, space, evaluation, values, todo: list[Chunk], finish) -> None:
+    def _run_dask(self, space, evaluation, values, todo: list[Chunk], finish,
+                  on_submitted) -> None:
         from distributed import as_completed
 
         client = self._client
@@ -184,16 +209,18 @@ class Engine:
             return f
 
         ac = as_completed([submit(ch) for ch in _take(queue, limit)])
+        if on_submitted is not None:
+            on_submitted()
         done = 0
         for fut in ac:
             ch = by_key.pop(fut.key)
             try:
-                status, payload = fut.result()
+                status, payload, compute_s = fut.result()
             except Exception as exc:  # noqa: BLE001 -- e.g. KilledWorker: recorded
-                status, payload = "error", f"{type(exc).__name__}: {exc}"
+                status, payload, compute_s = "error", f"{type(exc).__name__}: {exc}", 0.0
             fut.release()
             done += 1
-            finish(ch, status, payload, done)
+            finish(ch, status, payload, compute_s, done)
             for nxt in _take(queue, 1):
                 ac.add(submit(nxt))
 
@@ -218,7 +245,7 @@ def run_all(space: VariantSpace, evaluation, values: np.ndarray, chunk_size: int
     todo = chunks_of(n, chunk_size or max(n, 1))
     out: list = [None] * n
 
-    def keep(ch: Chunk, res: list) -> None:
+    def keep(ch: Chunk, res: list, _compute_s: float) -> None:
         out[ch.start:ch.stop] = res
 
     def prog(done: int) -> None:

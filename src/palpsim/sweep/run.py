@@ -57,26 +57,30 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, engine: Engine, *,
     store = ResultStore(out / STORE_NAME)
     values = spec.samples()
     chunks = chunks_of(n_variants(spec), spec.chunk_size)
-    if store.exists() and not overwrite:
+    fresh = overwrite or not store.exists()
+    if fresh:
+        status = np.zeros(len(chunks), np.int8)  # the store is created once chunks run
+    else:
         store.check_same_spec(spec)
         status = store.status()
-    else:
-        store.create(spec, values, len(chunks))
-        status = np.zeros(len(chunks), np.int8)
     todo = [c for c in chunks if status[c.index] != DONE]
     failed: list[Chunk] = []
 
-    def on_error(ch: Chunk, text: str) -> None:
+    def on_error(ch: Chunk, text: str, compute_s: float) -> None:
         failed.append(ch)
-        store.fail(ch, text)
+        store.fail(ch, text, compute_s)
 
     def prog(done: int) -> None:
         if progress is not None:
             progress(done, len(todo))
 
-    with engine.session() as eng:
-        eng.run(space_of(spec), evaluation_of(spec), values, todo,
-                lambda ch, res: store.write(spec, ch, res), on_error, prog)
+    try:
+        with engine.session() as eng:
+            eng.run(space_of(spec), evaluation_of(spec), values, todo,
+                    lambda ch, res, s: store.write(spec, ch, res, s), on_error, prog,
+                    (lambda: store.create(spec, values, len(chunks))) if fresh else None)
+    finally:  # also on Ctrl-C or an error: what finished is kept
+        store.flush()
     return SweepRun(store.path, n_variants(spec), len(chunks), len(todo) - len(failed),
                     len(chunks) - len(todo), len(failed), time.perf_counter() - t0,
                     engine.where)

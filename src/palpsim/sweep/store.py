@@ -20,6 +20,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,11 @@ from ..params import ParameterError
 from .spec import LIMIT_EVALUATION, SweepSpec, n_variants
 
 MISSING, DONE, FAILED = 0, 1, 2
+FLUSH_S = 1.0
+"""Finished chunks are written at most this long after the last write (s): a study
+killed meanwhile computes them again."""
+FLUSH_CHUNKS = 16
+"""... or when this many are kept (the driver's memory stays a few chunks)."""
 STORE_NAME = "results.zarr"
 
 
@@ -115,16 +121,22 @@ class ResultStore:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        self._arrays: dict[str, Any] = {}  # open arrays of the writer (opening reads JSON)
+        self._rw = None
+        self._pending: list = []  # finished chunks not yet written (see write)
+        self._flushed = time.monotonic()
 
     # -- creating and opening ---------------------------------------------------
     def create(self, spec: SweepSpec, values: np.ndarray, n_chunks: int) -> None:
         import xarray as xr
 
+        self._arrays, self._rw = {}, None
         n = n_variants(spec)
         coords: dict[str, Any] = {"variant": np.arange(n)}
         for i, key in enumerate(spec.keys):
             coords[key] = ("variant", np.asarray(values[:, i], float))
-        ds = xr.Dataset({"chunk_status": (("chunk",), np.zeros(n_chunks, np.int8))},
+        ds = xr.Dataset({"chunk_status": (("chunk",), np.zeros(n_chunks, np.int8)),
+                         "chunk_compute_s": (("chunk",), np.full(n_chunks, np.nan))},
                         coords=coords)
         ds.attrs.update({
             "spec": spec.text, "spec_digest": spec.digest, "palpsim_version": _version(),
@@ -132,7 +144,8 @@ class ResultStore:
             "parameters": json.dumps(list(spec.keys)), "chunk_size": spec.chunk_size,
             "n_variants": n, "created_utc": _dt.datetime.now(_dt.UTC).isoformat(),
             "chunk_errors": "{}", "title": spec.title, "spec_dir": spec.spec_dir})
-        enc = {"chunk_status": {"chunks": (1,)}, "variant": {"chunks": (spec.chunk_size,)}}
+        enc = {"chunk_status": {"chunks": (1,)}, "chunk_compute_s": {"chunks": (1,)},
+               "variant": {"chunks": (spec.chunk_size,)}}
         enc.update({k: {"chunks": (spec.chunk_size,)} for k in spec.keys})
         ds.to_zarr(self.path, mode="w", consolidated=False, encoding=enc)
 
@@ -182,20 +195,58 @@ class ResultStore:
         ds = xr.Dataset(data, coords=coords, attrs=dict(g.attrs))
         ds.to_zarr(self.path, mode="a", compute=False, consolidated=False, encoding=enc)
 
-    def write(self, spec: SweepSpec, chunk, results: list) -> None:
-        tab = tables(spec, results)
-        self._ensure_variables(spec, tab)
-        g = self._group()
-        for name, (_, arr) in tab["vars"].items():
-            g[name][chunk.start:chunk.stop] = arr
-        g["chunk_status"][chunk.index] = DONE  # after the data: a kill before it recomputes
+    def _array(self, name: str):
+        a = self._arrays.get(name)
+        if a is None:
+            if self._rw is None:
+                self._rw = self._group()
+            a = self._arrays[name] = self._rw[name]
+        return a
 
-    def fail(self, chunk, text: str) -> None:
+    def write(self, spec: SweepSpec, chunk, results: list, compute_s: float = math.nan
+              ) -> None:
+        """Keep a finished chunk; written with the next :meth:`flush` (at the latest
+        ``FLUSH_S`` after the last one: each Zarr write costs about 3.6 ms of CPU, which on
+        a machine whose cores run the workers is taken from them)."""
+        tab = tables(spec, results)
+        if not all(k in self._arrays for k in tab["vars"]):
+            self.flush()
+            self._ensure_variables(spec, tab)
+            for k in tab["vars"]:
+                self._array(k)
+        self._pending.append((chunk, tab, compute_s))
+        if time.monotonic() - self._flushed >= FLUSH_S or len(self._pending) >= FLUSH_CHUNKS:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the kept chunks: each run of consecutive chunks in one write per variable,
+        then their status (after the data: a study killed before it computes them again)."""
+        pending, self._pending = sorted(self._pending, key=lambda p: p[0].index), []
+        self._flushed = time.monotonic()
+        runs: list[list] = []
+        for p in pending:
+            if runs and runs[-1][-1][0].index + 1 == p[0].index:
+                runs[-1].append(p)
+            else:
+                runs.append([p])
+        for run in runs:
+            first, last = run[0][0], run[-1][0]
+            for name in run[0][1]["vars"]:
+                block = np.concatenate([tab["vars"][name][1] for _, tab, _ in run])
+                self._array(name)[first.start:last.stop] = block
+            self._array("chunk_compute_s")[first.index:last.index + 1] = [c for *_, c in run]
+        for run in runs:
+            first, last = run[0][0], run[-1][0]
+            self._array("chunk_status")[first.index:last.index + 1] = DONE
+
+    def fail(self, chunk, text: str, compute_s: float = math.nan) -> None:
+        self.flush()
         g = self._group()
+        self._array("chunk_compute_s")[chunk.index] = compute_s
         errs = json.loads(g.attrs.get("chunk_errors", "{}"))
         errs[str(chunk.index)] = text
         g.attrs["chunk_errors"] = json.dumps(errs)
-        g["chunk_status"][chunk.index] = FAILED
+        self._array("chunk_status")[chunk.index] = FAILED
 
 
 def open_results(path: str | Path):
@@ -211,7 +262,7 @@ def open_results(path: str | Path):
     ds = xr.open_zarr(p, consolidated=False)
     keys = json.loads(ds.attrs["parameters"])
     if ds.attrs.get("sampling") == "grid" and "variant" in ds.dims:
-        status = ds["chunk_status"]
-        ds = ds.drop_vars("chunk_status").set_index(variant=keys).unstack("variant")
-        ds["chunk_status"] = status
+        per_chunk = ds[["chunk_status", "chunk_compute_s"]]
+        ds = ds.drop_vars(list(per_chunk)).set_index(variant=keys).unstack("variant")
+        ds = ds.merge(per_chunk)
     return ds
