@@ -164,7 +164,6 @@ def main() -> None:
     from palpsim.sweep import ExperimentEvaluation, run_all
     from palpsim.sweep.run import space_of
     from palpsim.sweep.spec import parse_spec
-    from palpsim.sweep.store import ResultStore
 
     tmp = Path(tempfile.mkdtemp(prefix="palpsim-bench-sweep-"))
     out: dict = {}

@@ -161,3 +161,21 @@ def test_calibration_report_sentences_follow_the_numbers(tmp_path):
     assert ": 3.4 N/mm." in b and "lies outside the paper's bracket" in b
     assert "inside (2, 3) N/mm in 0.0 % of the draws" in b
     assert "Below 90 % of the draws: stable_2." in b and "| stable_2 | predict | 50.0 % |" in b
+
+
+def test_monte_carlo_on_a_local_cluster_equals_the_same_chunks_in_this_process():
+    """The Monte Carlo runs on the study engine: in chunks of 2 draws on two local Dask
+    workers it gives exactly what the same chunks give in this process, and its
+    experiments' verdicts are those of one batch of all draws."""
+    from palpsim.calibration.run import monte_carlo
+    from palpsim.sweep import Engine
+
+    t = load_targets()
+    inline = monte_carlo(preset(), t, n_draws=4, seed=1, engine=Engine(), chunk_size=2)
+    with Engine(workers=2) as eng:
+        dask = monte_carlo(preset(), t, n_draws=4, seed=1, engine=eng, chunk_size=2)
+    assert dask == inline
+    whole = monte_carlo(preset(), t, n_draws=4, seed=1)
+    limit_ids = {x.id for x in t.fit + t.predict if x.experiment == "stiffness"}
+    assert [f for f in whole["fractions"] if f["id"] not in limit_ids] == \
+        [f for f in inline["fractions"] if f["id"] not in limit_ids]

@@ -212,8 +212,12 @@ def monte_carlo(base: DeviceConfig, targets: Targets, n_draws: int, seed: int,
 
 
 def calibrate(targets: Targets, n_draws: int = 500, seed: int | None = None,
-              progress: Callable[[str, float], None] | None = None) -> CalibrationReport:
-    """The whole calibration (see the module doc); ``progress(stage, fraction)``."""
+              progress: Callable[[str, float], None] | None = None,
+              engine: Engine | None = None, chunk_size: int | None = None
+              ) -> CalibrationReport:
+    """The whole calibration (see the module doc); ``progress(stage, fraction)``. The
+    Monte Carlo runs on ``engine`` in chunks of ``chunk_size`` draws (default: inline,
+    one batch)."""
     from ..analysis.stability import linear_stiffness_limit
     from ..experiments.limit import simulated_stiffness_limit
 
@@ -239,8 +243,8 @@ def calibrate(targets: Targets, n_draws: int = 500, seed: int | None = None,
     probe = probe_sensitivity(cfg)
     oat = one_at_a_time(cfg, targets, derived=True)
     oat_fixed = one_at_a_time(cfg, targets, derived=False)
-    mc = monte_carlo(cfg, targets, n_draws, seed, progress=stage("monte carlo")) \
-        if n_draws > 0 else {}
+    mc = monte_carlo(cfg, targets, n_draws, seed, progress=stage("monte carlo"),
+                     engine=engine, chunk_size=chunk_size) if n_draws > 0 else {}
     return CalibrationReport(cfg, fr, fit_rows, pred_rows, vis, lin, sim, mc, probe, oat,
                              oat_fixed, time.perf_counter() - t0, seed)
 

@@ -20,12 +20,23 @@ def register(sub) -> None:
     p.add_argument("--seed", type=bounded(*SEED, integer=True), default=None,
                    metavar="S",
                    help="seed of the search and the draws (default: the targets file's)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=bounded(1, 512, integer=True), metavar="N",
+                       help="run the Monte Carlo's draws in chunks on N local worker "
+                            "processes (default: in this process, one batch)")
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                       help="run the Monte Carlo's draws in chunks on this Dask cluster")
+    p.add_argument("--chunk", type=bounded(1, 100_000, integer=True), default=50, metavar="N",
+                   help="draws per chunk with --workers or --scheduler (default 50); the "
+                        "limit search refines each chunk in sub-batches, so its noise, and "
+                        "only its, depends on the chunk size")
     p.set_defaults(func=cmd_calibrate)
 
 
 def cmd_calibrate(args) -> int:
     from .._progress import new_bar, set_fraction
     from ..calibration.run import calibrate, write_report
+    from ..sweep import Engine
     from ..targets import load_targets
 
     out = output_dir(args.out, "--out")
@@ -41,7 +52,13 @@ def cmd_calibrate(args) -> int:
         set_fraction(b, f)
 
     with exclusive(out, "--out"):
-        rep = calibrate(targets, args.draws, args.seed, progress)
+        if args.workers or args.scheduler:
+            engine = Engine(workers=args.workers, scheduler=args.scheduler)
+            with engine.session():
+                rep = calibrate(targets, args.draws, args.seed, progress, engine=engine,
+                                chunk_size=args.chunk)
+        else:
+            rep = calibrate(targets, args.draws, args.seed, progress)
         for b in bars.values():
             b.close()
         doc = write_report(rep, targets, out)
