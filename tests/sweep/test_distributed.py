@@ -68,6 +68,17 @@ def cluster(tmp_path):
             f.close()
 
 
+def _kernel_compilations() -> dict:
+    """In a worker: the closed-loop kernel's signatures and where their code came from
+    (numba's cache counters: a hit is machine code loaded from the cache)."""
+    from palpsim.simulate.kernel import run_closed_loop
+
+    st = run_closed_loop.stats
+    return {"signatures": len(run_closed_loop.signatures),
+            "cache_hits": sum(st.cache_hits.values()),
+            "cache_misses": sum(st.cache_misses.values())}
+
+
 def _done(path: Path) -> int:
     store = ResultStore(path / "results.zarr")
     try:
@@ -103,6 +114,15 @@ def test_a_worker_killed_mid_study_loses_nothing(cluster, tmp_path):
     assert 3 <= done_at_kill < 24, "the worker was not killed mid-study"
     assert (run.computed, run.failed, run.n_chunks) == (24, 0, 24)
     assert (ResultStore(tmp_path / "dask" / "results.zarr").status() == DONE).all()
+    # the surviving worker ran most chunks with one compiled kernel, not one per task
+    import cloudpickle
+    from distributed import Client
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers lack tests/
+    with Client(address, timeout="30s") as c:
+        comp = list(c.run(_kernel_compilations).values())
+    assert len(comp) == 1 and comp[0]["signatures"] == 1
+    assert comp[0]["cache_hits"] + comp[0]["cache_misses"] == 1
     local = run_sweep(spec, tmp_path / "local", Engine())
     assert local.computed == 24
     _identical(tmp_path / "dask", tmp_path / "local")

@@ -73,6 +73,7 @@ def test_a_failed_chunk_is_recorded_and_the_study_goes_on(tmp_path, monkeypatch)
     again = run_sweep(spec, tmp_path, Engine())
     assert (again.computed, again.failed, again.done_before) == (1, 0, 2)
     assert np.isfinite(open_results(tmp_path)["time_to_63_s"].values).all()
+    assert ResultStore(tmp_path / "results.zarr").errors() == {}  # no stale error text
 
 
 def test_a_store_of_another_spec_is_refused(tmp_path):
@@ -91,3 +92,35 @@ def test_engine_arguments_are_checked():
     with pytest.raises(ParameterError, match="cannot connect"):
         with Engine(scheduler="tcp://127.0.0.1:9", connect_timeout_s=1.0):
             pass
+
+
+def test_a_one_parameter_grid_opens_with_the_parameter_as_its_dimension(tmp_path):
+    text = spec_text(steps=3).split("[[parameter]]\nkey = \"mechanics.viscous")[0]
+    run_sweep(parse_spec(text), tmp_path, Engine())
+    ds = open_results(tmp_path)
+    assert set(ds["time_to_63_s"].dims) == {"setting", "axis", "mechanics.moving_mass_kg"}
+    np.testing.assert_allclose(ds["mechanics.moving_mass_kg"].values, [0.08, 0.12, 0.16])
+
+
+def test_stiffness_limit_stable_on_the_whole_grid_keeps_the_grid_top(write_spec, tmp_path):
+    """A grid far below the limit: every variant is stable on all of it, its limit is
+    inf (above the grid) and its largest stiffness found stable the grid's top (the
+    search's own bracket keeps 0 there); the report counts the inf apart and gives no
+    sensitivity of the limit."""
+    import json
+
+    from palpsim.cli import main
+
+    text = spec_text(steps=2, chunk_size=4).replace('"force_step"', '"stiffness_limit"') \
+        .replace("quick = true", "").replace('metrics = ["time_to_63_s", "overshoot_pct"]',
+                                             "stiffness_grid_n_per_m = [200.0, 400.0]\n"
+                                             "refine = 1")
+    out = tmp_path / "lim"
+    assert main(["sweep", str(write_spec(text)), "--out", str(out), "--inline"]) == 0
+    ds = open_results(out)
+    assert np.isinf(ds["limit_n_per_m"].values).all()
+    assert (ds["limit_stable_n_per_m"].values == 400.0).all()
+    assert (ds["stable"].values == 1.0).all()
+    doc = json.loads((out / "report.json").read_text())
+    row = next(o for o in doc["outputs"] if o["output"] == "limit_n_per_m")
+    assert (row["n"], row["n_inf"]) == (4, 4)

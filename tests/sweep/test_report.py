@@ -28,9 +28,9 @@ def test_sweep_command_writes_store_report_and_maps(write_spec, tmp_path, capsys
 
 
 def test_sobol_indices_rank_the_parameter_that_matters(write_spec, tmp_path):
-    """The limit search over the nominal gain Kpn (which sets the loop gain and so the
-    limit) and the sensor seed offset of the accelerometer lag, a parameter of small
-    influence: ST of Kpn must dominate. Kept small: N = 4 (24 variants)."""
+    """The 3 Hz gain of the force sine over the nominal gain Kpn (the DOB's plant model:
+    it sets the loop gain) and the accelerometer lag (which the force loop barely sees):
+    the total index ST of Kpn must dominate. Kept small: N = 4 (24 variants)."""
     text = """
 [sweep]
 base = "takaiwa2014"

@@ -55,7 +55,11 @@ def evaluate(cfgs: Sequence[DeviceConfig], targets: Sequence[Target],
             raise ParameterError(f"fit target experiment {e!r}: only {FIT_EXPERIMENTS} can be "
                                  "fitted (they run without tissue in one batch)")
     space = ConfigSpace(tuple(cfgs))
-    rows = {e: run_all(space, ExperimentEvaluation(e), space.indices(), engine=engine)
+    # one chunk per worker: each variant's numbers are those of one batch of all (its
+    # noise seed follows its index), so a distributed fit finds the same values
+    chunk = None if engine is None or engine.inline else \
+        max(1, math.ceil(len(cfgs) / engine.n_workers()))
+    rows = {e: run_all(space, ExperimentEvaluation(e), space.indices(), chunk, engine)
             for e in exps}
     out = np.empty((len(cfgs), sum(len(t.axes) for t in targets)))
     for j in range(len(cfgs)):
@@ -92,7 +96,8 @@ class FitResult:
 
 
 def fit(base: DeviceConfig, targets: Targets, seed: int | None = None, popsize: int = 8,
-        maxiter: int = 20, progress: Callable[[float], None] | None = None) -> FitResult:
+        maxiter: int = 20, progress: Callable[[float], None] | None = None,
+        engine: Engine | None = None) -> FitResult:
     """Differential evolution over ``targets.free`` on ``targets.fit`` (see the module doc)."""
     from scipy.optimize import differential_evolution
 
@@ -108,7 +113,7 @@ def fit(base: DeviceConfig, targets: Targets, seed: int | None = None, popsize: 
 
     def cost(xt: np.ndarray) -> np.ndarray:
         xs = np.atleast_2d(xt.T) if xt.ndim == 2 else xt[None, :]
-        vals = evaluate(configs(xs), fit_t)
+        vals = evaluate(configs(xs), fit_t, engine)
         n_eval[0] += len(xs)
         r = scaled_residuals(vals, fit_t)
         return np.sum(r * r, axis=1)
@@ -130,7 +135,7 @@ def fit(base: DeviceConfig, targets: Targets, seed: int | None = None, popsize: 
     h = 0.01 * (hi - lo)
     pts = [x] + [x + s * h[i] * np.eye(len(x))[i] for i in range(len(x)) for s in (1, -1)]
     pts = [np.clip(p, lo, hi) for p in pts]
-    vals = evaluate(configs(np.array(pts)), fit_t)
+    vals = evaluate(configs(np.array(pts)), fit_t, engine)
     n_eval[0] += len(pts)
     r0 = scaled_residuals(vals[:1], fit_t)[0]
     jac = np.empty((len(r0), len(x)))

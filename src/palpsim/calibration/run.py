@@ -228,7 +228,7 @@ def calibrate(targets: Targets, n_draws: int = 500, seed: int | None = None,
     def stage(name):
         return None if progress is None else (lambda f: progress(name, f))
 
-    fr = fit(base, targets, seed=seed, progress=stage("fit"))
+    fr = fit(base, targets, seed=seed, progress=stage("fit"), engine=engine)
     cfg = targets.configure(base, fr.values)
     vis_entries = [(a.key, a.low, a.high) for a in targets.assumed] + [
         d for d in DESIGN_CHECKS if d[0] not in fr.values]

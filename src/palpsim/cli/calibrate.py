@@ -22,10 +22,11 @@ def register(sub) -> None:
                    help="seed of the search and the draws (default: the targets file's)")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--workers", type=bounded(1, 512, integer=True), metavar="N",
-                       help="run the Monte Carlo's draws in chunks on N local worker "
-                            "processes (default: in this process, one batch)")
+                       help="run the fit's population (one chunk per worker: the same "
+                            "numbers) and the Monte Carlo's draws in chunks on N local "
+                            "worker processes (default: in this process, one batch)")
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT",
-                       help="run the Monte Carlo's draws in chunks on this Dask cluster")
+                       help="the same on this Dask cluster")
     p.add_argument("--chunk", type=bounded(1, 100_000, integer=True), default=50, metavar="N",
                    help="draws per chunk with --workers or --scheduler (default 50); the "
                         "limit search refines each chunk in sub-batches, so its noise, and "

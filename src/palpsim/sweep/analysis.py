@@ -21,7 +21,15 @@ from .spec import SweepSpec, parse_spec
 from .store import DONE, ResultStore, open_results
 
 MAX_OUTPUTS = 40
-"""Outputs analysed and tabulated at most (the first ones in the store's order)."""
+"""Outputs analysed and tabulated at most: the verdicts and the stiffness limit first
+(``*_agrees``, ``stable``, ``limit_*``), then the metrics in the store's order; the
+report says how many were left out (all are in the store)."""
+
+
+def _verdict_first(name: str) -> int:
+    base = name.split("[", 1)[0]
+    return 0 if (base.endswith("_agrees") or base == "stable" or base.startswith("limit_")) \
+        else 1
 
 
 def flat_outputs(store: ResultStore) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -49,7 +57,8 @@ def flat_outputs(store: ResultStore) -> tuple[dict[str, np.ndarray], np.ndarray]
             tag = ", ".join(_fmt_label(d, labels[i][k]) for i, (d, k) in
                             enumerate(zip(extra, idx)))
             out[f"{name}[{tag}]"] = cell
-    return out, x
+    order = sorted(out, key=_verdict_first)  # stable sort: store order within each group
+    return {k: out[k] for k in order}, x
 
 
 def _fmt_label(dim: str, value: str) -> str:
@@ -65,9 +74,14 @@ def sensitivity(spec: SweepSpec, outputs: dict[str, np.ndarray], x: np.ndarray) 
     problem = spec.problem()
     rows, skipped = [], []
     for label, y in list(outputs.items())[:MAX_OUTPUTS]:
-        if np.any(~np.isfinite(y)):
-            skipped.append({"output": label, "why": f"{int(np.sum(~np.isfinite(y)))} "
-                                                    "variants without a finite value"})
+        if np.any(np.isinf(y)):
+            skipped.append({"output": label, "why": f"{int(np.sum(np.isinf(y)))} variants "
+                            "stable on the whole stiffness grid (limit above its top); "
+                            "limit_stable_n_per_m holds the grid's top for them"})
+            continue
+        if np.any(np.isnan(y)):
+            skipped.append({"output": label, "why": f"{int(np.sum(np.isnan(y)))} "
+                                                    "variants without a value"})
             continue
         if np.ptp(y) == 0.0:
             skipped.append({"output": label, "why": "the same value in every variant"})
@@ -148,11 +162,13 @@ def _line_figures(spec, outputs, x, out_dir: Path, n_maps: int) -> list[dict]:
 
 
 def _summary(y: np.ndarray) -> dict[str, Any]:
-    f = y[np.isfinite(y)]
+    """Variants with a value (inf counts: a limit above the grid), and min/median/max
+    of the values (inf included, so a median can read "inf")."""
+    f = y[~np.isnan(y)]
     if not len(f):
-        return {"n": 0, "min": None, "median": None, "max": None}
-    return {"n": int(len(f)), "min": float(f.min()), "median": float(np.median(f)),
-            "max": float(f.max())}
+        return {"n": 0, "n_inf": 0, "min": None, "median": None, "max": None}
+    return {"n": int(len(f)), "n_inf": int(np.sum(np.isinf(f))), "min": float(f.min()),
+            "median": float(np.median(f)), "max": float(f.max())}
 
 
 def write_report(out_dir: str | Path, run: Any = None) -> dict:
@@ -174,7 +190,7 @@ def write_report(out_dir: str | Path, run: Any = None) -> dict:
                    if status[k] != DONE],
         "version": attrs.get("palpsim_version"), "digest": attrs.get("spec_digest"),
         "outputs": [{"output": k, **_summary(v)} for k, v in list(outputs.items())[:MAX_OUTPUTS]],
-        "n_outputs": len(outputs),
+        "n_outputs": len(outputs), "max_outputs": MAX_OUTPUTS,
         "maps": map_figures(spec, outputs, x, out),
         "sensitivity": sensitivity(spec, outputs, x),
         "run": None if run is None else {"computed": run.computed, "done_before":

@@ -24,6 +24,7 @@ all later ones (no compile per task).
 from __future__ import annotations
 
 import os
+import re
 import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
@@ -101,8 +102,8 @@ class Engine:
         if scheduler is not None and workers is not None:
             raise ParameterError("give either a scheduler address or a number of local "
                                  "workers, not both")
-        if scheduler is not None and not str(scheduler).startswith(("tcp://", "tls://",
-                                                                     "inproc://")):
+        if scheduler is not None and not re.fullmatch(r"(tcp|tls)://[^\s:/]+:\d{1,5}",
+                                                      str(scheduler)):
             raise ParameterError(f"scheduler: expected an address like tcp://HOST:PORT, "
                                  f"got {scheduler!r}")
         self.inline = inline if inline is not None else (workers is None and scheduler is None)
@@ -126,7 +127,7 @@ class Engine:
         if self.scheduler is not None:
             try:
                 self._client = Client(self.scheduler, timeout=f"{self.connect_timeout_s}s")
-            except OSError as exc:
+            except (OSError, ValueError) as exc:
                 raise ParameterError(f"scheduler {self.scheduler}: cannot connect "
                                      f"({exc})") from None
         else:
@@ -163,13 +164,10 @@ class Engine:
     def run(self, space: VariantSpace, evaluation, values: np.ndarray,
             todo: Sequence[Chunk], on_result: Callable[[Chunk, list, float], None],
             on_error: Callable[[Chunk, str, float], None] | None = None,
-            progress: Callable[[int], None] | None = None,
-            on_submitted: Callable[[], None] | None = None) -> None:
+            progress: Callable[[int], None] | None = None) -> None:
         """Run the chunks ``todo`` of ``values`` (one row per variant); each finished
         chunk goes to ``on_result(chunk, results, compute_s)`` or ``on_error(chunk, text,
-        compute_s)`` (raised when ``on_error`` is None); ``progress(n_done)`` after each.
-        ``on_submitted()`` runs once the first chunks are on their way, before any result
-        is handed over (the store is created there, while the workers compute)."""
+        compute_s)`` (raised when ``on_error`` is None); ``progress(n_done)`` after each."""
         values = np.asarray(values, float)
 
         def finish(chunk: Chunk, status: str, payload: Any, compute_s: float,
@@ -184,16 +182,13 @@ class Engine:
                 progress(done)
 
         if self.inline:
-            if on_submitted is not None:
-                on_submitted()
             for k, ch in enumerate(todo):
                 finish(ch, *safe_chunk(space, evaluation, ch.start, values[ch.start:ch.stop]),
                        k + 1)
             return
-        self._run_dask(space, evaluation, values, list(todo), finish, on_submitted)
+        self._run_dask(space, evaluation, values, list(todo), finish)
 
-    def _run_dask(self, space, evaluation, values, todo: list[Chunk], finish,
-                  on_submitted) -> None:
+    def _run_dask(self, space, evaluation, values, todo: list[Chunk], finish) -> None:
         from distributed import as_completed
 
         client = self._client
@@ -208,10 +203,10 @@ class Engine:
             by_key[f.key] = ch
             return f
 
-        ac = as_completed([submit(ch) for ch in _take(queue, limit)])
-        if on_submitted is not None:
-            on_submitted()
+        first = [submit(ch) for ch in _take(queue, limit)]
+        ac = as_completed(first)
         done = 0
+        in_flight = len(first)
         for fut in ac:
             ch = by_key.pop(fut.key)
             try:
@@ -220,9 +215,13 @@ class Engine:
                 status, payload, compute_s = "error", f"{type(exc).__name__}: {exc}", 0.0
             fut.release()
             done += 1
+            in_flight -= 1
             finish(ch, status, payload, compute_s, done)
-            for nxt in _take(queue, 1):
+            if done % 8 == 1:  # workers that joined (or left) since: as many in flight
+                limit = self.n_workers() * (1 + IN_FLIGHT_PER_WORKER)
+            for nxt in _take(queue, max(1, limit - in_flight)):
                 ac.add(submit(nxt))
+                in_flight += 1
 
 
 def _take(it: Iterable, n: int) -> list:

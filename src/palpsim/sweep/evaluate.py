@@ -132,8 +132,12 @@ class LimitEvaluation:
         lim = simulated_stiffness_limits(
             list(cfgs), _with_seed(sc, base_seed + i0), self.grid_n_per_m,
             N_REFINE if self.n_refine is None else self.n_refine)
+        top = float(lim.grid_n_per_m[-1])
+        # stable on the whole grid: the limit is above the grid (inf), and the largest
+        # stiffness found stable is the grid's top (SimulatedLimits keeps 0 there)
         return [{"limit_n_per_m": float(lim.limit_n_per_m[j]),
-                 "stable_n_per_m": float(lim.stable_n_per_m[j]),
+                 "stable_n_per_m": top if np.isinf(lim.limit_n_per_m[j])
+                 else float(lim.stable_n_per_m[j]),
                  "unstable_n_per_m": float(lim.unstable_n_per_m[j]),
                  "grid_n_per_m": lim.grid_n_per_m,
                  "grid_stable": lim.grid_stable[:, j].copy(),

@@ -12,7 +12,7 @@ import numpy as np
 from .engine import Chunk, Engine, chunks_of
 from .evaluate import ExperimentEvaluation, LimitEvaluation, VariantSpace
 from .spec import LIMIT_EVALUATION, SweepSpec, n_variants
-from .store import DONE, STORE_NAME, ResultStore
+from .store import DONE, STORE_NAME, ResultStore, tables
 
 
 def evaluation_of(spec: SweepSpec):
@@ -58,15 +58,28 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, engine: Engine, *,
     values = spec.samples()
     chunks = chunks_of(n_variants(spec), spec.chunk_size)
     fresh = overwrite or not store.exists()
-    if fresh:
-        status = np.zeros(len(chunks), np.int8)  # the store is created once chunks run
+    if fresh:  # the store is created when the first chunk comes back (checked)
+        status = np.zeros(len(chunks), np.int8)
     else:
         store.check_same_spec(spec)
         status = store.status()
     todo = [c for c in chunks if status[c.index] != DONE]
     failed: list[Chunk] = []
+    created = [not fresh]
+
+    def create() -> None:
+        if not created[0]:
+            store.create(spec, values, len(chunks))
+            created[0] = True
+
+    def on_result(ch: Chunk, res: list, compute_s: float) -> None:
+        if not created[0]:
+            tables(spec, res)  # a metric the evaluation does not report: refused, no store
+            create()
+        store.write(spec, ch, res, compute_s)
 
     def on_error(ch: Chunk, text: str, compute_s: float) -> None:
+        create()
         failed.append(ch)
         store.fail(ch, text, compute_s)
 
@@ -76,11 +89,11 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, engine: Engine, *,
 
     try:
         with engine.session() as eng:
-            eng.run(space_of(spec), evaluation_of(spec), values, todo,
-                    lambda ch, res, s: store.write(spec, ch, res, s), on_error, prog,
-                    (lambda: store.create(spec, values, len(chunks))) if fresh else None)
+            eng.run(space_of(spec), evaluation_of(spec), values, todo, on_result, on_error,
+                    prog)
     finally:  # also on Ctrl-C or an error: what finished is kept
-        store.flush()
+        if created[0]:
+            store.flush()
     return SweepRun(store.path, n_variants(spec), len(chunks), len(todo) - len(failed),
                     len(chunks) - len(todo), len(failed), time.perf_counter() - t0,
                     engine.where)

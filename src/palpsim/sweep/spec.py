@@ -89,9 +89,23 @@ class SweepSpec:
         return tuple(p.key for p in self.parameters)
 
     @property
+    def base_toml(self) -> str:
+        from ..params import dumps_config
+
+        return dumps_config(self.base)
+
+    @property
     def digest(self) -> str:
-        """What a stored result was made from: the spec's text (a resumed study must match)."""
-        return hashlib.sha256(self.text.encode()).hexdigest()[:16]
+        """What a stored result was made from: the spec's text, the base configuration
+        it names (a configuration file edited since is another study) and the palpsim
+        version. A resumed study must match it."""
+        from .. import __version__
+
+        h = hashlib.sha256()
+        for part in (self.text, self.base_toml, __version__):
+            h.update(part.encode())
+            h.update(b"\0")
+        return h.hexdigest()[:16]
 
     def problem(self) -> dict:
         """SALib's problem dictionary of the varied parameters."""
@@ -121,21 +135,26 @@ def _parameter(d: Any, i: int, base: DeviceConfig, sampling: str) -> Parameter:
     key = d["key"]
     if not isinstance(key, str):
         raise ParameterError(f"{where}.key: expected a string, got {key!r}")
-    get_value(base, key)  # an existing configuration key
+    current = get_value(base, key)  # an existing configuration key
+    if isinstance(current, bool) or not isinstance(current, float):
+        raise ParameterError(f"{where}.key: {key} is not a real-valued parameter (a study "
+                             f"varies real values; it holds {current!r})")
     values = d.get("values")
     if values is not None:
         if not isinstance(values, list) or not values:
             raise ParameterError(f"{where}.values: expected a non-empty list of numbers")
         values = tuple(_num(v, f"{where}.values") for v in values)
+        if len(set(values)) != len(values):
+            raise ParameterError(f"{where}.values: a value is listed twice")
     low = _num(d["low"], f"{where}.low") if "low" in d else None
     high = _num(d["high"], f"{where}.high") if "high" in d else None
-    steps = _int(d["steps"], f"{where}.steps") if "steps" in d else None
+    steps = _int(d["steps"], f"{where}.steps", 2) if "steps" in d else None
     p = Parameter(key, low, high, steps, values)
     _check_form(p, where, sampling)
     for v in (p.values or ()) + tuple(x for x in (p.low, p.high) if x is not None):
         try:  # the configuration's own validation: out-of-range values fail here
             apply_values(base, {key: v})
-        except ParameterError as exc:
+        except (ParameterError, TypeError, ValueError) as exc:
             raise ParameterError(f"{where} ({key} = {v:g}): {exc}") from None
     return p
 
@@ -204,16 +223,25 @@ def parse_spec(text: str, spec_dir: str | Path = ".") -> SweepSpec:
         derive=_bool(s.get("derive", False), "derive"),
         stiffness_grid_n_per_m=_grid(s.get("stiffness_grid_n_per_m")),
         refine=_int(s["refine"], "sweep.refine", 0) if "refine" in s else None,
-        title=str(s.get("title", "")), text=text, spec_dir=str(Path(spec_dir).resolve()))
+        title=_title(s.get("title", "")), text=text, spec_dir=str(Path(spec_dir).resolve()))
     _check_counts(spec)
     return spec
 
 
 def load_spec(path: str | Path) -> SweepSpec:
+    from ..params.io import read_toml
+
     p = Path(path)
-    if not p.is_file():
+    if not p.exists():
         raise ParameterError(f"spec: no such file {p}")
-    return parse_spec(p.read_text(), p.parent)
+    read_toml(p, "sweep spec")  # a regular, small, UTF-8 TOML file, or one line
+    return parse_spec(p.read_text(encoding="utf-8"), p.parent)
+
+
+def _title(v: Any) -> str:
+    if not isinstance(v, str):
+        raise ParameterError(f"sweep.title: expected a string, got {v!r}")
+    return v
 
 
 def _bool(v: Any, name: str) -> bool:
@@ -259,7 +287,8 @@ def _check_counts(spec: SweepSpec) -> None:
             raise ParameterError("parameter: list sampling needs lists of one length")
     if spec.sampling in ("sobol", "morris") and len(spec.parameters) < 2:
         raise ParameterError(f"sweep.sampling: {spec.sampling} indices need >= 2 parameters")
-    if spec.evaluation != LIMIT_EVALUATION and (spec.stiffness_grid_n_per_m or spec.refine):
+    if spec.evaluation != LIMIT_EVALUATION and (spec.stiffness_grid_n_per_m is not None
+                                                 or spec.refine is not None):
         raise ParameterError("sweep.stiffness_grid_n_per_m, sweep.refine: only for the "
                              "stiffness_limit evaluation")
     if spec.evaluation == LIMIT_EVALUATION and spec.quick:

@@ -143,7 +143,8 @@ class ResultStore:
             "evaluation": spec.evaluation, "sampling": spec.sampling,
             "parameters": json.dumps(list(spec.keys)), "chunk_size": spec.chunk_size,
             "n_variants": n, "created_utc": _dt.datetime.now(_dt.UTC).isoformat(),
-            "chunk_errors": "{}", "title": spec.title, "spec_dir": spec.spec_dir})
+            "chunk_errors": "{}", "title": spec.title, "spec_dir": spec.spec_dir,
+            "base_config": spec.base_toml})
         enc = {"chunk_status": {"chunks": (1,)}, "chunk_compute_s": {"chunks": (1,)},
                "variant": {"chunks": (spec.chunk_size,)}}
         enc.update({k: {"chunks": (spec.chunk_size,)} for k in spec.keys})
@@ -238,6 +239,13 @@ class ResultStore:
         for run in runs:
             first, last = run[0][0], run[-1][0]
             self._array("chunk_status")[first.index:last.index + 1] = DONE
+        if pending:  # a chunk that failed before and is done now has no error any more
+            g = self._group()
+            errs = json.loads(g.attrs.get("chunk_errors", "{}"))
+            done = {str(c.index) for c, *_ in pending}
+            if done & set(errs):
+                g.attrs["chunk_errors"] = json.dumps({k: v for k, v in errs.items()
+                                                      if k not in done})
 
     def fail(self, chunk, text: str, compute_s: float = math.nan) -> None:
         self.flush()
@@ -263,6 +271,10 @@ def open_results(path: str | Path):
     keys = json.loads(ds.attrs["parameters"])
     if ds.attrs.get("sampling") == "grid" and "variant" in ds.dims:
         per_chunk = ds[["chunk_status", "chunk_compute_s"]]
-        ds = ds.drop_vars(list(per_chunk)).set_index(variant=keys).unstack("variant")
+        ds = ds.drop_vars(list(per_chunk))
+        if len(keys) == 1:  # one parameter: its coordinate becomes the dimension
+            ds = ds.swap_dims(variant=keys[0]).drop_vars("variant")
+        else:
+            ds = ds.set_index(variant=keys).unstack("variant")
         ds = ds.merge(per_chunk)
     return ds

@@ -128,10 +128,10 @@ class Targets:
 def get_value(cfg: DeviceConfig, key: str) -> float:
     """The value at ``section.field`` of a configuration."""
     section, _, name = key.partition(".")
-    try:
-        return getattr(getattr(cfg, section), name)
-    except AttributeError:
-        raise ParameterError(f"{key}: no such configuration parameter") from None
+    part = getattr(cfg, section, None) if section in _fields(type(cfg)) else None
+    if part is None or not dataclasses.is_dataclass(part) or name not in _fields(type(part)):
+        raise ParameterError(f"{key}: no such configuration parameter")
+    return getattr(part, name)
 
 
 def apply_values(cfg: DeviceConfig, values: dict[str, float]) -> DeviceConfig:
