@@ -17,6 +17,9 @@ Measured in one run:
   kernel (the same exact ZOH plant); the three are compared sample by sample
   before their times are reported, and the ratio is taken against the faster
   python-control call;
+- the accuracy of the benchmarked loop: the worst generation-force difference of a
+  force step at the configuration's plant step against the reference step of the
+  accuracy study (``accuracy_max_force_error_n``);
 - the cold start of the CLI (import + loading the cached compiled kernels).
 """
 
@@ -36,7 +39,7 @@ from .plant.reduced import ReducedAxis
 from .simulate.reduced import reduced_loop_matrices, run_reduced_loop
 from .simulate.run import ClosedLoopRun, simulate, simulate_batch
 
-TARGETS = {"hifi_single_rtf": 1000.0, "hifi_batch_variant_s_per_s_per_core": 3000.0,
+TARGETS = {"hifi_single_rtf": 3000.0, "hifi_batch_variant_s_per_s_per_core": 8000.0,
            "reduced_vs_python_control_ratio": 100.0}
 
 
@@ -207,6 +210,29 @@ def bench_reduced(cfg: DeviceConfig, reduced_s: float, say) -> dict:
     return res
 
 
+ACCURACY_RUN_S = 2.0
+
+
+def bench_accuracy(cfg: DeviceConfig, say) -> dict:
+    """The benchmarked closed loop at its plant step against the reference step (RK4 at
+    0.01 ms, the accuracy study's): the worst difference of the true generation force.
+    The single run itself holds a zero force, which any step renders exactly; here the
+    same loop follows a force step (1 N at 0.2 s, 3 N at 1 s) for 2 s."""
+    from .experiments.accuracy import REFERENCE_STEP_S, with_plant_step
+
+    def ref(t):
+        return np.where(t >= 0.2, 1.0, 0.0) + np.where(t >= 1.0, 2.0, 0.0)
+
+    a = simulate(cfg, ACCURACY_RUN_S, force_reference=ref, settle_s=0.0)
+    b = simulate(with_plant_step(cfg, REFERENCE_STEP_S), ACCURACY_RUN_S, force_reference=ref,
+                 settle_s=0.0)
+    err = float(np.max(np.abs(np.asarray(a["generation_force_n"])
+                              - np.asarray(b["generation_force_n"]))))
+    say(f"accuracy: the force step at {cfg.controller.plant_step_s * 1e3:g} ms against "
+        f"{REFERENCE_STEP_S * 1e3:g} ms differs by at most {err:.2e} N in generation force")
+    return {"accuracy_max_force_error_n": err, "accuracy_reference_step_s": REFERENCE_STEP_S}
+
+
 def bench_cold_start(say) -> dict:
     """A new process: import palpsim and run 10 ms with the compiled kernels cached."""
     code = ("import palpsim.cli, palpsim.simulate.run as r, palpsim.params as p;"
@@ -229,6 +255,7 @@ def run_benchmarks(cfg: DeviceConfig, n_variants: int = 1000, single_s: float = 
     res.update(bench_hifi_single(cfg, single_s, say))
     res.update(bench_hifi_batch(cfg, n_variants, batch_s, say))
     res.update(bench_reduced(cfg, reduced_s, say))
+    res.update(bench_accuracy(cfg, say))
     res.update(bench_cold_start(say))
     res["targets"] = TARGETS
     res["targets_met"] = {k: bool(res[k] >= v) for k, v in TARGETS.items()}

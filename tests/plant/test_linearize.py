@@ -18,8 +18,10 @@ def test_linearisation_has_physics_notes_order():
 def test_linearisation_predicts_small_signal_step_of_nonlinear_model():
     """A small valve step on the clamped platform: the nonlinear fg follows Eq. (1)."""
     cfg = preset()
+    # the clamp is a stiff mode (about 8900 1/s): RK4 needs a 0.1 ms step for it
     cfg = cfg.replace(operator=cfg.operator.replace(grip_stiffness_n_per_m=1e6,
-                                                    grip_damping_n_s_per_m=2000.0))
+                                                    grip_damping_n_s_per_m=2000.0),
+                      controller=cfg.controller.replace(plant_step_s=1e-4))
     lin = linearize(cfg)
     du = 0.002  # V: ~0.65 N
     ts = cfg.controller.control_period_s
