@@ -5,7 +5,9 @@ python bench/integrator_accuracy.py [--quick] [--steps 0.1,0.2,0.25,0.5,1] [--ou
    the plant driven open loop by the valve voltages a closed-loop force step put out
    (held per controller period, as the D/A does), no finger on the platform; the worst
    difference of position, velocity, head pressure and spool over the run.
-2. Each candidate step against the reference, on the paper's experiments
+2. Each candidate step against the reference: RK4 stable for every fast mode of the
+   plant (:mod:`palpsim.simulate.stability`; the candidate's runs bypass that check, so
+   a step outside the region is still measured), and on the paper's experiments
    (:data:`palpsim.experiments.accuracy.STUDY_EXPERIMENTS`, full scenarios unless
    --quick): every metric row ``palpsim reproduce`` reports (deviation relative to the
    metric's scale, verdicts equal) and the worst generation-force and position error.
@@ -189,24 +191,30 @@ def rendering_1khz(steps_s: list[float]) -> list[dict]:
 def table(doc: dict) -> str:
     lines = ["| step (ms) | holds (all) | paper experiments: worst deviation (share of the "
              "metric's scale) | worst force error, stable runs (N) | worst position error, "
-             "stable runs (um) | 1 kHz, 8 N/mm, every method: holds |",
-             "|---|---|---|---|---|---|"]
+             "stable runs (um) | 1 kHz, 8 N/mm, every method: holds | fast modes outside "
+             "RK4's stability region |",
+             "|---|---|---|---|---|---|---|"]
     for h, v in doc["per_step"].items():
         lines.append(f"| {float(h) * 1e3:g} | {'yes' if v['holds'] else 'no'} | "
                      f"{v['worst_deviation']:.2e} | {v['max_force_error_n']:.2e} | "
                      f"{v['max_position_error_m'] * 1e6:.2f} | "
-                     f"{'yes' if v.get('rendering_1khz_holds') else 'no'} |")
+                     f"{'yes' if v.get('rendering_1khz_holds') else 'no'} | "
+                     f"{', '.join(v.get('rk4_unstable_modes', [])) or 'none'} |")
     return "\n".join(lines)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--steps", default="0.1,0.125,0.2,0.25,0.5,1")
+    ap.add_argument("--steps", default="0.1,0.125,0.2,0.25,0.5,1,2.5")
     ap.add_argument("--out", default="out/integrator_accuracy")
     ap.add_argument("--no-ivp", action="store_true")
     args = ap.parse_args()
     steps = [float(s) * 1e-3 for s in args.steps.split(",")]
+    # measure candidates outside RK4's region too (the study reports them as failing)
+    import palpsim.simulate.stability as stability
+
+    stability.check_plant_step = lambda cfg: None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     doc = {}
@@ -215,10 +223,16 @@ def main() -> None:
         print(json.dumps(doc["solve_ivp_check"], indent=1), flush=True)
     doc.update(study(steps, args.quick))
     doc["rendering_1khz"] = rendering_1khz(steps)
+    from palpsim.params import preset
+    from palpsim.simulate.stability import fast_modes, rk4_stable
+
+    modes = fast_modes(preset())
     for r in doc["rendering_1khz"]:
         v = doc["per_step"][f"{r['step_s']:g}"]
         v["rendering_1khz_holds"] = r["holds"]
-        v["holds"] = bool(v["holds"] and r["holds"])
+        unstable = [n for n, lam in modes if not rk4_stable(r["step_s"], lam)]
+        v["rk4_unstable_modes"] = unstable
+        v["holds"] = bool(v["holds"] and r["holds"] and not unstable)
     ok = [h for h in steps if doc["per_step"][f"{h:g}"]["holds"]]
     doc["largest_step_that_holds_s"] = max(ok) if ok else None
     (out / "accuracy.json").write_text(json.dumps(doc, indent=1, default=str))

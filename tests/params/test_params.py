@@ -90,21 +90,3 @@ def test_derived_areas():
     assert c.head_area_m2 == pytest.approx(67.9e-6, rel=1e-3)
     assert c.annulus_area_m2 == pytest.approx(60.9e-6, rel=1e-3)
 
-
-def test_a_plant_step_outside_rk4s_stability_region_is_refused():
-    """The clamped platform (grip 1e6 N/m, 2000 N s/m) is too stiff for the 1 ms default:
-    refused with the longest stable step, which then passes; the bound is RK4's own (on
-    the negative real axis h |lambda| = 2.785)."""
-    import re
-
-    from palpsim.params.sets import _rk4_stable
-
-    cfg = preset()
-    stiff = cfg.operator.replace(grip_stiffness_n_per_m=1e6, grip_damping_n_s_per_m=2000.0)
-    with pytest.raises(ParameterError, match="too long for the grip") as exc:
-        cfg.replace(operator=stiff)
-    h_max = float(re.search(r"use at most ([0-9.e-]+) s", str(exc.value)).group(1))
-    cfg.replace(operator=stiff, controller=cfg.controller.replace(plant_step_s=2.5e-4))
-    assert 2.5e-4 <= h_max < 1e-3
-    assert _rk4_stable(2.78e-3, 1.0, 1000.0, 0.0) and not _rk4_stable(2.79e-3, 1.0, 1000.0, 0.0)
-    assert _rk4_stable(2.82e-3, 1.0, 0.0, 1e6) and not _rk4_stable(2.84e-3, 1.0, 0.0, 1e6)

@@ -24,9 +24,11 @@ def test_the_default_step_keeps_the_reported_metrics_of_the_reference(name):
     assert c.rows and all(r["verdict"] == r["verdict_reference"] for r in c.rows)
 
 
-def test_the_guard_sees_a_step_that_is_too_coarse():
-    """The same comparison at 2.5 ms (two plant steps per controller period) must fail:
-    a guard that passes any step guards nothing."""
+def test_the_guard_sees_a_step_that_is_too_coarse(monkeypatch):
+    """The same comparison at 2.5 ms (two plant steps per controller period) must fail
+    (the stability check, which refuses that step, bypassed): a guard that passes any
+    step guards nothing."""
+    monkeypatch.setattr("palpsim.simulate.stability.check_plant_step", lambda cfg: None)
     c = compare("force_step", preset(), 2.5e-3, quick=True)
     assert not c.holds and c.worst_deviation > TOLERANCE_REL
 

@@ -23,7 +23,8 @@ from palpsim.sweep.spec import parse_spec
 from palpsim.sweep.store import DONE, ResultStore, open_results
 
 BIN = Path(sys.executable).parent
-SPEC = spec_text(chunk_size=1, steps=12)  # 24 variants, 24 chunks
+N_CHUNKS = 96
+SPEC = spec_text(chunk_size=1, steps=N_CHUNKS // 2)  # one variant per chunk
 
 
 def _free_port() -> int:
@@ -111,8 +112,8 @@ def test_a_worker_killed_mid_study_loses_nothing(cluster, tmp_path):
     t.join(300)
     assert not t.is_alive()
     run = result["run"]
-    assert 3 <= done_at_kill < 24, "the worker was not killed mid-study"
-    assert (run.computed, run.failed, run.n_chunks) == (24, 0, 24)
+    assert 3 <= done_at_kill < N_CHUNKS, "the worker was not killed mid-study"
+    assert (run.computed, run.failed, run.n_chunks) == (N_CHUNKS, 0, N_CHUNKS)
     assert (ResultStore(tmp_path / "dask" / "results.zarr").status() == DONE).all()
     # the surviving worker ran most chunks with one compiled kernel, not one per task
     import cloudpickle
@@ -124,7 +125,7 @@ def test_a_worker_killed_mid_study_loses_nothing(cluster, tmp_path):
     assert len(comp) == 1 and comp[0]["signatures"] == 1
     assert comp[0]["cache_hits"] + comp[0]["cache_misses"] == 1
     local = run_sweep(spec, tmp_path / "local", Engine())
-    assert local.computed == 24
+    assert local.computed == N_CHUNKS
     _identical(tmp_path / "dask", tmp_path / "local")
 
 
@@ -141,9 +142,9 @@ def test_a_killed_study_resumes_with_only_the_missing_chunks(write_spec, tmp_pat
     p.wait(30)
     status = ResultStore(out / "results.zarr").status()
     n_done = int(np.sum(status == DONE))
-    assert 4 <= n_done < 24, "the study was not killed mid-run"
+    assert 4 <= n_done < N_CHUNKS, "the study was not killed mid-run"
     run = run_sweep(parse_spec(SPEC, path.parent), out, Engine())
-    assert (run.done_before, run.computed, run.failed) == (n_done, 24 - n_done, 0)
+    assert (run.done_before, run.computed, run.failed) == (n_done, N_CHUNKS - n_done, 0)
     straight = run_sweep(parse_spec(SPEC, path.parent), tmp_path / "straight", Engine())
-    assert straight.computed == 24
+    assert straight.computed == N_CHUNKS
     _identical(out, tmp_path / "straight")

@@ -123,6 +123,9 @@ class SimDevice:
         self.neutral_voltage_v = config.valve.neutral_voltage_v
         self.operator = operator
         n = self.n_axes
+        from ..simulate.stability import check_plant_step
+
+        check_plant_step(config)  # RK4 stable for every fast mode of the plant
         self._pc = plant_consts(config)[:, None]
         self._pc_axes = axis_plant_consts(self._pc, n)
         self._sc = sensor_consts(config)[:, None]

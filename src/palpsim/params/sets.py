@@ -164,7 +164,7 @@ class ControllerParams(Params):
     """Discrete controller: DOB force control, compensation, rates, limits."""
 
     control_period_s: float = spec(5e-3, gt=0.0, le=0.1)
-    plant_step_s: float = spec(1e-3, gt=0.0, le=0.01)
+    plant_step_s: float = spec(2.5e-4, gt=0.0, le=0.01)
     nominal_time_constant_s: float = spec(0.0597, gt=0.0, le=10.0,
                                           doc="Tpn: calibrated, see docs/parameters.md")
     nominal_gain_n_per_v: float = spec(86.42, gt=0.0, le=1e5,
@@ -294,51 +294,6 @@ class DeviceConfig(Params):
             raise ParameterError(
                 f"valve.neutral_voltage_v: {self.valve.neutral_voltage_v!r} must lie within "
                 f"the D/A range [{self.dac.min_voltage_v!r}, {self.dac.max_voltage_v!r}]")
-        self._check_plant_step()
-
-    def stiff_modes(self) -> list[tuple[str, float, float, float]]:
-        """The stiffest spring-mass-damper modes of the simulated mechanics, as
-        (name, mass kg, damping N s/m, stiffness N/m): the hand's grip and an end stop
-        on the platform (with the finger's mass when the contact is rigid; the silicone
-        in series carries the finger on its own node)."""
-        me, op = self.mechanics, self.operator
-        stop_c = me.end_stop_damping_n_s_per_m + me.viscous_damping_n_s_per_m
-        if self.breast_model.contact == "rigid":
-            return [("grip and end stop on platform and finger",
-                     me.moving_mass_kg + op.finger_mass_kg,
-                     stop_c + op.grip_damping_n_s_per_m,
-                     me.end_stop_stiffness_n_per_m + op.grip_stiffness_n_per_m)]
-        return [("end stop on the platform", me.moving_mass_kg, stop_c,
-                 me.end_stop_stiffness_n_per_m),
-                ("grip on the fingertip", op.finger_mass_kg, op.grip_damping_n_s_per_m,
-                 op.grip_stiffness_n_per_m)]
-
-    def _check_plant_step(self) -> None:
-        """Explicit RK4 diverges when a mode's h lambda leaves its stability region
-        (|1 + z + z^2/2 + z^3/6 + z^4/24| <= 1): refuse such a plant step, naming the
-        mode and the longest step that is stable for it (docs/simulation.md)."""
-        h = self.controller.plant_step_s
-        for name, m, c, k in self.stiff_modes():
-            if m <= 0.0 or k <= 0.0 and c <= 0.0:
-                continue
-            if not _rk4_stable(h, m, c, k):
-                lo, hi = 0.0, h
-                for _ in range(40):
-                    mid = 0.5 * (lo + hi)
-                    lo, hi = (mid, hi) if _rk4_stable(mid, m, c, k) else (lo, mid)
-                raise ParameterError(
-                    f"controller.plant_step_s: {h:g} s is too long for the {name} "
-                    f"({k:g} N/m, {c:g} N s/m on {m:g} kg): RK4 is unstable there; use at "
-                    f"most {lo:.3g} s (a divisor of the controller period)")
-
-
-def _rk4_stable(h: float, m: float, c: float, k: float) -> bool:
-    import numpy as np
-
-    lam = np.roots([m, c, k]) if k > 0.0 else np.array([-c / m])
-    z = h * lam
-    r = 1.0 + z + z * z / 2.0 + z ** 3 / 6.0 + z ** 4 / 24.0
-    return bool(np.all(np.abs(r) <= 1.0 + 1e-12))
 
 
 def free_platform(config: DeviceConfig) -> DeviceConfig:

@@ -139,7 +139,10 @@ class ClosedLoopRun:
                                      f" (got {base.breast_model.contact!r} and "
                                      f"{c.breast_model.contact!r})")
         from ..operator import Hold
+        from .stability import check_plant_step
 
+        for c in {id(c): c for c in cfgs}.values():
+            check_plant_step(c)  # RK4 stable for every fast mode (simulate.stability)
         self.cfg = base
         self.operator = operator if operator is not None else Hold()
         self.tissue = tissue
