@@ -188,11 +188,34 @@ def rendering_1khz(steps_s: list[float]) -> list[dict]:
     return out
 
 
+def corner_modes() -> list:
+    """The fast modes of the preset and of every corner of the calibration's assumed
+    ranges (the configurations its Monte Carlo and the example studies draw)."""
+    import itertools
+
+    from palpsim.params import preset
+    from palpsim.simulate.stability import fast_modes
+    from palpsim.targets import apply_values, load_targets
+
+    base = preset()
+    assumed = load_targets().assumed
+    out = list(fast_modes(base))
+    for corner in itertools.product(*[(a.low, a.high) for a in assumed]):
+        out += fast_modes(apply_values(base, {a.key: v for a, v in zip(assumed, corner)}))
+    return out
+
+
+def rk4_stable(h, lam) -> bool:
+    from palpsim.simulate.stability import rk4_stable as stable
+
+    return stable(h, lam)
+
+
 def table(doc: dict) -> str:
     lines = ["| step (ms) | holds (all) | paper experiments: worst deviation (share of the "
              "metric's scale) | worst force error, stable runs (N) | worst position error, "
              "stable runs (um) | 1 kHz, 8 N/mm, every method: holds | fast modes outside "
-             "RK4's stability region |",
+             "RK4's stability region (preset or a corner of the assumed ranges) |",
              "|---|---|---|---|---|---|---|"]
     for h, v in doc["per_step"].items():
         lines.append(f"| {float(h) * 1e3:g} | {'yes' if v['holds'] else 'no'} | "
@@ -223,14 +246,11 @@ def main() -> None:
         print(json.dumps(doc["solve_ivp_check"], indent=1), flush=True)
     doc.update(study(steps, args.quick))
     doc["rendering_1khz"] = rendering_1khz(steps)
-    from palpsim.params import preset
-    from palpsim.simulate.stability import fast_modes, rk4_stable
-
-    modes = fast_modes(preset())
+    modes = corner_modes()
     for r in doc["rendering_1khz"]:
         v = doc["per_step"][f"{r['step_s']:g}"]
         v["rendering_1khz_holds"] = r["holds"]
-        unstable = [n for n, lam in modes if not rk4_stable(r["step_s"], lam)]
+        unstable = sorted({n for n, lam in modes if not rk4_stable(r["step_s"], lam)})
         v["rk4_unstable_modes"] = unstable
         v["holds"] = bool(v["holds"] and r["holds"] and not unstable)
     ok = [h for h in steps if doc["per_step"][f"{h:g}"]["holds"]]

@@ -124,3 +124,16 @@ def test_stiffness_limit_stable_on_the_whole_grid_keeps_the_grid_top(write_spec,
     doc = json.loads((out / "report.json").read_text())
     row = next(o for o in doc["outputs"] if o["output"] == "limit_n_per_m")
     assert (row["n"], row["n_inf"]) == (4, 4)
+
+
+def test_run_all_raises_the_evaluations_own_error():
+    """The calibration calls run_all without an error handler: a ParameterError in an
+    evaluation reaches the command as a ParameterError (one line), not wrapped."""
+    from palpsim.params import ParameterError
+
+    class Refuses:
+        def __call__(self, cfgs, i0, seed):
+            raise ParameterError("sensors.seed: refused (test)")
+
+    with pytest.raises(ParameterError, match="refused"):
+        run_all(VariantSpace(preset(), ()), Refuses(), np.zeros((2, 0)))

@@ -164,7 +164,7 @@ class ControllerParams(Params):
     """Discrete controller: DOB force control, compensation, rates, limits."""
 
     control_period_s: float = spec(5e-3, gt=0.0, le=0.1)
-    plant_step_s: float = spec(2.5e-4, gt=0.0, le=0.01)
+    plant_step_s: float = spec(1.25e-4, gt=0.0, le=0.01)
     nominal_time_constant_s: float = spec(0.0597, gt=0.0, le=10.0,
                                           doc="Tpn: calibrated, see docs/parameters.md")
     nominal_gain_n_per_v: float = spec(86.42, gt=0.0, le=1e5,

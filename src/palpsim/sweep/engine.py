@@ -82,6 +82,15 @@ def safe_chunk(space: VariantSpace, evaluation, i0: int, values: np.ndarray
         return "error", f"{type(exc).__name__}: {exc}{where}", time.perf_counter() - t0
 
 
+def timed_chunk(space: VariantSpace, evaluation, i0: int, values: np.ndarray
+                ) -> tuple[str, Any, float]:
+    """:func:`run_chunk` as ("ok", results, s); its errors propagate as they are (a
+    caller without ``on_error`` gets the evaluation's own exception, e.g. a one-line
+    ParameterError, not a wrapped one)."""
+    t0 = time.perf_counter()
+    return "ok", run_chunk(space, evaluation, i0, values), time.perf_counter() - t0
+
+
 def default_workers() -> int:
     try:
         return len(os.sched_getaffinity(0))
@@ -181,14 +190,14 @@ class Engine:
             if progress is not None:
                 progress(done)
 
+        call = safe_chunk if on_error is not None else timed_chunk
         if self.inline:
             for k, ch in enumerate(todo):
-                finish(ch, *safe_chunk(space, evaluation, ch.start, values[ch.start:ch.stop]),
-                       k + 1)
+                finish(ch, *call(space, evaluation, ch.start, values[ch.start:ch.stop]), k + 1)
             return
-        self._run_dask(space, evaluation, values, list(todo), finish)
+        self._run_dask(space, evaluation, values, list(todo), finish, call)
 
-    def _run_dask(self, space, evaluation, values, todo: list[Chunk], finish) -> None:
+    def _run_dask(self, space, evaluation, values, todo: list[Chunk], finish, call) -> None:
         from distributed import as_completed
 
         client = self._client
@@ -198,8 +207,8 @@ class Engine:
         by_key: dict[str, Chunk] = {}
 
         def submit(ch: Chunk):
-            f = client.submit(safe_chunk, space_f, evaluation, ch.start,
-                              values[ch.start:ch.stop], pure=False)
+            f = client.submit(call, space_f, evaluation, ch.start, values[ch.start:ch.stop],
+                              pure=False)
             by_key[f.key] = ch
             return f
 
@@ -212,6 +221,8 @@ class Engine:
             try:
                 status, payload, compute_s = fut.result()
             except Exception as exc:  # noqa: BLE001 -- e.g. KilledWorker: recorded
+                if call is timed_chunk:
+                    raise  # no on_error: the evaluation's own exception, as it is
                 status, payload, compute_s = "error", f"{type(exc).__name__}: {exc}", 0.0
             fut.release()
             done += 1
