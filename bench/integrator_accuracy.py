@@ -205,12 +205,6 @@ def corner_modes() -> list:
     return out
 
 
-def rk4_stable(h, lam) -> bool:
-    from palpsim.simulate.stability import rk4_stable as stable
-
-    return stable(h, lam)
-
-
 def table(doc: dict) -> str:
     lines = ["| step (ms) | holds (all) | paper experiments: worst deviation (share of the "
              "metric's scale) | worst force error, stable runs (N) | worst position error, "
@@ -246,6 +240,8 @@ def main() -> None:
         print(json.dumps(doc["solve_ivp_check"], indent=1), flush=True)
     doc.update(study(steps, args.quick))
     doc["rendering_1khz"] = rendering_1khz(steps)
+    from palpsim.simulate.stability import rk4_stable
+
     modes = corner_modes()
     for r in doc["rendering_1khz"]:
         v = doc["per_step"][f"{r['step_s']:g}"]

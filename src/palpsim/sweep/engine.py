@@ -27,9 +27,10 @@ import os
 import re
 import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from itertools import islice
 from typing import Any
 
 import numpy as np
@@ -68,20 +69,6 @@ def chunks_of(n_variants: int, chunk_size: int) -> list[Chunk]:
             for c, s in enumerate(range(0, n_variants, chunk_size))]
 
 
-def safe_chunk(space: VariantSpace, evaluation, i0: int, values: np.ndarray
-               ) -> tuple[str, Any, float]:
-    """:func:`run_chunk` with its error caught: ("ok", results, s) or ("error", text, s),
-    with the seconds it took where it ran (the study's compute time, without the
-    scheduling and transfer around it)."""
-    t0 = time.perf_counter()
-    try:
-        return "ok", run_chunk(space, evaluation, i0, values), time.perf_counter() - t0
-    except Exception as exc:  # noqa: BLE001 -- a failed chunk is recorded, not fatal
-        tb = traceback.extract_tb(exc.__traceback__)
-        where = f" (at {tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
-        return "error", f"{type(exc).__name__}: {exc}{where}", time.perf_counter() - t0
-
-
 def timed_chunk(space: VariantSpace, evaluation, i0: int, values: np.ndarray
                 ) -> tuple[str, Any, float]:
     """:func:`run_chunk` as ("ok", results, s); its errors propagate as they are (a
@@ -89,6 +76,20 @@ def timed_chunk(space: VariantSpace, evaluation, i0: int, values: np.ndarray
     ParameterError, not a wrapped one)."""
     t0 = time.perf_counter()
     return "ok", run_chunk(space, evaluation, i0, values), time.perf_counter() - t0
+
+
+def safe_chunk(space: VariantSpace, evaluation, i0: int, values: np.ndarray
+               ) -> tuple[str, Any, float]:
+    """:func:`timed_chunk` with its error caught: ("ok", results, s) or ("error", text,
+    s), with the seconds it took where it ran (the study's compute time, without the
+    scheduling and transfer around it)."""
+    t0 = time.perf_counter()
+    try:
+        return timed_chunk(space, evaluation, i0, values)
+    except Exception as exc:  # noqa: BLE001 -- a failed chunk is recorded, not fatal
+        tb = traceback.extract_tb(exc.__traceback__)
+        where = f" (at {tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
+        return "error", f"{type(exc).__name__}: {exc}{where}", time.perf_counter() - t0
 
 
 def default_workers() -> int:
@@ -212,7 +213,7 @@ class Engine:
             by_key[f.key] = ch
             return f
 
-        first = [submit(ch) for ch in _take(queue, limit)]
+        first = [submit(ch) for ch in islice(queue, limit)]
         ac = as_completed(first)
         done = 0
         in_flight = len(first)
@@ -230,18 +231,9 @@ class Engine:
             finish(ch, status, payload, compute_s, done)
             if done % 8 == 1:  # workers that joined (or left) since: as many in flight
                 limit = self.n_workers() * (1 + IN_FLIGHT_PER_WORKER)
-            for nxt in _take(queue, max(1, limit - in_flight)):
+            for nxt in list(islice(queue, max(1, limit - in_flight))):
                 ac.add(submit(nxt))
                 in_flight += 1
-
-
-def _take(it: Iterable, n: int) -> list:
-    out = []
-    for x in it:
-        out.append(x)
-        if len(out) >= n:
-            break
-    return out
 
 
 def run_all(space: VariantSpace, evaluation, values: np.ndarray, chunk_size: int | None = None,
