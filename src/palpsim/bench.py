@@ -214,21 +214,21 @@ ACCURACY_RUN_S = 2.0
 
 
 def bench_accuracy(cfg: DeviceConfig, say) -> dict:
-    """The benchmarked closed loop at its plant step against the reference step (RK4 at
-    0.01 ms, the accuracy study's): the worst difference of the true generation force.
+    """The benchmarked closed loop at its plant step and integrator against the reference
+    (RK4 at 0.01 ms, the accuracy study's): the worst difference of the true generation force.
     The single run itself holds a zero force, which any step renders exactly; here the
     same loop follows a force step (1 N at 0.2 s, 3 N at 1 s) for 2 s."""
-    from .experiments.accuracy import REFERENCE_STEP_S, with_plant_step
+    from .experiments.accuracy import REFERENCE_STEP_S, reference_config
 
     def ref(t):
         return np.where(t >= 0.2, 1.0, 0.0) + np.where(t >= 1.0, 2.0, 0.0)
 
     a = simulate(cfg, ACCURACY_RUN_S, force_reference=ref, settle_s=0.0)
-    b = simulate(with_plant_step(cfg, REFERENCE_STEP_S), ACCURACY_RUN_S, force_reference=ref,
-                 settle_s=0.0)
+    b = simulate(reference_config(cfg), ACCURACY_RUN_S, force_reference=ref, settle_s=0.0)
     err = float(np.max(np.abs(np.asarray(a["generation_force_n"])
                               - np.asarray(b["generation_force_n"]))))
-    say(f"accuracy: the force step at {cfg.controller.plant_step_s * 1e3:g} ms against "
+    say(f"accuracy: the force step at {cfg.controller.plant_step_s * 1e3:g} ms "
+        f"({cfg.controller.plant_integrator}) against RK4 at "
         f"{REFERENCE_STEP_S * 1e3:g} ms differs by at most {err:.2e} N in generation force")
     return {"accuracy_max_force_error_n": err, "accuracy_reference_step_s": REFERENCE_STEP_S}
 
@@ -251,7 +251,8 @@ def run_benchmarks(cfg: DeviceConfig, n_variants: int = 1000, single_s: float = 
     """Every measurement of the module doc, with the targets and whether they are met."""
     say = log or (lambda s: None)
     res: dict = {"n_axes": cfg.n_axes, "control_period_s": cfg.controller.control_period_s,
-                 "plant_step_s": cfg.controller.plant_step_s}
+                 "plant_step_s": cfg.controller.plant_step_s,
+                 "plant_integrator": cfg.controller.plant_integrator}
     res.update(bench_hifi_single(cfg, single_s, say))
     res.update(bench_hifi_batch(cfg, n_variants, batch_s, say))
     res.update(bench_reduced(cfg, reduced_s, say))

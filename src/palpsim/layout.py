@@ -42,8 +42,11 @@ STATE_NAMES = ("position_m", "velocity_m_per_s", "head_pressure_pa", "spool_posi
  # tangential stiffness and damping (x, y), normal ones (z, put in the z lane like
  # PC_F_OFF_Z) and 1 / the fingertip's mass. In series PC_INV_MASS is the platform's
  # alone and PC_FINGER_MASS is 0 (the force sensor under the silicone reads its force)
- PC_K_SIL, PC_B_SIL, PC_K_SIL_Z, PC_B_SIL_Z, PC_INV_FINGER_MASS) = range(68)
-N_PLANT_CONSTS = 68
+ PC_K_SIL, PC_B_SIL, PC_K_SIL_Z, PC_B_SIL_Z, PC_INV_FINGER_MASS,
+ # 1 = the head pressure is integrated by exponential RK4 about its own slope
+ # (controller.plant_integrator = "etdrk4"), 0 = classical RK4 ("rk4")
+ PC_ETD) = range(69)
+N_PLANT_CONSTS = 69
 GRAVITY_M_PER_S2 = 9.80665
 """Standard gravity: the z axis lifts its moving parts against it."""
 

@@ -120,19 +120,68 @@ def test_closed_form_rk4_of_the_accelerometer_lag():
     assert r == pytest.approx(math.exp(-rate * h), rel=1e-6)
 
 
-def test_kernel_tick_equals_plain_rk4_of_the_full_state():
+def _phis(z: float) -> tuple[float, float, float, float, float]:
+    """(e^(z/2), e^z, phi1(z/2), then phi1, phi2, phi3 at z) in 50-digit decimals: the
+    textbook closed forms, independent of the kernel's series (hifi.etd_coefficients)."""
+    from decimal import Decimal, localcontext
+
+    with localcontext() as ctx:
+        ctx.prec = 50
+        if z == 0.0:
+            return 1.0, 1.0, 1.0, 1.0, 0.5, 1.0 / 6.0
+        zd = Decimal(z)
+        e, e2 = zd.exp(), (zd / 2).exp()
+        p1 = (e - 1) / zd
+        p2 = (e - 1 - zd) / zd ** 2
+        p3 = (e - 1 - zd - zd ** 2 / 2) / zd ** 3
+        return tuple(float(v) for v in (e2, e, (e2 - 1) / (zd / 2), p1, p2, p3))
+
+
+def _etdrk4_direct(f, y0, h, lam):
+    """Cox & Matthews (2002) ETDRK4 of y' = L y + N(y), L = diag(lam), N = f - L y, in
+    its textbook form (stage values a, b, c); lam = 0 rows are classical RK4."""
+    co = np.array([_phis(h * x) for x in lam])
+    e2, e, g = co[:, 0], co[:, 1], 0.5 * h * co[:, 2]
+    p1, p2, p3 = co[:, 3], co[:, 4], co[:, 5]
+
+    def n(y, stage):
+        return f(y, stage) - lam * y
+
+    nu = n(y0, 0)
+    a = e2 * y0 + g * nu
+    na = n(a, 1)
+    b = e2 * y0 + g * na
+    nb = n(b, 2)
+    c = e2 * a + g * (2.0 * nb - nu)
+    nc = n(c, 3)
+    return e * y0 + h * ((p1 - 3 * p2 + 4 * p3) * nu + 2 * (p2 - 2 * p3) * (na + nb)
+                         + (4 * p3 - p2) * nc)
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "etdrk4"])
+def test_kernel_tick_equals_the_plain_integrator_of_the_full_state(integrator):
     """One controller period of the kernel (open loop, the valve voltage held, an
-    operator intent moving) equals classical RK4 of axis_derivative_c on all six
-    states, stage by stage, in plain Python."""
+    operator intent moving) equals, in plain Python on all six states stage by stage:
+    classical RK4 of axis_derivative_c (``rk4``), or Cox-Matthews ETDRK4 with the head
+    pressure's slope (hifi.chamber_slope at each sub-step's start) as its linear part and
+    every other state at slope 0 (``etdrk4``, the default)."""
     from palpsim.operator import Sinusoid
+    from palpsim.plant.hifi import chamber_slope_c
     from palpsim.simulate.run import ClosedLoopRun
 
     cfg = preset()
-    volt = np.array([6.3, 4.1])
+    # RK4 at a step inside its region; the default (1 ms) for the exponential step
+    step = 1.25e-4 if integrator == "rk4" else cfg.controller.plant_step_s
+    cfg = cfg.replace(controller=cfg.controller.replace(plant_integrator=integrator,
+                                                        plant_step_s=step))
+    pn = cfg.pneumatic
+    volt = np.array([6.3, 4.1]) if integrator == "rk4" else np.array([9.0, 1.0])
     op = Sinusoid(amplitude_m=0.004, frequency_hz=3.0, fade_in_s=0.0)
     run = ClosedLoopRun([cfg], 2 * cfg.controller.control_period_s, operator=op,
                         voltage_override=lambda t: np.ones_like(t)[:, None] * volt)
     run.xs[:, 1, 0] = [0.01, -0.02]  # moving, so friction and the work term matter
+    if integrator == "etdrk4":  # filling near the supply, venting near atmosphere: stiff
+        run.xs[:, 2, 0] = [0.99 * pn.supply_pressure_pa, 1.01 * pn.atmospheric_pressure_pa]
     x_start = run.xs[:, :, 0].copy()
     inputs = run.inputs[:, :, 0].copy()
     run.advance(0, 1, np.zeros((1, 1, run.n_axes * 4)))
@@ -147,6 +196,7 @@ def test_kernel_tick_equals_plain_rk4_of_the_full_state():
     s_cmd = [min(max((v - cfg.valve.neutral_voltage_v)
                      / (cfg.valve.full_scale_voltage_v - cfg.valve.neutral_voltage_v), -1), 1)
              for v in volt]
+    lams = []
     for ax in range(cfg.n_axes):
         b = ax * N_INPUT
         xa, xb = inputs[0, b + IN_X], inputs[1, b + IN_X]
@@ -160,11 +210,19 @@ def test_kernel_tick_equals_plain_rk4_of_the_full_state():
 
         y = x_start[ax, :6].copy()  # the rigid contact: the six states of the platform
         for sub in range(n):
-            y, _ = _rk4_direct(lambda yy, stage, sub=sub: f(yy, stage, sub), y, h)
+            if integrator == "rk4":
+                y, _ = _rk4_direct(lambda yy, stage, sub=sub: f(yy, stage, sub), y, h)
+            else:
+                lam = min(chamber_slope_c.py_func(c, y[2], y[3], y[1], y[0]), 0.0)
+                lams.append(lam)
+                y = _etdrk4_direct(lambda yy, stage, sub=sub: f(yy, stage, sub), y, h,
+                                   np.array([0.0, 0.0, lam, 0.0, 0.0, 0.0]))
         scale = np.maximum(np.abs(y), [1e-6, 1e-6, 1e3, 1e-3, 1e-1, 1e-3])
         np.testing.assert_array_less(np.abs(got[ax, :6] - y) / scale, 1e-9)
         # and the finger's rows hold the platform's position and velocity
         assert (got[ax, 6], got[ax, 7]) == (got[ax, 0], got[ax, 1])
+    if integrator == "etdrk4":  # the exponential part was exercised, beyond the series
+        assert min(lams) * h < -0.5
 
 
 def test_consts_at_covers_every_row():

@@ -1,6 +1,7 @@
 """The guard on the plant's integration step (issue 19): the default step keeps every
 metric the paper's experiments report within the accuracy study's tolerance of the
-reference (RK4 at 0.01 ms), verdicts included. A change of the step or the integrator
+reference (classical RK4 at 0.01 ms, whatever the default's integrator), verdicts
+included. A change of the step or the integrator
 that trades accuracy for speed fails here."""
 
 import pytest
@@ -25,9 +26,8 @@ def test_the_default_step_keeps_the_reported_metrics_of_the_reference(name):
 
 
 def test_the_guard_sees_a_step_that_is_too_coarse(monkeypatch):
-    """The same comparison at 2.5 ms (two plant steps per controller period) must fail
-    (the stability check, which refuses that step, bypassed): a guard that passes any
-    step guards nothing."""
+    """The same comparison at 2.5 ms (two plant steps per controller period, the
+    default integrator) must fail: a guard that passes any step guards nothing."""
     monkeypatch.setattr("palpsim.simulate.stability.check_plant_step", lambda cfg: None)
     c = compare("force_step", preset(), 2.5e-3, quick=True)
     assert not c.holds and c.worst_deviation > TOLERANCE_REL

@@ -29,6 +29,8 @@ from . import registry
 
 REFERENCE_STEP_S = 1e-5
 """The reference: classical RK4 at 0.01 ms (checked against SciPy's solve_ivp)."""
+REFERENCE_INTEGRATOR = "rk4"
+"""The reference's integrator, whatever the candidate's (:func:`reference_config`)."""
 TOLERANCE_REL = 0.01
 """A candidate keeps every reported metric within 1 % of the reference (of the metric's
 scale, :func:`metric_deviation`), and every verdict."""
@@ -37,8 +39,18 @@ STUDY_EXPERIMENTS = ("force_step", "force_sine", "disturbance", "stiffness", "lu
 disturbance, a lump push (the stiffness press) and a trace."""
 
 
-def with_plant_step(cfg: DeviceConfig, step_s: float) -> DeviceConfig:
-    return cfg.replace(controller=cfg.controller.replace(plant_step_s=float(step_s)))
+def with_plant_step(cfg: DeviceConfig, step_s: float,
+                    integrator: str | None = None) -> DeviceConfig:
+    """``cfg`` with the plant stepped at ``step_s`` (by ``integrator``, or cfg's own)."""
+    c = cfg.controller.replace(plant_step_s=float(step_s))
+    if integrator is not None:
+        c = c.replace(plant_integrator=integrator)
+    return cfg.replace(controller=c)
+
+
+def reference_config(cfg: DeviceConfig) -> DeviceConfig:
+    """``cfg`` at the reference: classical RK4 at :data:`REFERENCE_STEP_S`."""
+    return with_plant_step(cfg, REFERENCE_STEP_S, REFERENCE_INTEGRATOR)
 
 
 def run_experiment(name: str, cfg: DeviceConfig, quick: bool = False):
@@ -132,11 +144,12 @@ class Comparison:
 
 
 def compare(name: str, cfg: DeviceConfig, step_s: float, reference=None,
-            quick: bool = False, reference_step_s: float = REFERENCE_STEP_S) -> Comparison:
-    """Experiment ``name`` at plant step ``step_s`` against the reference run (computed
-    here unless given, as returned by :func:`run_experiment`)."""
+            quick: bool = False) -> Comparison:
+    """Experiment ``name`` at plant step ``step_s`` (by cfg's integrator) against the
+    reference run (:func:`reference_config`; computed here unless given, as returned by
+    :func:`run_experiment`)."""
     ref = reference if reference is not None else run_experiment(
-        name, with_plant_step(cfg, reference_step_s), quick)
+        name, reference_config(cfg), quick)
     res = run_experiment(name, with_plant_step(cfg, step_s), quick)
     te = trajectory_error(ref, res)
     return Comparison(name, float(step_s), metric_deviation(ref.rows, res.rows),

@@ -159,12 +159,22 @@ class OperatorParams(Params):
     grip_damping_n_s_per_m: float = spec(30.0, assumed=True, ge=0.0, le=1e4)
 
 
+PLANT_INTEGRATORS = ("rk4", "etdrk4")
+"""How the simulated plant is stepped (``[controller] plant_integrator``): classical RK4
+of the whole state (``rk4``), or the same RK4 with the head pressure integrated
+exponentially about its own slope dp1'/dp1 (``etdrk4``, Cox-Matthews), exact for the
+chamber's stiff laminar band of the valve edges (docs/simulation.md)."""
+
+
 @dataclass(frozen=True, slots=True)
 class ControllerParams(Params):
     """Discrete controller: DOB force control, compensation, rates, limits."""
 
     control_period_s: float = spec(5e-3, gt=0.0, le=0.1)
-    plant_step_s: float = spec(1.25e-4, gt=0.0, le=0.01)
+    plant_step_s: float = spec(1e-3, gt=0.0, le=0.01)
+    plant_integrator: str = choice(
+        "etdrk4", PLANT_INTEGRATORS,
+        doc="rk4 | etdrk4: how the simulated plant is stepped (docs/simulation.md)")
     nominal_time_constant_s: float = spec(0.0597, gt=0.0, le=10.0,
                                           doc="Tpn: calibrated, see docs/parameters.md")
     nominal_gain_n_per_v: float = spec(86.42, gt=0.0, le=1e5,

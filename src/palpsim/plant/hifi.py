@@ -43,6 +43,7 @@ from ..layout import (
     PC_CQ,
     PC_DAMP,
     PC_EPS,
+    PC_ETD,
     PC_F_OFF,
     PC_F_OFF_Z,
     PC_FC,
@@ -152,6 +153,7 @@ def plant_consts(cfg: DeviceConfig) -> np.ndarray:
     out[PC_INV_VSPAN] = 1.0 / (v.full_scale_voltage_v - v.neutral_voltage_v)
     out[PC_VMIN_DEAD] = 0.05 * max(c.dead_volume_m3 + pn.tube_volume_m3, 1e-9)
     out[PC_F_OFF] = _force_offset_n(cfg)
+    out[PC_ETD] = 1.0 if cfg.controller.plant_integrator == "etdrk4" else 0.0
     _third_axis_rows(out, me, op)
     _series_rows(out, cfg)  # below: flow gains RT Cq a and negated copies, folded
     out[PC_RQ_IN] = out[PC_RT] * out[PC_CQ] * out[PC_A_IN]
@@ -306,7 +308,7 @@ def consts_at(pc, j):
             j], pc[43, j], pc[44, j], pc[45, j], pc[46, j], pc[47, j], pc[48, j], pc[49,
             j], pc[50, j], pc[51, j], pc[52, j], pc[53, j], pc[54, j], pc[55, j], pc[56,
             j], pc[57, j], pc[58, j], pc[59, j], pc[60, j], pc[61, j], pc[62, j], pc[63,
-            j], pc[64, j], pc[65, j], pc[66, j], pc[67, j])
+            j], pc[64, j], pc[65, j], pc[66, j], pc[67, j], pc[68, j])
 
 
 @inline_kernel
@@ -339,6 +341,131 @@ def _chamber_dp1_dt_c(pc, p1, s, v, inv_vol):
     w_in = select(ps >= p1, pc[PC_RQ_IN], pc[PC_NRQ_OUT]) * open_in
     w_out = select(p1 >= pa, pc[PC_RQ_OUT], pc[PC_NRQ_IN]) * open_out
     return (w_in * g_in - w_out * g_out - pc[PC_WORK_A1] * v * p1) * inv_vol
+
+
+@inline_kernel
+def _edge_g_slopes(hi, lo, b, inv_1mb2, rl, lam_slope, inv_turb):
+    """(d/dhi, d/dlo) of :func:`_edge_g` (1/1), ``inv_turb`` = 1 / its turbulent value.
+
+    Turbulent: g = sqrt(hi^2 - t^2 / (1 - b)^2), t = max(lo - b hi, 0), so
+    dg/dlo = -t / ((1 - b)^2 g) and dg/dhi = (hi + b t / (1 - b)^2) / g (t = 0, the
+    choked flow, does not depend on lo); laminar: g = slope (hi - lo).
+    """
+    t = max(lo - b * hi, 0.0)
+    lam = lo < rl * hi
+    d_lo = select(lam, -inv_1mb2 * t * inv_turb, -lam_slope)
+    d_hi = select(lam, (hi + inv_1mb2 * t * b) * inv_turb, lam_slope)
+    return d_hi, d_lo
+
+
+@inline_kernel
+def chamber_slope_c(pc, p1, s, v, x):
+    """d(dp1/dt)/dp1 (1/s) of :func:`_chamber_dp1_dt_c` at position x, the constants as
+    a tuple ``pc``: the head chamber's own rate, the one stiff mode of the plant
+    (``-10^4`` 1/s in the laminar band of a fully open edge at the dead-volume end).
+    The exponential integrator of the kernel (``controller.plant_integrator =
+    "etdrk4"``) steps p1 exactly along it. One division."""
+    eps = pc[PC_EPS]
+    open_in = min(max(s + eps, 0.0), 1.0)
+    open_out = min(max(eps - s, 0.0), 1.0)
+    b = pc[PC_B]
+    ib2 = pc[PC_INV_1MB2]
+    rl = pc[PC_RLAM]
+    ls = pc[PC_LAM_SLOPE]
+    ps = pc[PC_PS]
+    pa = pc[PC_PATM]
+    hi_in, lo_in = max(ps, p1), min(ps, p1)
+    hi_out, lo_out = max(p1, pa), min(p1, pa)
+    t_in = max(lo_in - b * hi_in, 0.0)
+    t_out = max(lo_out - b * hi_out, 0.0)
+    # turbulent values, floored: where the laminar branch is taken they are not used,
+    # and a zero there must not turn the shared reciprocal into inf * 0
+    g_in = max(fsqrt(max(hi_in * hi_in - ib2 * t_in * t_in, 0.0)), 1.0)
+    g_out = max(fsqrt(max(hi_out * hi_out - ib2 * t_out * t_out, 0.0)), 1.0)
+    vol = _volume_m3(pc, x)
+    r = 1.0 / (g_in * g_out * vol)
+    dh_in, dl_in = _edge_g_slopes(hi_in, lo_in, b, ib2, rl, ls, g_out * vol * r)
+    dh_out, dl_out = _edge_g_slopes(hi_out, lo_out, b, ib2, rl, ls, g_in * vol * r)
+    d_in = select(ps >= p1, dl_in, dh_in)  # p1 is the supply edge's low side when filling
+    d_out = select(p1 >= pa, dh_out, dl_out)  # and the exhaust edge's high side venting
+    w_in = select(ps >= p1, pc[PC_RQ_IN], pc[PC_NRQ_OUT]) * open_in
+    w_out = select(p1 >= pa, pc[PC_RQ_OUT], pc[PC_NRQ_IN]) * open_out
+    return (w_in * d_in - w_out * d_out - pc[PC_WORK_A1] * v) * (g_in * g_out * r)
+
+
+@inline_kernel
+def chamber_slope(pc, j, p1, s, x, v):
+    """:func:`chamber_slope_c` with the constants ``pc[:, j]``."""
+    return chamber_slope_c(consts_at(pc, j), p1, s, v, x)
+
+
+def _phi_series(k: int, scale: float = 1.0) -> tuple:
+    """Taylor coefficients of phi_k(scale z) = sum_j (scale z)^j / (j + k)!, exact
+    fractions rounded once."""
+    from fractions import Fraction
+
+    return tuple(Fraction(scale) ** j / math.factorial(j + k) for j in range(ETD_SERIES_DEGREE + 1))
+
+
+ETD_SERIES_DEGREE = 12
+"""Degree of the Taylor series of the phi functions for |z| < :data:`ETD_SERIES_BELOW`
+(truncation below 1e-16 relative there)."""
+ETD_SERIES_BELOW = 0.5
+"""Below this |h lambda| the phi functions are summed as series: the closed forms
+(e^z - 1 - z - z^2/2) / z^3 ... cancel there."""
+
+
+def _etd_series() -> tuple:
+    from fractions import Fraction
+
+    p1, p2, p3 = _phi_series(1), _phi_series(2), _phi_series(3)
+    g = _phi_series(1, Fraction(1, 2))
+    f1 = [a - 3 * b + 4 * c for a, b, c in zip(p1, p2, p3)]
+    f2 = [b - 2 * c for b, c in zip(p2, p3)]
+    f3 = [-b + 4 * c for b, c in zip(p2, p3)]
+    return tuple(tuple(float(v) for v in reversed(c)) for c in (g, f1, f2, f3))
+
+
+_ETD_G, _ETD_F1, _ETD_F2, _ETD_F3 = _etd_series()  # highest power first (Horner)
+
+
+@inline_kernel
+def _horner13(c, z):
+    """c[0] z^12 + ... + c[12] (``c`` a 13-tuple, highest power first)."""
+    r = c[0]
+    r = r * z + c[1]
+    r = r * z + c[2]
+    r = r * z + c[3]
+    r = r * z + c[4]
+    r = r * z + c[5]
+    r = r * z + c[6]
+    r = r * z + c[7]
+    r = r * z + c[8]
+    r = r * z + c[9]
+    r = r * z + c[10]
+    r = r * z + c[11]
+    return r * z + c[12]
+
+
+@inline_kernel
+def etd_coefficients(z):
+    """Coefficients of one exponential RK4 step (Cox & Matthews 2002) of a mode
+    y' = lambda y + N, z = h lambda <= 0: (e^(z/2), phi1(z/2), f1, f2, f3) with
+    f1 = phi1 - 3 phi2 + 4 phi3, f2 = phi2 - 2 phi3, f3 = -phi2 + 4 phi3 at z.
+    At z = 0 they are RK4's (1, 1, 1/6, 1/6, 1/6). Series for |z| below
+    :data:`ETD_SERIES_BELOW`, closed forms above; both are computed, one is kept."""
+    e2 = math.exp(0.5 * z)
+    zc = min(z, -ETD_SERIES_BELOW)  # the closed forms, finite also where not used
+    iz = 1.0 / zc
+    p1 = (e2 * e2 - 1.0) * iz
+    p2 = (p1 - 1.0) * iz
+    p3 = (p2 - 0.5) * iz
+    small = z > -ETD_SERIES_BELOW
+    g = select(small, _horner13(_ETD_G, z), 2.0 * (e2 - 1.0) * iz)
+    f1 = select(small, _horner13(_ETD_F1, z), p1 - 3.0 * p2 + 4.0 * p3)
+    f2 = select(small, _horner13(_ETD_F2, z), p2 - 2.0 * p3)
+    f3 = select(small, _horner13(_ETD_F3, z), 4.0 * p3 - p2)
+    return e2, g, f1, f2, f3
 
 
 @inline_kernel

@@ -61,6 +61,7 @@ from ..layout import (
     PC_AF_R,
     PC_B_SIL,
     PC_B_SIL_Z,
+    PC_ETD,
     PC_F_OFF,
     PC_F_OFF_Z,
     PC_INV_FINGER_MASS,
@@ -111,7 +112,9 @@ from ..layout import (
 from ..plant.hifi import (
     axis_derivative_c,
     axis_rates_c,
+    chamber_slope_c,
     consts_at,
+    etd_coefficients,
     generation_force_n,
     sensed_contact_force_n,
     silicone_force_n,
@@ -167,15 +170,31 @@ N_B = N_PLANT_CONSTS + 17
 
 
 @inline_kernel
-def _stage(c, x, p, s_k, f_free, kh, bh, step, v0, v_prev, a_prev, q_prev):
-    """RK4 stage k >= 2 of one lane: the state at ``step`` along the previous stage's
-    rates (velocity v_prev, acceleration a_prev, dp1/dt q_prev) from the sub-step's
-    start (x, v0, p), the spool at its closed-form stage position ``s_k``.
-    Returns (v_k, a_k, q_k)."""
+def _stage(c, x, p_k, s_k, f_free, kh, bh, step, v0, v_prev, a_prev):
+    """RK4 stage k >= 2 of one lane: position and velocity at ``step`` along the
+    previous stage's rates (velocity v_prev, acceleration a_prev) from the sub-step's
+    start (x, v0), the head pressure at its stage value ``p_k`` (:func:`_etd_start`)
+    and the spool at its closed-form stage position ``s_k``. Returns (v_k, a_k, q_k)."""
     v_k = v0 + step * a_prev
-    a_k, q_k, _f = axis_rates_c(c, x + step * v_prev, v_k, p + step * q_prev, s_k, f_free,
-                                kh, bh)
+    a_k, q_k, _f = axis_rates_c(c, x + step * v_prev, v_k, p_k, s_k, f_free, kh, bh)
     return v_k, a_k, q_k
+
+
+@inline_kernel
+def _etd_start(c, x, v, p, s, h):
+    """The head pressure's exponential RK4 over a sub-step of ``h`` (Cox & Matthews
+    2002, written in increments from p0 so that p0's size cancels exactly): its slope
+    lambda = d(dp1/dt)/dp1 at the start (0 with ``plant_integrator = "rk4"``, and never
+    above 0: a growing pressure mode is left to RK4), and the step's coefficients
+    (:func:`palpsim.plant.hifi.etd_coefficients`). With lambda = 0 they are RK4's.
+
+    With the rates q_k of the stages and M_k = q_k - lambda D_k:
+    D2 = h/2 g q1, D3 = h/2 g M2, D4 = e2 D2 + h/2 g (2 M3 - q1),
+    p1 = p0 + h (f1 q1 + 2 f2 (M2 + M3) + f3 M4): the stage pressures are p0 + D_k.
+    """
+    lam = min(chamber_slope_c(c, p, s, v, x), 0.0) * c[PC_ETD]
+    e2, g, f1, f2, f3 = etd_coefficients(h * lam)
+    return lam, e2, 0.5 * h * g, h * f1, 2.0 * h * f2, h * f3
 
 
 # Longer than 60 lines on purpose: a compiled kernel whose loops over ticks, lanes
@@ -364,13 +383,13 @@ def _lane_start(blk, i, hh):
 
 
 @inline_kernel
-def _lane_end(blk, i, c, x0, v0, p0, s0, d0, af0, h6, v2, v3, v4, a1, a2, a3, a4, q1, q2, q3,
-              q4):
-    """Write a lane's state after the sub-step (RK4 weights; linear parts in closed form).
-    A function of the sub-step's start values only, so writing a lane twice is harmless."""
+def _lane_end(blk, i, c, x0, v0, p1, s0, d0, af0, h6, v2, v3, v4, a1, a2, a3, a4):
+    """Write a lane's state after the sub-step (RK4 weights; the head pressure ``p1``
+    from :func:`_etd_start`'s weights; linear parts in closed form). A function of the
+    sub-step's start values only, so writing a lane twice is harmless."""
     blk[B_X, i] = x0 + h6 * (v0 + 2.0 * (v2 + v3) + v4)
     blk[B_V, i] = v0 + h6 * (a1 + 2.0 * (a2 + a3) + a4)
-    blk[B_P1, i] = p0 + h6 * (q1 + 2.0 * (q2 + q3) + q4)
+    blk[B_P1, i] = p1
     blk[B_S, i] = c[PC_SP_SA] * s0 + c[PC_SP_SB] * d0 + blk[B_GS, i]
     blk[B_SD, i] = c[PC_SP_DA] * s0 + c[PC_SP_DB] * d0 + blk[B_GD, i]
     blk[B_AF, i] = (c[PC_AF_R] * af0 + c[PC_AF_C1] * a1 + c[PC_AF_C2] * a2
@@ -406,18 +425,30 @@ def _rk4_block(blk, substeps, h, w):
             j = i + offset
             ca, xa, va, pa, sa, da, ea, sa2, sa3, sa4, fa, dfa, ka, ba = _lane_start(blk, i, hh)
             cb, xb, vb, pb, sb, db, eb, sb2, sb3, sb4, fb, dfb, kb, bb = _lane_start(blk, j, hh)
+            la, ea2, ga, w1a, w2a, w3a = _etd_start(ca, xa, va, pa, sa, h)
+            lb, eb2, gb, w1b, w2b, w3b = _etd_start(cb, xb, vb, pb, sb, h)
             a1a, q1a, _f = axis_rates_c(ca, xa, va, pa, sa, fa + dfa * f0, ka, ba)
             a1b, q1b, _f = axis_rates_c(cb, xb, vb, pb, sb, fb + dfb * f0, kb, bb)
-            v2a, a2a, q2a = _stage(ca, xa, pa, sa2, fa + dfa * f1, ka, ba, hh, va, va, a1a, q1a)
-            v2b, a2b, q2b = _stage(cb, xb, pb, sb2, fb + dfb * f1, kb, bb, hh, vb, vb, a1b, q1b)
-            v3a, a3a, q3a = _stage(ca, xa, pa, sa3, fa + dfa * f1, ka, ba, hh, va, v2a, a2a, q2a)
-            v3b, a3b, q3b = _stage(cb, xb, pb, sb3, fb + dfb * f1, kb, bb, hh, vb, v2b, a2b, q2b)
-            v4a, a4a, q4a = _stage(ca, xa, pa, sa4, fa + dfa * f2, ka, ba, h, va, v3a, a3a, q3a)
-            v4b, a4b, q4b = _stage(cb, xb, pb, sb4, fb + dfb * f2, kb, bb, h, vb, v3b, a3b, q3b)
-            _lane_end(blk, i, ca, xa, va, pa, sa, da, ea, h6, v2a, v3a, v4a, a1a, a2a, a3a, a4a,
-                      q1a, q2a, q3a, q4a)
-            _lane_end(blk, j, cb, xb, vb, pb, sb, db, eb, h6, v2b, v3b, v4b, a1b, a2b, a3b, a4b,
-                      q1b, q2b, q3b, q4b)
+            d2a = ga * q1a
+            d2b = gb * q1b
+            v2a, a2a, q2a = _stage(ca, xa, pa + d2a, sa2, fa + dfa * f1, ka, ba, hh, va, va, a1a)
+            v2b, a2b, q2b = _stage(cb, xb, pb + d2b, sb2, fb + dfb * f1, kb, bb, hh, vb, vb, a1b)
+            m2a = q2a - la * d2a
+            m2b = q2b - lb * d2b
+            d3a = ga * m2a
+            d3b = gb * m2b
+            v3a, a3a, q3a = _stage(ca, xa, pa + d3a, sa3, fa + dfa * f1, ka, ba, hh, va, v2a, a2a)
+            v3b, a3b, q3b = _stage(cb, xb, pb + d3b, sb3, fb + dfb * f1, kb, bb, hh, vb, v2b, a2b)
+            m3a = q3a - la * d3a
+            m3b = q3b - lb * d3b
+            d4a = ea2 * d2a + ga * (2.0 * m3a - q1a)
+            d4b = eb2 * d2b + gb * (2.0 * m3b - q1b)
+            v4a, a4a, q4a = _stage(ca, xa, pa + d4a, sa4, fa + dfa * f2, ka, ba, h, va, v3a, a3a)
+            v4b, a4b, q4b = _stage(cb, xb, pb + d4b, sb4, fb + dfb * f2, kb, bb, h, vb, v3b, a3b)
+            p1a = pa + (w1a * q1a + w2a * (m2a + m3a) + w3a * (q4a - la * d4a))
+            p1b = pb + (w1b * q1b + w2b * (m2b + m3b) + w3b * (q4b - lb * d4b))
+            _lane_end(blk, i, ca, xa, va, p1a, sa, da, ea, h6, v2a, v3a, v4a, a1a, a2a, a3a, a4a)
+            _lane_end(blk, j, cb, xb, vb, p1b, sb, db, eb, h6, v2b, v3b, v4b, a1b, a2b, a3b, a4b)
 
 
 @inline_kernel
@@ -447,22 +478,28 @@ def _rk4_block_series(blk, substeps, h, w):
             c, x0, v0, p0, s0, d0, e0, s2, s3, s4, ff, dff, kh, bh = _lane_start(blk, i, hh)
             y0 = blk[B_XF, i]
             w0 = blk[B_VF, i]
+            lam, e2, g, w1, w2, w3 = _etd_start(c, x0, v0, p0, s0, h)
             a1, q1, g1 = _series_rates(c, x0, v0, p0, s0, y0, w0, ff + dff * f0, kh, bh)
             v2 = v0 + hh * a1
-            w2 = w0 + hh * g1
-            a2, q2, g2 = _series_rates(c, x0 + hh * v0, v2, p0 + hh * q1, s2, y0 + hh * w0, w2,
+            u2 = w0 + hh * g1
+            d2 = g * q1
+            a2, q2, g2 = _series_rates(c, x0 + hh * v0, v2, p0 + d2, s2, y0 + hh * w0, u2,
                                        ff + dff * f1, kh, bh)
             v3 = v0 + hh * a2
-            w3 = w0 + hh * g2
-            a3, q3, g3 = _series_rates(c, x0 + hh * v2, v3, p0 + hh * q2, s3, y0 + hh * w2, w3,
+            u3 = w0 + hh * g2
+            m2 = q2 - lam * d2
+            d3 = g * m2
+            a3, q3, g3 = _series_rates(c, x0 + hh * v2, v3, p0 + d3, s3, y0 + hh * u2, u3,
                                        ff + dff * f1, kh, bh)
             v4 = v0 + h * a3
-            w4 = w0 + h * g3
-            a4, q4, g4 = _series_rates(c, x0 + h * v3, v4, p0 + h * q3, s4, y0 + h * w3, w4,
+            u4 = w0 + h * g3
+            m3 = q3 - lam * d3
+            d4 = e2 * d2 + g * (2.0 * m3 - q1)
+            a4, q4, g4 = _series_rates(c, x0 + h * v3, v4, p0 + d4, s4, y0 + h * u3, u4,
                                        ff + dff * f2, kh, bh)
-            _lane_end(blk, i, c, x0, v0, p0, s0, d0, e0, h6, v2, v3, v4, a1, a2, a3, a4,
-                      q1, q2, q3, q4)
-            blk[B_XF, i] = y0 + h6 * (w0 + 2.0 * (w2 + w3) + w4)
+            p1 = p0 + (w1 * q1 + w2 * (m2 + m3) + w3 * (q4 - lam * d4))
+            _lane_end(blk, i, c, x0, v0, p1, s0, d0, e0, h6, v2, v3, v4, a1, a2, a3, a4)
+            blk[B_XF, i] = y0 + h6 * (w0 + 2.0 * (u2 + u3) + u4)
             blk[B_VF, i] = w0 + h6 * (g1 + 2.0 * (g2 + g3) + g4)
 
 

@@ -15,7 +15,11 @@ the imaginary one). The simulated device has these fast modes (docs/simulation.m
 
 :func:`check_plant_step` refuses a configuration whose step is outside the region for
 one of them, naming the mode and the longest step that divides the controller period
-and is stable. Simulation only: a configuration for a real rig is not checked.
+and is stable. With ``controller.plant_integrator = "etdrk4"`` the head pressure is
+stepped exponentially along its own slope (simulate.kernel._etd_start), exact for the
+chamber's mode whatever h lambda: that mode is then not checked (:func:`checked_modes`),
+the mechanical ones, the spool and the accelerometer lag still are. Simulation only: a
+configuration for a real rig is not checked.
 """
 
 from __future__ import annotations
@@ -26,6 +30,9 @@ import numpy as np
 
 from ..params import DeviceConfig, ParameterError
 from ..plant.hifi import chamber_dp1_dt, plant_consts
+
+
+CHAMBER_MODE = "chamber in the valve's laminar band"
 
 
 def rk4_stable(h: float, lam: np.ndarray) -> bool:
@@ -73,10 +80,19 @@ def fast_modes(cfg: DeviceConfig) -> list[tuple[str, np.ndarray]]:
     wn = 2.0 * math.pi * v.spool_natural_frequency_hz
     modes = mech + [
         ("valve spool", np.roots([1.0, 2.0 * v.spool_damping_ratio * wn, wn * wn])),
-        ("chamber in the valve's laminar band", _laminar_lambdas(cfg)),
+        (CHAMBER_MODE, _laminar_lambdas(cfg)),
     ]
     if cfg.sensors.accel_lag_s > 0.0:
         modes.append(("accelerometer lag", np.array([-1.0 / cfg.sensors.accel_lag_s])))
+    return modes
+
+
+def checked_modes(cfg: DeviceConfig) -> list[tuple[str, np.ndarray]]:
+    """The :func:`fast_modes` that ``cfg``'s integrator steps by RK4 (all of them with
+    ``rk4``; all but the chamber's with ``etdrk4``)."""
+    modes = fast_modes(cfg)
+    if cfg.controller.plant_integrator == "etdrk4":
+        modes = [(n, lam) for n, lam in modes if n != CHAMBER_MODE]
     return modes
 
 
@@ -90,13 +106,14 @@ def longest_stable_step_s(lam: np.ndarray, period_s: float) -> float:
 
 def check_plant_step(cfg: DeviceConfig) -> None:
     """ParameterError (one line) when ``controller.plant_step_s`` is outside RK4's
-    stability region for one of :func:`fast_modes`."""
+    stability region for one of :func:`checked_modes`."""
     h = cfg.controller.plant_step_s
-    for name, lam in fast_modes(cfg):
+    for name, lam in checked_modes(cfg):
         if not rk4_stable(h, lam):
             fastest = float(np.max(np.abs(lam)))
             ok = longest_stable_step_s(lam, cfg.controller.control_period_s)
             raise ParameterError(
                 f"controller.plant_step_s: {h:g} s is too long for the {name} "
                 f"(|lambda| = {fastest:.4g} 1/s, h |lambda| = {h * fastest:.3g}): RK4 is "
-                f"unstable there; use {ok:.4g} s or less")
+                f"unstable there; use {ok:.4g} s or less"
+                + (" or controller.plant_integrator = 'etdrk4'" if name == CHAMBER_MODE else ""))
