@@ -17,7 +17,8 @@ python bench/integrator_accuracy.py [--quick] [--candidates rk4:0.125,etdrk4:1] 
      generation-force and position error;
    - every rendering method at 1 kHz with an 8 N/mm lump;
    - the chamber's stiff mode measured: the valve held fully open, filling and
-     venting, at the preset and at the corner with the fastest chamber mode.
+     venting, at the preset and at the corner with the fastest chamber mode;
+   - the preset's simulated stiffness limit (the same bisection bracket).
    A candidate holds when all of them hold: every row within 1 %
    (:data:`palpsim.experiments.accuracy.TOLERANCE_REL`), every verdict equal, no mode
    outside RK4's region, and the held-open p1 ending within 1 Pa of the reference.
@@ -275,12 +276,34 @@ def valve_held_open(configs: list, candidates: list[Candidate], duration_s: floa
     return out
 
 
+def stiffness_limits(candidates: list[Candidate]) -> dict:
+    """The simulated stiffness limit (experiments.limit: bisection to 1/512 of the
+    grid's spacing) of the preset at each candidate and at the reference."""
+    from palpsim.experiments.accuracy import reference_config, with_plant_step
+    from palpsim.experiments.limit import simulated_stiffness_limit
+    from palpsim.params import preset
+
+    def limit(cfg):
+        r = simulated_stiffness_limit(cfg)
+        return {"limit_n_per_m": float(r.limit_n_per_m[0]),
+                "stable_n_per_m": float(r.stable_n_per_m[0]),
+                "unstable_n_per_m": float(r.unstable_n_per_m[0])}
+
+    out = {"reference": limit(reference_config(preset()))}
+    for cand in candidates:
+        out[label(cand)] = limit(with_plant_step(preset(), cand[1], cand[0]))
+        print(f"stiffness limit, {label(cand)}: {out[label(cand)]['limit_n_per_m']:.1f} N/m "
+              f"(reference {out['reference']['limit_n_per_m']:.1f})", flush=True)
+    return out
+
+
 def table(doc: dict) -> str:
     lines = ["| candidate | holds (all) | paper experiments: worst deviation (share of the "
              "metric's scale) | worst force error, stable runs (N) | worst position error, "
              "stable runs (um) | 1 kHz, 8 N/mm, every method: holds | valve held open: "
              "worst / final p1 error (Pa) | fast modes outside RK4's stability region "
-             "(preset or a corner of the assumed ranges) | study run time (s) |",
+             "(preset or a corner of the assumed ranges) | stiffness limit (N/mm; reference "
+             f"{doc['stiffness_limit']['reference']['limit_n_per_m'] / 1e3:.4g}) |",
              "|---|---|---|---|---|---|---|---|---|"]
     for name, v in doc["per_candidate"].items():
         vo = doc["valve_held_open"][name]
@@ -290,7 +313,7 @@ def table(doc: dict) -> str:
                      f"{'yes' if v.get('rendering_1khz_holds') else 'no'} | "
                      f"{vo['max_abs_error_pa']:.3g} / {vo['end_abs_error_pa']:.2g} | "
                      f"{', '.join(v.get('rk4_unstable_modes', [])) or 'none'} | "
-                     f"{v['run_s']:.1f} |")
+                     f"{doc['stiffness_limit'][name]['limit_n_per_m'] / 1e3:.4g} |")
     return "\n".join(lines)
 
 
@@ -299,7 +322,9 @@ VALVE_OPEN_END_TOLERANCE_PA = 1.0
 (the fill settles; an RK4 step outside its region oscillates about the end value)."""
 
 DEFAULT_CANDIDATES = ("rk4:0.1,rk4:0.125,rk4:0.25,rk4:0.5,rk4:1,etdrk4:0.125,etdrk4:0.5,"
-                      "etdrk4:1,etdrk4:2.5")
+                      "etdrk4:1,etdrk4:1.25,etdrk4:1.6666666666666667,etdrk4:2.5")
+"""RK4 from the former 0.1 ms up, and the exponential step up to 2.5 ms (every step that
+divides the 5 ms controller period from 1 ms on)."""
 
 
 def main() -> None:
@@ -326,14 +351,21 @@ def main() -> None:
     doc["rendering_1khz"] = rendering_1khz(cands)
     configs = corner_configs()
     doc["valve_held_open"] = valve_held_open(configs, cands)
+    doc["stiffness_limit"] = stiffness_limits(cands)
+    ref_limit = doc["stiffness_limit"]["reference"]
     for cand, r in zip(cands, doc["rendering_1khz"]):
         v = doc["per_candidate"][label(cand)]
         v["rendering_1khz_holds"] = r["holds"]
         v["rk4_unstable_modes"] = unstable_modes(configs, cand)
         v["valve_held_open_holds"] = (doc["valve_held_open"][label(cand)]["end_abs_error_pa"]
                                       <= VALVE_OPEN_END_TOLERANCE_PA)
+        lim = doc["stiffness_limit"][label(cand)]
+        # the same bracket of the bisection: the limit unchanged to its resolution
+        v["stiffness_limit_holds"] = (lim["stable_n_per_m"] == ref_limit["stable_n_per_m"]
+                                      and lim["unstable_n_per_m"]
+                                      == ref_limit["unstable_n_per_m"])
         v["holds"] = bool(v["holds"] and r["holds"] and not v["rk4_unstable_modes"]
-                          and v["valve_held_open_holds"])
+                          and v["valve_held_open_holds"] and v["stiffness_limit_holds"])
     ok = [label(c) for c in cands if doc["per_candidate"][label(c)]["holds"]]
     doc["candidates_that_hold"] = ok
     (out / "accuracy.json").write_text(json.dumps(doc, indent=1, default=str))
