@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 import palpsim.simulate.run as run_mod
 from palpsim.experiments.accuracy import with_plant_step
 from palpsim.params import ParameterError, free_platform, preset
-from palpsim.simulate.run import simulate
 from palpsim.plant.hifi import chamber_dp1_dt, chamber_slope, etd_coefficients, plant_consts
+from palpsim.simulate.run import simulate
 from palpsim.simulate.stability import (
     CHAMBER_MODE,
     _laminar_lambdas,

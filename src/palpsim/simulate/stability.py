@@ -31,7 +31,6 @@ import numpy as np
 from ..params import DeviceConfig, ParameterError
 from ..plant.hifi import chamber_dp1_dt, plant_consts
 
-
 CHAMBER_MODE = "chamber in the valve's laminar band"
 
 
