@@ -1,10 +1,13 @@
 """Study engine benchmark (issue 18's targets), as JSON:
-python bench/sweep.py [--variants 2000] [--chunk 100] [--big 100000] [--big-chunk 500]
+python bench/sweep.py [--variants 8000] [--chunk 400] [--big 100000] [--big-chunk 2000]
 
 One run, one phase after the other, nothing else should run on the machine:
 
+Chunks of 400 quick force steps take about half a second at the 1 ms plant step
+(docs/sweep.md: chunks should take half a second or more).
+
 1. ``inline_one_batch_s``: the fastest equivalent call without the engine: the same
-   2000 variants as one batch-kernel call per level in this process
+   variants as one batch-kernel call per level in this process
    (``ExperimentEvaluation`` on all variants at once).
 2. ``one_worker_s``, ``two_workers_s``: ``run_sweep`` of the spec (chunks of --chunk,
    store written chunk by chunk) on a local Dask cluster of 1, then 2 worker processes,
@@ -21,9 +24,12 @@ One run, one phase after the other, nothing else should run on the machine:
    driver (a kept chunk costs little; every second the kept ones are written).
 4. ``identical``: the 1-worker, 2-worker and inline (engine in this process) stores
    hold the same numbers, bit for bit.
-5. ``big_*``: a --big-variant sweep on 2 workers with the driver's peak resident memory
-   (``ru_maxrss`` of this process; the workers are other processes) before and after
-   (target < 1 GiB), results streamed to disk chunk by chunk.
+5. ``big_*``: a --big-variant sweep on 2 workers, results streamed to disk chunk by
+   chunk, run by a new driver process of its own (``--big-only``) once the kernels are
+   compiled and cached, so that its peak resident memory (the workers
+   are other processes) is the study's, not that of an earlier phase or of a first
+   compile (LLVM peaks at about 1.1 GiB): target < 1 GiB. The peak is VmHWM (the
+   process's own memory map; ``ru_maxrss`` would keep the parent's across exec).
 """
 
 from __future__ import annotations
@@ -62,6 +68,15 @@ high = 15.0
 
 
 def _rss_mib() -> float:
+    """This process's peak resident memory (MiB): VmHWM of /proc/self/status on Linux
+    (the new memory map's own peak: ``ru_maxrss`` keeps the parent's across exec),
+    ``ru_maxrss`` elsewhere."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -153,13 +168,35 @@ def _same(a: dict, b: dict) -> bool:
     return all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
 
 
+def _big(n: int, chunk: int) -> dict:
+    """The big study in this (new) process: its driver's peak resident memory."""
+    from palpsim.sweep.spec import parse_spec
+
+    tmp = Path(tempfile.mkdtemp(prefix="palpsim-bench-sweep-big-"))
+    try:
+        _warm()  # the kernels load from the cache (compiled by the parent)
+        before = _rss_mib()
+        r = _on_cluster(parse_spec(SPEC.format(n=n, chunk=chunk)), tmp, 2, repeat=1)
+        return {"big_variants": n, "big_chunk_size": chunk, "big_rss_before_mib": before,
+                "big_wall_s": r["wall_s"], "big_rss_after_mib": _rss_mib(),
+                "big_failed_chunks": r["run"].failed,
+                "big_store_mib": sum(f.stat().st_size for f in tmp.rglob("*")
+                                     if f.is_file()) / 2**20}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--variants", type=int, default=2000)
-    ap.add_argument("--chunk", type=int, default=100)
+    ap.add_argument("--variants", type=int, default=8000)
+    ap.add_argument("--chunk", type=int, default=400)
     ap.add_argument("--big", type=int, default=100_000)
-    ap.add_argument("--big-chunk", type=int, default=500)
+    ap.add_argument("--big-chunk", type=int, default=2000)
+    ap.add_argument("--big-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.big_only:
+        print(json.dumps(_big(args.big, args.big_chunk)))
+        return
 
     from palpsim.sweep import ExperimentEvaluation, run_all
     from palpsim.sweep.run import space_of
@@ -198,14 +235,13 @@ def main() -> None:
         a, b, c = (_arrays(d) for d in (one["dir"], two["dir"], tmp / "inline"))
         out["identical"] = bool(_same(a, b) and _same(a, c))
         if args.big:
-            big = parse_spec(SPEC.format(n=args.big, chunk=args.big_chunk))
-            out["big_rss_before_mib"] = _rss_mib()
-            r = _on_cluster(big, tmp / "big", 2, repeat=1)
-            out.update({"big_variants": args.big, "big_chunk_size": args.big_chunk,
-                        "big_wall_s": r["wall_s"], "big_rss_after_mib": _rss_mib(),
-                        "big_failed_chunks": r["run"].failed,
-                        "big_store_mib": sum(f.stat().st_size for f in
-                                             (tmp / "big").rglob("*") if f.is_file()) / 2**20})
+            import subprocess
+            import sys
+
+            child = subprocess.run([sys.executable, __file__, "--big-only", "--big",
+                                    str(args.big), "--big-chunk", str(args.big_chunk)],
+                                   check=True, capture_output=True, text=True)
+            out.update(json.loads(child.stdout.strip().splitlines()[-1]))
         out["targets"] = {
             "speed_up >= 1.8": out["speed_up"] >= 1.8,
             "overhead_per_chunk_pct <= 5": out["overhead_per_chunk_pct"] <= 5.0,
