@@ -21,7 +21,8 @@ python bench/integrator_accuracy.py [--quick] [--candidates rk4:0.125,etdrk4:1] 
    - the preset's simulated stiffness limit (the same bisection bracket).
    A candidate holds when all of them hold: every row within 1 %
    (:data:`palpsim.experiments.accuracy.TOLERANCE_REL`), every verdict equal, no mode
-   outside RK4's region, and the held-open p1 ending within 1 Pa of the reference.
+   outside RK4's region, the held-open p1 ending within 1 Pa of the reference, and the
+   stiffness limit in the reference's bisection bracket.
 """
 
 from __future__ import annotations

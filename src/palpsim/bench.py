@@ -1,7 +1,7 @@
 """``palpsim bench``: speed of the simulation kernels (a benchmark, not a test).
 
 Measured in one run:
-- the 2-axis high-fidelity closed loop (RK4 at plant_step_s, controller at
+- the 2-axis high-fidelity closed loop (plant_integrator at plant_step_s, controller at
   control_period_s): real-time factor of one run, and variant-seconds per
   wall second of a batch (the kernel is single-threaded: per core). Each is
   timed twice: the closed loop itself (``ClosedLoopRun.advance``: controller,

@@ -90,14 +90,17 @@ def _textbook_rhs(cfg, silicone=None):
     return rhs
 
 
+@pytest.mark.parametrize("integrator", ["rk4", "etdrk4"])
 @pytest.mark.parametrize("friction, contact", [(True, "rigid"), (False, "rigid"),
                                                (True, "silicone")])
-def test_compiled_plant_follows_solve_ivp_over_a_chirp_with_a_moving_hand(friction, contact):
-    # the model against the textbook at the former 0.1 ms step, where RK4's own error is
+def test_compiled_plant_follows_solve_ivp_over_a_chirp_with_a_moving_hand(friction, contact,
+                                                                          integrator):
+    # the model against the textbook at 0.1 ms, where either integrator's own error is
     # far below these bounds (the default step's error is the accuracy study's subject,
-    # tests/simulate/test_integration_guard.py)
+    # tests/simulate/test_integration_guard.py); both kernel paths (rigid, in series)
     cfg = preset()
-    cfg = cfg.replace(controller=cfg.controller.replace(plant_step_s=1e-4))
+    cfg = cfg.replace(controller=cfg.controller.replace(plant_step_s=1e-4,
+                                                        plant_integrator=integrator))
     silicone = None
     if contact == "silicone":  # the breast model in series, its stiffness from plant.silicone
         cfg = in_series(cfg)

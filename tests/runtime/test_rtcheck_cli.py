@@ -11,6 +11,7 @@ from palpsim.device.sim import SimDevice
 from palpsim.device.virtual_rig import RigServer
 from palpsim.params import ParameterError, preset
 from palpsim.recording import load_recording
+from palpsim.runtime.rtcheck import config_for_rate
 
 KEYS = ("p99_period_error_us", "p99_lateness_us", "missed_slots", "controller_step_us",
         "p50_period_error_us", "max_period_error_us", "p50_lateness_us", "max_lateness_us",
@@ -22,6 +23,20 @@ def test_rt_check_reports_every_key():
     assert all(k in res for k in KEYS)
     assert res["ticks"] + res["missed_slots"] == 100
     assert res["stop_reason"] == "completed" and res["fault"] is None
+
+
+@pytest.mark.parametrize("rate_hz", [200, 400, 500, 700, 1000, 1500, 3000])
+def test_a_rate_never_gets_a_plant_step_longer_than_the_configured_one(rate_hz):
+    """The accuracy study validated the configured step (docs/simulation.md), not a
+    coarser one: at 400 Hz rounding would give 2 steps of 1.25 ms, which it rejects."""
+    cfg = preset()
+    c = config_for_rate(cfg, rate_hz).controller
+    assert c.control_period_s == pytest.approx(1.0 / rate_hz)
+    assert c.plant_step_s <= cfg.controller.plant_step_s * (1 + 1e-12)
+    assert c.substeps * c.plant_step_s == pytest.approx(c.control_period_s)
+    # and the longest such step: one sub-step fewer would be too long
+    if c.substeps > 1:
+        assert c.control_period_s / (c.substeps - 1) > cfg.controller.plant_step_s
 
 
 def test_rt_check_rejects_bad_rate():

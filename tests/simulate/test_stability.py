@@ -89,6 +89,47 @@ def test_rk4_fails_in_the_laminar_band_where_the_exponential_step_is_exact(
     assert abs(bad[-1] - ref[-1]) > 100.0
 
 
+def _branch_points():
+    cfg = preset()
+    vp, pn = cfg.valve, cfg.pneumatic
+    ps, pa, rl, b = (pn.supply_pressure_pa, pn.atmospheric_pressure_pa,
+                     vp.laminar_pressure_ratio, vp.critical_pressure_ratio)
+    # forward and reverse flow through the supply edge (p1 below / above ps) and the
+    # exhaust edge (p1 above / below pa): laminar and choked boundaries
+    return ps, pa, rl, [ps, pa, ps * rl, ps / rl, ps * b, pa / rl, pa * rl, pa / b]
+
+
+_PS, _PA, _RL, _KINKS = _branch_points()
+
+
+def _slope_and_difference(p, s, x, v):
+    cfg = preset()
+    pc = plant_consts(cfg)[:, None]
+    dp = 1e-3
+    num = (chamber_dp1_dt(pc, 0, p + dp, s, x, v) - chamber_dp1_dt(pc, 0, p - dp, s, x, v)) \
+        / (2.0 * dp)
+    return chamber_slope(pc, 0, p, s, x, v), num
+
+
+@pytest.mark.parametrize("p, s", [
+    (0.5 * (_PS * _RL + _PS), 1.0),    # filling, the supply edge's laminar band
+    (0.5 * (_PS + _PS / _RL), 1.0),    # reverse: p1 above the supply, laminar
+    (0.5 * (_PA / _RL + _PA), -1.0),   # venting, the exhaust edge's laminar band
+    (0.5 * (_PA * _RL + _PA), -1.0),   # reverse: p1 below atmosphere, laminar
+    (0.3e6, 1.0), (0.3e6, -1.0),       # turbulent on each edge
+    (1.5e5, -1.0),                     # venting, choked (p1 above pa / b)
+    (2.0e5, 0.0),                      # both edges partly open (the underlap)
+], ids=["fill-laminar", "reverse-supply-laminar", "vent-laminar",
+        "reverse-exhaust-laminar", "fill-turbulent", "vent-turbulent", "vent-choked",
+        "null"])
+def test_the_chambers_slope_on_every_branch(p, s):
+    """Each branch of both edges, laminar ones included (narrow bands a random draw
+    rarely hits), against a central difference of the model's own equation."""
+    got, num = _slope_and_difference(p, s, -0.004, 0.05)
+    assert got == pytest.approx(num, rel=1e-5, abs=1e-3)
+    assert got < 0.0
+
+
 @settings(max_examples=200, deadline=None)
 @given(p=st.floats(0.9e5, 5.2e5), s=st.floats(-1.0, 1.0), x=st.floats(-0.01, 0.01),
        v=st.floats(-0.2, 0.2))
@@ -96,17 +137,8 @@ def test_the_chambers_slope_is_the_derivative_of_its_rate(p, s, x, v):
     """hifi.chamber_slope (the exponential step's lambda) against a central difference
     of hifi.chamber_dp1_dt, the model's own equation, away from the branch points
     (the two edges' laminar and choked boundaries and p1 = supply or atmosphere)."""
-    cfg = preset()
-    pc = plant_consts(cfg)[:, None]
-    vp = cfg.valve
-    ps, pa = cfg.pneumatic.supply_pressure_pa, cfg.pneumatic.atmospheric_pressure_pa
-    dp = 1e-3
-    kinks = [ps, pa, ps * vp.laminar_pressure_ratio, pa / vp.laminar_pressure_ratio,
-             ps * vp.critical_pressure_ratio, pa / vp.critical_pressure_ratio]
-    assume(all(abs(p - k) > 10.0 * dp for k in kinks))
-    num = (chamber_dp1_dt(pc, 0, p + dp, s, x, v) - chamber_dp1_dt(pc, 0, p - dp, s, x, v)) \
-        / (2.0 * dp)
-    got = chamber_slope(pc, 0, p, s, x, v)
+    assume(all(abs(p - k) > 1e-2 for k in _KINKS))
+    got, num = _slope_and_difference(p, s, x, v)
     assert got == pytest.approx(num, rel=1e-5, abs=1e-3)
 
 

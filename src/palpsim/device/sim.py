@@ -125,7 +125,7 @@ class SimDevice:
         n = self.n_axes
         from ..simulate.stability import check_plant_step
 
-        check_plant_step(config)  # RK4 stable for every fast mode of the plant
+        check_plant_step(config)  # RK4 stable for every mode it steps (simulate.stability)
         self._pc = plant_consts(config)[:, None]
         self._pc_axes = axis_plant_consts(self._pc, n)
         self._sc = sensor_consts(config)[:, None]

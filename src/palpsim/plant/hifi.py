@@ -352,9 +352,9 @@ def _edge_g_slopes(hi, lo, b, inv_1mb2, rl, lam_slope, inv_turb):
     choked flow, does not depend on lo); laminar: g = slope (hi - lo).
     """
     t = max(lo - b * hi, 0.0)
-    lam = lo < rl * hi
-    d_lo = select(lam, -inv_1mb2 * t * inv_turb, -lam_slope)
-    d_hi = select(lam, (hi + inv_1mb2 * t * b) * inv_turb, lam_slope)
+    turbulent = lo < rl * hi
+    d_lo = select(turbulent, -inv_1mb2 * t * inv_turb, -lam_slope)
+    d_hi = select(turbulent, (hi + inv_1mb2 * t * b) * inv_turb, lam_slope)
     return d_hi, d_lo
 
 
@@ -409,7 +409,7 @@ def _phi_series(k: int, scale: float = 1.0) -> tuple:
 
 ETD_SERIES_DEGREE = 12
 """Degree of the Taylor series of the phi functions for |z| < :data:`ETD_SERIES_BELOW`
-(truncation below 1e-16 relative there)."""
+(truncation about 1e-14 relative at the switch, far less below it)."""
 ETD_SERIES_BELOW = 0.5
 """Below this |h lambda| the phi functions are summed as series: the closed forms
 (e^z - 1 - z - z^2/2) / z^3 ... cancel there."""

@@ -9,6 +9,7 @@ timing statistics with the names of the three parts that ran.
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -29,12 +30,14 @@ __all__ = ["BLOCKING_NOT_CHECKED", "check_duration", "config_for_rate", "parts_n
 
 
 def config_for_rate(config: DeviceConfig, rate_hz: float) -> DeviceConfig:
-    """``config`` with ``control_period_s = 1/rate_hz`` (plant step adjusted to divide it)."""
+    """``config`` with ``control_period_s = 1/rate_hz`` and the plant step the longest that
+    divides it and is no longer than ``config``'s (the accuracy study validated that
+    step, not a coarser one: docs/simulation.md)."""
     if not (isinstance(rate_hz, (int, float)) and 0.0 < rate_hz <= 20_000.0):
         raise ParameterError(f"rate_hz: {rate_hz!r} is out of range, allowed > 0 and <= 20000")
     period = 1.0 / rate_hz
     c = config.controller
-    sub = max(1, round(period / c.plant_step_s))
+    sub = max(1, math.ceil(period / c.plant_step_s - 1e-9))
     return config.replace(controller=c.replace(control_period_s=period,
                                                plant_step_s=period / sub))
 

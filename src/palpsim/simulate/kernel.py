@@ -1,5 +1,6 @@
 """The closed-loop simulation kernel: controller ticks with zero-order hold,
-fixed-step RK4 plant sub-steps in between, a batch dimension innermost.
+fixed-step plant sub-steps in between (RK4, the head pressure exponential with
+``controller.plant_integrator = "etdrk4"``), a batch dimension innermost.
 
 Layout (Drake/MuJoCo style: a fixed model, a mutable state, a free function):
 
@@ -400,9 +401,10 @@ def _lane_end(blk, i, c, x0, v0, p1, s0, d0, af0, h6, v2, v3, v4, a1, a2, a3, a4
 def _rk4_block(blk, substeps, h, w):
     """``substeps`` RK4 steps of the ``w`` lanes held in ``blk`` (see ``B_*`` rows).
 
-    Classical RK4 of the whole axis state. The nonlinear part (position,
-    velocity, head pressure) is evaluated stage by stage; the spool and the
-    accelerometer lag are linear, so their stage values and update are the same
+    Classical RK4 of the axis state, the head pressure by exponential RK4 along its own
+    slope (:func:`_etd_start`; RK4 itself with ``plant_integrator = "rk4"``). The
+    nonlinear part (position, velocity, head pressure) is evaluated stage by stage;
+    the spool and the accelerometer lag are linear, so their stage values and update are the same
     RK4 written in closed form (plant.hifi.rk4_linear_coefficients).
 
     A batch block interleaves lanes i and i + w/2 stage by stage: two independent

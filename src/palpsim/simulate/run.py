@@ -142,7 +142,7 @@ class ClosedLoopRun:
         from .stability import check_plant_step
 
         for c in {id(c): c for c in cfgs}.values():
-            check_plant_step(c)  # RK4 stable for every fast mode (simulate.stability)
+            check_plant_step(c)  # RK4 stable for every mode it steps (simulate.stability)
         self.cfg = base
         self.operator = operator if operator is not None else Hold()
         self.tissue = tissue
