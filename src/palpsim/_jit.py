@@ -2,8 +2,12 @@
 
 fastmath without 'nnan'/'ninf': the kernel relies on NaN meaning "no voltage
 override" and on NaN checks in the safety path, which full fastmath would
-silently delete. error_model='numpy' removes Python's division-by-zero checks
-from the hot loop (they block vectorisation). ``cache=True`` keeps the CLI's
+silently delete. Without 'reassoc' either: reassociation is decided per compiled
+instance, so the same variant came out a last bit apart in a batch's block and in a
+single device's block, and a study cut into chunks no longer equalled one batch
+(tests/sweep/test_engine.py); without it a variant's numbers do not depend on its
+block (docs/simulation.md gives the cost). error_model='numpy' removes Python's
+division-by-zero checks from the hot loop (they block vectorisation). ``cache=True`` keeps the CLI's
 cold start to the cost of loading cached machine code.
 """
 
@@ -11,7 +15,7 @@ from functools import partial
 
 from numba import njit
 
-FASTMATH = frozenset({"nsz", "arcp", "contract", "afn", "reassoc"})
+FASTMATH = frozenset({"nsz", "arcp", "contract", "afn"})
 
 kernel = partial(njit, fastmath=set(FASTMATH), cache=True, error_model="numpy")
 inline_kernel = partial(njit, inline="always", fastmath=set(FASTMATH), cache=True,

@@ -122,8 +122,7 @@ def plant_consts(cfg: DeviceConfig) -> np.ndarray:
     out[PC_HALF_STROKE] = c.stroke_m / 2.0
     out[PC_V0] = c.dead_volume_m3 + pn.tube_volume_m3
     out[PC_RT] = pn.gas_constant_j_per_kg_k * pn.gas_temperature_k
-    out[PC_PS] = pn.supply_pressure_pa
-    out[PC_P2] = pn.rod_pressure_pa
+    out[PC_PS], out[PC_P2] = pn.supply_pressure_pa, pn.rod_pressure_pa
     out[PC_PATM] = pn.atmospheric_pressure_pa
     # ISO 6358: mdot = C rho0 pu sqrt(T0/Tu) phi(r)
     out[PC_CQ] = (v.sonic_conductance_m3_per_s_pa * v.reference_density_kg_per_m3

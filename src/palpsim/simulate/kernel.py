@@ -163,11 +163,13 @@ _W_SMALL = 4  # lanes per block of a single device (one vector; padding lanes id
 # the spool command; the operator force at x = v = 0 at the tick's start and its
 # change over the tick; finger stiffness and damping; the spool command's terms
 # in the closed-form RK4 of the spool (see plant.hifi.rk4_linear_coefficients); the
-# fingertip's position and velocity (the silicone breast model in series only).
+# fingertip's position and velocity (the silicone breast model in series only); the
+# head pressure's exponential step over the current sub-step (:func:`_etd_pass`).
 (B_X, B_V, B_P1, B_S, B_SD, B_AF, B_SCMD, B_F0, B_DF, B_KH, B_BH, B_G3, B_G4, B_GS,
- B_GD, B_XF, B_VF) = range(N_PLANT_CONSTS, N_PLANT_CONSTS + 17)
+ B_GD, B_XF, B_VF, B_LAM, B_E2, B_GH, B_W1, B_W2, B_W3) = range(N_PLANT_CONSTS,
+                                                            N_PLANT_CONSTS + 23)
 B_PC = 0
-N_B = N_PLANT_CONSTS + 17
+N_B = N_PLANT_CONSTS + 23
 
 
 @inline_kernel
@@ -196,6 +198,30 @@ def _etd_start(c, x, v, p, s, h):
     lam = min(chamber_slope_c(c, p, s, v, x), 0.0) * c[PC_ETD]
     e2, g, f1, f2, f3 = etd_coefficients(h * lam)
     return lam, e2, 0.5 * h * g, h * f1, 2.0 * h * f2, h * f3
+
+
+@inline_kernel
+def _etd_pass(blk, h, w):
+    """:func:`_etd_start` of every lane at the sub-step's start, into the ``B_LAM`` ..
+    ``B_W3`` rows: a loop of its own, one lane after the other, because it calls
+    ``exp``; the stage loop that follows is then arithmetic only, vectorised the same
+    way in a batch block and in a single device's block (so a variant's numbers do
+    not depend on the block it runs in: chunked studies equal one batch, bit for bit)."""
+    for i in range(w):
+        lam, e2, g, w1, w2, w3 = _etd_start(consts_at(blk, i), blk[B_X, i], blk[B_V, i],
+                                            blk[B_P1, i], blk[B_S, i], h)
+        blk[B_LAM, i] = lam
+        blk[B_E2, i] = e2
+        blk[B_GH, i] = g
+        blk[B_W1, i] = w1
+        blk[B_W2, i] = w2
+        blk[B_W3, i] = w3
+
+
+@inline_kernel
+def _etd_of(blk, i):
+    return (blk[B_LAM, i], blk[B_E2, i], blk[B_GH, i], blk[B_W1, i], blk[B_W2, i],
+            blk[B_W3, i])
 
 
 # Longer than 60 lines on purpose: a compiled kernel whose loops over ticks, lanes
@@ -423,12 +449,13 @@ def _rk4_block(blk, substeps, h, w):
         f0 = sub * inv_sub
         f1 = (sub + 0.5) * inv_sub
         f2 = (sub + 1.0) * inv_sub
+        _etd_pass(blk, h, w)
         for i in range(half):
             j = i + offset
             ca, xa, va, pa, sa, da, ea, sa2, sa3, sa4, fa, dfa, ka, ba = _lane_start(blk, i, hh)
             cb, xb, vb, pb, sb, db, eb, sb2, sb3, sb4, fb, dfb, kb, bb = _lane_start(blk, j, hh)
-            la, ea2, ga, w1a, w2a, w3a = _etd_start(ca, xa, va, pa, sa, h)
-            lb, eb2, gb, w1b, w2b, w3b = _etd_start(cb, xb, vb, pb, sb, h)
+            la, ea2, ga, w1a, w2a, w3a = _etd_of(blk, i)
+            lb, eb2, gb, w1b, w2b, w3b = _etd_of(blk, j)
             a1a, q1a, _f = axis_rates_c(ca, xa, va, pa, sa, fa + dfa * f0, ka, ba)
             a1b, q1b, _f = axis_rates_c(cb, xb, vb, pb, sb, fb + dfb * f0, kb, bb)
             d2a = ga * q1a
@@ -476,11 +503,12 @@ def _rk4_block_series(blk, substeps, h, w):
         f0 = sub * inv_sub
         f1 = (sub + 0.5) * inv_sub
         f2 = (sub + 1.0) * inv_sub
+        _etd_pass(blk, h, w)
         for i in range(w):
             c, x0, v0, p0, s0, d0, e0, s2, s3, s4, ff, dff, kh, bh = _lane_start(blk, i, hh)
             y0 = blk[B_XF, i]
             w0 = blk[B_VF, i]
-            lam, e2, g, w1, w2, w3 = _etd_start(c, x0, v0, p0, s0, h)
+            lam, e2, g, w1, w2, w3 = _etd_of(blk, i)
             a1, q1, g1 = _series_rates(c, x0, v0, p0, s0, y0, w0, ff + dff * f0, kh, bh)
             v2 = v0 + hh * a1
             u2 = w0 + hh * g1
