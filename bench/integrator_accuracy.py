@@ -18,7 +18,9 @@ python bench/integrator_accuracy.py [--quick] [--candidates rk4:0.125,etdrk4:1] 
    - every rendering method at 1 kHz with an 8 N/mm lump;
    - the chamber's stiff mode measured: the valve held fully open, filling and
      venting, at the preset and at the corner with the fastest chamber mode;
-   - the preset's simulated stiffness limit (the same bisection bracket).
+   - the preset's simulated stiffness limit (the same bisection bracket);
+   - reported only: the silicone breast model in series and the 3-axis device on a
+     force step.
    A candidate holds when all of them hold: every row within 1 %
    (:data:`palpsim.experiments.accuracy.TOLERANCE_REL`), every verdict equal, no mode
    outside RK4's region, the held-open p1 ending within 1 Pa of the reference, and the
@@ -298,6 +300,38 @@ def stiffness_limits(candidates: list[Candidate]) -> dict:
     return out
 
 
+def other_devices(candidates: list[Candidate]) -> dict:
+    """Reported, not a criterion: the silicone breast model in series and the 3-axis
+    device (neither is in the paper's experiments) following a force step (1 N at 0.2 s,
+    3 N at 1 s, 2 s) on every axis: the worst generation-force and position difference
+    against the reference."""
+    from palpsim.experiments.accuracy import reference_config, with_plant_step
+    from palpsim.params import in_series, preset, three_axis
+    from palpsim.simulate.run import simulate
+
+    def run(cfg):
+        def fr(t):
+            f = np.where(np.asarray(t) >= 0.2, 1.0, 0.0) + np.where(np.asarray(t) >= 1.0,
+                                                                      2.0, 0.0)
+            return np.repeat(f[:, None], cfg.n_axes, axis=1)
+        rec = simulate(cfg, 2.0, force_reference=fr, settle_s=0.0)
+        return np.asarray(rec["generation_force_n"]), np.asarray(rec["position_m"])
+
+    out = {}
+    for name, cfg in (("silicone in series", in_series(preset())),
+                      ("3 axes", three_axis(preset()))):
+        fr, xr = run(reference_config(cfg))
+        for cand in candidates:
+            f, x = run(with_plant_step(cfg, cand[1], cand[0]))
+            out.setdefault(label(cand), {})[name] = {
+                "max_force_error_n": float(np.max(np.abs(f - fr))),
+                "max_position_error_m": float(np.max(np.abs(x - xr)))}
+            print(f"{name}, {label(cand)}: force {out[label(cand)][name]['max_force_error_n']:.2e}"
+                  f" N, position {out[label(cand)][name]['max_position_error_m'] * 1e6:.3g} um",
+                  flush=True)
+    return out
+
+
 def table(doc: dict) -> str:
     lines = ["| candidate | holds (all) | paper experiments: worst deviation (share of the "
              "metric's scale) | worst force error, stable runs (N) | worst position error, "
@@ -353,6 +387,7 @@ def main() -> None:
     configs = corner_configs()
     doc["valve_held_open"] = valve_held_open(configs, cands)
     doc["stiffness_limit"] = stiffness_limits(cands)
+    doc["other_devices"] = other_devices(cands)
     ref_limit = doc["stiffness_limit"]["reference"]
     for cand, r in zip(cands, doc["rendering_1khz"]):
         v = doc["per_candidate"][label(cand)]
