@@ -2,9 +2,10 @@
 
     python bench/kernel_speed.py [--single-s 20] [--batch 1000] [--batch-s 1]
 
-The same measurements as ``palpsim bench`` (palpsim.bench), without
-the python-control comparison: the closed loop alone (inputs and noise
-prepared) and end to end (``simulate`` / ``simulate_batch``).
+Like the closed-loop keys of ``palpsim bench`` (palpsim.bench), with fewer trials and
+identical variants, and without the python-control comparison, the accuracy and the
+cold start: the closed loop alone (inputs and noise prepared) and end to end
+(``simulate`` / ``simulate_batch``).
 """
 
 from __future__ import annotations

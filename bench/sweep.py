@@ -6,9 +6,11 @@ One run, one phase after the other, nothing else should run on the machine:
 Chunks of 400 quick force steps take about half a second at the 1 ms plant step
 (docs/sweep.md: chunks should take half a second or more).
 
-1. ``inline_one_batch_s``: the fastest equivalent call without the engine: the same
-   variants as one batch-kernel call per level in this process
-   (``ExperimentEvaluation`` on all variants at once).
+1. The equivalent calls without the engine, in this process: ``inline_one_batch_s``,
+   all variants as one batch-kernel call per level (``ExperimentEvaluation`` on all
+   variants at once), and ``inline_batches_s``, a plain loop of batch calls of
+   --chunk variants (no engine, no store). ``fastest_alternative_s`` is the faster of
+   the two (one batch of 8000 no longer fits the caches).
 2. ``one_worker_s``, ``two_workers_s``: ``run_sweep`` of the spec (chunks of --chunk,
    store written chunk by chunk) on a local Dask cluster of 1, then 2 worker processes,
    started and warmed first (each worker has loaded the compiled kernels), so the time
@@ -28,7 +30,8 @@ Chunks of 400 quick force steps take about half a second at the 1 ms plant step
    chunk, run by a new driver process of its own (``--big-only``) once the kernels are
    compiled and cached, so that its peak resident memory (the workers
    are other processes) is the study's, not that of an earlier phase or of a first
-   compile (LLVM peaks at about 1.1 GiB): target < 1 GiB. The peak is VmHWM (the
+   compile (1.1 GiB in the benchmark's own process right after a first compile):
+   target < 1 GiB. The peak is VmHWM (the
    process's own memory map; ``ru_maxrss`` would keep the parent's across exec).
 """
 
@@ -211,6 +214,12 @@ def main() -> None:
         t0 = time.perf_counter()
         run_all(space_of(spec), ExperimentEvaluation("force_step", True), x)
         out["inline_one_batch_s"] = time.perf_counter() - t0
+        space, ev = space_of(spec), ExperimentEvaluation("force_step", True)
+        t0 = time.perf_counter()
+        for i0 in range(0, len(x), args.chunk):
+            ev(space.configs(x[i0:i0 + args.chunk]), i0, space.seed)
+        out["inline_batches_s"] = time.perf_counter() - t0
+        out["fastest_alternative_s"] = min(out["inline_one_batch_s"], out["inline_batches_s"])
         from palpsim.sweep import Engine
 
         out["inline_engine_s"], _ = _timed_study(spec, tmp / "inline", Engine())
@@ -223,7 +232,8 @@ def main() -> None:
                     "cluster_start_s": two["cluster_start_s"],
                     "driver_cpu_s_two_workers": two["driver_cpu_s"],
                     "speed_up": one["wall_s"] / two["wall_s"],
-                    "speed_up_vs_inline_one_batch": out["inline_one_batch_s"] / two["wall_s"]})
+                    "speed_up_vs_fastest_alternative": out["fastest_alternative_s"]
+                    / two["wall_s"]})
         b2 = _busy(two["stream"])
         per_chunk = b2["busy_s"] / b2["n"]
         over = (two["wall_s"] * 2 - b2["busy_s"]) / b2["n"]
