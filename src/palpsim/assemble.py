@@ -23,7 +23,13 @@ from .device.safety import SafetyLimits, SafetySupervisor
 from .device.sim import SimDevice
 from .params import DeviceConfig, ParameterError, free_platform, preset
 from .params.rig import RigConfig
-from .runtime.rtcheck import check_duration, config_for_rate, parts_named, run_system
+from .runtime.rtcheck import (
+    SLEEP_SPIN_S,
+    check_duration,
+    config_for_rate,
+    parts_named,
+    run_system,
+)
 
 __all__ = ["BACKENDS", "System", "backend_system", "build_system", "free_platform",
            "open_device", "rt_check", "run_backend", "sim_system", "STALL_TIMEOUT_S"]
@@ -116,7 +122,7 @@ def backend_system(backend: str, config: DeviceConfig, *, port: str | None = Non
 
 def rt_check(rate_hz: float, duration_s: float, config: DeviceConfig | None = None, *,
              realtime: bool = True, record: str | Path | None = None,
-             tissue: Any = None) -> dict:
+             tissue: Any = None, spin_s: float = SLEEP_SPIN_S) -> dict:
     """Run the control loop at ``rate_hz`` for ``duration_s`` and report its timing.
 
     The real controller against the simulated device, the safety supervisor
@@ -129,7 +135,8 @@ def rt_check(rate_hz: float, duration_s: float, config: DeviceConfig | None = No
     cfg = config_for_rate(config if config is not None else preset(), rate_hz)
     s = sim_system(cfg, tissue=tissue)
     return run_system(cfg, s.device, s.controller, s.supervisor, duration_s, record,
-                      realtime=realtime, max_lateness_s=None, handle_signals=True)
+                      realtime=realtime, max_lateness_s=None, handle_signals=True,
+                      spin_s=spin_s)
 
 
 STALL_TIMEOUT_S = 1.0
@@ -141,7 +148,7 @@ def run_backend(backend: str, duration_s: float, config: DeviceConfig | None = N
                 port: str | None = None, record: str | Path | None = None,
                 realtime: bool = True, stall_timeout_s: float | None = STALL_TIMEOUT_S,
                 on_stall=None, rig: RigConfig | None = None, tissue: Any = None,
-                reply_timeout_s: float | None = None) -> dict:
+                reply_timeout_s: float | None = None, spin_s: float = SLEEP_SPIN_S) -> dict:
     """The real-time loop (real controller, supervisor) against a backend; returns the summary.
 
     Faults (device errors, watchdog, supervisor, a stalled device) end the run in the
@@ -155,6 +162,6 @@ def run_backend(backend: str, duration_s: float, config: DeviceConfig | None = N
                        tissue=tissue)
     out = run_system(cfg, s.device, s.controller, s.supervisor, duration_s, record,
                      realtime=realtime, handle_signals=True, stall_timeout_s=stall_timeout_s,
-                     on_stall=on_stall)
+                     on_stall=on_stall, spin_s=spin_s)
     out["backend"] = backend
     return out

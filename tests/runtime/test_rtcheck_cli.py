@@ -39,6 +39,28 @@ def test_a_rate_never_gets_a_plant_step_longer_than_the_configured_one(rate_hz):
         assert c.control_period_s / (c.substeps - 1) > cfg.controller.plant_step_s
 
 
+def test_the_wait_before_each_deadline_is_reported_and_a_whole_period_never_sleeps(
+        monkeypatch):
+    """``spin_s``: the default sleeps, then spins 300 us; the period or more never calls
+    time.sleep (the clock's own logic, counted here), and the summary says which ran."""
+    import time as _time
+
+    res = rt_check(500, 0.1, realtime=False)
+    assert res["spin_us"] == pytest.approx(300.0)
+    assert any("sleeping, then spinning the last 300 us" in n for n in res["notes"])
+    sleeps = []
+    real_sleep = _time.sleep
+    monkeypatch.setattr(_time, "sleep", lambda s: (sleeps.append(s), real_sleep(s)))
+    res = rt_check(500, 0.1, realtime=False, spin_s=1.0)
+    assert res["spin_us"] == pytest.approx(2000.0)  # at most the period
+    assert any("spinning the whole period" in n for n in res["notes"])
+    assert res["ticks"] + res["missed_slots"] == 50
+    assert not [s for s in sleeps if s > 0.0]  # (the loop's own waits; setup never sleeps)
+    for bad in (-1e-6, 2.0, True, "auto"):
+        with pytest.raises(ParameterError, match="spin_s"):
+            rt_check(500, 0.1, realtime=False, spin_s=bad)
+
+
 def test_rt_check_rejects_bad_rate():
     with pytest.raises(ParameterError):
         rt_check(-5, 1.0)
@@ -84,3 +106,6 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys):
                  "--duration", "0.1"]) == 2
     err = capsys.readouterr().err
     assert "cannot open" in err and "Traceback" not in err
+    for cmd in (["rt-check"], ["run", "--backend", "sim"]):
+        assert main([*cmd, "--duration", "0.1", "--spin-us", "-5"]) == 2
+        assert "--spin-us: -5 is out of range" in capsys.readouterr().err

@@ -160,6 +160,15 @@ def backend_of(args: argparse.Namespace) -> dict:
             "reply_timeout_s": args.reply_timeout}
 
 
+def add_spin_argument(p: argparse.ArgumentParser) -> None:
+    """``--spin-us US``: how long the loop busy-waits before each deadline."""
+    p.add_argument("--spin-us", type=bounded(0.0, 1e6), default=300.0, metavar="US",
+                   help="busy-wait before each deadline (default 300 us; the loop sleeps "
+                        "the rest of the period). The period or more: the loop never "
+                        "sleeps and its core stays busy; on a core of its own that keeps "
+                        "the caches warm (docs/runtime.md)")
+
+
 def add_case_argument(p: argparse.ArgumentParser, default_text: str) -> None:
     p.add_argument("--case", metavar="FILE", default=None,
                    help=f"tissue case TOML to render ({default_text})")

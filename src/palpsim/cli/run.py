@@ -18,6 +18,7 @@ from ._common import (
     add_case_argument,
     add_config_argument,
     add_rendering_argument,
+    add_spin_argument,
     backend_of,
     bounded,
     checked_case,
@@ -76,7 +77,8 @@ def cmd_rt_check(args) -> int:
     cfg = config_of(args)
     # the guard of the rate rt-check runs at
     tissue = checked_case(args.case, config_for_rate(cfg, args.rate))
-    res = rt_check(args.rate, args.duration, cfg, record=args.record, tissue=tissue)
+    res = rt_check(args.rate, args.duration, cfg, record=args.record, tissue=tissue,
+                   spin_s=args.spin_us * 1e-6)
     res["rendering_method"], res["case"] = cfg.rendering.method, args.case
     _print_summary(res, args.json)
     return exit_code(res)
@@ -148,7 +150,8 @@ def cmd_run(args) -> int:
     tissue = checked_case(args.case, cfg)
     try:
         res = run_backend(args.backend, args.duration, cfg, record=args.record,
-                          on_stall=end_stalled, tissue=tissue, **backend_of(args))
+                          on_stall=end_stalled, tissue=tissue, spin_s=args.spin_us * 1e-6,
+                          **backend_of(args))
     except DeviceError as exc:
         raise ParameterError(f"--backend {args.backend}: {exc}") from None
     _print_summary(res, args.json)
@@ -174,6 +177,7 @@ def register(subparsers) -> None:
     add_config_argument(p)
     add_rendering_argument(p)
     add_axes_argument(p)
+    add_spin_argument(p)
     p.set_defaults(func=cmd_rt_check)
 
     p = subparsers.add_parser("replay", help="plot a recording to a PNG")
@@ -212,4 +216,5 @@ def register(subparsers) -> None:
     add_config_argument(p)
     add_rendering_argument(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_spin_argument(p)
     p.set_defaults(func=cmd_run)

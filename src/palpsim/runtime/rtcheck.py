@@ -17,6 +17,7 @@ from typing import Any
 from ..device.contract import Device
 from ..params import DeviceConfig, ParameterError
 from .bus import StateBus
+from .clock import MonotonicClock
 from .control_loop import ControlLoop, bus_layout, recorder_channels, warm_up
 from .loop import LoopStats
 from .recorder import Recorder
@@ -25,8 +26,20 @@ BLOCKING_NOT_CHECKED = ("a device call that blocks: no stall watchdog in this ru
                         "supervisor's own watchdog runs in the loop's thread)")
 """Named in a run summary (``not_checked``) when the run has no stall watchdog."""
 
-__all__ = ["BLOCKING_NOT_CHECKED", "check_duration", "config_for_rate", "parts_named",
-           "run_system", "warm_up"]
+__all__ = ["BLOCKING_NOT_CHECKED", "SLEEP_SPIN_S", "check_duration", "check_spin",
+           "config_for_rate", "parts_named", "run_system", "warm_up"]
+
+SLEEP_SPIN_S = 300e-6
+"""The final busy-wait before each deadline by default (s): the loop sleeps the rest."""
+
+
+def check_spin(spin_s: float, period_s: float) -> float:
+    """The busy-wait before each deadline (s), at most the period (the loop then never
+    sleeps and its core stays busy; docs/runtime.md has what it gains and costs)."""
+    if isinstance(spin_s, bool) or not isinstance(spin_s, (int, float)) \
+            or not 0.0 <= spin_s <= 1.0:
+        raise ParameterError(f"spin_s: {spin_s!r} is out of range, allowed >= 0 and <= 1 s")
+    return min(float(spin_s), float(period_s))
 
 
 def config_for_rate(config: DeviceConfig, rate_hz: float) -> DeviceConfig:
@@ -91,7 +104,8 @@ def parts_named(device: Any, controller: Any, supervisor: Any) -> dict[str, str 
 
 def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: Any,
                duration_s: float, record: str | Path | None = None, *,
-               n_ticks: int | None = None, **loop_kw: Any) -> dict:
+               n_ticks: int | None = None, spin_s: float = SLEEP_SPIN_S,
+               **loop_kw: Any) -> dict:
     """Run ``controller`` against ``device`` through ``supervisor`` for ``duration_s``.
 
     Parameters
@@ -113,6 +127,9 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
         End after this many ticks ran, or at ``duration_s``, whichever comes first
         (a scripted test that counts ticks, as commissioning does, is not cut short
         by slots a busy host missed).
+    spin_s : float
+        The busy-wait before each deadline (:func:`check_spin`; the period or more:
+        no sleep at all); reported as ``spin_us``.
     **loop_kw
         ``realtime``, ``max_lateness_s``, ``handle_signals`` for the loop.
 
@@ -128,9 +145,14 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
         raise ValueError("run_system: a supervisor is required (palpsim.assemble.build_system "
                          "wraps the device in a SafetySupervisor)")
     duration_s = check_duration(duration_s)
+    spin = check_spin(spin_s, cfg.controller.control_period_s)
     stats, _ = _run(cfg, device, controller, supervisor, duration_s, record, n_ticks,
-                    **loop_kw)
-    return _summary(stats, duration_s=duration_s, **parts_named(device, controller, supervisor),
+                    clock=MonotonicClock(spin_s=spin), **loop_kw)
+    stats.notes.append("waits by spinning the whole period (its core busy)"
+                       if spin >= cfg.controller.control_period_s else
+                       f"waits by sleeping, then spinning the last {spin * 1e6:.0f} us")
+    return _summary(stats, duration_s=duration_s, spin_us=spin * 1e6,
+                    **parts_named(device, controller, supervisor),
                     record=str(record) if record else None,
                     not_checked=[] if loop_kw.get("stall_timeout_s") else [BLOCKING_NOT_CHECKED])
 
