@@ -129,7 +129,8 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
         by slots a busy host missed).
     spin_s : float
         The busy-wait before each deadline (:func:`check_spin`; the period or more:
-        no sleep at all); reported as ``spin_us``.
+        no sleep at all); reported as ``spin_us`` (None when the caller passes its own
+        ``clock``).
     **loop_kw
         ``realtime``, ``max_lateness_s``, ``handle_signals`` for the loop.
 
@@ -146,12 +147,16 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
                          "wraps the device in a SafetySupervisor)")
     duration_s = check_duration(duration_s)
     spin = check_spin(spin_s, cfg.controller.control_period_s)
+    own_clock = loop_kw.get("clock") is not None  # a caller's (simulated) clock waits its way
+    if not own_clock:
+        loop_kw["clock"] = MonotonicClock(spin_s=spin)
     stats, _ = _run(cfg, device, controller, supervisor, duration_s, record, n_ticks,
-                    clock=MonotonicClock(spin_s=spin), **loop_kw)
-    stats.notes.append("waits by spinning the whole period (its core busy)"
-                       if spin >= cfg.controller.control_period_s else
-                       f"waits by sleeping, then spinning the last {spin * 1e6:.0f} us")
-    return _summary(stats, duration_s=duration_s, spin_us=spin * 1e6,
+                    **loop_kw)
+    if not own_clock:
+        stats.notes.append("waits by spinning the whole period (its core busy)"
+                           if spin >= cfg.controller.control_period_s else
+                           f"waits by sleeping, then spinning the last {spin * 1e6:.0f} us")
+    return _summary(stats, duration_s=duration_s, spin_us=None if own_clock else spin * 1e6,
                     **parts_named(device, controller, supervisor),
                     record=str(record) if record else None,
                     not_checked=[] if loop_kw.get("stall_timeout_s") else [BLOCKING_NOT_CHECKED])
