@@ -322,24 +322,28 @@ def _chamber_dp1_dt_c(pc, p1, s, v, inv_vol):
     V1 = V0 + A1 (L/2 + x). Mass entering the chamber carries the supply's
     enthalpy (exponent a_in), mass leaving it a_out, whichever edge it passes.
     """
+    b, ib2, rl, ls, ps, pa = (pc[PC_B], pc[PC_INV_1MB2], pc[PC_RLAM], pc[PC_LAM_SLOPE],
+                              pc[PC_PS], pc[PC_PATM])
+    g_in = _edge_g(max(ps, p1), min(ps, p1), b, ib2, rl, ls)
+    g_out = _edge_g(max(p1, pa), min(p1, pa), b, ib2, rl, ls)
+    w_in, w_out = _edge_weights(pc, p1, s)
+    return (w_in * g_in - w_out * g_out - pc[PC_WORK_A1] * v * p1) * inv_vol
+
+
+@inline_kernel
+def _edge_weights(pc, p1, s):
+    """The signed energy weights (RT Cq a times the opening) of the supply and exhaust
+    edges at head pressure p1 and spool s, shared by dp1/dt and its slope."""
     # edge openings (the spool's travel limit +-1 needs no clamp of its own:
     # past it one opening is already 1 and the other 0)
     eps = pc[PC_EPS]
     open_in = min(max(s + eps, 0.0), 1.0)
     open_out = min(max(eps - s, 0.0), 1.0)
-    b = pc[PC_B]
-    ib2 = pc[PC_INV_1MB2]
-    rl = pc[PC_RLAM]
-    ls = pc[PC_LAM_SLOPE]
-    ps = pc[PC_PS]
-    pa = pc[PC_PATM]
-    g_in = _edge_g(max(ps, p1), min(ps, p1), b, ib2, rl, ls)
-    g_out = _edge_g(max(p1, pa), min(p1, pa), b, ib2, rl, ls)
-    # signed energy weights (RT Cq a): supply -> chamber fills (a_in) or, reversed,
-    # vents (a_out); chamber -> atmosphere vents (a_out) or, reversed, fills (a_in)
-    w_in = select(ps >= p1, pc[PC_RQ_IN], pc[PC_NRQ_OUT]) * open_in
-    w_out = select(p1 >= pa, pc[PC_RQ_OUT], pc[PC_NRQ_IN]) * open_out
-    return (w_in * g_in - w_out * g_out - pc[PC_WORK_A1] * v * p1) * inv_vol
+    # supply -> chamber fills (a_in) or, reversed, vents (a_out); chamber ->
+    # atmosphere vents (a_out) or, reversed, fills (a_in)
+    w_in = select(pc[PC_PS] >= p1, pc[PC_RQ_IN], pc[PC_NRQ_OUT]) * open_in
+    w_out = select(p1 >= pc[PC_PATM], pc[PC_RQ_OUT], pc[PC_NRQ_IN]) * open_out
+    return w_in, w_out
 
 
 @inline_kernel
@@ -364,15 +368,8 @@ def chamber_slope_c(pc, p1, s, v, x):
     (``-10^4`` 1/s in the laminar band of a fully open edge at the dead-volume end).
     The exponential integrator of the kernel (``controller.plant_integrator =
     "etdrk4"``) steps p1 exactly along it. One division."""
-    eps = pc[PC_EPS]
-    open_in = min(max(s + eps, 0.0), 1.0)
-    open_out = min(max(eps - s, 0.0), 1.0)
-    b = pc[PC_B]
-    ib2 = pc[PC_INV_1MB2]
-    rl = pc[PC_RLAM]
-    ls = pc[PC_LAM_SLOPE]
-    ps = pc[PC_PS]
-    pa = pc[PC_PATM]
+    b, ib2, rl, ls, ps, pa = (pc[PC_B], pc[PC_INV_1MB2], pc[PC_RLAM], pc[PC_LAM_SLOPE],
+                              pc[PC_PS], pc[PC_PATM])
     hi_in, lo_in = max(ps, p1), min(ps, p1)
     hi_out, lo_out = max(p1, pa), min(p1, pa)
     t_in = max(lo_in - b * hi_in, 0.0)
@@ -387,8 +384,7 @@ def chamber_slope_c(pc, p1, s, v, x):
     dh_out, dl_out = _edge_g_slopes(hi_out, lo_out, b, ib2, rl, ls, g_in * vol * r)
     d_in = select(ps >= p1, dl_in, dh_in)  # p1 is the supply edge's low side when filling
     d_out = select(p1 >= pa, dh_out, dl_out)  # and the exhaust edge's high side venting
-    w_in = select(ps >= p1, pc[PC_RQ_IN], pc[PC_NRQ_OUT]) * open_in
-    w_out = select(p1 >= pa, pc[PC_RQ_OUT], pc[PC_NRQ_IN]) * open_out
+    w_in, w_out = _edge_weights(pc, p1, s)
     return (w_in * d_in - w_out * d_out - pc[PC_WORK_A1] * v) * (g_in * g_out * r)
 
 
