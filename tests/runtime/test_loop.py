@@ -178,3 +178,95 @@ def test_invalid_arguments():
         FixedRateLoop(0.0)
     with pytest.raises(ValueError):
         FixedRateLoop(1e-3).run(lambda k, t: None)
+
+
+def _own_cpu():
+    return sorted(os.sched_getaffinity(0))[0]
+
+
+def test_a_pinned_loop_holds_its_cpus_latency_on_every_exit_path(tmp_path, monkeypatch):
+    """Pinned, the loop writes "n/a" (0 us: the idle CPU polls) to its own CPU's resume
+    latency file for the run and writes back what it found, also when a tick raises."""
+    from palpsim.runtime import loop as loop_mod
+
+    cpu = _own_cpu()
+    path = tmp_path / f"cpu{cpu}"
+    path.write_text("17\n")
+    monkeypatch.setattr(loop_mod, "CPU_RESUME_LATENCY_PATH", str(tmp_path / "cpu{cpu}"))
+    seen = []
+    _, loop = make_loop(cpu=cpu, cpu_latency_us=0)
+    stats = loop.run(lambda k, t: seen.append(path.read_text()), n_ticks=3)
+    assert seen == ["n/a"] * 3 and path.read_text() == "17"
+    assert stats.cpu_latency_us == 0
+    assert any(f"CPU {cpu} held at 0 us" in n for n in stats.notes)
+
+    def boom(k, t):
+        seen.append(path.read_text())
+        raise RuntimeError("tick failed")
+    _, loop = make_loop(cpu=cpu, cpu_latency_us=25)
+    with pytest.raises(RuntimeError):
+        loop.run(boom, n_ticks=3)
+    assert seen[-1] == "25" and path.read_text() == "17"
+
+
+def test_an_unpinned_loop_holds_the_system_request_while_its_file_is_open(tmp_path,
+                                                                          monkeypatch):
+    """Not pinned: the 32-bit request goes to the system-wide file, held open for the run
+    (the kernel drops it when the file closes) and closed at the end."""
+    import struct
+
+    from palpsim.runtime import loop as loop_mod
+
+    path = tmp_path / "cpu_dma_latency"
+    path.write_bytes(b"")
+    monkeypatch.setattr(loop_mod, "CPU_LATENCY_PATH", str(path))
+
+    def open_fds():
+        fds = []
+        for fd in os.listdir("/proc/self/fd"):
+            try:
+                if os.readlink(f"/proc/self/fd/{fd}") == str(path):
+                    fds.append(fd)
+            except OSError:
+                pass
+        return fds
+    seen = []
+    _, loop = make_loop(cpu_latency_us=0)
+    stats = loop.run(lambda k, t: seen.append((path.read_bytes(), len(open_fds()))), n_ticks=2)
+    assert seen == [(struct.pack("i", 0), 1)] * 2
+    assert open_fds() == [] and stats.cpu_latency_us == 0
+    assert any("all CPUs held at 0 us" in n for n in stats.notes)
+
+
+def test_a_refused_cpu_latency_request_never_fails_the_run(tmp_path, monkeypatch):
+    from palpsim.runtime import loop as loop_mod
+
+    monkeypatch.setattr(loop_mod, "CPU_RESUME_LATENCY_PATH", str(tmp_path / "no" / "cpu{cpu}"))
+    monkeypatch.setattr(loop_mod, "CPU_LATENCY_PATH", str(tmp_path / "no" / "dma"))
+    for kw in ({"cpu": _own_cpu()}, {}):
+        _, loop = make_loop(cpu_latency_us=0, **kw)
+        stats = loop.run(lambda k, t: None, n_ticks=3)
+        assert stats.ticks == 3 and stats.cpu_latency_us is None
+        assert any("CPU latency request unavailable" in n for n in stats.notes)
+    with pytest.raises(ValueError, match="cpu_latency_us"):
+        FixedRateLoop(PERIOD, cpu_latency_us=-1)
+    with pytest.raises(ValueError, match="cpu_latency_us"):
+        FixedRateLoop(PERIOD, cpu_latency_us=True)
+
+
+def test_the_kernel_sees_the_cpu_latency_request_while_the_loop_runs():
+    """On this machine's own sysfs file (skipped where it is absent or not writable)."""
+    from palpsim.runtime import loop as loop_mod
+
+    cpu = _own_cpu()
+    path = loop_mod.CPU_RESUME_LATENCY_PATH.format(cpu=cpu)
+    if not os.access(path, os.W_OK):
+        pytest.skip(f"{path} is not writable here")
+    with open(path) as f:
+        before = f.read().strip()
+    seen = []
+    _, loop = make_loop(cpu=cpu, cpu_latency_us=0)
+    loop.run(lambda k, t: seen.append(open(path).read().strip()), n_ticks=2)
+    assert seen == ["n/a"] * 2
+    with open(path) as f:
+        assert f.read().strip() == before

@@ -109,3 +109,38 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys):
     for cmd in (["rt-check"], ["run", "--backend", "sim"]):
         assert main([*cmd, "--duration", "0.1", "--spin-us", "-5"]) == 2
         assert "--spin-us: -5 is out of range" in capsys.readouterr().err
+        for bad in ("-1", "fast", "2e6"):
+            assert main([*cmd, "--duration", "0.1", "--cpu-latency-us", bad]) == 2
+            assert "--cpu-latency-us" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("cmd", [["rt-check", "--rate", "500"], ["run", "--backend", "sim"]])
+def test_the_cli_holds_the_loops_cpu_latency_by_default_and_off_leaves_it(
+        cmd, tmp_path, monkeypatch, capsys):
+    """rt-check and run hold the pinned CPU's wake-up latency at 0 us for the run (the
+    per-CPU file, pointed at a scratch file here) and report it; ``off`` leaves it."""
+    from palpsim.runtime import loop as loop_mod
+
+    files = {}
+    for cpu in range(64):
+        files[cpu] = tmp_path / f"cpu{cpu}"
+        files[cpu].write_text("0")
+    monkeypatch.setattr(loop_mod, "CPU_RESUME_LATENCY_PATH", str(tmp_path / "cpu{cpu}"))
+    written = []
+    real_open = open
+
+    def spy_open(path, mode="r", *a, **kw):
+        if mode == "w" and str(path).startswith(str(tmp_path)):
+            written.append(str(path))
+        return real_open(path, mode, *a, **kw)
+    monkeypatch.setattr("builtins.open", spy_open)
+    assert main([*cmd, "--duration", "0.1", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["cpu_latency_us"] == 0 and any("held at 0 us" in n for n in res["notes"])
+    assert len(written) == 2 and written[0] == written[1]  # "n/a", then the old value back
+    assert all(f.read_text() == "0" for f in files.values())
+    written.clear()
+    assert main([*cmd, "--duration", "0.1", "--json", "--cpu-latency-us", "off"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["cpu_latency_us"] is None and not any("held at" in n for n in res["notes"])
+    assert written == []

@@ -160,13 +160,32 @@ def backend_of(args: argparse.Namespace) -> dict:
             "reply_timeout_s": args.reply_timeout}
 
 
-def add_spin_argument(p: argparse.ArgumentParser) -> None:
-    """``--spin-us US``: how long the loop busy-waits before each deadline."""
+def add_wait_arguments(p: argparse.ArgumentParser) -> None:
+    """``--spin-us US`` and ``--cpu-latency-us US|off``: how the loop waits for each
+    deadline (docs/runtime.md, "The wait before each deadline")."""
     p.add_argument("--spin-us", type=bounded(0.0, 1e6), default=300.0, metavar="US",
                    help="busy-wait before each deadline (default 300 us; the loop sleeps "
                         "the rest of the period). The period or more: the loop never "
                         "sleeps and its core stays busy; on a core of its own that keeps "
                         "the caches warm (docs/runtime.md)")
+    p.add_argument("--cpu-latency-us", type=_latency, default=0, metavar="US|off",
+                   help="CPU wake-up latency held while the loop runs (default 0: idle CPUs "
+                        "poll instead of halting, as cyclictest does; needs write access "
+                        "to /dev/cpu_dma_latency, else a note says it did not hold). "
+                        "'off' leaves the system's")
+
+
+def _latency(text: str) -> int | None:
+    if text.strip().lower() == "off":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer (us) or 'off'") from None
+    if not 0 <= value <= 1_000_000:
+        raise argparse.ArgumentTypeError(f"{value} is out of range, allowed 0 to 1000000 us "
+                                         "or 'off'")
+    return value
 
 
 def add_case_argument(p: argparse.ArgumentParser, default_text: str) -> None:

@@ -18,7 +18,7 @@ from ._common import (
     add_case_argument,
     add_config_argument,
     add_rendering_argument,
-    add_spin_argument,
+    add_wait_arguments,
     backend_of,
     bounded,
     checked_case,
@@ -78,7 +78,7 @@ def cmd_rt_check(args) -> int:
     # the guard of the rate rt-check runs at
     tissue = checked_case(args.case, config_for_rate(cfg, args.rate))
     res = rt_check(args.rate, args.duration, cfg, record=args.record, tissue=tissue,
-                   spin_s=args.spin_us * 1e-6)
+                   spin_s=args.spin_us * 1e-6, cpu_latency_us=args.cpu_latency_us)
     res["rendering_method"], res["case"] = cfg.rendering.method, args.case
     _print_summary(res, args.json)
     return exit_code(res)
@@ -151,7 +151,7 @@ def cmd_run(args) -> int:
     try:
         res = run_backend(args.backend, args.duration, cfg, record=args.record,
                           on_stall=end_stalled, tissue=tissue, spin_s=args.spin_us * 1e-6,
-                          **backend_of(args))
+                          cpu_latency_us=args.cpu_latency_us, **backend_of(args))
     except DeviceError as exc:
         raise ParameterError(f"--backend {args.backend}: {exc}") from None
     _print_summary(res, args.json)
@@ -177,7 +177,7 @@ def register(subparsers) -> None:
     add_config_argument(p)
     add_rendering_argument(p)
     add_axes_argument(p)
-    add_spin_argument(p)
+    add_wait_arguments(p)
     p.set_defaults(func=cmd_rt_check)
 
     p = subparsers.add_parser("replay", help="plot a recording to a PNG")
@@ -216,5 +216,5 @@ def register(subparsers) -> None:
     add_config_argument(p)
     add_rendering_argument(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    add_spin_argument(p)
+    add_wait_arguments(p)
     p.set_defaults(func=cmd_run)

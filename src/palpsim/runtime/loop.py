@@ -8,8 +8,9 @@ catch-up ticks (a burst of stale commands is worse than a skipped one).
 Inside ``run`` the garbage collector is frozen and disabled (restored on
 exit) and timing is written into preallocated numpy rings, so a tick
 allocates no numpy arrays and triggers no collection. Optionally the thread
-is switched to SCHED_FIFO and pinned to a CPU; when the OS refuses, the loop
-runs anyway and says so in ``LoopStats.notes``.
+is switched to SCHED_FIFO and pinned to a CPU, and the kernel's CPU wake-up latency
+request (PM QoS, ``/dev/cpu_dma_latency``) is held so that idle CPUs poll instead of
+halting; when the OS refuses, the loop runs anyway and says so in ``LoopStats.notes``.
 
 Every exit path -- end of run, ``stop()``, SIGINT/SIGTERM, the lateness
 watchdog, a ``LoopFault`` raised by the tick, any other exception -- calls
@@ -22,6 +23,7 @@ import gc
 import math
 import os
 import signal
+import struct
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -30,7 +32,17 @@ import numpy as np
 
 from .clock import NS_PER_S, Clock, MonotonicClock
 
-__all__ = ["FixedRateLoop", "LoopFault", "LoopStats"]
+__all__ = ["CPU_LATENCY_PATH", "CPU_RESUME_LATENCY_PATH", "FixedRateLoop", "LoopFault", "LoopStats"]
+
+CPU_LATENCY_PATH = "/dev/cpu_dma_latency"
+"""The kernel's system-wide CPU latency request (PM QoS): a 32-bit value written to it
+holds while the file stays open and is dropped when it closes, also when the process
+dies."""
+
+CPU_RESUME_LATENCY_PATH = "/sys/devices/system/cpu/cpu{cpu}/power/pm_qos_resume_latency_us"
+"""One CPU's resume latency limit (PM QoS): "n/a" is 0 us, "0" no limit. It stays as
+written until written again: the loop writes back the value it found when it ends (a
+process killed by SIGKILL leaves it; ``echo 0 >`` the file clears it)."""
 
 
 class LoopFault(Exception):
@@ -60,6 +72,8 @@ class LoopStats:
     ``step_us_*`` of whatever the tick reported through ``record_step_ns``
     (the controller step in a control loop); ``work_us_*`` of the whole tick.
     Percentiles cover the last ``window`` ticks; maxima and counts the run.
+    ``cpu_latency_us`` is the CPU wake-up latency request held during the run (None:
+    none was asked for, or the OS refused it; ``notes`` says which).
     """
 
     period_s: float
@@ -83,6 +97,7 @@ class LoopStats:
     stop_reason: str = ""
     fault: str | None = None
     realtime: bool = False
+    cpu_latency_us: int | None = None
     notes: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict:
@@ -105,6 +120,13 @@ class FixedRateLoop:
         Try SCHED_FIFO at ``rt_priority`` for the loop thread.
     cpu : int, optional
         Try to pin the loop thread to this CPU.
+    cpu_latency_us : int, optional
+        Hold the wake-up latency of the loop's CPU at this many microseconds while the
+        loop runs (:data:`CPU_RESUME_LATENCY_PATH` when pinned to ``cpu``, else the
+        system-wide :data:`CPU_LATENCY_PATH`; ``LoopStats.cpu_latency_us`` says whether
+        it held). 0 keeps the CPU polling instead of halting when idle, as ``cyclictest``
+        does by default: the loop then wakes on a CPU that did not halt (on a virtual
+        machine, one the host did not take back). ``None`` (default) leaves it alone.
     handle_signals : bool
         Turn SIGINT/SIGTERM into a clean stop (main thread only).
     window : int
@@ -114,6 +136,7 @@ class FixedRateLoop:
     def __init__(self, period_s: float, clock: Clock | None = None, *,
                  max_lateness_s: float | None = None, realtime: bool = False,
                  rt_priority: int = 50, cpu: int | None = None,
+                 cpu_latency_us: int | None = None,
                  handle_signals: bool = True, window: int = 1 << 17) -> None:
         if not (period_s > 0.0 and math.isfinite(period_s)):
             raise ValueError(f"period_s must be > 0, got {period_s!r}")
@@ -121,6 +144,10 @@ class FixedRateLoop:
             raise ValueError(f"max_lateness_s must be > 0 or None, got {max_lateness_s!r}")
         if window < 1:
             raise ValueError(f"window must be >= 1, got {window!r}")
+        if cpu_latency_us is not None and (isinstance(cpu_latency_us, bool) or not isinstance(
+                cpu_latency_us, int) or not 0 <= cpu_latency_us <= 1_000_000):
+            raise ValueError("cpu_latency_us must be None or an integer from 0 to 1000000, "
+                             f"got {cpu_latency_us!r}")
         self.period_s = float(period_s)
         self.period_ns = int(round(period_s * NS_PER_S))
         self.clock = clock if clock is not None else MonotonicClock()
@@ -129,6 +156,8 @@ class FixedRateLoop:
         self.realtime = realtime
         self.rt_priority = rt_priority
         self.cpu = cpu
+        self.cpu_latency_us = cpu_latency_us
+        self._latency_restore: Callable[[], None] | None = None
         self.handle_signals = handle_signals
         self._window = int(window)
         self._lateness_ns = np.zeros(self._window, dtype=np.int64)
@@ -144,6 +173,14 @@ class FixedRateLoop:
         """Ask the loop to end after the current tick (thread- and signal-safe)."""
         if self._stop_reason is None:
             self._stop_reason = reason
+
+    def release_cpu_latency(self) -> None:
+        """Give back the CPU latency request now (once; thread-safe): for a caller that
+        ends the process from another thread while the loop is blocked (the stall
+        watchdog), since a per-CPU request outlives the process."""
+        restore, self._latency_restore = self._latency_restore, None
+        if restore is not None:
+            restore()
 
     def record_step_ns(self, ns: int) -> None:
         """Record the duration of the timed part of the current tick (ns)."""
@@ -292,11 +329,13 @@ class FixedRateLoop:
                 old = signal.getsignal(signum)
                 signal.signal(signum, self._on_signal)
                 undo.append(lambda s=signum, o=old: signal.signal(s, o))
+        pinned = False
         if self.cpu is not None:
             try:
                 old_aff = os.sched_getaffinity(0)
                 os.sched_setaffinity(0, {self.cpu})
                 undo.append(lambda: os.sched_setaffinity(0, old_aff))
+                pinned = True
                 stats.notes.append(f"pinned to CPU {self.cpu}")
             except (OSError, AttributeError, ValueError) as exc:
                 stats.notes.append(f"CPU pinning unavailable ({exc}); not pinned")
@@ -310,6 +349,8 @@ class FixedRateLoop:
                 stats.notes.append(f"SCHED_FIFO priority {self.rt_priority}")
             except (OSError, AttributeError) as exc:
                 stats.notes.append(f"SCHED_FIFO unavailable ({exc}); normal scheduling")
+        if self.cpu_latency_us is not None:
+            self._hold_cpu_latency(stats, undo, pinned)
         was_enabled = gc.isenabled()
         gc.collect()
         gc.freeze()  # survivors move to the permanent generation: nothing left to scan
@@ -325,6 +366,51 @@ class FixedRateLoop:
                 except (OSError, ValueError):  # pragma: no cover - best effort
                     pass
         return restore
+
+    def _hold_cpu_latency(self, stats: LoopStats, undo: list, pinned: bool) -> None:
+        """The loop's own CPU when it is pinned (the others keep halting: polling them
+        too made the host take time back from this VM, and the loop missed more slots,
+        docs/runtime.md); the system-wide request when it is not."""
+        us = self.cpu_latency_us
+        if pinned:
+            path = CPU_RESUME_LATENCY_PATH.format(cpu=self.cpu)
+            try:
+                with open(path) as f:
+                    old = f.read().strip()
+                with open(path, "w") as f:
+                    f.write("n/a" if us == 0 else str(us))  # sysfs: "n/a" is 0 us, "0" none
+            except OSError as exc:
+                stats.notes.append(f"CPU latency request unavailable ({exc.strerror}: {path}); "
+                                   "idle CPUs may halt")
+                return
+
+            def restore() -> None:
+                with open(path, "w") as f:
+                    f.write(old)
+            where = f"CPU {self.cpu}"
+        else:
+            path = CPU_LATENCY_PATH
+            try:
+                fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
+            except OSError as exc:
+                stats.notes.append(f"CPU latency request unavailable ({exc.strerror}: {path}); "
+                                   "idle CPUs may halt")
+                return
+            try:
+                os.write(fd, struct.pack("i", us))
+            except OSError as exc:
+                os.close(fd)
+                stats.notes.append(f"CPU latency request refused ({exc.strerror}: {path}); "
+                                   "idle CPUs may halt")
+                return
+            def restore() -> None:
+                os.close(fd)  # closing drops the request
+            where = "all CPUs"
+        self._latency_restore = restore
+        undo.append(self.release_cpu_latency)
+        stats.cpu_latency_us = us
+        stats.notes.append(f"wake-up latency of {where} held at {us} us ({path})"
+                           + (": idle, it polls instead of halting" if us == 0 else ""))
 
     def _on_signal(self, signum: int, frame) -> None:  # noqa: ARG002
         self.stop(signal.Signals(signum).name)

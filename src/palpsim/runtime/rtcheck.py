@@ -26,11 +26,28 @@ BLOCKING_NOT_CHECKED = ("a device call that blocks: no stall watchdog in this ru
                         "supervisor's own watchdog runs in the loop's thread)")
 """Named in a run summary (``not_checked``) when the run has no stall watchdog."""
 
-__all__ = ["BLOCKING_NOT_CHECKED", "SLEEP_SPIN_S", "check_duration", "check_spin",
-           "config_for_rate", "parts_named", "run_system", "warm_up"]
+__all__ = ["BLOCKING_NOT_CHECKED", "CPU_LATENCY_US", "SLEEP_SPIN_S", "check_cpu_latency",
+           "check_duration", "check_spin", "config_for_rate", "parts_named", "run_system",
+           "warm_up"]
 
 SLEEP_SPIN_S = 300e-6
 """The final busy-wait before each deadline by default (s): the loop sleeps the rest."""
+
+
+CPU_LATENCY_US = 0
+"""The CPU wake-up latency the loop holds by default (us; ``FixedRateLoop(cpu_latency_us)``):
+0, idle CPUs poll instead of halting (docs/runtime.md has what it gains and costs)."""
+
+
+def check_cpu_latency(cpu_latency_us: int | None) -> int | None:
+    """The CPU wake-up latency request (us), or None to leave the system's."""
+    if cpu_latency_us is None:
+        return None
+    if isinstance(cpu_latency_us, bool) or not isinstance(cpu_latency_us, int) \
+            or not 0 <= cpu_latency_us <= 1_000_000:
+        raise ParameterError(f"cpu_latency_us: {cpu_latency_us!r} is out of range, allowed "
+                             "None or an integer >= 0 and <= 1000000 us")
+    return cpu_latency_us
 
 
 def check_spin(spin_s: float, period_s: float) -> float:
@@ -105,7 +122,7 @@ def parts_named(device: Any, controller: Any, supervisor: Any) -> dict[str, str 
 def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: Any,
                duration_s: float, record: str | Path | None = None, *,
                n_ticks: int | None = None, spin_s: float = SLEEP_SPIN_S,
-               **loop_kw: Any) -> dict:
+               cpu_latency_us: int | None = CPU_LATENCY_US, **loop_kw: Any) -> dict:
     """Run ``controller`` against ``device`` through ``supervisor`` for ``duration_s``.
 
     Parameters
@@ -113,24 +130,22 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
     cfg : DeviceConfig
         The configuration the parts were built from (period, recording attributes).
     device : Device
-        The raw device; the safe command is written to it directly on every exit.
+        The raw device (the safe command is written straight to it on every exit).
     controller : object
         ``step(meas, force_reference_n) -> Command``.
     supervisor : Device
-        The safety supervisor wrapping ``device``. Required: a loop that drives
-        a device unsupervised is not something this function runs.
-    duration_s : float
-        Run length (s).
-    record : path, optional
-        Record the run to HDF5 (adds the recorder's cost to the loop).
+        The safety supervisor wrapping ``device`` (required).
+    duration_s, record : float, path or None
+        Run length (s); the HDF5 file to record to (none by default).
     n_ticks : int, optional
-        End after this many ticks ran, or at ``duration_s``, whichever comes first
-        (a scripted test that counts ticks, as commissioning does, is not cut short
-        by slots a busy host missed).
-    spin_s : float
-        The busy-wait before each deadline (:func:`check_spin`; the period or more:
-        no sleep at all); reported as ``spin_us`` (None when the caller passes its own
-        ``clock``).
+        End after this many ticks ran, or at ``duration_s`` (a scripted test that counts
+        ticks, as commissioning does, is not cut short by slots a busy host missed).
+    spin_s, cpu_latency_us : float, int or None
+        How the loop waits: the busy-wait before each deadline (:func:`check_spin`; the
+        period or more: no sleep at all) and the CPU wake-up latency held
+        (:func:`check_cpu_latency`; 0 by default: the idle CPU polls); reported as
+        ``spin_us`` and ``cpu_latency_us`` (None when not held, and both None when the
+        caller passes its own ``clock``).
     **loop_kw
         ``realtime``, ``max_lateness_s``, ``handle_signals`` for the loop.
 
@@ -138,18 +153,20 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
     -------
     dict
         ``p99_period_error_us``, ``p99_lateness_us``, ``missed_slots``,
-        ``controller_step_us`` (p99) plus p50/max values, the stop reason,
-        fault, scheduling notes and the names of the parts (``device``,
-        ``controller``, ``supervisor``).
+        ``controller_step_us`` (p99) plus p50/max values, the stop reason, fault,
+        scheduling notes and the names of the parts (``device``, ``controller``,
+        ``supervisor``).
     """
     if supervisor is None:
-        raise ValueError("run_system: a supervisor is required (palpsim.assemble.build_system "
-                         "wraps the device in a SafetySupervisor)")
+        raise ValueError("run_system: a supervisor is required (build_system wraps the "
+                         "device in a SafetySupervisor)")
     duration_s = check_duration(duration_s)
     spin = check_spin(spin_s, cfg.controller.control_period_s)
+    latency = check_cpu_latency(cpu_latency_us)
     own_clock = loop_kw.get("clock") is not None  # a caller's (simulated) clock waits its way
     if not own_clock:
         loop_kw["clock"] = MonotonicClock(spin_s=spin)
+        loop_kw["cpu_latency_us"] = latency
     stats, _ = _run(cfg, device, controller, supervisor, duration_s, record, n_ticks,
                     **loop_kw)
     if not own_clock:
@@ -157,6 +174,7 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
                            if spin >= cfg.controller.control_period_s else
                            f"waits by sleeping, then spinning the last {spin * 1e6:.0f} us")
     return _summary(stats, duration_s=duration_s, spin_us=None if own_clock else spin * 1e6,
+                    cpu_latency_us=stats.cpu_latency_us,
                     **parts_named(device, controller, supervisor),
                     record=str(record) if record else None,
                     not_checked=[] if loop_kw.get("stall_timeout_s") else [BLOCKING_NOT_CHECKED])
