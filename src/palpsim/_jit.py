@@ -115,3 +115,51 @@ def _make_select():
 
 
 select = _make_select()
+
+
+def _make_f64_at():
+    """``f64_at(address, shape)``: the C-ordered float64 array of ``shape`` at memory
+    ``address`` (an int), a view without a reference count or a copy.
+
+    A Python call passes an int to a kernel in a fraction of what an array costs (an
+    array argument is unboxed through NumPy's C API and wrapped in a freshly allocated
+    reference-counted record, which is freed at the return). The caller keeps the
+    array alive and checks its dtype, layout and size before it hands over the
+    address (:class:`palpsim.control.ForceController`). Under NUMBA_DISABLE_JIT it is
+    a NumPy view of the same memory.
+    """
+    from numba import config
+
+    if config.DISABLE_JIT:
+        import ctypes
+
+        import numpy as np
+
+        def f64_at(address, shape):
+            return np.ctypeslib.as_array(
+                ctypes.cast(address, ctypes.POINTER(ctypes.c_double)), shape=shape)
+
+        return f64_at
+
+    from numba import carray, types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def _f64_pointer(typingctx, address):
+        if not isinstance(address, types.Integer):
+            return None
+        sig = types.CPointer(types.float64)(address)
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    @inline_kernel
+    def f64_at(address, shape):
+        return carray(_f64_pointer(address), shape)
+
+    return f64_at
+
+
+f64_at = _make_f64_at()

@@ -207,3 +207,66 @@ def test_a_tissue_changed_in_place_renders_all_its_lumps_and_only_them():
             np.testing.assert_allclose(ctl.reference_force_n, want, rtol=1e-12, atol=1e-12)
             seen += bool(np.any(want))
     assert seen == 3 + 1 + 3 + 0 + 1  # every probe inside a current lump felt it
+
+
+def test_the_step_by_address_equals_the_array_kernel_as_arrays_come_and_go():
+    """ForceController.step hands the kernel addresses it checked once per array. Against
+    the array kernel (``controller_tick_packed``, which unboxes every array it is given)
+    on its own copy of the workspace: a lump rendered, a reference switched on and off,
+    the measurement coming in two alternating objects and a fresh one, a repacked
+    workspace. A stale address (an old measurement, reference or workspace) differs."""
+    from palpsim.control.dob import controller_tick_packed
+    from palpsim.messages import Measurement
+    from palpsim.tissue import paper_lump
+
+    cfg = preset()
+    ctl = ForceController(cfg, tissue=paper_lump())
+    dev = SimDevice(cfg)
+    dev.open()
+    ws = ctl._ws.copy()
+    refs = [np.array([0.5, -0.25]), np.array([-1.0, 2.0])]
+    spare = [Measurement(2), Measurement(2)]
+    for k in range(120):
+        m = dev.read()
+        src = spare[k % 2] if k % 3 else Measurement(2)
+        src.data[:] = m.data
+        ref = None if k % 4 == 0 else refs[(k // 4) % 2]
+        ref_copy = np.zeros(2) if ref is None else ref.copy()
+        if k == 60:  # a new workspace (as a tissue beyond the padded size makes one)
+            ctl._pack(ctl._lumps.copy(), ctl._regions.copy())
+        controller_tick_packed(ws, src.data.copy(), ref_copy)
+        cmd = ctl.step(src, ref)
+        np.testing.assert_array_equal(ctl._ws, ws)
+        dev.write(cmd)
+        refs[0] += 0.01  # the same reference object, changed in place, is read anew
+
+
+def test_the_step_refuses_arrays_it_cannot_hand_over_by_address():
+    from palpsim.messages import Measurement
+    from palpsim.params import ParameterError
+
+    ctl = ForceController(preset())
+    meas = Measurement(2)
+    meas.data[:] = 0.0
+    for bad in (np.zeros(3), np.zeros(2, np.float32), np.zeros(4)[::2], [0.0, 0.0]):
+        with pytest.raises(ParameterError, match="force_reference_n"):
+            ctl.step(meas, bad)
+    meas.data = np.zeros((2, 5)).T  # right shape, not C-ordered
+    with pytest.raises(ParameterError, match="meas.data"):
+        ctl.step(meas)
+
+
+def test_f64_at_without_the_compiler_is_a_view_of_the_same_memory(monkeypatch):
+    """The NUMBA_DISABLE_JIT form of ``palpsim._jit.f64_at`` reads and writes the memory at
+    the address, like the compiled one."""
+    from numba import config
+
+    from palpsim import _jit
+
+    monkeypatch.setattr(config, "DISABLE_JIT", True)
+    f64_at = _jit._make_f64_at()
+    a = np.arange(6.0)
+    v = f64_at(a.ctypes.data, (2, 3))
+    np.testing.assert_array_equal(v, a.reshape(2, 3))
+    v[1, 2] = -1.0
+    assert a[5] == -1.0

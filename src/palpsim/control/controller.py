@@ -11,6 +11,7 @@ from ..layout import (
     CO_VEL,
     CO_VOLT,
     CS_ENERGY,
+    N_CHANNELS,
     N_CONTROL_OUT,
     N_CONTROL_STATE,
 )
@@ -18,12 +19,27 @@ from ..messages import Command, Measurement
 from ..params import DeviceConfig, ParameterError
 from ..tissue.kernel import KIND_NONE, L_KIND, empty_tables
 from ..tissue.schema import MAX_LUMPS, MAX_SOFT_REGIONS
-from .dob import WS_ACTIVE, WS_HEADER, controller_consts, controller_tick_packed, workspace_size
+from .dob import WS_ACTIVE, WS_HEADER, controller_consts, controller_tick_at, workspace_size
 
 TISSUE_ROWS = (MAX_LUMPS, MAX_LUMPS * MAX_SOFT_REGIONS)
 """The tissue tables are padded to this many rows (ignored rows cost a type check per
 tick), so a new case is written into the workspace in place: a loop that holds
 ``force_n`` or the command keeps reading the live arrays."""
+
+
+def _address(a, shape: tuple[int, ...], name: str) -> int:
+    """The data address of ``a`` for the compiled tick, after checking what it reads there.
+
+    An array's data never moves while it is referenced (``resize`` refuses), and
+    assigning ``shape`` or ``dtype`` keeps its size in bytes: the checked size stays.
+    """
+    if not isinstance(a, np.ndarray) or a.dtype != np.float64 or a.shape != shape \
+            or not a.flags.c_contiguous:
+        got = (f"{a.dtype} {a.shape}" + ("" if a.flags.c_contiguous else " not C-ordered")
+               if isinstance(a, np.ndarray) else type(a).__name__)
+        raise ParameterError(f"{name}: expected a C-ordered float64 array of shape {shape}, "
+                             f"got {got}")
+    return a.ctypes.data
 
 
 def _active_rows(lumps: np.ndarray) -> int:
@@ -37,7 +53,11 @@ class ForceController:
 
     The same compiled tick (:func:`palpsim.control.dob.controller_tick`) as the
     simulation kernel. :meth:`step` allocates nothing: it returns the
-    controller's own :class:`Command`, overwritten on the next step.
+    controller's own :class:`Command`, overwritten on the next step. It hands the
+    kernel the addresses of its arrays (:func:`palpsim.control.dob.controller_tick_at`):
+    a measurement or reference array is checked (float64, C-ordered, its shape) the
+    first time it is seen and held while it is the current one, so its address stays
+    valid.
 
     Parameters
     ----------
@@ -54,6 +74,9 @@ class ForceController:
         self.n_axes = config.n_axes
         self._consts = controller_consts(config)
         self._zero_ref = np.zeros(self.n_axes)
+        self._zero_ref_address = self._zero_ref.ctypes.data
+        self._meas = self._ref = None  # the arrays whose addresses are held (see step)
+        self._meas_address = self._ref_address = 0
         self._cmd = Command(np.full(self.n_axes, config.valve.neutral_voltage_v))
         self._safe = Command.safe(self.n_axes, config.valve.neutral_voltage_v)
         self._ws = None
@@ -84,6 +107,8 @@ class ForceController:
         lv[:], rv[:] = lumps, regions
         ws[WS_ACTIVE] = _active_rows(lumps)
         self._ws, self._cc, self._cs, self._tissue_out, self._out = ws, cc, cs, tout, out
+        # one attribute: a step in another thread never pairs an address with a freed array
+        self._ws_at = (ws, ws.ctypes.data)
         self._lumps, self._regions = lv, rv
         # the command *is* the tick's voltage row (a view): no copy per step
         self._cmd.valve_voltage_v = out[CO_VOLT]
@@ -123,14 +148,20 @@ class ForceController:
 
     def step(self, meas: Measurement, force_reference_n: np.ndarray | None = None) -> Command:
         """One controller period: measurement in, valve command out."""
+        data = meas.data
+        if data is not self._meas:
+            self._meas_address = _address(data, (N_CHANNELS, self.n_axes), "meas.data")
+            self._meas = data
         if force_reference_n is None:
-            ref = self._zero_ref
+            ref_address = self._zero_ref_address
         else:
-            ref = force_reference_n
-            if ref.shape != (self.n_axes,):
-                raise ParameterError(f"force_reference_n: expected shape ({self.n_axes},), "
-                                     f"got {ref.shape}")
-        controller_tick_packed(self._ws, meas.data, ref)
+            if force_reference_n is not self._ref:
+                self._ref_address = _address(force_reference_n, (self.n_axes,),
+                                             "force_reference_n")
+                self._ref = force_reference_n
+            ref_address = self._ref_address
+        ws, ws_address = self._ws_at  # ws held by this frame for the call
+        controller_tick_at(ws_address, self._meas_address, ref_address)
         return self._cmd
 
     def safe_command(self) -> Command:

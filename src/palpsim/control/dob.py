@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from .._jit import inline_kernel, kernel
+from .._jit import f64_at, inline_kernel, kernel
 from ..layout import (
     ACCELERATION,
     CC_A1,
@@ -78,6 +78,7 @@ from ..layout import (
     CS_X_PREV,
     GRAVITY_M_PER_S2,
     HEAD_PRESSURE,
+    N_CHANNELS,
     N_CONTROL_CONSTS,
     POSITION,
     RM_COUPLING,
@@ -378,21 +379,17 @@ lump rows in use: the padding after them (ignored rows) is not visited."""
 WS_ACTIVE = 6
 
 
+@inline_kernel
 def workspace_size(n_cc: int, n_axes: int, n_state: int, n_out: int, n_lumps: int,
                    n_regions: int) -> int:
     return WS_HEADER + n_cc + n_axes * n_state + 3 + n_out * n_axes + n_lumps * NL \
         + n_regions * NR
 
 
-@kernel
-def controller_tick_packed(ws, meas, fr_ext):
-    """:func:`controller_tick` with every array of the controller in one workspace ``ws``
-    (1-D float64: header, cc, cs, tissue_out, out, lumps, regions, in that order; see
-    :class:`palpsim.control.ForceController`). A Python call unboxes each array argument
-    (about 0.5-1 us each when the caches are cold, as they are at a 1 kHz tick after the
-    loop slept): three arguments instead of nine make the step several times cheaper.
-    Only the first ``ws[WS_ACTIVE]`` lump rows are visited: at a 1 kHz tick the padded
-    rows cost about 1.3 us (each is a kind check, and 16 rows are 10 cache lines)."""
+@inline_kernel
+def _tick_workspace(ws, meas, fr_ext):
+    """The controller period of a packed workspace (see :func:`controller_tick_packed`);
+    ``meas`` (1, 5, n_axes), ``fr_ext`` (1, n_axes)."""
     n_cc, n_axes, n_state = int(ws[0]), int(ws[1]), int(ws[2])
     n_out, n_l, n_r = int(ws[3]), int(ws[4]), int(ws[5])
     o = WS_HEADER
@@ -408,5 +405,34 @@ def controller_tick_packed(ws, meas, fr_ext):
     lumps = ws[o:o + n_active * NL].reshape((n_active, NL))
     o += n_l * NL
     regions = ws[o:o + n_r * NR].reshape((n_r, NR))
-    controller_ticks(cc, cs, 0, 1, meas.reshape((1, meas.shape[0], meas.shape[1])),
-                     fr_ext.reshape((1, fr_ext.shape[0])), lumps, regions, tissue_out, out)
+    controller_ticks(cc, cs, 0, 1, meas, fr_ext, lumps, regions, tissue_out, out)
+
+
+@kernel
+def controller_tick_packed(ws, meas, fr_ext):
+    """:func:`controller_tick` with every array of the controller in one workspace ``ws``
+    (1-D float64: header, cc, cs, tissue_out, out, lumps, regions, in that order; see
+    :class:`palpsim.control.ForceController`). A Python call unboxes each array argument
+    (about 0.5-1 us each when the caches are cold, as they are at a 1 kHz tick after the
+    loop slept): three arguments instead of nine make the step several times cheaper.
+    Only the first ``ws[WS_ACTIVE]`` lump rows are visited: at a 1 kHz tick the padded
+    rows cost about 1.3 us (each is a kind check, and 16 rows are 10 cache lines)."""
+    _tick_workspace(ws, meas.reshape((1, meas.shape[0], meas.shape[1])),
+                    fr_ext.reshape((1, fr_ext.shape[0])))
+
+
+@kernel
+def controller_tick_at(ws_address, meas_address, ref_address):
+    """:func:`controller_tick_packed` on the arrays at these memory addresses: the
+    workspace (its size from its header), the measurement (5, n_axes) and the force
+    reference (n_axes,), all C-ordered float64. What :meth:`ForceController.step`
+    calls: three ints are unboxed without NumPy's C API and no reference-counted record
+    is allocated (:func:`palpsim._jit.f64_at`); in the 1 kHz loop the step's p50 and
+    p99 came out 0.2-0.7 us lower than through :func:`controller_tick_packed`
+    (docs/runtime.md). The caller keeps the three arrays alive and checked."""
+    head = f64_at(ws_address, (WS_HEADER,))
+    n_axes = int(head[1])
+    ws = f64_at(ws_address, (workspace_size(int(head[0]), n_axes, int(head[2]),
+                                            int(head[3]), int(head[4]), int(head[5])),))
+    _tick_workspace(ws, f64_at(meas_address, (1, N_CHANNELS, n_axes)),
+                    f64_at(ref_address, (1, n_axes)))
