@@ -169,10 +169,10 @@ def add_wait_arguments(p: argparse.ArgumentParser) -> None:
                         "sleeps and its core stays busy; on a core of its own that keeps "
                         "the caches warm (docs/runtime.md)")
     p.add_argument("--cpu-latency-us", type=_latency, default=0, metavar="US|off",
-                   help="CPU wake-up latency held while the loop runs (default 0: idle CPUs "
-                        "poll instead of halting, as cyclictest does; needs write access "
-                        "to /dev/cpu_dma_latency, else a note says it did not hold). "
-                        "'off' leaves the system's")
+                   help="wake-up latency held on the loop's CPU while it runs (default 0: "
+                        "the CPU polls instead of halting when idle, as cyclictest does; "
+                        "needs write access to its pm_qos_resume_latency_us in sysfs, else "
+                        "a note says it did not hold). 'off' leaves the system's")
 
 
 def _latency(text: str) -> int | None:

@@ -84,7 +84,7 @@ class ForceController:
         self.set_tissue(tissue)
 
     def _pack(self, lumps: np.ndarray, regions: np.ndarray) -> None:
-        """One workspace for the compiled tick (``controller_tick_packed``): the constants,
+        """One workspace for the compiled tick (``controller_tick_at``): the constants,
         the state (kept across a repack), the outputs and the tissue tables; the
         attributes below are views into it, and the command's voltage is the output row."""
         n, n_cc = self.n_axes, len(self._consts)
