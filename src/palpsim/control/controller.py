@@ -19,7 +19,7 @@ from ..messages import Command, Measurement
 from ..params import DeviceConfig, ParameterError
 from ..tissue.kernel import KIND_NONE, L_KIND, empty_tables
 from ..tissue.schema import MAX_LUMPS, MAX_SOFT_REGIONS
-from .dob import WS_ACTIVE, WS_HEADER, controller_consts, controller_tick_at, workspace_size
+from .dob import WS_ACTIVE, WS_HEADER, compiled_tick_at, controller_consts, workspace_size
 
 TISSUE_ROWS = (MAX_LUMPS, MAX_LUMPS * MAX_SOFT_REGIONS)
 """The tissue tables are padded to this many rows (ignored rows cost a type check per
@@ -54,8 +54,9 @@ class ForceController:
     The same compiled tick (:func:`palpsim.control.dob.controller_tick`) as the
     simulation kernel. :meth:`step` allocates nothing: it returns the
     controller's own :class:`Command`, overwritten on the next step. It hands the
-    kernel the addresses of its arrays (:func:`palpsim.control.dob.controller_tick_at`):
-    a measurement or reference array is checked (float64, C-ordered, its shape) the
+    kernel's compiled entry point (:func:`palpsim.control.dob.compiled_tick_at`) the
+    addresses of its arrays (:func:`palpsim.control.dob.controller_tick_at`): a
+    measurement or reference array is checked (float64, C-ordered, its shape) the
     first time it is seen and held while it is the current one, so its address stays
     valid.
 
@@ -77,6 +78,7 @@ class ForceController:
         self._zero_ref_address = self._zero_ref.ctypes.data
         self._meas = self._ref = None  # the arrays whose addresses are held (see step)
         self._meas_address = self._ref_address = 0
+        self._tick_at = compiled_tick_at()
         self._cmd = Command(np.full(self.n_axes, config.valve.neutral_voltage_v))
         self._safe = Command.safe(self.n_axes, config.valve.neutral_voltage_v)
         self._ws = None
@@ -161,7 +163,7 @@ class ForceController:
                 self._ref = force_reference_n
             ref_address = self._ref_address
         ws, ws_address = self._ws_at  # ws held by this frame for the call
-        controller_tick_at(ws_address, self._meas_address, ref_address)
+        self._tick_at(ws_address, self._meas_address, ref_address)
         return self._cmd
 
     def safe_command(self) -> Command:

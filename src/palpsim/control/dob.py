@@ -436,3 +436,18 @@ def controller_tick_at(ws_address, meas_address, ref_address):
                                             int(head[3]), int(head[4]), int(head[5])),))
     _tick_workspace(ws, f64_at(meas_address, (1, N_CHANNELS, n_axes)),
                     f64_at(ref_address, (1, n_axes)))
+
+
+def compiled_tick_at():
+    """The compiled entry point of :func:`controller_tick_at` for three int64 addresses:
+    what its dispatcher calls once it has typed the arguments and looked up the
+    overload, called directly (the types never change: three ints). In the 1 kHz loop
+    the step's p99 came out about 0.5 us lower than through the dispatcher, side by
+    side (docs/runtime.md). ``Dispatcher.compile`` loads it from the on-disk cache, or
+    compiles it; under NUMBA_DISABLE_JIT it is the plain Python function."""
+    compile_ = getattr(controller_tick_at, "compile", None)
+    if compile_ is None:
+        return controller_tick_at
+    from numba import types
+
+    return compile_((types.int64, types.int64, types.int64))
