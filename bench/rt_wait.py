@@ -3,16 +3,18 @@
     python bench/rt_wait.py [ROUNDS] [--json]
 
 Runs ``palpsim rt-check --rate 1000 --duration 5 --json`` as the user would, one fresh
-process per run, in alternating rounds (the host's noise drifts over minutes, so the
-configurations are compared round by round, not one after the other):
+process per run, in rounds: each round runs the four configurations in turn (the
+host's noise drifts over minutes, so they are compared round by round, not one
+configuration's runs after the other's):
 
 - ``halting``: ``--cpu-latency-us off``, the idle CPUs may halt (the former default);
 - ``default``: the default, idle CPUs poll (``--cpu-latency-us 0``);
 - each of them again with ``--record``, right after the run without it (issue 14's
   "misses no more slots than the same command without recording run right before it").
 
-Prints one line per run and a table of the medians and worst values of the controller
-step's p99, the period error's p99 and the missed slots (docs/runtime.md).
+Prints one line per run (stderr) and tables of the medians and worst values of the
+controller step's p99, the period error's p99 and the missed slots (docs/runtime.md);
+with ``--json`` stdout is one JSON document instead of the tables.
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ def one_run(extra: list[str], record: bool, folder: str) -> dict:
 
 def main(argv: list[str]) -> dict:
     rounds = int(next((a for a in argv if a.isdigit()), 4))
+    out = sys.stderr if "--json" in argv else sys.stdout
     runs: dict[str, list[dict]] = {name: [] for name, _, _ in CONFIGS}
     with tempfile.TemporaryDirectory() as folder:
         for r in range(rounds):
@@ -74,19 +77,19 @@ def main(argv: list[str]) -> dict:
     for rec in ("", " --record"):
         base, new = summary["halting" + rec], summary["default" + rec]
         print(f"\nrt-check{rec or ''}: halting idle (off) against polling idle (default), "
-              f"{rounds} rounds, median [worst]")
-        print("| measure | halting | default |\n|---|---|---|")
+              f"{rounds} rounds, median [worst]", file=out)
+        print("| measure | halting | default |\n|---|---|---|", file=out)
         for k, label in KEYS:
             print(f"| {label} | {base[k]['median']:.2f} [{base[k]['worst']:.2f}] | "
-                  f"{new[k]['median']:.2f} [{new[k]['worst']:.2f}] |")
+                  f"{new[k]['median']:.2f} [{new[k]['worst']:.2f}] |", file=out)
         print(f"| runs with step p99 <= {STEP_TARGET_US:g} us | "
               f"{base['step_p99_at_most_target']}/{base['runs']} | "
-              f"{new['step_p99_at_most_target']}/{new['runs']} |")
+              f"{new['step_p99_at_most_target']}/{new['runs']} |", file=out)
     for name in ("halting", "default"):
         pairs = list(zip(runs[name], runs[name + " --record"]))
         ok = sum(b["missed_slots"] <= a["missed_slots"] for a, b in pairs)
         print(f"{name}: the recorded run missed no more slots than the run right before it "
-              f"in {ok}/{len(pairs)} rounds")
+              f"in {ok}/{len(pairs)} rounds", file=out)
     return summary
 
 

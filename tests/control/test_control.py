@@ -270,3 +270,39 @@ def test_f64_at_without_the_compiler_is_a_view_of_the_same_memory(monkeypatch):
     np.testing.assert_array_equal(v, a.reshape(2, 3))
     v[1, 2] = -1.0
     assert a[5] == -1.0
+
+
+_STEPS = """
+import sys
+import numpy as np
+from palpsim.control import ForceController
+from palpsim.messages import Measurement
+from palpsim.params import preset
+from palpsim.tissue import paper_lump
+ctl = ForceController(preset(), tissue=paper_lump())
+meas, ref = Measurement(2), np.array([0.3, -0.2])
+out = []
+for k in range(40):
+    meas.data[:] = 0.0
+    meas.data[0], meas.data[1] = 3.0e5 + 1e3 * k, 2.0e5
+    meas.data[2] = (0.002 * np.sin(0.3 * k), -0.001 * k / 40)
+    out.append(ctl.step(meas, ref if k % 2 else None).valve_voltage_v.copy())
+np.save(sys.argv[1], np.array(out))
+"""
+
+
+def test_the_step_without_the_compiler_equals_the_compiled_step(tmp_path):
+    """Under NUMBA_DISABLE_JIT the step runs the same code as plain Python (the addresses
+    through ctypes views): the same commands as compiled, to rounding."""
+    import os
+    import subprocess
+    import sys
+
+    out = {}
+    for name, jit_off in (("py", "1"), ("jit", "0")):
+        path = tmp_path / f"{name}.npy"
+        subprocess.run([sys.executable, "-c", _STEPS, str(path)], check=True, timeout=300,
+                       env=dict(os.environ, NUMBA_DISABLE_JIT=jit_off))
+        out[name] = np.load(path)
+    assert np.ptp(out["jit"]) > 0.01  # the commands move
+    np.testing.assert_allclose(out["py"], out["jit"], rtol=0, atol=1e-9)

@@ -276,25 +276,27 @@ def test_a_device_that_blocks_on_its_first_read_ends_safe_during_warm_up():
     assert "warm-up" in out.get("error", "")
 
 
-def test_the_stall_watchdog_gives_the_cpu_latency_back_before_on_stall(tmp_path, monkeypatch):
+def test_the_stall_watchdog_gives_the_cpu_latency_back_before_on_stall(
+        _scratch_cpu_latency_files):
     """``palpsim run`` ends the process in on_stall: a per-CPU latency request would outlive
     it, so the watchdog writes back the value it found first."""
-    from palpsim.runtime import loop as loop_mod
-
     cpu = sorted(os.sched_getaffinity(0))[0]
-    path = tmp_path / f"cpu{cpu}"
-    path.write_text("0")
-    monkeypatch.setattr(loop_mod, "CPU_RESUME_LATENCY_PATH", str(tmp_path / "cpu{cpu}"))
-    dev, at_stall = BlockingDevice(CFG, block_at=20), []
+    path = _scratch_cpu_latency_files / f"cpu{cpu}"
+
+    class Recording(BlockingDevice):
+        def read(self):
+            if self.reads + 1 == self.block_at:
+                self.held = path.read_text()  # while the loop runs, just before it blocks
+            return super().read()
+    dev, at_stall = Recording(CFG, block_at=20), []
     loop = ControlLoop(dev, FallbackController(CFG), period_s=PERIOD, handle_signals=False,
                        realtime=False, max_lateness_s=None, stall_timeout_s=0.2, cpu=cpu,
                        cpu_latency_us=0, on_stall=lambda m: at_stall.append(path.read_text()))
     t = threading.Thread(target=lambda: loop.run(duration_s=5.0))
     t.start()
     assert dev.blocked.wait(10.0)
-    assert path.read_text() == "n/a"  # held while the loop ran
     _wait_for(at_stall)
-    assert at_stall == ["0"]
+    assert dev.held == "n/a" and at_stall == ["0"]
     dev.release.set()
     t.join(10.0)
     assert path.read_text() == "0"

@@ -131,16 +131,27 @@ def test_stop_from_tick():
     assert stats.ticks == 5 and stats.stop_reason == "user"
 
 
-def test_sigterm_stops_cleanly_and_restores_handler():
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
+def test_a_stop_signal_stops_cleanly_and_restores_what_the_loop_changed(signum,
+                                                                         _scratch_cpu_latency_files):
+    """SIGTERM, SIGHUP (a closed terminal) and SIGINT end the run in the safe state; the
+    handler and the CPU's wake-up latency are back as they were."""
+    cpu = _own_cpu()
+    path = _scratch_cpu_latency_files / f"cpu{cpu}"
     clock = SimClock()
-    loop = FixedRateLoop(PERIOD, clock, handle_signals=True)
-    before = signal.getsignal(signal.SIGTERM)
-    safe = []
-    stats = loop.run(lambda k, t: os.kill(os.getpid(), signal.SIGTERM) if k == 2 else None,
-                     n_ticks=1000, safe=lambda: safe.append(1))
-    assert stats.stop_reason == "SIGTERM" and safe == [1]
-    assert stats.ticks <= 4
-    assert signal.getsignal(signal.SIGTERM) is before
+    loop = FixedRateLoop(PERIOD, clock, handle_signals=True, cpu=cpu, cpu_latency_us=0)
+    before = signal.getsignal(signum)
+    safe, seen = [], []
+
+    def tick(k, t):
+        seen.append(path.read_text())
+        if k == 2:
+            os.kill(os.getpid(), signum)
+    stats = loop.run(tick, n_ticks=1000, safe=lambda: safe.append(1))
+    assert stats.stop_reason == signal.Signals(signum).name and safe == [1]
+    assert stats.ticks <= 4 and seen[0] == "n/a"
+    assert signal.getsignal(signum) is before
+    assert path.read_text() == "0"
 
 
 def test_tick_allocations_do_not_grow_with_run_length():
@@ -184,15 +195,12 @@ def _own_cpu():
     return sorted(os.sched_getaffinity(0))[0]
 
 
-def test_a_pinned_loop_holds_its_cpus_latency_on_every_exit_path(tmp_path, monkeypatch):
+def test_a_pinned_loop_holds_its_cpus_latency_on_every_exit_path(_scratch_cpu_latency_files):
     """Pinned, the loop writes "n/a" (0 us: the idle CPU polls) to its own CPU's resume
     latency file for the run and writes back what it found, also when a tick raises."""
-    from palpsim.runtime import loop as loop_mod
-
     cpu = _own_cpu()
-    path = tmp_path / f"cpu{cpu}"
+    path = _scratch_cpu_latency_files / f"cpu{cpu}"
     path.write_text("17\n")
-    monkeypatch.setattr(loop_mod, "CPU_RESUME_LATENCY_PATH", str(tmp_path / "cpu{cpu}"))
     seen = []
     _, loop = make_loop(cpu=cpu, cpu_latency_us=0)
     stats = loop.run(lambda k, t: seen.append(path.read_text()), n_ticks=3)
@@ -209,51 +217,97 @@ def test_a_pinned_loop_holds_its_cpus_latency_on_every_exit_path(tmp_path, monke
     assert seen[-1] == "25" and path.read_text() == "17"
 
 
-def test_an_unpinned_loop_holds_the_system_request_while_its_file_is_open(tmp_path,
-                                                                          monkeypatch):
-    """Not pinned: the 32-bit request goes to the system-wide file, held open for the run
-    (the kernel drops it when the file closes) and closed at the end."""
-    import struct
-
+def test_a_set_up_that_fails_after_the_request_gives_it_back(_scratch_cpu_latency_files,
+                                                            monkeypatch):
+    """The collection after the request raises (a KeyboardInterrupt there, say): the
+    request, the pinning and the rest are undone before the error leaves ``run``."""
     from palpsim.runtime import loop as loop_mod
 
-    path = tmp_path / "cpu_dma_latency"
-    path.write_bytes(b"")
-    monkeypatch.setattr(loop_mod, "CPU_LATENCY_PATH", str(path))
+    cpu = _own_cpu()
+    path = _scratch_cpu_latency_files / f"cpu{cpu}"
+    affinity = os.sched_getaffinity(0)
 
-    def open_fds():
-        fds = []
-        for fd in os.listdir("/proc/self/fd"):
-            try:
-                if os.readlink(f"/proc/self/fd/{fd}") == str(path):
-                    fds.append(fd)
-            except OSError:
-                pass
-        return fds
+    def fail():
+        assert path.read_text() == "n/a"  # the request was made
+        raise KeyboardInterrupt
+    monkeypatch.setattr(loop_mod.gc, "collect", fail)
+    _, loop = make_loop(cpu=cpu, cpu_latency_us=0)
+    with pytest.raises(KeyboardInterrupt):
+        loop.run(lambda k, t: None, n_ticks=3)
+    assert path.read_text() == "0" and os.sched_getaffinity(0) == affinity
+
+
+def test_a_second_run_on_the_same_cpu_keeps_its_request_and_ends_with_the_first_value(
+        _scratch_cpu_latency_files):
+    """Run B starts while run A holds the CPU: B notes that it found the request held and
+    writes nothing back at its end; A, ending last, writes back the value it found."""
+    cpu = _own_cpu()
+    path = _scratch_cpu_latency_files / f"cpu{cpu}"
+    inner = []
+
+    def tick_a(k, t):
+        if k == 1:
+            _, b = make_loop(cpu=cpu, cpu_latency_us=0)
+            inner.append(b.run(lambda k, t: None, n_ticks=2))
+            inner.append(path.read_text())
+    _, a = make_loop(cpu=cpu, cpu_latency_us=0)
+    a.run(tick_a, n_ticks=3)
+    assert inner[1] == "n/a"  # B left A's request in place
+    assert any("was already 0 us when the run started" in n for n in inner[0].notes)
+    assert path.read_text() == "0"
+
+
+def test_a_request_that_cannot_be_given_back_is_said(_scratch_cpu_latency_files, capsys):
+    cpu = _own_cpu()
+    path = _scratch_cpu_latency_files / f"cpu{cpu}"
+
+    def tick(k, t):
+        if k == 1:  # the file can no longer be read or written
+            path.unlink()
+            path.mkdir()
+    _, loop = make_loop(cpu=cpu, cpu_latency_us=0)
+    stats = loop.run(tick, n_ticks=3)
+    msg = [n for n in stats.notes if "could not write back" in n]
+    assert msg and "echo 0 >" in msg[0]
+    assert "could not write back" in capsys.readouterr().err
+
+
+def test_an_unpinned_loop_asks_only_for_a_single_cpu_it_may_run_on(
+        _scratch_cpu_latency_files, monkeypatch):
+    """Not pinned: the request is that CPU's when the thread may run on one CPU only
+    (``taskset -c N``); on several, it is not made (a system-wide request made every vCPU
+    poll, and the host took time back), and the note says so."""
+    from palpsim.runtime import loop as loop_mod
+
+    cpu = _own_cpu()
+    path = _scratch_cpu_latency_files / f"cpu{cpu}"
+    monkeypatch.setattr(loop_mod, "_only_cpu", lambda: cpu)
     seen = []
     _, loop = make_loop(cpu_latency_us=0)
-    stats = loop.run(lambda k, t: seen.append((path.read_bytes(), len(open_fds()))), n_ticks=2)
-    assert seen == [(struct.pack("i", 0), 1)] * 2
-    assert open_fds() == [] and stats.cpu_latency_us == 0
-    assert any("all CPUs held at 0 us" in n for n in stats.notes)
+    stats = loop.run(lambda k, t: seen.append(path.read_text()), n_ticks=2)
+    assert seen == ["n/a"] * 2 and stats.cpu_latency_us == 0 and path.read_text() == "0"
+    monkeypatch.setattr(loop_mod, "_only_cpu", lambda: None)
+    _, loop = make_loop(cpu_latency_us=0)
+    stats = loop.run(lambda k, t: seen.append(path.read_text()), n_ticks=2)
+    assert seen[-2:] == ["0", "0"] and stats.cpu_latency_us is None
+    assert any("not made: the loop runs on more than one CPU" in n for n in stats.notes)
 
 
 def test_a_refused_cpu_latency_request_never_fails_the_run(tmp_path, monkeypatch):
     from palpsim.runtime import loop as loop_mod
 
     monkeypatch.setattr(loop_mod, "CPU_RESUME_LATENCY_PATH", str(tmp_path / "no" / "cpu{cpu}"))
-    monkeypatch.setattr(loop_mod, "CPU_LATENCY_PATH", str(tmp_path / "no" / "dma"))
-    for kw in ({"cpu": _own_cpu()}, {}):
-        _, loop = make_loop(cpu_latency_us=0, **kw)
-        stats = loop.run(lambda k, t: None, n_ticks=3)
-        assert stats.ticks == 3 and stats.cpu_latency_us is None
-        assert any("CPU latency request unavailable" in n for n in stats.notes)
+    _, loop = make_loop(cpu_latency_us=0, cpu=_own_cpu())
+    stats = loop.run(lambda k, t: None, n_ticks=3)
+    assert stats.ticks == 3 and stats.cpu_latency_us is None
+    assert any("CPU latency request unavailable" in n for n in stats.notes)
     with pytest.raises(ValueError, match="cpu_latency_us"):
         FixedRateLoop(PERIOD, cpu_latency_us=-1)
     with pytest.raises(ValueError, match="cpu_latency_us"):
         FixedRateLoop(PERIOD, cpu_latency_us=True)
 
 
+@pytest.mark.real_cpu_latency
 def test_the_kernel_sees_the_cpu_latency_request_while_the_loop_runs():
     """On this machine's own sysfs file (skipped where it is absent or not writable)."""
     from palpsim.runtime import loop as loop_mod
@@ -267,6 +321,6 @@ def test_the_kernel_sees_the_cpu_latency_request_while_the_loop_runs():
     seen = []
     _, loop = make_loop(cpu=cpu, cpu_latency_us=0)
     loop.run(lambda k, t: seen.append(open(path).read().strip()), n_ticks=2)
-    assert seen == ["n/a"] * 2
+    assert seen == ["n/a"] * 2 or before == "n/a"
     with open(path) as f:
         assert f.read().strip() == before

@@ -120,7 +120,8 @@ def test_sigterm_cuts_a_run_short_with_143(tmp_path):
     valves end neutral and the recording is closed with the rows so far."""
     rec = tmp_path / "cut.h5"
     proc = subprocess.Popen([sys.executable, "-m", "palpsim.cli", "run", "--duration", "60",
-                             "--record", str(rec)], stdout=subprocess.PIPE,
+                             "--record", str(rec), "--cpu-latency-us", "off"],
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120

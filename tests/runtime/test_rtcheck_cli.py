@@ -116,21 +116,16 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys):
 
 @pytest.mark.parametrize("cmd", [["rt-check", "--rate", "500"], ["run", "--backend", "sim"]])
 def test_the_cli_holds_the_loops_cpu_latency_by_default_and_off_leaves_it(
-        cmd, tmp_path, monkeypatch, capsys):
+        cmd, _scratch_cpu_latency_files, monkeypatch, capsys):
     """rt-check and run hold the pinned CPU's wake-up latency at 0 us for the run (the
-    per-CPU file, pointed at a scratch file here) and report it; ``off`` leaves it."""
-    from palpsim.runtime import loop as loop_mod
-
-    files = {}
-    for cpu in range(64):
-        files[cpu] = tmp_path / f"cpu{cpu}"
-        files[cpu].write_text("0")
-    monkeypatch.setattr(loop_mod, "CPU_RESUME_LATENCY_PATH", str(tmp_path / "cpu{cpu}"))
+    per-CPU file, a scratch file here: tests/conftest.py) and report it; ``off`` leaves
+    it, and so does a library caller of run_system that does not ask."""
+    folder = _scratch_cpu_latency_files
     written = []
     real_open = open
 
     def spy_open(path, mode="r", *a, **kw):
-        if mode == "w" and str(path).startswith(str(tmp_path)):
+        if mode == "w" and str(path).startswith(str(folder)):
             written.append(str(path))
         return real_open(path, mode, *a, **kw)
     monkeypatch.setattr("builtins.open", spy_open)
@@ -138,9 +133,15 @@ def test_the_cli_holds_the_loops_cpu_latency_by_default_and_off_leaves_it(
     res = json.loads(capsys.readouterr().out)
     assert res["cpu_latency_us"] == 0 and any("held at 0 us" in n for n in res["notes"])
     assert len(written) == 2 and written[0] == written[1]  # "n/a", then the old value back
-    assert all(f.read_text() == "0" for f in files.values())
+    assert all(f.read_text() == "0" for f in folder.iterdir())
     written.clear()
     assert main([*cmd, "--duration", "0.1", "--json", "--cpu-latency-us", "off"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["cpu_latency_us"] is None and not any("held at" in n for n in res["notes"])
+    from palpsim.assemble import sim_system
+    from palpsim.runtime.rtcheck import run_system
+    cfg = preset()
+    s = sim_system(cfg)
+    res = run_system(cfg, s.device, s.controller, s.supervisor, 0.05, realtime=False)
+    assert res["cpu_latency_us"] is None
     assert written == []

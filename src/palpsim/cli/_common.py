@@ -171,8 +171,9 @@ def add_wait_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cpu-latency-us", type=_latency, default=0, metavar="US|off",
                    help="wake-up latency held on the loop's CPU while it runs (default 0: "
                         "the CPU polls instead of halting when idle, as cyclictest does; "
-                        "needs write access to its pm_qos_resume_latency_us in sysfs, else "
-                        "a note says it did not hold). 'off' leaves the system's")
+                        "needs write access to its pm_qos_resume_latency_us in sysfs and a "
+                        "loop on one CPU, else a note says it was not held). 'off' leaves "
+                        "it alone")
 
 
 def _latency(text: str) -> int | None:

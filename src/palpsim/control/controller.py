@@ -30,14 +30,17 @@ tick), so a new case is written into the workspace in place: a loop that holds
 def _address(a, shape: tuple[int, ...], name: str) -> int:
     """The data address of ``a`` for the compiled tick, after checking what it reads there.
 
-    An array's data never moves while it is referenced (``resize`` refuses), and
-    assigning ``shape`` or ``dtype`` keeps its size in bytes: the checked size stays.
+    An array's data never moves while it is referenced (``resize`` refuses unless told
+    ``refcheck=False``), and assigning ``shape`` or ``dtype`` keeps its size in bytes:
+    the checked size stays.
     """
     if not isinstance(a, np.ndarray) or a.dtype != np.float64 or a.shape != shape \
-            or not a.flags.c_contiguous:
+            or not a.flags.c_contiguous or not a.flags.aligned:
         got = (f"{a.dtype} {a.shape}" + ("" if a.flags.c_contiguous else " not C-ordered")
+               + ("" if a.flags.aligned else " not aligned")
                if isinstance(a, np.ndarray) else type(a).__name__)
-        raise ParameterError(f"{name}: expected a C-ordered float64 array of shape {shape}, "
+        raise ParameterError(f"{name}: expected an aligned C-ordered float64 array of shape "
+                             f"{shape}, "
                              f"got {got}")
     return a.ctypes.data
 
@@ -76,8 +79,10 @@ class ForceController:
         self._consts = controller_consts(config)
         self._zero_ref = np.zeros(self.n_axes)
         self._zero_ref_address = self._zero_ref.ctypes.data
-        self._meas = self._ref = None  # the arrays whose addresses are held (see step)
-        self._meas_address = self._ref_address = 0
+        # (array, address) of the current measurement and reference, one attribute each:
+        # an address is never paired with an array it does not belong to
+        self._meas_at: tuple = (None, 0)
+        self._ref_at: tuple = (None, 0)
         self._tick_at = compiled_tick_at()
         self._cmd = Command(np.full(self.n_axes, config.valve.neutral_voltage_v))
         self._safe = Command.safe(self.n_axes, config.valve.neutral_voltage_v)
@@ -151,19 +156,20 @@ class ForceController:
     def step(self, meas: Measurement, force_reference_n: np.ndarray | None = None) -> Command:
         """One controller period: measurement in, valve command out."""
         data = meas.data
-        if data is not self._meas:
-            self._meas_address = _address(data, (N_CHANNELS, self.n_axes), "meas.data")
-            self._meas = data
+        held, meas_address = self._meas_at
+        if data is not held:
+            meas_address = _address(data, (N_CHANNELS, self.n_axes), "meas.data")
+            self._meas_at = (data, meas_address)
         if force_reference_n is None:
             ref_address = self._zero_ref_address
         else:
-            if force_reference_n is not self._ref:
-                self._ref_address = _address(force_reference_n, (self.n_axes,),
-                                             "force_reference_n")
-                self._ref = force_reference_n
-            ref_address = self._ref_address
+            held, ref_address = self._ref_at
+            if force_reference_n is not held:
+                ref_address = _address(force_reference_n, (self.n_axes,),
+                                       "force_reference_n")
+                self._ref_at = (force_reference_n, ref_address)
         ws, ws_address = self._ws_at  # ws held by this frame for the call
-        self._tick_at(ws_address, self._meas_address, ref_address)
+        self._tick_at(ws_address, meas_address, ref_address)
         return self._cmd
 
     def safe_command(self) -> Command:

@@ -8,11 +8,12 @@ catch-up ticks (a burst of stale commands is worse than a skipped one).
 Inside ``run`` the garbage collector is frozen and disabled (restored on
 exit) and timing is written into preallocated numpy rings, so a tick
 allocates no numpy arrays and triggers no collection. Optionally the thread
-is switched to SCHED_FIFO and pinned to a CPU, and the kernel's CPU wake-up latency
-request (PM QoS, ``/dev/cpu_dma_latency``) is held so that idle CPUs poll instead of
-halting; when the OS refuses, the loop runs anyway and says so in ``LoopStats.notes``.
+is switched to SCHED_FIFO and pinned to a CPU, and the wake-up latency of that CPU
+(PM QoS, :data:`CPU_RESUME_LATENCY_PATH`) is held so that it polls instead of halting
+when idle; when the OS refuses, the loop runs anyway and says so in
+``LoopStats.notes``.
 
-Every exit path -- end of run, ``stop()``, SIGINT/SIGTERM, the lateness
+Every exit path -- end of run, ``stop()``, SIGINT/SIGTERM/SIGHUP, the lateness
 watchdog, a ``LoopFault`` raised by the tick, any other exception -- calls
 the ``safe`` callback before ``run`` returns or re-raises.
 """
@@ -23,7 +24,7 @@ import gc
 import math
 import os
 import signal
-import struct
+import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,17 +33,26 @@ import numpy as np
 
 from .clock import NS_PER_S, Clock, MonotonicClock
 
-__all__ = ["CPU_LATENCY_PATH", "CPU_RESUME_LATENCY_PATH", "FixedRateLoop", "LoopFault", "LoopStats"]
-
-CPU_LATENCY_PATH = "/dev/cpu_dma_latency"
-"""The kernel's system-wide CPU latency request (PM QoS): a 32-bit value written to it
-holds while the file stays open and is dropped when it closes, also when the process
-dies."""
+__all__ = ["CPU_RESUME_LATENCY_PATH", "STOP_SIGNALS", "FixedRateLoop", "LoopFault", "LoopStats"]
 
 CPU_RESUME_LATENCY_PATH = "/sys/devices/system/cpu/cpu{cpu}/power/pm_qos_resume_latency_us"
 """One CPU's resume latency limit (PM QoS): "n/a" is 0 us, "0" no limit. It stays as
 written until written again: the loop writes back the value it found when it ends (a
-process killed by SIGKILL leaves it; ``echo 0 >`` the file clears it)."""
+process killed by SIGKILL, or one that crashes, leaves it; ``echo 0 >`` the file
+clears it, and the next run's summary notes a value it finds already held)."""
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+"""Signals that stop the loop cleanly (main thread, ``handle_signals``): safe command,
+settings undone, recording closed; ``palpsim run`` exits 128 + N."""
+
+
+def _only_cpu() -> int | None:
+    """The CPU of a thread allowed on one CPU only (``taskset -c N``), else None."""
+    try:
+        cpus = os.sched_getaffinity(0)
+    except (AttributeError, OSError):
+        return None
+    return next(iter(cpus)) if len(cpus) == 1 else None
 
 
 class LoopFault(Exception):
@@ -122,13 +132,14 @@ class FixedRateLoop:
         Try to pin the loop thread to this CPU.
     cpu_latency_us : int, optional
         Hold the wake-up latency of the loop's CPU at this many microseconds while the
-        loop runs (:data:`CPU_RESUME_LATENCY_PATH` when pinned to ``cpu``, else the
-        system-wide :data:`CPU_LATENCY_PATH`; ``LoopStats.cpu_latency_us`` says whether
-        it held). 0 keeps the CPU polling instead of halting when idle, as ``cyclictest``
-        does by default: the loop then wakes on a CPU that did not halt (on a virtual
-        machine, one the host did not take back). ``None`` (default) leaves it alone.
+        loop runs (:data:`CPU_RESUME_LATENCY_PATH` of ``cpu``, or of the one CPU the
+        thread may run on; not made when it may run on several: a note says so;
+        ``LoopStats.cpu_latency_us`` says whether it held). 0 keeps the CPU polling
+        instead of halting when idle, as ``cyclictest`` does by default: the loop then
+        wakes on a CPU that did not halt (on a virtual machine, one the host did not
+        take back). ``None`` (default) leaves it alone.
     handle_signals : bool
-        Turn SIGINT/SIGTERM into a clean stop (main thread only).
+        Turn SIGINT/SIGTERM/SIGHUP into a clean stop (main thread only).
     window : int
         Number of ticks kept for percentiles (preallocated).
     """
@@ -158,6 +169,7 @@ class FixedRateLoop:
         self.cpu = cpu
         self.cpu_latency_us = cpu_latency_us
         self._latency_restore: Callable[[], None] | None = None
+        self._latency_lock = threading.Lock()
         self.handle_signals = handle_signals
         self._window = int(window)
         self._lateness_ns = np.zeros(self._window, dtype=np.int64)
@@ -178,7 +190,8 @@ class FixedRateLoop:
         """Give back the CPU latency request now (once; thread-safe): for a caller that
         ends the process from another thread while the loop is blocked (the stall
         watchdog), since a per-CPU request outlives the process."""
-        restore, self._latency_restore = self._latency_restore, None
+        with self._latency_lock:
+            restore, self._latency_restore = self._latency_restore, None
         if restore is not None:
             restore()
 
@@ -216,7 +229,6 @@ class FixedRateLoop:
         max_ticks = -1 if n_ticks is None else int(n_ticks)
         stats = self.stats = LoopStats(period_s=self.period_s)
         self._stop_reason = None
-        restore = self._enter(stats)
         clock = self.clock
         period = self.period_ns
         lim = self.max_lateness_ns
@@ -228,9 +240,10 @@ class FixedRateLoop:
         lat_max = per_max = work_max = step_max = 0
         n_per = 0
         prev_wake = -1
-        t0 = clock.now_ns() + period
         k = 0
         reraise: BaseException | None = None
+        restore = self._enter(stats)  # undone if it raises, and by the finally below
+        t0 = clock.now_ns() + period  # after _enter: its collection is no missed slot
         try:
             while True:
                 if self._stop_reason is not None:
@@ -322,10 +335,26 @@ class FixedRateLoop:
             stats.period_error_us_max = per_max / 1e3
 
     def _enter(self, stats: LoopStats) -> Callable[[], None]:
-        """Set up GC, scheduling and signals; return the function that undoes it."""
+        """Set up GC, scheduling, the CPU latency request and signals; return the
+        function that undoes them (undone at once if the set-up itself fails)."""
         undo: list[Callable[[], None]] = []
+
+        def restore() -> None:
+            for f in reversed(undo):
+                try:
+                    f()
+                except (OSError, ValueError):  # pragma: no cover - best effort
+                    pass
+        try:
+            self._set_up(stats, undo)
+        except BaseException:
+            restore()
+            raise
+        return restore
+
+    def _set_up(self, stats: LoopStats, undo: list) -> None:
         if self.handle_signals and threading.current_thread() is threading.main_thread():
-            for signum in (signal.SIGINT, signal.SIGTERM):
+            for signum in STOP_SIGNALS:
                 old = signal.getsignal(signum)
                 signal.signal(signum, self._on_signal)
                 undo.append(lambda s=signum, o=old: signal.signal(s, o))
@@ -350,66 +379,62 @@ class FixedRateLoop:
             except (OSError, AttributeError) as exc:
                 stats.notes.append(f"SCHED_FIFO unavailable ({exc}); normal scheduling")
         if self.cpu_latency_us is not None:
-            self._hold_cpu_latency(stats, undo, pinned)
+            self._hold_cpu_latency(stats, undo, self.cpu if pinned else _only_cpu())
         was_enabled = gc.isenabled()
         gc.collect()
         gc.freeze()  # survivors move to the permanent generation: nothing left to scan
         gc.disable()
 
-        def restore() -> None:
+        def gc_back() -> None:
             gc.unfreeze()
             if was_enabled:
                 gc.enable()
-            for f in reversed(undo):
-                try:
-                    f()
-                except (OSError, ValueError):  # pragma: no cover - best effort
-                    pass
-        return restore
+        undo.append(gc_back)
 
-    def _hold_cpu_latency(self, stats: LoopStats, undo: list, pinned: bool) -> None:
-        """The loop's own CPU when it is pinned (the others keep halting: polling them
-        too made the host take time back from this VM, and the loop missed more slots,
-        docs/runtime.md); the system-wide request when it is not."""
+    def _hold_cpu_latency(self, stats: LoopStats, undo: list, cpu: int | None) -> None:
+        """Hold the wake-up latency of the loop's own CPU (the others keep halting:
+        holding it system-wide made both vCPUs poll, the host took time back from this
+        VM and the loop missed more slots, docs/runtime.md). Written back at the end
+        only if the file still says what was written: a second run on the same CPU
+        that started meanwhile keeps its request, and ends with the value it found."""
+        if cpu is None:
+            stats.notes.append("CPU latency request not made: the loop runs on more than "
+                               "one CPU (the request is per CPU)")
+            return
         us = self.cpu_latency_us
-        if pinned:
-            path = CPU_RESUME_LATENCY_PATH.format(cpu=self.cpu)
+        path = CPU_RESUME_LATENCY_PATH.format(cpu=cpu)
+        mine = "n/a" if us == 0 else str(us)  # sysfs: "n/a" is 0 us, "0" no limit
+        try:
+            with open(path) as f:
+                old = f.read().strip()
+            with open(path, "w") as f:
+                f.write(mine)
+        except OSError as exc:
+            stats.notes.append(f"CPU latency request unavailable ({exc.strerror}: {path}); "
+                               "idle, the CPU may halt")
+            return
+        if old == mine:
+            stats.notes.append(f"CPU {cpu}'s wake-up latency was already {us} us when the "
+                               "run started (another run, or one killed before it wrote "
+                               "back the value it found); left so at the end")
+
+        def give_back() -> None:
             try:
                 with open(path) as f:
-                    old = f.read().strip()
-                with open(path, "w") as f:
-                    f.write("n/a" if us == 0 else str(us))  # sysfs: "n/a" is 0 us, "0" none
+                    now = f.read().strip()
+                if now == mine and old != mine:
+                    with open(path, "w") as f:
+                        f.write(old)
             except OSError as exc:
-                stats.notes.append(f"CPU latency request unavailable ({exc.strerror}: {path}); "
-                                   "idle CPUs may halt")
-                return
-
-            def restore() -> None:
-                with open(path, "w") as f:
-                    f.write(old)
-            where = f"CPU {self.cpu}"
-        else:
-            path = CPU_LATENCY_PATH
-            try:
-                fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
-            except OSError as exc:
-                stats.notes.append(f"CPU latency request unavailable ({exc.strerror}: {path}); "
-                                   "idle CPUs may halt")
-                return
-            try:
-                os.write(fd, struct.pack("i", us))
-            except OSError as exc:
-                os.close(fd)
-                stats.notes.append(f"CPU latency request refused ({exc.strerror}: {path}); "
-                                   "idle CPUs may halt")
-                return
-            def restore() -> None:
-                os.close(fd)  # closing drops the request
-            where = "all CPUs"
-        self._latency_restore = restore
+                msg = (f"could not write back CPU {cpu}'s wake-up latency ({exc.strerror}): "
+                       f"it stays at {us} us; 'echo {old} > {path}' restores it")
+                stats.notes.append(msg)
+                print(f"palpsim: {msg}", file=sys.stderr, flush=True)
+        with self._latency_lock:
+            self._latency_restore = give_back
         undo.append(self.release_cpu_latency)
         stats.cpu_latency_us = us
-        stats.notes.append(f"wake-up latency of {where} held at {us} us ({path})"
+        stats.notes.append(f"wake-up latency of CPU {cpu} held at {us} us ({path})"
                            + (": idle, it polls instead of halting" if us == 0 else ""))
 
     def _on_signal(self, signum: int, frame) -> None:  # noqa: ARG002

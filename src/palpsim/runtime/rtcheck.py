@@ -35,8 +35,9 @@ SLEEP_SPIN_S = 300e-6
 
 
 CPU_LATENCY_US = 0
-"""The CPU wake-up latency the loop holds by default (us; ``FixedRateLoop(cpu_latency_us)``):
-0, idle CPUs poll instead of halting (docs/runtime.md has what it gains and costs)."""
+"""The wake-up latency ``rt-check`` and ``run`` hold on the loop's CPU by default (us;
+``FixedRateLoop(cpu_latency_us)``): 0, the CPU polls instead of halting when idle
+(docs/runtime.md has what it gains and costs)."""
 
 
 def check_cpu_latency(cpu_latency_us: int | None) -> int | None:
@@ -122,7 +123,7 @@ def parts_named(device: Any, controller: Any, supervisor: Any) -> dict[str, str 
 def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: Any,
                duration_s: float, record: str | Path | None = None, *,
                n_ticks: int | None = None, spin_s: float = SLEEP_SPIN_S,
-               cpu_latency_us: int | None = CPU_LATENCY_US, **loop_kw: Any) -> dict:
+               cpu_latency_us: int | None = None, **loop_kw: Any) -> dict:
     """Run ``controller`` against ``device`` through ``supervisor`` for ``duration_s``.
 
     Parameters
@@ -142,10 +143,10 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
         ticks, as commissioning does, is not cut short by slots a busy host missed).
     spin_s, cpu_latency_us : float, int or None
         How the loop waits: the busy-wait before each deadline (:func:`check_spin`; the
-        period or more: no sleep at all) and the CPU wake-up latency held
-        (:func:`check_cpu_latency`; 0 by default: the idle CPU polls); reported as
-        ``spin_us`` and ``cpu_latency_us`` (None when not held, and both None when the
-        caller passes its own ``clock``).
+        period or more: no sleep at all) and the loop CPU's wake-up latency held
+        (:func:`check_cpu_latency`; none by default, ``rt-check`` and ``run`` hold
+        :data:`CPU_LATENCY_US`); reported as ``spin_us`` and ``cpu_latency_us`` (None
+        when not held, and both None when the caller passes its own ``clock``).
     **loop_kw
         ``realtime``, ``max_lateness_s``, ``handle_signals`` for the loop.
 

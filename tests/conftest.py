@@ -1,0 +1,29 @@
+"""Suite-wide fixtures.
+
+Every loop the tests run in this process (``rt_check``, ``run_backend``, the CLI's
+``main``) would write this machine's per-CPU wake-up latency file as root, and a test
+killed half-way would leave the CPU polling: the file is a scratch file here, except
+for tests marked ``real_cpu_latency``. A test that runs a loop in a subprocess passes
+``--cpu-latency-us off``.
+"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+
+@pytest.fixture(autouse=True)
+def _scratch_cpu_latency_files(request, tmp_path_factory, monkeypatch):
+    if request.node.get_closest_marker("real_cpu_latency"):
+        yield None
+        return
+    from palpsim.runtime import loop as loop_mod
+
+    folder = tmp_path_factory.mktemp("cpu_latency")
+    for cpu in range(os.cpu_count() or 1):
+        (folder / f"cpu{cpu}").write_text("0")
+    pattern = str(folder / "cpu{cpu}")
+    monkeypatch.setattr(loop_mod, "CPU_RESUME_LATENCY_PATH", pattern)
+    yield folder
