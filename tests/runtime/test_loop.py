@@ -309,13 +309,18 @@ def test_a_refused_cpu_latency_request_never_fails_the_run(tmp_path, monkeypatch
 
 @pytest.mark.real_cpu_latency
 def test_the_kernel_sees_the_cpu_latency_request_while_the_loop_runs():
-    """On this machine's own sysfs file (skipped where it is absent or not writable)."""
+    """On this machine's own sysfs file; where it is absent or not writable, the run goes
+    on without the request and says so."""
     from palpsim.runtime import loop as loop_mod
 
     cpu = _own_cpu()
     path = loop_mod.CPU_RESUME_LATENCY_PATH.format(cpu=cpu)
     if not os.access(path, os.W_OK):
-        pytest.skip(f"{path} is not writable here")
+        _, loop = make_loop(cpu=cpu, cpu_latency_us=0)
+        stats = loop.run(lambda k, t: None, n_ticks=2)
+        assert stats.ticks == 2 and stats.cpu_latency_us is None
+        assert any("CPU latency request unavailable" in n for n in stats.notes)
+        return
     with open(path) as f:
         before = f.read().strip()
     seen = []

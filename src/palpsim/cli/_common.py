@@ -177,16 +177,15 @@ def add_wait_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _latency(text: str) -> int | None:
+    from ..runtime.loop import check_cpu_latency
+
     if text.strip().lower() == "off":
         return None
     try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer (us) or 'off'") from None
-    if not 0 <= value <= 1_000_000:
-        raise argparse.ArgumentTypeError(f"{value} is out of range, allowed 0 to 1000000 us "
-                                         "or 'off'")
-    return value
+        return check_cpu_latency(int(text))
+    except ValueError:  # not an integer, or out of range (ParameterError)
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer from 0 to 1000000 (us) "
+                                         "or 'off'") from None
 
 
 def add_case_argument(p: argparse.ArgumentParser, default_text: str) -> None:

@@ -305,10 +305,8 @@ class ControlLoop:
                     except Exception as exc:  # noqa: BLE001 - report, still stop
                         self.safe_error = f"{type(exc).__name__}: {exc}"
                     self.loop.stop("fault:stalled")
-                    try:  # on_stall may end the process: a per-CPU request would outlive it
-                        self.loop.release_cpu_latency()
-                    except OSError:  # pragma: no cover - best effort
-                        pass
+                    # on_stall may end the process: a per-CPU request would outlive it
+                    self.loop.release_cpu_latency()  # (says so itself if it cannot)
                     if self.on_stall is not None:
                         self.on_stall(self.stalled)
                     return

@@ -31,9 +31,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..params import ParameterError
 from .clock import NS_PER_S, Clock, MonotonicClock
 
-__all__ = ["CPU_RESUME_LATENCY_PATH", "STOP_SIGNALS", "FixedRateLoop", "LoopFault", "LoopStats"]
+__all__ = ["CPU_RESUME_LATENCY_PATH", "STOP_SIGNALS", "FixedRateLoop", "LoopFault", "LoopStats",
+           "check_cpu_latency"]
 
 CPU_RESUME_LATENCY_PATH = "/sys/devices/system/cpu/cpu{cpu}/power/pm_qos_resume_latency_us"
 """One CPU's resume latency limit (PM QoS): "n/a" is 0 us, "0" no limit. It stays as
@@ -44,6 +46,17 @@ clears it, and the next run's summary notes a value it finds already held)."""
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 """Signals that stop the loop cleanly (main thread, ``handle_signals``): safe command,
 settings undone, recording closed; ``palpsim run`` exits 128 + N."""
+
+
+def check_cpu_latency(cpu_latency_us: int | None) -> int | None:
+    """The CPU wake-up latency request (us), or None to leave the CPU's alone."""
+    if cpu_latency_us is None:
+        return None
+    if isinstance(cpu_latency_us, bool) or not isinstance(cpu_latency_us, int) \
+            or not 0 <= cpu_latency_us <= 1_000_000:
+        raise ParameterError(f"cpu_latency_us: {cpu_latency_us!r} is out of range, allowed "
+                             "None or an integer >= 0 and <= 1000000 us")
+    return cpu_latency_us
 
 
 def _only_cpu() -> int | None:
@@ -155,10 +168,6 @@ class FixedRateLoop:
             raise ValueError(f"max_lateness_s must be > 0 or None, got {max_lateness_s!r}")
         if window < 1:
             raise ValueError(f"window must be >= 1, got {window!r}")
-        if cpu_latency_us is not None and (isinstance(cpu_latency_us, bool) or not isinstance(
-                cpu_latency_us, int) or not 0 <= cpu_latency_us <= 1_000_000):
-            raise ValueError("cpu_latency_us must be None or an integer from 0 to 1000000, "
-                             f"got {cpu_latency_us!r}")
         self.period_s = float(period_s)
         self.period_ns = int(round(period_s * NS_PER_S))
         self.clock = clock if clock is not None else MonotonicClock()
@@ -167,7 +176,7 @@ class FixedRateLoop:
         self.realtime = realtime
         self.rt_priority = rt_priority
         self.cpu = cpu
-        self.cpu_latency_us = cpu_latency_us
+        self.cpu_latency_us = check_cpu_latency(cpu_latency_us)
         self._latency_restore: Callable[[], None] | None = None
         self._latency_lock = threading.Lock()
         self.handle_signals = handle_signals

@@ -19,7 +19,7 @@ from ..params import DeviceConfig, ParameterError
 from .bus import StateBus
 from .clock import MonotonicClock
 from .control_loop import ControlLoop, bus_layout, recorder_channels, warm_up
-from .loop import LoopStats
+from .loop import LoopStats, check_cpu_latency
 from .recorder import Recorder
 
 BLOCKING_NOT_CHECKED = ("a device call that blocks: no stall watchdog in this run (the "
@@ -38,17 +38,6 @@ CPU_LATENCY_US = 0
 """The wake-up latency ``rt-check`` and ``run`` hold on the loop's CPU by default (us;
 ``FixedRateLoop(cpu_latency_us)``): 0, the CPU polls instead of halting when idle
 (docs/runtime.md has what it gains and costs)."""
-
-
-def check_cpu_latency(cpu_latency_us: int | None) -> int | None:
-    """The CPU wake-up latency request (us), or None to leave the system's."""
-    if cpu_latency_us is None:
-        return None
-    if isinstance(cpu_latency_us, bool) or not isinstance(cpu_latency_us, int) \
-            or not 0 <= cpu_latency_us <= 1_000_000:
-        raise ParameterError(f"cpu_latency_us: {cpu_latency_us!r} is out of range, allowed "
-                             "None or an integer >= 0 and <= 1000000 us")
-    return cpu_latency_us
 
 
 def check_spin(spin_s: float, period_s: float) -> float:
