@@ -25,6 +25,7 @@ from .params import DeviceConfig, ParameterError, free_platform, preset
 from .params.rig import RigConfig
 from .runtime.rtcheck import (
     CPU_LATENCY_US,
+    PRIME_LEAD_S,
     SLEEP_SPIN_S,
     check_duration,
     config_for_rate,
@@ -124,7 +125,8 @@ def backend_system(backend: str, config: DeviceConfig, *, port: str | None = Non
 def rt_check(rate_hz: float, duration_s: float, config: DeviceConfig | None = None, *,
              realtime: bool = True, record: str | Path | None = None,
              tissue: Any = None, spin_s: float = SLEEP_SPIN_S,
-             cpu_latency_us: int | None = CPU_LATENCY_US) -> dict:
+             cpu_latency_us: int | None = CPU_LATENCY_US,
+             prime_lead_s: float | None = PRIME_LEAD_S) -> dict:
     """Run the control loop at ``rate_hz`` for ``duration_s`` and report its timing.
 
     The real controller against the simulated device, the safety supervisor
@@ -138,7 +140,8 @@ def rt_check(rate_hz: float, duration_s: float, config: DeviceConfig | None = No
     s = sim_system(cfg, tissue=tissue)
     return run_system(cfg, s.device, s.controller, s.supervisor, duration_s, record,
                       realtime=realtime, max_lateness_s=None, handle_signals=True,
-                      spin_s=spin_s, cpu_latency_us=cpu_latency_us)
+                      spin_s=spin_s, cpu_latency_us=cpu_latency_us,
+                      prime_lead_s=prime_lead_s)
 
 
 STALL_TIMEOUT_S = 1.0
@@ -151,7 +154,8 @@ def run_backend(backend: str, duration_s: float, config: DeviceConfig | None = N
                 realtime: bool = True, stall_timeout_s: float | None = STALL_TIMEOUT_S,
                 on_stall=None, rig: RigConfig | None = None, tissue: Any = None,
                 reply_timeout_s: float | None = None, spin_s: float = SLEEP_SPIN_S,
-                cpu_latency_us: int | None = CPU_LATENCY_US) -> dict:
+                cpu_latency_us: int | None = CPU_LATENCY_US,
+                prime_lead_s: float | None = PRIME_LEAD_S) -> dict:
     """The real-time loop (real controller, supervisor) against a backend; returns the summary.
 
     Faults (device errors, watchdog, supervisor, a stalled device) end the run in the
@@ -165,6 +169,7 @@ def run_backend(backend: str, duration_s: float, config: DeviceConfig | None = N
                        tissue=tissue)
     out = run_system(cfg, s.device, s.controller, s.supervisor, duration_s, record,
                      realtime=realtime, handle_signals=True, stall_timeout_s=stall_timeout_s,
-                     on_stall=on_stall, spin_s=spin_s, cpu_latency_us=cpu_latency_us)
+                     on_stall=on_stall, spin_s=spin_s, cpu_latency_us=cpu_latency_us,
+                     prime_lead_s=prime_lead_s)
     out["backend"] = backend
     return out

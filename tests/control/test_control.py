@@ -241,6 +241,46 @@ def test_the_step_by_address_equals_the_array_kernel_as_arrays_come_and_go():
         refs[0] += 0.01  # the same reference object, changed in place, is read anew
 
 
+def test_priming_computes_the_next_step_on_a_copy_and_leaves_the_controller_unchanged():
+    """ForceController.prime runs the compiled tick on a scratch copy of the workspace with
+    the last measurement and reference. Against a twin controller that is never primed,
+    given the same measurements and references: the primed one's workspace stays equal
+    bit for bit (a prime that wrote into the real state differs), and the scratch copy
+    holds what the array kernel computes from the workspace before the prime (a prime
+    that did nothing, or ran on other inputs, differs), also after the workspace grew."""
+    from palpsim.control.dob import controller_tick_packed
+    from palpsim.tissue import paper_lump
+
+    cfg = preset()
+    primed, twin = (ForceController(cfg, tissue=paper_lump()) for _ in range(2))
+    primed.prime()  # before the first step: nothing to prime from
+    assert primed._scratch_at[0] is None
+    dev = SimDevice(cfg)
+    dev.open()
+    ref = np.array([0.5, -0.25])
+    last = last_r = None  # the measurement and reference of the step before
+    for k in range(90):
+        if k == 45:  # a larger workspace (a tissue beyond the padded size): a new scratch
+            for c in (primed, twin):
+                c._pack(np.vstack([c._lumps, np.zeros_like(c._lumps[:4])]), c._regions.copy())
+        before = primed._ws.copy()
+        if k:  # as in the loop: primed before the deadline, then the read and the step
+            primed.prime()
+            expect = before.copy()
+            controller_tick_packed(expect, last.copy(), np.zeros(2) if last_r is None
+                                   else last_r.copy())
+            np.testing.assert_array_equal(primed._scratch_at[0], expect)
+            np.testing.assert_array_equal(primed._ws, before)
+        m = dev.read()
+        r = None if k % 3 == 0 else ref
+        cmd = primed.step(m, r)
+        twin.step(m, r)
+        np.testing.assert_array_equal(primed._ws, twin._ws)
+        last, last_r = m.data.copy(), r
+        ref += 0.01
+        dev.write(cmd)
+
+
 def test_the_step_refuses_arrays_it_cannot_hand_over_by_address():
     from palpsim.messages import Measurement
     from palpsim.params import ParameterError

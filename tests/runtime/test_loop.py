@@ -1,6 +1,7 @@
 """Fixed-rate loop logic on a SimClock: no sleeping, no wall-clock thresholds."""
 
 import gc
+import math
 import os
 import signal
 import tracemalloc
@@ -182,6 +183,76 @@ def test_monotonic_clock_sleep_until_is_absolute():
     c.sleep_until_ns(t - NS_PER_S)  # a past deadline returns at once
     c.sleep_until_ns(t + 200_000)
     assert c.now_ns() >= t + 200_000
+
+
+LEAD = 40e-6
+
+
+def test_the_prime_runs_its_lead_before_each_deadline_and_is_timed():
+    """With ``prime_lead_s`` the loop calls ``prime`` at ``deadline - lead``, once before each
+    tick; the call's duration is its statistic, and a prime that ends before the deadline
+    leaves the tick on time."""
+    clock, loop = make_loop(prime_lead_s=LEAD)
+    events = []
+
+    def prime():
+        events.append(("prime", clock.now_ns()))
+        clock.advance_s(7e-6)
+
+    stats = loop.run(lambda k, t: events.append(("tick", clock.now_ns())), n_ticks=30,
+                     prime=prime)
+    assert [e for e, _ in events] == ["prime", "tick"] * 30
+    ticks = [t for e, t in events if e == "tick"]
+    primes = [t for e, t in events if e == "prime"]
+    assert all(b - a == loop.period_ns for a, b in zip(ticks, ticks[1:]))
+    assert all(t - p == round(LEAD * NS_PER_S) for p, t in zip(primes, ticks))
+    assert stats.primed == 30 and stats.prime_us_p99 == pytest.approx(7.0)
+    assert stats.prime_us_max == pytest.approx(7.0)
+    assert stats.lateness_us_max == 0.0
+
+
+def test_a_prime_longer_than_its_lead_makes_the_tick_late_and_says_so():
+    clock, loop = make_loop(prime_lead_s=LEAD)
+    stats = loop.run(lambda k, t: None, n_ticks=10, prime=lambda: clock.advance_s(65e-6))
+    assert stats.prime_us_max == pytest.approx(65.0)
+    assert stats.lateness_us_p50 == pytest.approx(25.0)
+
+
+def test_no_prime_when_the_loop_wakes_for_it_past_the_deadline():
+    """A tick that overran into the next slot's lead still primes (the deadline is ahead);
+    one that overran past the next deadline does not: the prime would only delay it."""
+    clock, loop = make_loop(prime_lead_s=LEAD)
+    primed_before = []
+
+    def tick(k, t):
+        primed_before.append(k)
+        if k == 4:
+            clock.advance_s(PERIOD - 10e-6)  # ends inside slot 5's lead
+        if k == 8:
+            clock.advance_s(PERIOD + 20e-6)  # ends past slot 9's deadline (not missed)
+
+    calls = []
+    stats = loop.run(tick, n_ticks=12, prime=lambda: calls.append(len(primed_before)))
+    # prime i runs before tick i: every tick but the one after slot 8 was primed
+    assert calls == [k for k in range(12) if k != 9]
+    assert stats.primed == 11 and stats.missed_slots == 0
+
+
+def test_without_a_lead_or_a_prime_nothing_is_primed():
+    calls = []
+    _, loop = make_loop()
+    stats = loop.run(lambda k, t: None, n_ticks=5, prime=lambda: calls.append(1))
+    assert calls == [] and stats.primed == 0 and math.isnan(stats.prime_us_p99)
+    _, loop = make_loop(prime_lead_s=LEAD)
+    assert loop.run(lambda k, t: None, n_ticks=5).primed == 0
+
+
+@pytest.mark.parametrize("lead", [0.0, -1e-6, 0.2, True, "40e-6", math.nan])
+def test_a_prime_lead_out_of_range_is_refused(lead):
+    from palpsim.params import ParameterError
+
+    with pytest.raises(ParameterError, match="prime_lead_s"):
+        FixedRateLoop(PERIOD, prime_lead_s=lead)
 
 
 def test_invalid_arguments():

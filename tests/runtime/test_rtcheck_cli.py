@@ -112,6 +112,45 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys):
         for bad in ("-1", "fast", "2e6"):
             assert main([*cmd, "--duration", "0.1", "--cpu-latency-us", bad]) == 2
             assert "--cpu-latency-us" in capsys.readouterr().err
+        for bad in ("0", "-3", "soon", "2e5"):
+            assert main([*cmd, "--duration", "0.1", "--prime-us", bad]) == 2
+            assert "--prime-us" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("cmd", [["rt-check", "--rate", "500"], ["run", "--backend", "sim"]])
+def test_the_cli_primes_the_controller_before_each_deadline_and_off_does_not(cmd, capsys):
+    """rt-check and run prime the controller 40 us before each deadline by default and
+    report how many ticks were primed and what the priming cost; ``--prime-us off`` and
+    a controller without ``prime()`` are never primed."""
+    assert main([*cmd, "--duration", "0.1", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["prime_lead_us"] == pytest.approx(40.0)
+    # how many depends on the host (a tick woken past its deadline is not primed):
+    # the count on a simulated clock is tests/runtime/test_loop.py's
+    assert 0 < res["primed"] <= res["ticks"] and res["prime_us_p99"] > 0.0
+    assert any(n.startswith("primes the controller 40 us before each deadline")
+               for n in res["notes"])
+    assert main([*cmd, "--duration", "0.1", "--json", "--prime-us", "25"]) == 0
+    assert json.loads(capsys.readouterr().out)["prime_lead_us"] == pytest.approx(25.0)
+    assert main([*cmd, "--duration", "0.1", "--json", "--prime-us", "off"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["prime_lead_us"] is None and res["primed"] == 0
+    assert not any("primes" in n for n in res["notes"])
+
+
+def test_a_controller_without_prime_is_run_unprimed_and_the_summary_says_so():
+    from palpsim.assemble import sim_system
+    from palpsim.runtime.rtcheck import run_system
+
+    class Plain:  # the controller contract only: step(meas, ref) -> Command
+        def __init__(self, inner):
+            self.step = inner.step
+
+    cfg = preset()
+    s = sim_system(cfg)
+    res = run_system(cfg, s.device, Plain(s.controller), s.supervisor, 0.05, realtime=False)
+    assert res["primed"] == 0
+    assert any(n.endswith("Plain has no prime()") for n in res["notes"])
 
 
 @pytest.mark.parametrize("cmd", [["rt-check", "--rate", "500"], ["run", "--backend", "sim"]])

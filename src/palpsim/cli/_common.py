@@ -161,8 +161,8 @@ def backend_of(args: argparse.Namespace) -> dict:
 
 
 def add_wait_arguments(p: argparse.ArgumentParser) -> None:
-    """``--spin-us US`` and ``--cpu-latency-us US|off``: how the loop waits for each
-    deadline (docs/runtime.md, "The wait before each deadline")."""
+    """``--spin-us US``, ``--cpu-latency-us US|off`` and ``--prime-us US|off``: how the
+    loop waits for each deadline (docs/runtime.md, "The wait before each deadline")."""
     p.add_argument("--spin-us", type=bounded(0.0, 1e6), default=300.0, metavar="US",
                    help="busy-wait before each deadline (default 300 us; the loop sleeps "
                         "the rest of the period). The period or more: the loop never "
@@ -174,6 +174,23 @@ def add_wait_arguments(p: argparse.ArgumentParser) -> None:
                         "needs write access to its pm_qos_resume_latency_us in sysfs and a "
                         "loop on one CPU, else a note says it was not held). 'off' leaves "
                         "it alone")
+    p.add_argument("--prime-us", type=_prime, default="40", metavar="US|off",
+                   help="prime the controller this long before each deadline (default 40 "
+                        "us): its step runs once on a scratch copy of its state, so the "
+                        "real step finds its code and data in the caches. 'off': never")
+
+
+def _prime(text: str) -> float | None:
+    """``--prime-us``: the lead in seconds, or None for 'off'."""
+    from ..runtime.loop import check_prime_lead
+
+    if text.strip().lower() == "off":
+        return None
+    try:
+        return check_prime_lead(float(text) * 1e-6)
+    except ValueError:  # not a number, or out of range (ParameterError)
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number > 0 and <= 100000 (us) "
+                                         "or 'off'") from None
 
 
 def _latency(text: str) -> int | None:

@@ -78,7 +78,8 @@ def cmd_rt_check(args) -> int:
     # the guard of the rate rt-check runs at
     tissue = checked_case(args.case, config_for_rate(cfg, args.rate))
     res = rt_check(args.rate, args.duration, cfg, record=args.record, tissue=tissue,
-                   spin_s=args.spin_us * 1e-6, cpu_latency_us=args.cpu_latency_us)
+                   spin_s=args.spin_us * 1e-6, cpu_latency_us=args.cpu_latency_us,
+                   prime_lead_s=args.prime_us)
     res["rendering_method"], res["case"] = cfg.rendering.method, args.case
     _print_summary(res, args.json)
     return exit_code(res)
@@ -151,7 +152,8 @@ def cmd_run(args) -> int:
     try:
         res = run_backend(args.backend, args.duration, cfg, record=args.record,
                           on_stall=end_stalled, tissue=tissue, spin_s=args.spin_us * 1e-6,
-                          cpu_latency_us=args.cpu_latency_us, **backend_of(args))
+                          cpu_latency_us=args.cpu_latency_us, prime_lead_s=args.prime_us,
+                          **backend_of(args))
     except DeviceError as exc:
         raise ParameterError(f"--backend {args.backend}: {exc}") from None
     _print_summary(res, args.json)

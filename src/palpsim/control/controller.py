@@ -19,7 +19,14 @@ from ..messages import Command, Measurement
 from ..params import DeviceConfig, ParameterError
 from ..tissue.kernel import KIND_NONE, L_KIND, empty_tables
 from ..tissue.schema import MAX_LUMPS, MAX_SOFT_REGIONS
-from .dob import WS_ACTIVE, WS_HEADER, compiled_tick_at, controller_consts, workspace_size
+from .dob import (
+    WS_ACTIVE,
+    WS_HEADER,
+    compiled_prime_at,
+    compiled_tick_at,
+    controller_consts,
+    workspace_size,
+)
 
 TISSUE_ROWS = (MAX_LUMPS, MAX_LUMPS * MAX_SOFT_REGIONS)
 """The tissue tables are padded to this many rows (ignored rows cost a type check per
@@ -83,7 +90,10 @@ class ForceController:
         # an address is never paired with an array it does not belong to
         self._meas_at: tuple = (None, 0)
         self._ref_at: tuple = (None, 0)
+        self._scratch_at: tuple = (None, 0)  # prime()'s copy of the workspace
+        self._last_ref_address = self._zero_ref_address
         self._tick_at = compiled_tick_at()
+        self._prime_at = compiled_prime_at()
         self._cmd = Command(np.full(self.n_axes, config.valve.neutral_voltage_v))
         self._safe = Command.safe(self.n_axes, config.valve.neutral_voltage_v)
         self._ws = None
@@ -170,7 +180,29 @@ class ForceController:
                 self._ref_at = (force_reference_n, ref_address)
         ws, ws_address = self._ws_at  # ws held by this frame for the call
         self._tick_at(ws_address, meas_address, ref_address)
+        self._last_ref_address = ref_address  # held by _ref_at or _zero_ref, for prime()
         return self._cmd
+
+    def prime(self) -> None:
+        """Run the compiled tick once on a scratch copy of the workspace, with the last
+        measurement and reference: the controller's state and outputs are unchanged,
+        but the code and data the next :meth:`step` uses are back in the caches.
+
+        The 1 kHz loop calls it shortly before each deadline (``FixedRateLoop``'s
+        ``prime_lead_s``): while the loop sleeps, the host runs other work on the core
+        and evicts the step's code and data, and a cold step cost 2-4 times a warm one
+        at p99 (docs/runtime.md). Does nothing before the first step.
+        """
+        data, meas_address = self._meas_at
+        if data is None:
+            return
+        ws, ws_address = self._ws_at
+        scratch, scratch_address = self._scratch_at
+        if scratch is None or scratch.size != ws.size:  # first call, or a repacked workspace
+            scratch = np.empty_like(ws)
+            scratch_address = scratch.ctypes.data
+            self._scratch_at = (scratch, scratch_address)
+        self._prime_at(scratch_address, ws_address, meas_address, self._last_ref_address)
 
     def safe_command(self) -> Command:
         return self._safe

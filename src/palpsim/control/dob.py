@@ -438,6 +438,31 @@ def controller_tick_at(ws_address, meas_address, ref_address):
                     f64_at(ref_address, (1, n_axes)))
 
 
+@kernel
+def controller_prime_at(scratch_address, ws_address, meas_address, ref_address):
+    """:func:`controller_tick_at` on a copy of the workspace: the workspace at
+    ``ws_address`` is copied to ``scratch_address`` (as large, or larger) and the tick
+    runs there. What :meth:`ForceController.prime` calls before a deadline: the step's
+    code and data are back in the caches, its state is untouched. One compiled call,
+    the copy included (a ``ctypes.memmove`` before it would be a second foreign call)."""
+    head = f64_at(ws_address, (WS_HEADER,))
+    n = workspace_size(int(head[0]), int(head[1]), int(head[2]), int(head[3]),
+                       int(head[4]), int(head[5]))
+    f64_at(scratch_address, (n,))[:] = f64_at(ws_address, (n,))
+    controller_tick_at(scratch_address, meas_address, ref_address)
+
+
+def compiled_prime_at():
+    """The compiled entry point of :func:`controller_prime_at` for four int64 addresses
+    (see :func:`compiled_tick_at`)."""
+    compile_ = getattr(controller_prime_at, "compile", None)
+    if compile_ is None:
+        return controller_prime_at
+    from numba import types
+
+    return compile_((types.int64,) * 4)
+
+
 def compiled_tick_at():
     """The compiled entry point of :func:`controller_tick_at` for three int64 addresses:
     what its dispatcher calls once it has typed the arguments and looked up the

@@ -48,11 +48,15 @@ def warm_up(dev, ctl, n_ticks: int = 3) -> None:
 
     The first calls compile numba kernels and fill caches; inside the loop they
     would be a late tick or a supervisor watchdog fault. The controller is reset
-    afterwards.
+    afterwards. A controller that is primed before each deadline (``prime()``) is primed
+    here too: its scratch copy is made and its first, slowest calls are spent.
     """
     safe = Command.safe(dev.n_axes, dev.neutral_voltage_v)
+    prime = getattr(ctl, "prime", None)
     for _ in range(n_ticks):
         ctl.step(dev.read(), None)
+        if prime is not None:
+            prime()
         dev.write(safe)
     reset = getattr(ctl, "reset", None)
     if reset is not None:
@@ -111,7 +115,9 @@ class ControlLoop:
         Called from the watchdog thread after the safe command (the CLI ends the
         process there, since the blocked call may never return).
     **loop_kw
-        ``realtime``, ``cpu``, ``handle_signals``, ``window`` for ``FixedRateLoop``.
+        ``realtime``, ``cpu``, ``cpu_latency_us``, ``prime_lead_s``, ``handle_signals``,
+        ``window`` for ``FixedRateLoop``; with ``prime_lead_s`` the controller's
+        ``prime()``, if it has one, runs that long before each deadline.
     """
 
     def __init__(self, device: Device, controller: Any, *, period_s: float,
@@ -241,7 +247,8 @@ class ControlLoop:
             self._safe()
 
         try:
-            stats = loop.run(tick, duration_s=duration_s, n_ticks=n_ticks, safe=safe)
+            stats = loop.run(tick, duration_s=duration_s, n_ticks=n_ticks, safe=safe,
+                             prime=getattr(ctl, "prime", None))
         finally:
             if watchdog is not None:
                 watchdog[0].set()

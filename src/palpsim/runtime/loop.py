@@ -35,7 +35,7 @@ from ..params import ParameterError
 from .clock import NS_PER_S, Clock, MonotonicClock
 
 __all__ = ["CPU_RESUME_LATENCY_PATH", "STOP_SIGNALS", "FixedRateLoop", "LoopFault", "LoopStats",
-           "check_cpu_latency"]
+           "check_cpu_latency", "check_prime_lead"]
 
 CPU_RESUME_LATENCY_PATH = "/sys/devices/system/cpu/cpu{cpu}/power/pm_qos_resume_latency_us"
 """One CPU's resume latency limit (PM QoS): "n/a" is 0 us, "0" no limit. It stays as
@@ -57,6 +57,17 @@ def check_cpu_latency(cpu_latency_us: int | None) -> int | None:
         raise ParameterError(f"cpu_latency_us: {cpu_latency_us!r} is out of range, allowed "
                              "None or an integer >= 0 and <= 1000000 us")
     return cpu_latency_us
+
+
+def check_prime_lead(prime_lead_s: float | None) -> float | None:
+    """How long before each deadline the loop primes the tick (s), or None for never."""
+    if prime_lead_s is None:
+        return None
+    if isinstance(prime_lead_s, bool) or not isinstance(prime_lead_s, (int, float)) \
+            or not 0.0 < prime_lead_s <= 0.1:
+        raise ParameterError(f"prime_lead_s: {prime_lead_s!r} is out of range, allowed None "
+                             "or > 0 and <= 0.1 s")
+    return float(prime_lead_s)
 
 
 def _only_cpu() -> int | None:
@@ -93,7 +104,9 @@ class LoopStats:
     consecutive wake-ups; ``lateness_us_*`` of ``wake-up - deadline`` (before
     re-synchronisation, so a missed slot shows its full lateness);
     ``step_us_*`` of whatever the tick reported through ``record_step_ns``
-    (the controller step in a control loop); ``work_us_*`` of the whole tick.
+    (the controller step in a control loop); ``work_us_*`` of the whole tick;
+    ``prime_us_*`` of the ``prime`` call before the deadline (``primed`` of how many
+    ticks it ran before; it does not run when the loop wakes for it after the deadline).
     Percentiles cover the last ``window`` ticks; maxima and counts the run.
     ``cpu_latency_us`` is the CPU wake-up latency request held during the run (None:
     none was asked for, or the OS refused it; ``notes`` says which).
@@ -116,6 +129,9 @@ class LoopStats:
     work_us_p50: float = math.nan
     work_us_p99: float = math.nan
     work_us_max: float = math.nan
+    prime_us_p99: float = math.nan
+    prime_us_max: float = math.nan
+    primed: int = 0
     elapsed_s: float = 0.0
     stop_reason: str = ""
     fault: str | None = None
@@ -151,6 +167,12 @@ class FixedRateLoop:
         instead of halting when idle, as ``cyclictest`` does by default: the loop then
         wakes on a CPU that did not halt (on a virtual machine, one the host did not
         take back). ``None`` (default) leaves it alone.
+    prime_lead_s : float, optional
+        Call ``run``'s ``prime`` this long before each deadline (s): the loop waits
+        for ``deadline - prime_lead_s``, calls it, then waits for the deadline. A
+        control loop primes its controller there (``ForceController.prime``: the
+        step's code and data back in the caches the wait let go cold). ``None``
+        (default): never.
     handle_signals : bool
         Turn SIGINT/SIGTERM/SIGHUP into a clean stop (main thread only).
     window : int
@@ -160,7 +182,7 @@ class FixedRateLoop:
     def __init__(self, period_s: float, clock: Clock | None = None, *,
                  max_lateness_s: float | None = None, realtime: bool = False,
                  rt_priority: int = 50, cpu: int | None = None,
-                 cpu_latency_us: int | None = None,
+                 cpu_latency_us: int | None = None, prime_lead_s: float | None = None,
                  handle_signals: bool = True, window: int = 1 << 17) -> None:
         if not (period_s > 0.0 and math.isfinite(period_s)):
             raise ValueError(f"period_s must be > 0, got {period_s!r}")
@@ -177,6 +199,8 @@ class FixedRateLoop:
         self.rt_priority = rt_priority
         self.cpu = cpu
         self.cpu_latency_us = check_cpu_latency(cpu_latency_us)
+        self.prime_lead_s = check_prime_lead(prime_lead_s)
+        self.prime_lead_ns = None if prime_lead_s is None else int(round(prime_lead_s * NS_PER_S))
         self._latency_restore: Callable[[], None] | None = None
         self._latency_lock = threading.Lock()
         self.handle_signals = handle_signals
@@ -185,6 +209,7 @@ class FixedRateLoop:
         self._period_err_ns = np.zeros(self._window, dtype=np.int64)
         self._step_ns = np.zeros(self._window, dtype=np.int64)
         self._work_ns = np.zeros(self._window, dtype=np.int64)
+        self._prime_ns = np.zeros(self._window, dtype=np.int64)
         self._slot = 0
         self._stop_reason: str | None = None
         self.stats = LoopStats(period_s=self.period_s)
@@ -214,8 +239,8 @@ class FixedRateLoop:
     # bound once before the first slot; split into methods, each slot would pay
     # attribute look-ups and calls inside the period it measures.
     def run(self, tick: Callable[[int, float], None], *, duration_s: float | None = None,
-            n_ticks: int | None = None,
-            safe: Callable[[], None] | None = None) -> LoopStats:
+            n_ticks: int | None = None, safe: Callable[[], None] | None = None,
+            prime: Callable[[], None] | None = None) -> LoopStats:
         """Call ``tick(k, t_s)`` once per slot until the run ends; return the statistics.
 
         Parameters
@@ -230,6 +255,9 @@ class FixedRateLoop:
             Stop after this many executed ticks.
         safe : callable, optional
             Called on every exit path, before returning or re-raising.
+        prime : callable, optional
+            Called ``prime_lead_s`` before each deadline (when the loop has a lead and
+            is not already past the deadline); must not touch the device.
         """
         if duration_s is None and n_ticks is None:
             raise ValueError("give duration_s or n_ticks (or both)")
@@ -245,8 +273,10 @@ class FixedRateLoop:
         lat_buf, per_buf, work_buf, step_buf = (self._lateness_ns, self._period_err_ns,
                                                 self._work_ns, self._step_ns)
         step_buf[:] = 0
-        ticks = missed = resyncs = 0
-        lat_max = per_max = work_max = step_max = 0
+        prime_buf = self._prime_ns
+        lead = self.prime_lead_ns if prime is not None else None
+        ticks = missed = resyncs = primed = 0
+        lat_max = per_max = work_max = step_max = prime_max = 0
         n_per = 0
         prev_wake = -1
         k = 0
@@ -261,6 +291,16 @@ class FixedRateLoop:
                     self._stop_reason = "completed"
                     break
                 deadline = t0 + k * period
+                if lead is not None:
+                    clock.sleep_until_ns(deadline - lead)
+                    p0 = clock.now_ns()
+                    if p0 < deadline:
+                        prime()
+                        p = clock.now_ns() - p0
+                        prime_buf[primed % win] = p
+                        primed += 1
+                        if p > prime_max:
+                            prime_max = p
                 clock.sleep_until_ns(deadline)
                 wake = clock.now_ns()
                 late = wake - deadline
@@ -318,6 +358,7 @@ class FixedRateLoop:
                 stats.stop_reason = self._stop_reason or "stopped"
                 stats.elapsed_s = (clock.now_ns() - t0 + period) / NS_PER_S
                 self._fill_stats(stats, ticks, n_per, lat_max, per_max, work_max, step_max)
+                self._fill_prime(stats, primed, prime_max)
         if reraise is not None:
             raise reraise
         return stats
@@ -342,6 +383,13 @@ class FixedRateLoop:
             p = np.percentile(self._period_err_ns[:m], [50, 99]) / 1e3
             stats.period_error_us_p50, stats.period_error_us_p99 = float(p[0]), float(p[1])
             stats.period_error_us_max = per_max / 1e3
+
+    def _fill_prime(self, stats: LoopStats, primed: int, prime_max: int) -> None:
+        stats.primed = primed
+        m = min(primed, self._window)
+        if m:
+            stats.prime_us_p99 = float(np.percentile(self._prime_ns[:m], 99)) / 1e3
+            stats.prime_us_max = prime_max / 1e3
 
     def _enter(self, stats: LoopStats) -> Callable[[], None]:
         """Set up GC, scheduling, the CPU latency request and signals; return the

@@ -19,16 +19,16 @@ from ..params import DeviceConfig, ParameterError
 from .bus import StateBus
 from .clock import MonotonicClock
 from .control_loop import ControlLoop, bus_layout, recorder_channels, warm_up
-from .loop import LoopStats, check_cpu_latency
+from .loop import LoopStats, check_cpu_latency, check_prime_lead
 from .recorder import Recorder
 
 BLOCKING_NOT_CHECKED = ("a device call that blocks: no stall watchdog in this run (the "
                         "supervisor's own watchdog runs in the loop's thread)")
 """Named in a run summary (``not_checked``) when the run has no stall watchdog."""
 
-__all__ = ["BLOCKING_NOT_CHECKED", "CPU_LATENCY_US", "SLEEP_SPIN_S", "check_cpu_latency",
-           "check_duration", "check_spin", "config_for_rate", "parts_named", "run_system",
-           "warm_up"]
+__all__ = ["BLOCKING_NOT_CHECKED", "CPU_LATENCY_US", "PRIME_LEAD_S", "SLEEP_SPIN_S",
+           "check_cpu_latency", "check_duration", "check_prime_lead", "check_spin",
+           "config_for_rate", "parts_named", "run_system", "warm_up"]
 
 SLEEP_SPIN_S = 300e-6
 """The final busy-wait before each deadline by default (s): the loop sleeps the rest."""
@@ -38,6 +38,13 @@ CPU_LATENCY_US = 0
 """The wake-up latency ``rt-check`` and ``run`` hold on the loop's CPU by default (us;
 ``FixedRateLoop(cpu_latency_us)``): 0, the CPU polls instead of halting when idle
 (docs/runtime.md has what it gains and costs)."""
+
+
+PRIME_LEAD_S = 40e-6
+"""How long before each deadline :func:`run_system` primes the controller by default (s;
+``ForceController.prime``, ``FixedRateLoop(prime_lead_s)``): long enough for a cold
+priming call (about 15 us at worst), short enough that little runs between it and the
+step (docs/runtime.md has what it gains)."""
 
 
 def check_spin(spin_s: float, period_s: float) -> float:
@@ -112,7 +119,8 @@ def parts_named(device: Any, controller: Any, supervisor: Any) -> dict[str, str 
 def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: Any,
                duration_s: float, record: str | Path | None = None, *,
                n_ticks: int | None = None, spin_s: float = SLEEP_SPIN_S,
-               cpu_latency_us: int | None = None, **loop_kw: Any) -> dict:
+               cpu_latency_us: int | None = None, prime_lead_s: float | None = PRIME_LEAD_S,
+               **loop_kw: Any) -> dict:
     """Run ``controller`` against ``device`` through ``supervisor`` for ``duration_s``.
 
     Parameters
@@ -136,6 +144,10 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
         (:func:`check_cpu_latency`; none by default, ``rt-check`` and ``run`` hold
         :data:`CPU_LATENCY_US`); reported as ``spin_us`` and ``cpu_latency_us`` (None
         when not held, and both None when the caller passes its own ``clock``).
+    prime_lead_s : float or None
+        Prime the controller this long before each deadline (:data:`PRIME_LEAD_S` by
+        default; None: never); reported as ``prime_lead_us``, with ``prime_us_p99``
+        and ``primed`` (how many ticks were primed).
     **loop_kw
         ``realtime``, ``max_lateness_s``, ``handle_signals`` for the loop.
 
@@ -153,6 +165,7 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
     duration_s = check_duration(duration_s)
     spin = check_spin(spin_s, cfg.controller.control_period_s)
     latency = check_cpu_latency(cpu_latency_us)
+    loop_kw["prime_lead_s"] = lead = check_prime_lead(prime_lead_s)
     own_clock = loop_kw.get("clock") is not None  # a caller's (simulated) clock waits its way
     if not own_clock:
         loop_kw["clock"] = MonotonicClock(spin_s=spin)
@@ -163,8 +176,15 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
         stats.notes.append("waits by spinning the whole period (its core busy)"
                            if spin >= cfg.controller.control_period_s else
                            f"waits by sleeping, then spinning the last {spin * 1e6:.0f} us")
+    if lead is not None:
+        stats.notes.append(f"primes the controller {lead * 1e6:.0f} us before each deadline"
+                           + (f" ({stats.primed} of {stats.ticks} ticks, p99 "
+                              f"{stats.prime_us_p99:.2f} us)" if hasattr(controller, "prime")
+                              else f": {type(controller).__name__} has no prime()"))
     return _summary(stats, duration_s=duration_s, spin_us=None if own_clock else spin * 1e6,
                     cpu_latency_us=stats.cpu_latency_us,
+                    prime_lead_us=None if lead is None else lead * 1e6,
+                    prime_us_p99=stats.prime_us_p99, primed=stats.primed,
                     **parts_named(device, controller, supervisor),
                     record=str(record) if record else None,
                     not_checked=[] if loop_kw.get("stall_timeout_s") else [BLOCKING_NOT_CHECKED])

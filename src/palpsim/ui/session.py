@@ -25,6 +25,7 @@ from ..exam.cases import Workspace, validate_case
 from ..params import RENDERING_METHODS, ParameterError
 from ..runtime import ControlLoop, Recorder, StateBus
 from ..runtime.control_loop import bus_layout, recorder_channels
+from ..runtime.rtcheck import PRIME_LEAD_S
 from .guard import StiffnessGuard, stiffness_guard
 
 if TYPE_CHECKING:
@@ -208,7 +209,8 @@ class TrainerSession:
                                      supervisor=self.supervisor, recorder=self._recorder,
                                      bus=self.bus, reference=self._apply_mail,
                                      max_lateness_s=self.max_lateness_s,
-                                     handle_signals=False, stall_timeout_s=self.stall_timeout_s)
+                                     handle_signals=False, stall_timeout_s=self.stall_timeout_s,
+                                     prime_lead_s=PRIME_LEAD_S)
             self._loop.warm_up()
             self._thread = threading.Thread(target=self._run, name="palpsim-haptic-loop",
                                             daemon=True)
