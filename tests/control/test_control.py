@@ -327,13 +327,18 @@ for k in range(40):
     meas.data[0], meas.data[1] = 3.0e5 + 1e3 * k, 2.0e5
     meas.data[2] = (0.002 * np.sin(0.3 * k), -0.001 * k / 40)
     out.append(ctl.step(meas, ref if k % 2 else None).valve_voltage_v.copy())
+    before = ctl._ws.copy()
+    ctl.prime()  # its scratch voltage row: what the next step would command, same inputs
+    assert np.array_equal(ctl._ws, before)
+    row = (ctl._cmd.valve_voltage_v.ctypes.data - ctl._ws.ctypes.data) // 8
+    out.append(ctl._scratch_at[0][row:row + 2].copy())
 np.save(sys.argv[1], np.array(out))
 """
 
 
 def test_the_step_without_the_compiler_equals_the_compiled_step(tmp_path):
-    """Under NUMBA_DISABLE_JIT the step runs the same code as plain Python (the addresses
-    through ctypes views): the same commands as compiled, to rounding."""
+    """Under NUMBA_DISABLE_JIT the step and the prime run the same code as plain Python
+    (the addresses through ctypes views): the same commands as compiled, to rounding."""
     import os
     import subprocess
     import sys

@@ -93,6 +93,9 @@ def _summary(stats: LoopStats, **extra: Any) -> dict:
         "controller_step_us_p50": stats.step_us_p50,
         "controller_step_us_max": stats.step_us_max,
         "p99_tick_work_us": stats.work_us_p99,
+        "prime_us_p99": stats.prime_us_p99,
+        "prime_us_max": stats.prime_us_max,
+        "primed": stats.primed,
         "elapsed_s": stats.elapsed_s,
         "stop_reason": stats.stop_reason,
         "fault": stats.fault,
@@ -138,16 +141,13 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
     n_ticks : int, optional
         End after this many ticks ran, or at ``duration_s`` (a scripted test that counts
         ticks, as commissioning does, is not cut short by slots a busy host missed).
-    spin_s, cpu_latency_us : float, int or None
+    spin_s, cpu_latency_us, prime_lead_s : float, int or None
         How the loop waits: the busy-wait before each deadline (:func:`check_spin`; the
-        period or more: no sleep at all) and the loop CPU's wake-up latency held
-        (:func:`check_cpu_latency`; none by default, ``rt-check`` and ``run`` hold
-        :data:`CPU_LATENCY_US`); reported as ``spin_us`` and ``cpu_latency_us`` (None
-        when not held, and both None when the caller passes its own ``clock``).
-    prime_lead_s : float or None
-        Prime the controller this long before each deadline (:data:`PRIME_LEAD_S` by
-        default; None: never); reported as ``prime_lead_us``, with ``prime_us_p99``
-        and ``primed`` (how many ticks were primed).
+        period or more: no sleep), the loop CPU's wake-up latency held (none by default;
+        ``rt-check`` and ``run`` hold :data:`CPU_LATENCY_US`) and the priming's lead
+        (:data:`PRIME_LEAD_S`; None: never). Reported as ``spin_us``, ``cpu_latency_us``
+        (None when not held; both None with the caller's own ``clock``) and
+        ``prime_lead_us``, ``prime_us_p99``, ``prime_us_max``, ``primed``.
     **loop_kw
         ``realtime``, ``max_lateness_s``, ``handle_signals`` for the loop.
 
@@ -160,34 +160,41 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
         ``supervisor``).
     """
     if supervisor is None:
-        raise ValueError("run_system: a supervisor is required (build_system wraps the "
-                         "device in a SafetySupervisor)")
+        raise ValueError("run_system: a supervisor is required (build_system makes one)")
     duration_s = check_duration(duration_s)
     spin = check_spin(spin_s, cfg.controller.control_period_s)
     latency = check_cpu_latency(cpu_latency_us)
     loop_kw["prime_lead_s"] = lead = check_prime_lead(prime_lead_s)
     own_clock = loop_kw.get("clock") is not None  # a caller's (simulated) clock waits its way
     if not own_clock:
-        loop_kw["clock"] = MonotonicClock(spin_s=spin)
-        loop_kw["cpu_latency_us"] = latency
+        loop_kw.update(clock=MonotonicClock(spin_s=spin), cpu_latency_us=latency)
     stats, _ = _run(cfg, device, controller, supervisor, duration_s, record, n_ticks,
                     **loop_kw)
-    if not own_clock:
-        stats.notes.append("waits by spinning the whole period (its core busy)"
-                           if spin >= cfg.controller.control_period_s else
-                           f"waits by sleeping, then spinning the last {spin * 1e6:.0f} us")
-    if lead is not None:
-        stats.notes.append(f"primes the controller {lead * 1e6:.0f} us before each deadline"
-                           + (f" ({stats.primed} of {stats.ticks} ticks, p99 "
-                              f"{stats.prime_us_p99:.2f} us)" if hasattr(controller, "prime")
-                              else f": {type(controller).__name__} has no prime()"))
+    stats.notes += _wait_notes(stats, None if own_clock else spin,
+                               cfg.controller.control_period_s, lead, controller)
     return _summary(stats, duration_s=duration_s, spin_us=None if own_clock else spin * 1e6,
                     cpu_latency_us=stats.cpu_latency_us,
                     prime_lead_us=None if lead is None else lead * 1e6,
-                    prime_us_p99=stats.prime_us_p99, primed=stats.primed,
                     **parts_named(device, controller, supervisor),
                     record=str(record) if record else None,
                     not_checked=[] if loop_kw.get("stall_timeout_s") else [BLOCKING_NOT_CHECKED])
+
+
+def _wait_notes(stats: LoopStats, spin_s: float | None, period_s: float,
+                lead_s: float | None, controller: Any) -> list[str]:
+    """What the summary says of the wait: the spin (None: the caller's clock) and the
+    priming."""
+    notes = []
+    if spin_s is not None:
+        notes.append("waits by spinning the whole period (its core busy)" if spin_s >= period_s
+                     else f"waits by sleeping, then spinning the last {spin_s * 1e6:.0f} us")
+    if lead_s is not None:
+        head = f"primes the controller {lead_s * 1e6:.0f} us before each deadline"
+        notes.append(f"{head}: {type(controller).__name__} has no prime()"
+                     if not hasattr(controller, "prime") else
+                     f"{head} ({stats.primed} of {stats.ticks} ticks, p99 "
+                     f"{stats.prime_us_p99:.2f} us, max {stats.prime_us_max:.1f} us)")
+    return notes
 
 
 def _run(cfg, dev, ctl, sup, duration_s, record, n_ticks=None,
