@@ -16,8 +16,9 @@ configuration's runs after the other's):
   "misses no more slots than the same command without recording run right before it").
 
 Prints one line per run (stderr) and tables of the medians and worst values of the
-controller step's p99 and p50, the priming call's p99, the period error's p99 and the
-missed slots (docs/runtime.md); with ``--json`` stdout is one JSON document instead.
+controller step's p99 and p50, the priming call's p99, the period error's p99, the
+lateness's p99 and max and the missed slots (docs/runtime.md); with ``--json`` stdout
+is one JSON document instead.
 """
 
 from __future__ import annotations

@@ -254,7 +254,7 @@ def test_priming_computes_the_next_step_on_a_copy_and_leaves_the_controller_unch
     cfg = preset()
     primed, twin = (ForceController(cfg, tissue=paper_lump()) for _ in range(2))
     primed.prime()  # before the first step: nothing to prime from
-    assert primed._scratch_at[0] is None
+    assert not primed._scratch_at[0].any()
     dev = SimDevice(cfg)
     dev.open()
     ref = np.array([0.5, -0.25])
@@ -279,6 +279,28 @@ def test_priming_computes_the_next_step_on_a_copy_and_leaves_the_controller_unch
         last, last_r = m.data.copy(), r
         ref += 0.01
         dev.write(cmd)
+
+
+def test_the_priming_kernel_refuses_a_scratch_smaller_than_the_workspace():
+    """``controller_prime_at`` copies as much as the workspace's header says: into a
+    scratch too small it copies nothing and says so (False), and the memory after the
+    scratch is untouched."""
+    from palpsim.control.dob import controller_prime_at
+
+    ctl = ForceController(preset())
+    dev = SimDevice(preset())
+    dev.open()
+    m = dev.read()
+    ctl.step(m)
+    ws = ctl._ws
+    buf = np.full(ws.size + 8, -7.0)
+    ref = np.zeros(2)
+    for size, done in ((ws.size - 1, False), (ws.size, True)):
+        buf[:] = -7.0
+        assert controller_prime_at(buf.ctypes.data, size, ws.ctypes.data, m.data.ctypes.data,
+                                   ref.ctypes.data) is done
+        assert (buf[ws.size:] == -7.0).all()
+        assert bool((buf[:ws.size] == -7.0).all()) == (not done)
 
 
 def test_the_step_refuses_arrays_it_cannot_hand_over_by_address():

@@ -300,3 +300,36 @@ def test_the_stall_watchdog_gives_the_cpu_latency_back_before_on_stall(
     dev.release.set()
     t.join(10.0)
     assert path.read_text() == "0"
+
+
+class PrimedController(FallbackController):
+    """Counts its primes and when they came (between steps, before the device read)."""
+
+    def __init__(self, config, dev, clock):
+        super().__init__(config)
+        self.dev, self.clock, self.primes = dev, clock, []
+
+    def prime(self):
+        self.primes.append((self.dev.reads, self.clock.now_ns() if self.clock else None))
+
+
+def test_the_loop_primes_a_controller_that_can_be_before_each_read_and_warm_up_too():
+    """ControlLoop hands the controller's ``prime`` to the loop: with ``prime_lead_s`` it
+    runs once per tick, before that tick's read, the lead before its deadline; the
+    untimed warm-up primes after each of its steps; without a lead, never."""
+    clock = SimClock()
+    dev = SpyDevice(CFG)
+    ctl = PrimedController(CFG, dev, clock)
+    loop = ControlLoop(dev, ctl, period_s=PERIOD, clock=clock, handle_signals=False,
+                       prime_lead_s=40e-6)
+    loop.warm_up(n_ticks=3)
+    assert [r for r, _ in ctl.primes] == [1, 2, 3]  # after each warm-up read and step
+    ctl.primes.clear()
+    stats = loop.run(n_ticks=10)
+    assert stats.primed == 10
+    assert [r for r, _ in ctl.primes] == list(range(3, 13))  # tick k primed before read k
+    t = [ns for _, ns in ctl.primes]
+    assert all(b - a == round(PERIOD * 1e9) for a, b in zip(t, t[1:]))
+    ctl.primes.clear()
+    plain = ControlLoop(dev, ctl, period_s=PERIOD, clock=SimClock(), handle_signals=False)
+    assert plain.run(n_ticks=5).primed == 0 and ctl.primes == []

@@ -6,6 +6,7 @@ import os
 import signal
 import tracemalloc
 
+import numpy as np
 import pytest
 
 from palpsim.runtime.clock import NS_PER_S, MonotonicClock, SimClock
@@ -218,24 +219,41 @@ def test_a_prime_longer_than_its_lead_makes_the_tick_late_and_says_so():
     assert stats.lateness_us_p50 == pytest.approx(25.0)
 
 
-def test_no_prime_when_the_loop_wakes_for_it_past_the_deadline():
-    """A tick that overran into the next slot's lead still primes (the deadline is ahead);
-    one that overran past the next deadline does not: the prime would only delay it."""
+def test_no_prime_when_the_loop_wakes_for_it_with_less_than_half_its_lead_left():
+    """A tick that overran into the next slot's lead still primes it while half the lead
+    is left; one that left less, or overran past the next deadline, does not: the prime
+    would only delay the tick."""
     clock, loop = make_loop(prime_lead_s=LEAD)
-    primed_before = []
+    ran = []
 
     def tick(k, t):
-        primed_before.append(k)
-        if k == 4:
-            clock.advance_s(PERIOD - 10e-6)  # ends inside slot 5's lead
+        ran.append(k)
+        if k == 2:
+            clock.advance_s(PERIOD - 30e-6)  # ends 30 us before slot 3: half the lead left
+        if k == 5:
+            clock.advance_s(PERIOD - 10e-6)  # ends 10 us before slot 6
         if k == 8:
             clock.advance_s(PERIOD + 20e-6)  # ends past slot 9's deadline (not missed)
 
     calls = []
-    stats = loop.run(tick, n_ticks=12, prime=lambda: calls.append(len(primed_before)))
-    # prime i runs before tick i: every tick but the one after slot 8 was primed
-    assert calls == [k for k in range(12) if k != 9]
-    assert stats.primed == 11 and stats.missed_slots == 0
+    stats = loop.run(tick, n_ticks=12, prime=lambda: calls.append(len(ran)))
+    # prime i runs before tick i
+    assert calls == [k for k in range(12) if k not in (6, 9)]
+    assert stats.primed == 10 and stats.missed_slots == 0
+
+
+def test_the_prime_statistics_cover_the_window_and_only_ticks_that_ran():
+    """p99 over the last ``window`` primes, max over the run; a prime whose tick did not
+    run (the lateness watchdog ended the run) is not counted."""
+    clock, loop = make_loop(prime_lead_s=LEAD, window=4, max_lateness_s=100e-6)
+    ticks = []
+    durations = [1e-6 * (k + 1) for k in range(12)] + [200e-6]  # the last: 160 us late
+    stats = loop.run(lambda k, t: ticks.append(k), n_ticks=20,
+                     prime=lambda: clock.advance_s(durations[len(ticks)]))
+    assert stats.stop_reason == "fault:late" and stats.ticks == 12
+    assert stats.primed == 12
+    assert stats.prime_us_max == pytest.approx(12.0)
+    assert stats.prime_us_p99 == pytest.approx(np.percentile([9.0, 10.0, 11.0, 12.0], 99))
 
 
 def test_without_a_lead_or_a_prime_nothing_is_primed():
@@ -244,15 +262,18 @@ def test_without_a_lead_or_a_prime_nothing_is_primed():
     stats = loop.run(lambda k, t: None, n_ticks=5, prime=lambda: calls.append(1))
     assert calls == [] and stats.primed == 0 and math.isnan(stats.prime_us_p99)
     _, loop = make_loop(prime_lead_s=LEAD)
-    assert loop.run(lambda k, t: None, n_ticks=5).primed == 0
+    stats = loop.run(lambda k, t: None, n_ticks=5)
+    assert stats.primed == 0 and math.isnan(stats.prime_us_p99)
 
 
-@pytest.mark.parametrize("lead", [0.0, -1e-6, 0.2, True, "40e-6", math.nan])
+@pytest.mark.parametrize("lead", [0.0, 0.5e-6, -1e-6, PERIOD, 0.2, True, "40e-6", math.nan])
 def test_a_prime_lead_out_of_range_is_refused(lead):
+    """At least 1 us (shorter would round to no lead at all) and less than the period."""
     from palpsim.params import ParameterError
 
     with pytest.raises(ParameterError, match="prime_lead_s"):
         FixedRateLoop(PERIOD, prime_lead_s=lead)
+    assert FixedRateLoop(PERIOD, prime_lead_s=1e-6).prime_lead_ns == 1000
 
 
 def test_invalid_arguments():

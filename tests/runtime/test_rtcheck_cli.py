@@ -122,9 +122,11 @@ def test_the_cli_primes_the_controller_before_each_deadline_and_off_does_not(cmd
     """rt-check and run prime the controller 40 us before each deadline by default and
     report how many ticks were primed and what the priming cost; ``--prime-us off`` and
     a controller without ``prime()`` are never primed."""
+    from palpsim.runtime.rtcheck import PRIME_LEAD_S
+
     assert main([*cmd, "--duration", "0.1", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["prime_lead_us"] == pytest.approx(40.0)
+    assert res["prime_lead_us"] == pytest.approx(PRIME_LEAD_S * 1e6) == pytest.approx(40.0)
     # how many depends on the host (a tick woken past its deadline is not primed):
     # the count on a simulated clock is tests/runtime/test_loop.py's
     assert 0 < res["primed"] <= res["ticks"] and res["prime_us_p99"] > 0.0
@@ -135,7 +137,12 @@ def test_the_cli_primes_the_controller_before_each_deadline_and_off_does_not(cmd
     assert main([*cmd, "--duration", "0.1", "--json", "--prime-us", "off"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["prime_lead_us"] is None and res["primed"] == 0
+    assert res["prime_us_p99"] is None and res["prime_us_max"] is None
     assert not any("primes" in n for n in res["notes"])
+    # a lead of the period or more is refused
+    period_us = 2000 if "500" in cmd else round(preset().controller.control_period_s * 1e6)
+    assert main([*cmd, "--duration", "0.1", "--prime-us", str(period_us)]) == 2
+    assert "(the period)" in capsys.readouterr().err
 
 
 def test_a_controller_without_prime_is_run_unprimed_and_the_summary_says_so():

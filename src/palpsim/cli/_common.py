@@ -174,10 +174,12 @@ def add_wait_arguments(p: argparse.ArgumentParser) -> None:
                         "needs write access to its pm_qos_resume_latency_us in sysfs and a "
                         "loop on one CPU, else a note says it was not held). 'off' leaves "
                         "it alone")
+    # "40": runtime.rtcheck.PRIME_LEAD_S (not imported here: the CLI starts without NumPy)
     p.add_argument("--prime-us", type=_prime, default="40", metavar="US|off",
                    help="prime the controller this long before each deadline (default 40 "
-                        "us): its step runs once on a scratch copy of its state, so the "
-                        "real step finds its code and data in the caches. 'off': never")
+                        "us, less than the period): its step runs once on a scratch copy "
+                        "of its state, so the real step finds its code and data in the "
+                        "caches. 'off': never")
 
 
 def _prime(text: str) -> float | None:
@@ -189,8 +191,8 @@ def _prime(text: str) -> float | None:
     try:
         return check_prime_lead(float(text) * 1e-6)
     except ValueError:  # not a number, or out of range (ParameterError)
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number > 0 and <= 100000 (us) "
-                                         "or 'off'") from None
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number >= 1 and < 100000 (us; "
+                                         "less than the period) or 'off'") from None
 
 
 def _latency(text: str) -> int | None:

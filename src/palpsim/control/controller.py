@@ -85,13 +85,12 @@ class ForceController:
         self.n_axes = config.n_axes
         self._consts = controller_consts(config)
         self._zero_ref = np.zeros(self.n_axes)
-        self._zero_ref_address = self._zero_ref.ctypes.data
+        self._zero_ref_at = (self._zero_ref, self._zero_ref.ctypes.data)
         # (array, address) of the current measurement and reference, one attribute each:
         # an address is never paired with an array it does not belong to
         self._meas_at: tuple = (None, 0)
         self._ref_at: tuple = (None, 0)
-        self._scratch_at: tuple = (None, 0)  # prime()'s copy of the workspace
-        self._last_ref_address = self._zero_ref_address
+        self._last_ref_at = self._zero_ref_at  # the reference of the last step, for prime()
         self._tick_at = compiled_tick_at()
         self._prime_at = compiled_prime_at()
         self._cmd = Command(np.full(self.n_axes, config.valve.neutral_voltage_v))
@@ -124,6 +123,8 @@ class ForceController:
         lv[:], rv[:] = lumps, regions
         ws[WS_ACTIVE] = _active_rows(lumps)
         self._ws, self._cc, self._cs, self._tissue_out, self._out = ws, cc, cs, tout, out
+        scratch = np.zeros_like(ws)  # prime()'s copy, made here: never in the loop's tick
+        self._scratch_at = (scratch, scratch.ctypes.data)
         # one attribute: a step in another thread never pairs an address with a freed array
         self._ws_at = (ws, ws.ctypes.data)
         self._lumps, self._regions = lv, rv
@@ -171,16 +172,16 @@ class ForceController:
             meas_address = _address(data, (N_CHANNELS, self.n_axes), "meas.data")
             self._meas_at = (data, meas_address)
         if force_reference_n is None:
-            ref_address = self._zero_ref_address
+            ref_at = self._zero_ref_at
         else:
-            held, ref_address = self._ref_at
-            if force_reference_n is not held:
-                ref_address = _address(force_reference_n, (self.n_axes,),
-                                       "force_reference_n")
-                self._ref_at = (force_reference_n, ref_address)
+            ref_at = self._ref_at
+            if force_reference_n is not ref_at[0]:
+                ref_at = (force_reference_n, _address(force_reference_n, (self.n_axes,),
+                                                      "force_reference_n"))
+                self._ref_at = ref_at
+        self._last_ref_at = ref_at  # before the tick: prime() never reads a freed array
         ws, ws_address = self._ws_at  # ws held by this frame for the call
-        self._tick_at(ws_address, meas_address, ref_address)
-        self._last_ref_address = ref_address  # held by _ref_at or _zero_ref, for prime()
+        self._tick_at(ws_address, meas_address, ref_at[1])
         return self._cmd
 
     def prime(self) -> None:
@@ -190,19 +191,17 @@ class ForceController:
 
         The 1 kHz loop calls it shortly before each deadline (``FixedRateLoop``'s
         ``prime_lead_s``): while the loop sleeps, the host runs other work on the core
-        and evicts the step's code and data, and a cold step cost 2-4 times a warm one
-        at p99 (docs/runtime.md). Does nothing before the first step.
+        and evicts the step's code and data (docs/runtime.md, "Priming the
+        controller", has the step's p99 with and without). Does nothing before the
+        first step.
         """
         data, meas_address = self._meas_at
         if data is None:
             return
         ws, ws_address = self._ws_at
-        scratch, scratch_address = self._scratch_at
-        if scratch is None or scratch.size != ws.size:  # first call, or a repacked workspace
-            scratch = np.empty_like(ws)
-            scratch_address = scratch.ctypes.data
-            self._scratch_at = (scratch, scratch_address)
-        self._prime_at(scratch_address, ws_address, meas_address, self._last_ref_address)
+        scratch, scratch_address = self._scratch_at  # the kernel checks it is large enough
+        ref, ref_address = self._last_ref_at
+        self._prime_at(scratch_address, scratch.size, ws_address, meas_address, ref_address)
 
     def safe_command(self) -> Command:
         return self._safe

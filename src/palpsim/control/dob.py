@@ -439,28 +439,33 @@ def controller_tick_at(ws_address, meas_address, ref_address):
 
 
 @kernel
-def controller_prime_at(scratch_address, ws_address, meas_address, ref_address):
+def controller_prime_at(scratch_address, scratch_size, ws_address, meas_address,
+                        ref_address):
     """:func:`controller_tick_at` on a copy of the workspace: the workspace at
-    ``ws_address`` is copied to ``scratch_address`` (as large, or larger) and the tick
-    runs there. What :meth:`ForceController.prime` calls before a deadline: the step's
-    code and data are back in the caches, its state is untouched. One compiled call,
-    the copy included (a ``ctypes.memmove`` before it would be a second foreign call)."""
+    ``ws_address`` is copied to the ``scratch_size`` float64 at ``scratch_address`` and
+    the tick runs there; nothing is done (False) when the workspace is larger. What
+    :meth:`ForceController.prime` calls before a deadline: the step's code and data are
+    back in the caches, its state is untouched. One compiled call, the copy included
+    (a ``ctypes.memmove`` before it would be a second foreign call)."""
     head = f64_at(ws_address, (WS_HEADER,))
     n = workspace_size(int(head[0]), int(head[1]), int(head[2]), int(head[3]),
                        int(head[4]), int(head[5]))
+    if n > scratch_size:
+        return False
     f64_at(scratch_address, (n,))[:] = f64_at(ws_address, (n,))
     controller_tick_at(scratch_address, meas_address, ref_address)
+    return True
 
 
 def compiled_prime_at():
-    """The compiled entry point of :func:`controller_prime_at` for four int64 addresses
+    """The compiled entry point of :func:`controller_prime_at` for five int64 arguments
     (see :func:`compiled_tick_at`)."""
     compile_ = getattr(controller_prime_at, "compile", None)
     if compile_ is None:
         return controller_prime_at
     from numba import types
 
-    return compile_((types.int64,) * 4)
+    return compile_((types.int64,) * 5)
 
 
 def compiled_tick_at():

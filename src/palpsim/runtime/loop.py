@@ -59,14 +59,19 @@ def check_cpu_latency(cpu_latency_us: int | None) -> int | None:
     return cpu_latency_us
 
 
-def check_prime_lead(prime_lead_s: float | None) -> float | None:
-    """How long before each deadline the loop primes the tick (s), or None for never."""
+def check_prime_lead(prime_lead_s: float | None,
+                     period_s: float | None = None) -> float | None:
+    """How long before each deadline the loop primes the tick (s), or None for never: at
+    least 1 us, and shorter than the period (a lead of a period or more would prime
+    right after the previous tick, and the wait would let the caches go cold again)."""
     if prime_lead_s is None:
         return None
+    top = 0.1 if period_s is None else min(0.1, period_s)
     if isinstance(prime_lead_s, bool) or not isinstance(prime_lead_s, (int, float)) \
-            or not 0.0 < prime_lead_s <= 0.1:
+            or not 1e-6 <= prime_lead_s < top:
         raise ParameterError(f"prime_lead_s: {prime_lead_s!r} is out of range, allowed None "
-                             "or > 0 and <= 0.1 s")
+                             f"or >= 1e-06 and < {top:g} s"
+                             + ("" if period_s is None else " (the period)"))
     return float(prime_lead_s)
 
 
@@ -105,8 +110,9 @@ class LoopStats:
     re-synchronisation, so a missed slot shows its full lateness);
     ``step_us_*`` of whatever the tick reported through ``record_step_ns``
     (the controller step in a control loop); ``work_us_*`` of the whole tick;
-    ``prime_us_*`` of the ``prime`` call before the deadline (``primed`` of how many
-    ticks it ran before; it does not run when the loop wakes for it after the deadline).
+    ``prime_us_*`` of the ``prime`` call before the deadline and ``primed`` the number of
+    ticks that ran primed (a prime is skipped when the loop wakes for it with less than
+    half its lead left).
     Percentiles cover the last ``window`` ticks; maxima and counts the run.
     ``cpu_latency_us`` is the CPU wake-up latency request held during the run (None:
     none was asked for, or the OS refused it; ``notes`` says which).
@@ -168,11 +174,12 @@ class FixedRateLoop:
         wakes on a CPU that did not halt (on a virtual machine, one the host did not
         take back). ``None`` (default) leaves it alone.
     prime_lead_s : float, optional
-        Call ``run``'s ``prime`` this long before each deadline (s): the loop waits
-        for ``deadline - prime_lead_s``, calls it, then waits for the deadline. A
-        control loop primes its controller there (``ForceController.prime``: the
-        step's code and data back in the caches the wait let go cold). ``None``
-        (default): never.
+        Call ``run``'s ``prime`` this long before each deadline (s, at least 1 us,
+        less than the period): the loop waits for ``deadline - prime_lead_s``, calls
+        it, then waits for the deadline; not when it woke for it with less than half
+        the lead left (the prime would delay the tick). A control loop primes its
+        controller there (``ForceController.prime``: the step's code and data back in
+        the caches the wait let go cold). ``None`` (default): never.
     handle_signals : bool
         Turn SIGINT/SIGTERM/SIGHUP into a clean stop (main thread only).
     window : int
@@ -199,7 +206,7 @@ class FixedRateLoop:
         self.rt_priority = rt_priority
         self.cpu = cpu
         self.cpu_latency_us = check_cpu_latency(cpu_latency_us)
-        self.prime_lead_s = check_prime_lead(prime_lead_s)
+        self.prime_lead_s = check_prime_lead(prime_lead_s, self.period_s)
         self.prime_lead_ns = None if prime_lead_s is None else int(round(prime_lead_s * NS_PER_S))
         self._latency_restore: Callable[[], None] | None = None
         self._latency_lock = threading.Lock()
@@ -257,7 +264,7 @@ class FixedRateLoop:
             Called on every exit path, before returning or re-raising.
         prime : callable, optional
             Called ``prime_lead_s`` before each deadline (when the loop has a lead and
-            is not already past the deadline); must not touch the device.
+            wakes for it with at least half of it left); must not touch the device.
         """
         if duration_s is None and n_ticks is None:
             raise ValueError("give duration_s or n_ticks (or both)")
@@ -275,6 +282,8 @@ class FixedRateLoop:
         step_buf[:] = 0
         prime_buf = self._prime_ns
         lead = self.prime_lead_ns if prime is not None else None
+        half_lead = 0 if lead is None else lead // 2
+        pending = -1  # duration of this slot's prime, counted once its tick ran
         ticks = missed = resyncs = primed = 0
         lat_max = per_max = work_max = step_max = prime_max = 0
         n_per = 0
@@ -294,13 +303,9 @@ class FixedRateLoop:
                 if lead is not None:
                     clock.sleep_until_ns(deadline - lead)
                     p0 = clock.now_ns()
-                    if p0 < deadline:
+                    if deadline - p0 >= half_lead:
                         prime()
-                        p = clock.now_ns() - p0
-                        prime_buf[primed % win] = p
-                        primed += 1
-                        if p > prime_max:
-                            prime_max = p
+                        pending = clock.now_ns() - p0
                 clock.sleep_until_ns(deadline)
                 wake = clock.now_ns()
                 late = wake - deadline
@@ -320,6 +325,12 @@ class FixedRateLoop:
                 step_buf[slot] = 0
                 tick(k, k * period / NS_PER_S)
                 done = clock.now_ns()
+                if pending >= 0:
+                    prime_buf[primed % win] = pending
+                    primed += 1
+                    if pending > prime_max:
+                        prime_max = pending
+                    pending = -1
                 lat_buf[slot] = late
                 if late > lat_max:
                     lat_max = late

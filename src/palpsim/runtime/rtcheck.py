@@ -41,10 +41,10 @@ CPU_LATENCY_US = 0
 
 
 PRIME_LEAD_S = 40e-6
-"""How long before each deadline :func:`run_system` primes the controller by default (s;
-``ForceController.prime``, ``FixedRateLoop(prime_lead_s)``): long enough for a cold
-priming call (about 15 us at worst), short enough that little runs between it and the
-step (docs/runtime.md has what it gains)."""
+"""How long before each deadline :func:`run_system` and the trainer prime the controller
+by default (s; ``ForceController.prime``, ``FixedRateLoop(prime_lead_s)``): longer than
+most cold priming calls (7-23 us at p99 in most runs of bench/rt_wait.py), short enough
+that little runs between it and the step (docs/runtime.md has what it gains)."""
 
 
 def check_spin(spin_s: float, period_s: float) -> float:
@@ -93,8 +93,8 @@ def _summary(stats: LoopStats, **extra: Any) -> dict:
         "controller_step_us_p50": stats.step_us_p50,
         "controller_step_us_max": stats.step_us_max,
         "p99_tick_work_us": stats.work_us_p99,
-        "prime_us_p99": stats.prime_us_p99,
-        "prime_us_max": stats.prime_us_max,
+        "prime_us_p99": stats.prime_us_p99 if stats.primed else None,  # None: not primed
+        "prime_us_max": stats.prime_us_max if stats.primed else None,
         "primed": stats.primed,
         "elapsed_s": stats.elapsed_s,
         "stop_reason": stats.stop_reason,
@@ -162,12 +162,8 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
     if supervisor is None:
         raise ValueError("run_system: a supervisor is required (build_system makes one)")
     duration_s = check_duration(duration_s)
-    spin = check_spin(spin_s, cfg.controller.control_period_s)
-    latency = check_cpu_latency(cpu_latency_us)
-    loop_kw["prime_lead_s"] = lead = check_prime_lead(prime_lead_s)
-    own_clock = loop_kw.get("clock") is not None  # a caller's (simulated) clock waits its way
-    if not own_clock:
-        loop_kw.update(clock=MonotonicClock(spin_s=spin), cpu_latency_us=latency)
+    spin, lead, own_clock = _wait_settings(cfg.controller.control_period_s, spin_s,
+                                           cpu_latency_us, prime_lead_s, loop_kw)
     stats, _ = _run(cfg, device, controller, supervisor, duration_s, record, n_ticks,
                     **loop_kw)
     stats.notes += _wait_notes(stats, None if own_clock else spin,
@@ -178,6 +174,19 @@ def run_system(cfg: DeviceConfig, device: Device, controller: Any, supervisor: A
                     **parts_named(device, controller, supervisor),
                     record=str(record) if record else None,
                     not_checked=[] if loop_kw.get("stall_timeout_s") else [BLOCKING_NOT_CHECKED])
+
+
+def _wait_settings(period_s: float, spin_s: float, cpu_latency_us: int | None,
+                   prime_lead_s: float | None, loop_kw: dict) -> tuple:
+    """Check the wait's settings and put them into ``loop_kw``; ``(spin_s, lead_s,
+    own_clock)``: a caller's own (simulated) clock waits its own way."""
+    spin = check_spin(spin_s, period_s)
+    latency = check_cpu_latency(cpu_latency_us)
+    loop_kw["prime_lead_s"] = lead = check_prime_lead(prime_lead_s, period_s)
+    own_clock = loop_kw.get("clock") is not None
+    if not own_clock:
+        loop_kw.update(clock=MonotonicClock(spin_s=spin), cpu_latency_us=latency)
+    return spin, lead, own_clock
 
 
 def _wait_notes(stats: LoopStats, spin_s: float | None, period_s: float,
@@ -192,8 +201,9 @@ def _wait_notes(stats: LoopStats, spin_s: float | None, period_s: float,
         head = f"primes the controller {lead_s * 1e6:.0f} us before each deadline"
         notes.append(f"{head}: {type(controller).__name__} has no prime()"
                      if not hasattr(controller, "prime") else
-                     f"{head} ({stats.primed} of {stats.ticks} ticks, p99 "
-                     f"{stats.prime_us_p99:.2f} us, max {stats.prime_us_max:.1f} us)")
+                     f"{head} ({stats.primed} of {stats.ticks} ticks"
+                     + (f", p99 {stats.prime_us_p99:.2f} us, max {stats.prime_us_max:.1f} us)"
+                        if stats.primed else ")"))
     return notes
 
 
