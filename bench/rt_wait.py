@@ -79,8 +79,9 @@ def main(argv: list[str]) -> dict:
                 print(f"round {r + 1}/{rounds} {name:17s} step p50/p99 "
                       f"{res['controller_step_us_p50']:.2f}/{res['controller_step_us']:.2f} us, "
                       f"period error p99 {res['p99_period_error_us']:.1f} us, "
-                      f"missed {res['missed_slots']}, cpu_latency_us {res['cpu_latency_us']}, "
-                      f"prime p99 {res['prime_us_p99']:.1f} us"
+                      f"missed {res['missed_slots']}, cpu_latency_us {res['cpu_latency_us']}"
+                      + ("" if res["prime_us_p99"] is None else
+                         f", prime p99 {res['prime_us_p99']:.1f} us")
                       + (f", FAULT {res['fault']}" if res.get("fault") else ""),
                       file=sys.stderr, flush=True)
     summary = {}
