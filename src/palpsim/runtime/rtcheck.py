@@ -43,8 +43,9 @@ CPU_LATENCY_US = 0
 PRIME_LEAD_S = 40e-6
 """How long before each deadline :func:`run_system` and the trainer prime the controller
 by default (s; ``ForceController.prime``, ``FixedRateLoop(prime_lead_s)``): longer than
-most cold priming calls (7-23 us at p99 in most runs of bench/rt_wait.py), short enough
-that little runs between it and the step (docs/runtime.md has what it gains)."""
+most cold priming calls (their p99 4-27 us in most runs of bench/rt_wait.py, 166 us in
+a noisy hour's worst), short enough that little runs between it and the step
+(docs/runtime.md has what it gains)."""
 
 
 def check_spin(spin_s: float, period_s: float) -> float:
