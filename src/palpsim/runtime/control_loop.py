@@ -49,7 +49,7 @@ def warm_up(dev, ctl, n_ticks: int = 3) -> None:
     The first calls compile numba kernels and fill caches; inside the loop they
     would be a late tick or a supervisor watchdog fault. The controller is reset
     afterwards. A controller that is primed before each deadline (``prime()``) is primed
-    here too: its scratch copy is made and its first, slowest calls are spent.
+    here too: its first, slowest priming calls are spent outside the loop.
     """
     safe = Command.safe(dev.n_axes, dev.neutral_voltage_v)
     prime = getattr(ctl, "prime", None)
