@@ -182,29 +182,29 @@ def add_wait_arguments(p: argparse.ArgumentParser) -> None:
                         "caches. 'off': never")
 
 
+def _off_or(text: str, parse, what: str):
+    """A ``US|off`` option's value: None for 'off', else ``parse(text)``; a ValueError
+    (not a number, or out of range: ParameterError) is argparse's one-line error."""
+    if text.strip().lower() == "off":
+        return None
+    try:
+        return parse(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not {what} or 'off'") from None
+
+
 def _prime(text: str) -> float | None:
     """``--prime-us``: the lead in seconds, or None for 'off'."""
     from ..runtime.loop import check_prime_lead
 
-    if text.strip().lower() == "off":
-        return None
-    try:
-        return check_prime_lead(float(text) * 1e-6)
-    except ValueError:  # not a number, or out of range (ParameterError)
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number >= 1 and < 100000 (us; "
-                                         "less than the period) or 'off'") from None
+    return _off_or(text, lambda t: check_prime_lead(float(t) * 1e-6),
+                   "a number >= 1 and < 100000 (us; less than the period)")
 
 
 def _latency(text: str) -> int | None:
     from ..runtime.loop import check_cpu_latency
 
-    if text.strip().lower() == "off":
-        return None
-    try:
-        return check_cpu_latency(int(text))
-    except ValueError:  # not an integer, or out of range (ParameterError)
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer from 0 to 1000000 (us) "
-                                         "or 'off'") from None
+    return _off_or(text, lambda t: check_cpu_latency(int(t)), "an integer from 0 to 1000000 (us)")
 
 
 def add_case_argument(p: argparse.ArgumentParser, default_text: str) -> None:

@@ -421,6 +421,14 @@ def controller_tick_packed(ws, meas, fr_ext):
                     fr_ext.reshape((1, fr_ext.shape[0])))
 
 
+@inline_kernel
+def _workspace_at(ws_address):
+    """The packed workspace at ``ws_address``, its size read from its header."""
+    head = f64_at(ws_address, (WS_HEADER,))
+    return f64_at(ws_address, (workspace_size(int(head[0]), int(head[1]), int(head[2]),
+                                              int(head[3]), int(head[4]), int(head[5])),))
+
+
 @kernel
 def controller_tick_at(ws_address, meas_address, ref_address):
     """:func:`controller_tick_packed` on the arrays at these memory addresses: the
@@ -430,10 +438,8 @@ def controller_tick_at(ws_address, meas_address, ref_address):
     is allocated (:func:`palpsim._jit.f64_at`); in the 1 kHz loop the step's p50 and
     p99 came out 0.2-0.7 us lower than through :func:`controller_tick_packed`
     (docs/runtime.md). The caller keeps the three arrays alive and checked."""
-    head = f64_at(ws_address, (WS_HEADER,))
-    n_axes = int(head[1])
-    ws = f64_at(ws_address, (workspace_size(int(head[0]), n_axes, int(head[2]),
-                                            int(head[3]), int(head[4]), int(head[5])),))
+    ws = _workspace_at(ws_address)
+    n_axes = int(ws[1])
     _tick_workspace(ws, f64_at(meas_address, (1, N_CHANNELS, n_axes)),
                     f64_at(ref_address, (1, n_axes)))
 
@@ -447,37 +453,34 @@ def controller_prime_at(scratch_address, scratch_size, ws_address, meas_address,
     :meth:`ForceController.prime` calls before a deadline: the step's code and data are
     back in the caches, its state is untouched. One compiled call, the copy included
     (a ``ctypes.memmove`` before it would be a second foreign call)."""
-    head = f64_at(ws_address, (WS_HEADER,))
-    n = workspace_size(int(head[0]), int(head[1]), int(head[2]), int(head[3]),
-                       int(head[4]), int(head[5]))
-    if n > scratch_size:
+    ws = _workspace_at(ws_address)
+    if ws.size > scratch_size:
         return False
-    f64_at(scratch_address, (n,))[:] = f64_at(ws_address, (n,))
+    f64_at(scratch_address, ws.shape)[:] = ws
     controller_tick_at(scratch_address, meas_address, ref_address)
     return True
 
 
-def compiled_prime_at():
-    """The compiled entry point of :func:`controller_prime_at` for five int64 arguments
-    (see :func:`compiled_tick_at`)."""
-    compile_ = getattr(controller_prime_at, "compile", None)
+def _entry_point(dispatcher, n_ints: int):
+    """The compiled entry point of ``dispatcher`` for ``n_ints`` int64 arguments: what the
+    dispatcher calls once it has typed the arguments and looked up the overload, called
+    directly (the types never change). ``Dispatcher.compile`` loads it from the on-disk
+    cache, or compiles it; under NUMBA_DISABLE_JIT it is the plain Python function."""
+    compile_ = getattr(dispatcher, "compile", None)
     if compile_ is None:
-        return controller_prime_at
+        return dispatcher
     from numba import types
 
-    return compile_((types.int64,) * 5)
+    return compile_((types.int64,) * n_ints)
+
+
+def compiled_prime_at():
+    """The compiled entry point of :func:`controller_prime_at` (five int64 arguments)."""
+    return _entry_point(controller_prime_at, 5)
 
 
 def compiled_tick_at():
-    """The compiled entry point of :func:`controller_tick_at` for three int64 addresses:
-    what its dispatcher calls once it has typed the arguments and looked up the
-    overload, called directly (the types never change: three ints). In the 1 kHz loop
-    the step's p99 came out about 0.5 us lower than through the dispatcher, side by
-    side (docs/runtime.md). ``Dispatcher.compile`` loads it from the on-disk cache, or
-    compiles it; under NUMBA_DISABLE_JIT it is the plain Python function."""
-    compile_ = getattr(controller_tick_at, "compile", None)
-    if compile_ is None:
-        return controller_tick_at
-    from numba import types
-
-    return compile_((types.int64, types.int64, types.int64))
+    """The compiled entry point of :func:`controller_tick_at` for three int64 addresses.
+    In the 1 kHz loop the step's p99 came out about 0.5 us lower than through the
+    dispatcher, side by side (docs/runtime.md)."""
+    return _entry_point(controller_tick_at, 3)
