@@ -26,3 +26,11 @@ def percent_bar(desc: str) -> Iterator[Callable[[float], None]]:
     """``with percent_bar("reproduce") as progress: work(progress)``; progress(0..1)."""
     with new_bar(desc) as bar:
         yield lambda f: set_fraction(bar, f)
+
+
+def count_bar(desc: str, total: int, unit: str = "it", file=None):
+    """A tqdm bar counting ``total`` items on ``file`` (stderr), drawn at once."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr if file is None else file,
+                bar_format="{desc}: {n_fmt} of {total_fmt} [{elapsed}]")

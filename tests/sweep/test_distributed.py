@@ -70,14 +70,14 @@ def cluster(tmp_path):
 
 
 def _kernel_compilations() -> dict:
-    """In a worker: the closed-loop kernel's signatures and where their code came from
+    """In a worker: the closed-loop kernels' signatures and where their code came from
     (numba's cache counters: a hit is machine code loaded from the cache)."""
-    from palpsim.simulate.kernel import run_closed_loop
+    from palpsim.simulate.kernel import KERNELS
 
-    st = run_closed_loop.stats
-    return {"signatures": len(run_closed_loop.signatures),
-            "cache_hits": sum(st.cache_hits.values()),
-            "cache_misses": sum(st.cache_misses.values())}
+    return {"signatures": sum(len(k.signatures) for k in KERNELS.values()),
+            "cache_hits": sum(sum(k.stats.cache_hits.values()) for k in KERNELS.values()),
+            "cache_misses": sum(sum(k.stats.cache_misses.values())
+                                for k in KERNELS.values())}
 
 
 def _done(path: Path) -> int:

@@ -55,7 +55,7 @@ from ..plant.sensors import (
     pressure_reading_pa,
     sensor_consts,
 )
-from ..simulate.kernel import run_closed_loop, scratch
+from ..simulate.kernel import closed_loop_kernel, scratch
 from ..simulate.run import initial_state
 from ..tissue.kernel import empty_tables
 from .contract import Command, DeviceError, Measurement
@@ -180,9 +180,9 @@ class SimDevice:
             raise DeviceError(f"command: valve voltages must be finite, got {v.tolist()!r}")
         self._volt[:] = v
         self._fill_inputs(v)
-        run_closed_loop(self._pc, self._sc, self._cc, self._xs, self._cs, self._inputs,
-                        self._zero_noise, self._lumps, self._regions, 1, self._substeps,
-                        self._rec, 1, *self._scratch)
+        self._kernel(self._pc, self._sc, self._cc, self._xs, self._cs, self._inputs,
+                     self._zero_noise, self._lumps, self._regions, 1, self._substeps,
+                     self._rec, 1, *self._scratch)
         self._tick += 1
 
     # ---- simulation-only surface
@@ -195,6 +195,7 @@ class SimDevice:
               self.operator.start_position_m(self.n_axes) if self.operator is not None else
               np.zeros(self.n_axes))
         self._xs = initial_state(self.config, x0)[:, :, None].copy()
+        self._kernel = closed_loop_kernel(self._pc, self._xs)  # called every tick
         self._intent_x[:] = x0
         self._tick = 0
 

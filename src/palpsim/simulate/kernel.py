@@ -129,7 +129,6 @@ from ..plant.sensors import (
 )
 
 
-@kernel
 def run_closed_loop(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, substeps,
                     rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext):
     """Advance every variant by ``n_ticks`` controller periods (see module doc).
@@ -139,20 +138,65 @@ def run_closed_loop(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
     scratch buffers (:func:`scratch`). The one allocation is the plant's small
     block buffer and its padding-lane list (a few kB of machine memory, no Python
     object), made once per call.
+
+    The work is done by one of four compiled kernels (:func:`closed_loop_kernel`): a
+    caller that calls it every tick (the simulated device) picks its kernel once.
     """
-    n_axes = xs.shape[0]
-    n_var = xs.shape[2]
-    # Variants are independent, so they are advanced a block at a time through
-    # all ticks: the block's constants and states stay in one small contiguous
-    # buffer for the whole call, and the loop over its lanes is one straight
-    # vector loop with no aliasing that LLVM vectorises. A tiny run (a single
-    # device) uses a narrow block so that its one dependency chain is short.
-    if n_axes * n_var <= _W_SMALL:
-        _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, substeps,
-                        rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext, _W_SMALL)
-    else:
-        _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, substeps,
-                        rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext, _W)
+    closed_loop_kernel(pc, xs)(
+        pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, substeps, rec,
+        rec_stride, meas, ctl_out, volt, tissue_out, fr_ext)
+
+
+def closed_loop_kernel(pc: np.ndarray, xs: np.ndarray):
+    """The compiled kernel that advances the variants of ``xs`` (n_axes, N_STATE,
+    n_var) with the constants ``pc``: the silicone breast model in series where
+    ``pc`` has its stiffness (``simulate.run``: all variants or none), else the rigid
+    contact.
+
+    Variants are independent, so they are advanced a block at a time through all
+    ticks: the block's constants and states stay in one small contiguous buffer for
+    the whole call, and the loop over its lanes is one straight vector loop with no
+    aliasing that LLVM vectorises. A tiny run (a single device) uses a narrow block
+    so that its one dependency chain is short. Each (block width, contact) pair is a
+    kernel of its own, so a run compiles only the one it uses (:data:`KERNELS`), and
+    independent kernels compile side by side (:mod:`palpsim.simulate.compile`).
+    """
+    small = xs.shape[0] * xs.shape[2] <= _W_SMALL
+    series = bool(pc[PC_K_SIL, 0] > 0.0)
+    return KERNELS[("small" if small else "batch") + ("_series" if series else "")]
+
+
+@kernel
+def _closed_loop_small(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, substeps,
+                       rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext):
+    _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, substeps,
+                    rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext, _W_SMALL,
+                    _rk4_block)
+
+
+@kernel
+def _closed_loop_batch(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, substeps,
+                       rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext):
+    _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, substeps,
+                    rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext, _W, _rk4_block)
+
+
+@kernel
+def _closed_loop_small_series(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks,
+                              substeps, rec, rec_stride, meas, ctl_out, volt, tissue_out,
+                              fr_ext):
+    _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, substeps,
+                    rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext, _W_SMALL,
+                    _rk4_block_series)
+
+
+@kernel
+def _closed_loop_batch_series(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks,
+                              substeps, rec, rec_stride, meas, ctl_out, volt, tissue_out,
+                              fr_ext):
+    _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, substeps,
+                    rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext, _W,
+                    _rk4_block_series)
 
 
 _W = 8  # lanes per block in a batch: two AVX2 vectors, interleaved (see _rk4_block)
@@ -230,7 +274,7 @@ def _etd_of(blk, i):
 # reference counting into the loop; see docs/simulation.md).
 @inline_kernel
 def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, substeps,
-                    rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext, w):
+                    rec, rec_stride, meas, ctl_out, volt, tissue_out, fr_ext, w, plant_step):
     """All ticks of all variants, ``vb = w // n_axes`` variants at a time (lane =
     axis * vb + variant in the block). Padding lanes mirror lane 0 and are not
     written back."""
@@ -239,7 +283,8 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
     shared_in = inputs.shape[2] == 1
     do_rec = rec.shape[0] > 0
     vb = w // n_axes  # variants per block
-    series = pc[PC_K_SIL, 0] > 0.0  # the silicone in series (simulate.run: all or none)
+    # the silicone in series (simulate.run: all or none): plant_step is _rk4_block_series
+    series = pc[PC_K_SIL, 0] > 0.0
     ts = cc[CC_TS, 0]
     inv_ts = cc[CC_INV_TS, 0]
     h = ts / substeps
@@ -328,10 +373,7 @@ def _advance_blocks(pc, sc, cc, xs, cs, inputs, noise, lumps, regions, n_ticks, 
                 for r in range(B_X, N_B):
                     blk[r, pad[i]] = blk[r, 0]
             # ---- plant: RK4 sub-steps with the command held (ZOH)
-            if series:
-                _rk4_block_series(blk, substeps, h, w)
-            else:
-                _rk4_block(blk, substeps, h, w)
+            plant_step(blk, substeps, h, w)
         # scatter the states back
         for jl in range(nvb):
             j = j0 + jl
@@ -537,3 +579,9 @@ def scratch(n_axes: int, n_var: int) -> tuple[np.ndarray, ...]:
     """Caller-owned scratch buffers of :func:`run_closed_loop`."""
     return (np.zeros((_W, 5, n_axes)), np.zeros((_W, N_CONTROL_OUT, n_axes)),
             np.zeros((n_axes, n_var)), np.zeros(3), np.zeros((_W, n_axes)))
+
+
+KERNELS = {"small": _closed_loop_small, "batch": _closed_loop_batch,
+           "small_series": _closed_loop_small_series, "batch_series": _closed_loop_batch_series}
+"""The closed-loop kernels by name: block width (``small``: one device, ``batch``) and
+contact (``_series``: the silicone breast model between finger and platform)."""
