@@ -10,8 +10,13 @@ for tests marked ``real_cpu_latency``. A test that runs a loop in a subprocess p
 from __future__ import annotations
 
 import os
+import tempfile
 
 import pytest
+
+# the parts beyond the paper that ``palpsim reproduce`` caches by content: a folder of
+# this session's, so that no test reuses what an earlier session computed
+os.environ["PALPSIM_STUDY_CACHE"] = tempfile.mkdtemp(prefix="palpsim-studies-")
 
 
 @pytest.fixture(autouse=True)

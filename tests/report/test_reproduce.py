@@ -12,10 +12,18 @@ KEYS = {"experiment", "setting", "axis", "metric", "value", "unit", "paper_value
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
+def report(tmp_path_factory, monkeypatch_module):
+    """A quick reproduce on the study engine's two local workers, from an empty cache."""
     out = tmp_path_factory.mktemp("rep")
-    assert main(["reproduce", "--out", str(out), "--quick"]) == 0
+    monkeypatch_module.setenv("PALPSIM_STUDY_CACHE", str(tmp_path_factory.mktemp("studies")))
+    assert main(["reproduce", "--out", str(out), "--quick", "--workers", "2"]) == 0
     return out
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    with pytest.MonkeyPatch.context() as mp:
+        yield mp
 
 
 def test_files_and_figures(report):
@@ -87,7 +95,8 @@ def test_beyond_the_paper_is_linked_apart_from_the_papers_rows(report):
     doc = json.loads((report / "metrics.json").read_text())
     assert doc["beyond_the_paper"] == {"rendering": "rendering/report.md",
                                        "depth": "depth/report.md",
-                                       "breast_model": "breast_model/report.md"}
+                                       "breast_model": "breast_model/report.md",
+                                       "from_cache": []}
     assert {r["experiment"] for r in doc["rows"]} == set(EXPERIMENTS)
     rdoc = json.loads((report / "rendering" / "rendering.json").read_text())
     # every number of the section's table comes from the comparison's rows
@@ -99,40 +108,84 @@ def test_beyond_the_paper_is_linked_apart_from_the_papers_rows(report):
         assert f"| {r['method']} | {r['control_period_s'] * 1e3:g} ms | {cell} |" in md
 
 
-def test_the_progress_covers_the_rendering_comparison(tmp_path, monkeypatch):
-    """The bar does not reach 100 % before the comparison (the last part) has run."""
+def test_the_progress_covers_the_parts_beyond_the_paper(tmp_path, monkeypatch):
+    """The paper's experiments come first and their report is written before the parts
+    beyond the paper start; the bar does not reach 100 % before those have run."""
     from palpsim.experiments import registry
-    from palpsim.report import rendering
     from palpsim.report import reproduce as reproduce_module
     from palpsim.report.reproduce import reproduce
 
     monkeypatch.setattr(registry, "EXPERIMENTS",
                         {"force_sine": registry.EXPERIMENTS["force_sine"]})
-    seen, compared = [], []
-    real = rendering.compare
+    seen, began = [], {}
+    real = {n: getattr(reproduce_module, f) for n, f in
+            (("rendering", "_rendering_study"), ("depth", "_depth_study"))}
 
-    def compare(*a, **kw):
-        compared.append(seen[-1])  # where the bar stood when the comparison began
-        return real(*a, **kw)
+    def watched(name):
+        def run(cfg, quick, progress, executor):
+            began[name] = (seen[-1], (tmp_path / "metrics.json").is_file())
+            return real[name](cfg, quick, progress, executor)
+        return run
 
-    monkeypatch.setattr(rendering, "compare", compare)
-
-    def breast_part(cfg, quick, out, progress):  # its own study needs every experiment
-        breast.append(seen[-1])
+    def breast_study(cfg, quick, progress, executor):  # its own study needs every experiment
+        began["breast_model"] = (seen[-1], (tmp_path / "metrics.json").is_file())
         progress(0.5)
-        return {"link": "breast_model/report.md", "mode": "quick", "modulus_kpa": 60.0,
-                "thickness_mm": 20.0, "n_rows": 0, "changed": [], "free_key": "k",
-                "rigid_free_value": 1.0, "refit_free_value": 1.0, "fit_holds": 0, "n_fit": 0,
-                "predict_holds": 0, "n_predict": 0, "failing": [], "n_grid": 0,
-                "grid_all_hold": []}
+        return json.loads(BREAST_DOC)
 
-    breast = []
-    monkeypatch.setattr(reproduce_module, "_breast_part", breast_part)
-    reproduce(tmp_path, quick=True, progress=seen.append)
-    assert compared == [pytest.approx(1 / 4)]  # one experiment of four parts done
-    assert breast == [pytest.approx(3 / 4)]  # after the rendering and depth parts
+    monkeypatch.setattr(reproduce_module, "_rendering_study", watched("rendering"))
+    monkeypatch.setattr(reproduce_module, "_depth_study", watched("depth"))
+    monkeypatch.setattr(reproduce_module, "_breast_study", breast_study)
+    monkeypatch.setattr(reproduce_module, "_write_study", lambda *a: None)
+    monkeypatch.setattr(reproduce_module, "_keep", lambda *a: None)  # no stand-in is cached
+    reproduce(tmp_path, quick=True, progress=seen.append, workers=1, use_cache=False)
+    # one experiment done of the paper's two thirds of the bar, its report written
+    assert began["rendering"] == (pytest.approx(2 / 3), True)
+    assert began["depth"] == (pytest.approx(2 / 3 + 1 / 9), True)
+    assert began["breast_model"] == (pytest.approx(2 / 3 + 2 / 9), True)
     assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0)
-    assert any(0.5 < f < 1.0 for f in seen)
+    assert any(8 / 9 < f < 1.0 for f in seen)
+
+
+BREAST_DOC = json.dumps({
+    "mode": "quick", "silicone": {"youngs_modulus_pa": 60e3, "thickness_m": 0.02},
+    "rows": [], "changed": [], "free_key": "k", "rigid_free_value": 1.0,
+    "refit": {"free_values": {"k": 1.0}, "fit_holds": 0, "n_fit": 0, "predict_holds": 0,
+              "n_predict": 0, "failing": []}, "grid": [], "grid_all_hold": []})
+
+
+def test_paper_only_writes_the_paper_and_nothing_beyond(tmp_path, monkeypatch):
+    """``--paper-only``: the paper's report and no part beyond it (none is run)."""
+    from palpsim.experiments import registry
+    from palpsim.report import reproduce as reproduce_module
+
+    monkeypatch.setattr(registry, "EXPERIMENTS",
+                        {"force_step": registry.EXPERIMENTS["force_step"]})
+
+    def refuse(*a, **kw):
+        raise AssertionError("a part beyond the paper ran under --paper-only")
+
+    monkeypatch.setattr(reproduce_module, "run_studies", refuse)
+    assert main(["reproduce", "--out", str(tmp_path), "--quick", "--paper-only"]) == 0
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    assert doc["beyond_the_paper"] is None and {r["experiment"] for r in doc["rows"]} == \
+        {"force_step"}
+    assert "Beyond the paper" not in (tmp_path / "report.md").read_text()
+
+
+def test_a_second_run_reuses_the_studies_and_writes_the_same_report(report, tmp_path,
+                                                                     capsys):
+    """The parts beyond the paper are cached by content (configuration, mode, code): a
+    second run reuses all three, says so, and writes the same study reports."""
+    assert main(["reproduce", "--out", str(tmp_path), "--quick"]) == 0
+    out = capsys.readouterr().out
+    assert "reused from the cache: rendering, depth, breast_model" in out
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    assert doc["beyond_the_paper"]["from_cache"] == ["rendering", "depth", "breast_model"]
+    for sub in ("rendering/report.md", "depth/report.md", "breast_model/report.md"):
+        assert (tmp_path / sub).read_text() == (report / sub).read_text()
+    first = json.loads((report / "metrics.json").read_text())
+    assert first["beyond_the_paper"]["from_cache"] == []  # the fixture's run computed them
+    assert [r["value"] for r in doc["rows"]] == [r["value"] for r in first["rows"]]
 
 
 def test_the_z_axis_section_comes_from_the_depth_press(report):

@@ -102,15 +102,33 @@ def recalibrated(cfg: DeviceConfig, targets, seed: int) -> dict[str, Any]:
             "failing": [r["id"] for r in fit_rows + pred_rows if not r["holds"]]}
 
 
-def study(cfg: DeviceConfig | None = None, quick: bool = False,
-          progress: Callable[[float], None] | None = None) -> dict[str, Any]:
-    """The three steps (see the module doc) for the rigid configuration ``cfg`` (default:
-    the preset; its ``breast_model`` values are the silicone's); a JSON-ready doc."""
+def _limits(label: str, cfg: DeviceConfig) -> tuple[str, dict[str, float]]:
+    """The linear and the simulated stiffness limit of ``cfg`` (N/mm), a task of its own."""
     from ..analysis.stability import linear_stiffness_limit
     from ..experiments.limit import simulated_stiffness_limit
+
+    return label, {"linear_n_per_mm": linear_stiffness_limit(cfg) / 1e3,
+                   "simulated_n_per_mm":
+                       float(simulated_stiffness_limit(cfg).limit_n_per_m[0]) / 1e3}
+
+
+def study(cfg: DeviceConfig | None = None, quick: bool = False,
+          progress: Callable[[float], None] | None = None,
+          executor=None) -> dict[str, Any]:
+    """The three steps (see the module doc) for the rigid configuration ``cfg`` (default:
+    the preset; its ``breast_model`` values are the silicone's); a JSON-ready doc.
+
+    Step 1, the refit, the limits and each grid point are independent tasks, run on
+    ``executor`` (a ``concurrent.futures`` executor, e.g. the study engine's
+    :meth:`palpsim.sweep.Engine.executor`; default: one after the other here). The
+    refit of the configuration's own silicone is one fit: where the grid holds the same
+    configuration, its fit is the refit (each fit is seeded, so the two would be equal).
+    """
+    from ..sweep import InlineExecutor
     from ..targets import load_targets
 
     t0 = time.perf_counter()
+    ex = InlineExecutor() if executor is None else executor
     base = (preset() if cfg is None else cfg)
     base = base.replace(breast_model=base.breast_model.replace(contact="rigid"))
     targets = load_targets()
@@ -118,27 +136,31 @@ def study(cfg: DeviceConfig | None = None, quick: bool = False,
     bm = base.breast_model  # quick: only the configuration's own silicone
     mods, thick = ((bm.youngs_modulus_pa,), (bm.thickness_m,)) if quick else \
         (GRID_MODULUS_PA, GRID_THICKNESS_M)
-    steps = 2 + len(mods) * len(thick)
+    grid_cfgs = [in_series(sil, youngs_modulus_pa=e, thickness_m=h) for e in mods for h in thick]
+    n_steps = 1 + len(grid_cfgs) + 3 + (sil not in grid_cfgs)
+    n_done = [0]
 
-    def tick(i):
+    def tick(_fut) -> None:
+        n_done[0] += 1
         if progress is not None:
-            progress(i / steps)
+            progress(min(1.0, n_done[0] / n_steps))
 
-    rows, stick = side_by_side(base, quick)
-    tick(1)
-    refit = recalibrated(sil, targets, targets.seed)
+    def submit(fn, *args):
+        f = ex.submit(fn, *args)
+        f.add_done_callback(tick)
+        return f
+
+    f_rows = submit(side_by_side, base, quick)
+    f_grid = [submit(recalibrated, c, targets, targets.seed) for c in grid_cfgs]
+    f_refit = f_grid[grid_cfgs.index(sil)] if sil in grid_cfgs else \
+        submit(recalibrated, sil, targets, targets.seed)
+    f_lim = [submit(_limits, "rigid", base), submit(_limits, "silicone", sil)]
+    refit = f_refit.result()
     refit_cfg = targets.configure(sil, refit["free_values"])
-    limits = {label: {"linear_n_per_mm": linear_stiffness_limit(c) / 1e3,
-                      "simulated_n_per_mm":
-                          float(simulated_stiffness_limit(c).limit_n_per_m[0]) / 1e3}
-              for label, c in (("rigid", base), ("silicone", sil), ("silicone_refit", refit_cfg))}
-    tick(2)
-    grid = []
-    for e in mods:
-        for h in thick:
-            grid.append(recalibrated(in_series(sil, youngs_modulus_pa=e, thickness_m=h),
-                                     targets, targets.seed))
-            tick(2 + len(grid))
+    f_lim.append(submit(_limits, "silicone_refit", refit_cfg))
+    limits = dict(f.result() for f in f_lim)
+    rows, stick = f_rows.result()
+    grid = [f.result() for f in f_grid]
     changed = [r for r in rows if r["verdict_changed"]]
     return {"mode": "quick" if quick else "full", "elapsed_s": time.perf_counter() - t0,
             "free_key": FREE_KEY, "rigid_free_value": _get(base, FREE_KEY),

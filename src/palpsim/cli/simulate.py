@@ -44,6 +44,9 @@ def register(sub) -> None:
                                        "(README's make demo)")
     d.add_argument("--out", default="out/demo", metavar="DIR")
     add_config_argument(d)
+    from .reproduce import add_study_arguments
+
+    add_study_arguments(d)
     d.set_defaults(func=cmd_demo)
 
 
@@ -101,7 +104,9 @@ def cmd_demo(args) -> int:
 
     from .reproduce import cmd_reproduce
 
-    ns = argparse.Namespace(out=args.out, quick=False, only=None, config=args.config)
+    ns = argparse.Namespace(out=args.out, quick=False, only=None, config=args.config,
+                            paper_only=args.paper_only, workers=args.workers,
+                            no_cache=args.no_cache)
     rc = cmd_reproduce(ns)
     print(f"open {Path(args.out) / 'index.html'} to read the report")
     return rc

@@ -227,30 +227,57 @@ def target_verdicts(rows: list[dict], evaluations: list[dict]) -> list[dict]:
     return out
 
 
+def _no_tick() -> None:
+    pass
+
+
+def _rate_part(base: DeviceConfig, period_s: float, quick: bool) -> dict:
+    """The methods measured at one rate (a task of its own)."""
+    return _measure_rate(designed(at_period(base, period_s)), Settings.of(quick), _no_tick)
+
+
+def _z_width_part(base: DeviceConfig, period_s: float, quick: bool) -> list[dict]:
+    """The Z-width maps at one rate (a task of its own)."""
+    return _z_width(designed(at_period(base, period_s)), Settings.of(quick))
+
+
 def compare(config: DeviceConfig | None = None, quick: bool = False,
-            progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+            progress: Callable[[float], None] | None = None,
+            executor=None) -> dict[str, Any]:
     """Run the whole comparison; the JSON document (``rows``, ``evaluations``,
-    ``z_width``, ``design``, ``targets``)."""
+    ``z_width``, ``design``, ``targets``).
+
+    Each rate's measurements and its Z-width maps are four independent tasks, run on
+    ``executor`` (a ``concurrent.futures`` executor, e.g. the study engine's
+    :meth:`palpsim.sweep.Engine.executor`; default: one after the other here)."""
+    from ..sweep import InlineExecutor
+
     base = preset() if config is None else config
     st = Settings.of(quick)
-    n_steps = len(PERIODS_S) * (2 + len(st.eval_n_per_m))
-    done = [0]
-
-    def tick():
-        done[0] += 1
-        if progress is not None:
-            progress(min(1.0, done[0] / n_steps))
-
+    ex = InlineExecutor() if executor is None else executor
     t0 = time.perf_counter()
+    n_done = [0]
+
+    def tick(_fut) -> None:
+        n_done[0] += 1
+        if progress is not None:
+            progress(min(1.0, n_done[0] / (2 * len(PERIODS_S))))
+
+    def submit(fn, *args):
+        f = ex.submit(fn, *args)
+        f.add_done_callback(tick)
+        return f
+
+    futures = [(submit(_rate_part, base, ts, quick), submit(_z_width_part, base, ts, quick))
+               for ts in PERIODS_S]
     rows, evals, design, zw, cfgs = [], [], [], [], {}
-    for ts in PERIODS_S:
+    for ts, (f_rate, f_zw) in zip(PERIODS_S, futures):
         cfgs[ts] = designed(at_period(base, ts))
-        r = _measure_rate(cfgs[ts], st, tick)
+        r = f_rate.result()
         rows += r["rows"]
         evals += r["evaluations"]
         design.append(r["design"])
-        zw += _z_width(cfgs[ts], st)
-        tick()
+        zw += f_zw.result()
     verdicts = target_verdicts(rows, evals)
     best = [v["method"] for v in verdicts if all(
         ok for k, ok in v["met"].items() if k != "free_space")]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -116,21 +117,131 @@ def report_context(results, fig_paths, meta) -> dict[str, Any]:
     return {"meta": meta, "sections": sections}
 
 
-def _rendering_part(cfg, quick: bool, out: Path, progress) -> dict[str, Any]:
-    """Run ``palpsim rendering-compare`` into ``out/rendering``; the section's context."""
-    from .rendering import compare, write
-
-    rdoc = compare(cfg, quick, progress)
-    write(rdoc, out / "rendering")
-    return beyond_context(rdoc)
+STUDIES = ("rendering", "depth", "breast_model")
+"""The parts beyond the paper, each in its own folder of the report."""
 
 
-def _depth_part(cfg, quick: bool, out: Path) -> dict[str, Any]:
-    """Run ``palpsim depth-press`` (the z axis) into ``out/depth``; the section's context."""
+def _rendering_study(cfg, quick, progress, executor):
+    from .rendering import compare
+
+    return compare(cfg, quick, progress, executor)
+
+
+def _depth_study(cfg, quick, progress, executor):
     from . import depth
 
-    ddoc = depth.compare(quick, cfg)
-    depth.write(ddoc, out / "depth")
+    doc = executor.submit(depth.compare, quick, cfg).result()
+    progress(1.0)
+    return doc
+
+
+def _breast_study(cfg, quick, progress, executor):
+    from ..calibration import breast_model
+
+    return breast_model.study(cfg, quick, progress, executor)
+
+
+def _write_study(name: str, doc: dict, out: Path) -> None:
+    if name == "rendering":
+        from .rendering import write
+    elif name == "depth":
+        from .depth import write
+    else:
+        from ..calibration.breast_model import write
+    write(doc, out / name)
+
+
+def study_key(name: str, cfg: DeviceConfig, quick: bool) -> str:
+    """The content key of a study's result: the study, its configuration, the mode and
+    the digest of palpsim's code (:func:`palpsim.code_digest`)."""
+    import hashlib
+
+    from .. import code_digest
+
+    h = hashlib.sha256("\n".join([name, "quick" if quick else "full", code_digest(),
+                                  dumps_config(cfg)]).encode())
+    return h.hexdigest()[:24]
+
+
+def study_cache_dir() -> Path:
+    """Where the studies' results are kept by content (``palpsim reproduce`` reuses them):
+    ``$PALPSIM_STUDY_CACHE`` if set (the test suite's own folder), else ``studies/`` in
+    palpsim's cache folder."""
+    from .. import cache_root
+
+    env = os.environ.get("PALPSIM_STUDY_CACHE")
+    return Path(env) if env else Path(cache_root()) / "studies"
+
+
+def _cached(name: str, cfg, quick: bool) -> dict | None:
+    p = study_cache_dir() / f"{name}-{study_key(name, cfg, quick)}.json"
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def _keep(name: str, cfg, quick: bool, doc: dict) -> None:
+    folder = study_cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    p = folder / f"{name}-{study_key(name, cfg, quick)}.json"
+    tmp = p.with_suffix(f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(doc), encoding="utf-8")
+    os.replace(tmp, p)  # whole or absent, also under a concurrent run
+
+
+def run_studies(cfg, quick: bool, out: Path, progress=None, workers: int | None = None,
+                use_cache: bool = True) -> tuple[dict[str, dict], dict[str, bool]]:
+    """The parts beyond the paper (:data:`STUDIES`), each written into its folder of
+    ``out``: a result cached for the same configuration, mode and code is reused;
+    the others run side by side as tasks on the study engine's local workers
+    (``workers``, default one per core; 1: in this process). Returns the documents and,
+    per study, whether it came from the cache."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ..sweep import Engine, InlineExecutor, default_workers
+
+    runners = {"rendering": _rendering_study, "depth": _depth_study,
+               "breast_model": _breast_study}
+    docs = {n: (_cached(n, cfg, quick) if use_cache else None) for n in STUDIES}
+    from_cache = {n: docs[n] is not None for n in STUDIES}
+    todo = [n for n in STUDIES if docs[n] is None]
+    frac = {n: 0.0 if n in todo else 1.0 for n in STUDIES}
+    lock = threading.Lock()
+
+    def part(name):
+        def f(x):
+            with lock:
+                frac[name] = min(1.0, float(x))
+                if progress is not None:
+                    progress(sum(frac.values()) / len(STUDIES))
+        return f
+
+    n = workers if workers is not None else default_workers()
+    if todo and n <= 1:  # in this process, one after the other
+        ex = InlineExecutor()
+        for name in todo:
+            docs[name] = runners[name](cfg, quick, part(name), ex)
+            _keep(name, cfg, quick, docs[name])
+    elif todo:
+        with Engine(workers=n) as engine:
+            ex = engine.executor()
+            # each study submits its tasks and waits for them in a thread of its own
+            with ThreadPoolExecutor(len(todo)) as threads:
+                futs = {name: threads.submit(runners[name], cfg, quick, part(name), ex)
+                        for name in todo}
+                for name in todo:
+                    docs[name] = futs[name].result()
+                    _keep(name, cfg, quick, docs[name])
+    for name in STUDIES:
+        _write_study(name, docs[name], out)
+    if progress is not None:
+        progress(1.0)
+    return docs, from_cache
+
+
+def _depth_context(ddoc: dict) -> dict[str, Any]:
     return {"link": "depth/report.md", "mode": ddoc["mode"],
             "shows_deep_not_light": ddoc["shows_deep_not_light"],
             "inclusion": ddoc["inclusion"], "weber_fraction": ddoc["weber_fraction"],
@@ -140,12 +251,7 @@ def _depth_part(cfg, quick: bool, out: Path) -> dict[str, Any]:
                        "shows": "yes" if r["perceptible"] else "no"} for r in ddoc["rows"]]}
 
 
-def _breast_part(cfg, quick: bool, out: Path, progress) -> dict[str, Any]:
-    """Run ``palpsim breast-model`` into ``out/breast_model``; the section's context."""
-    from ..calibration import breast_model
-
-    bdoc = breast_model.study(cfg, quick, progress)
-    breast_model.write(bdoc, out / "breast_model")
+def _breast_context(bdoc: dict) -> dict[str, Any]:
     r = bdoc["refit"]
     return {"link": "breast_model/report.md", "mode": bdoc["mode"],
             "modulus_kpa": bdoc["silicone"]["youngs_modulus_pa"] / 1e3,
@@ -158,22 +264,6 @@ def _breast_part(cfg, quick: bool, out: Path, progress) -> dict[str, Any]:
             "n_grid": len(bdoc["grid"]),
             "grid_all_hold": [{"modulus_kpa": g["modulus_kpa"], "thickness_mm": g["thickness_mm"]}
                               for g in bdoc["grid_all_hold"]]}
-
-
-def _beyond_parts(cfg, quick: bool, out: Path, progress, done: int, n_parts: int):
-    """The parts beyond the paper, each in its own folder: the rendering comparison, the
-    z axis' depth press, then the breast model in series (the last three parts of the
-    progress)."""
-    def part(i):
-        return lambda f: progress is not None and progress((done + i + min(1.0, f)) / n_parts)
-
-    beyond = _rendering_part(cfg, quick, out, part(0))
-    depth = _depth_part(cfg, quick, out)
-    part(1)(1.0)
-    breast = _breast_part(cfg, quick, out, part(2))
-    if progress is not None:
-        progress(1.0)
-    return beyond, depth, breast
 
 
 def beyond_context(rdoc: dict) -> dict[str, Any]:
@@ -219,8 +309,11 @@ def write_html(path: Path, results, fig_paths, meta) -> None:
 
 
 def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
-              config: DeviceConfig | None = None, progress=None) -> dict[str, Any]:
-    """Run the experiments (all, or ``only`` one) and write the report into ``out_dir``.
+              config: DeviceConfig | None = None, progress=None, paper_only: bool = False,
+              workers: int | None = None, use_cache: bool = True) -> dict[str, Any]:
+    """Run the experiments (all, or ``only`` one) and write the report into ``out_dir``;
+    then the parts beyond the paper (:func:`run_studies`; not with ``only`` or
+    ``paper_only``), and the report again with their sections.
 
     Parameters
     ----------
@@ -229,6 +322,11 @@ def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
     only : the name of one experiment (ParameterError for an unknown name)
     config : the one configuration for every experiment (default: the paper preset)
     progress : called with the fraction done (0..1)
+    paper_only : the paper's experiments only
+    workers : the study engine's local workers for the parts beyond the paper (default
+        one per core)
+    use_cache : reuse a part beyond the paper computed before for the same
+        configuration, mode and code
 
     Returns
     -------
@@ -236,37 +334,62 @@ def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
     """
     names = [registry.get(only).name] if only else list(registry.EXPERIMENTS)
     cfg = preset() if config is None else config
+    beyond_too = only is None and not paper_only
     out = Path(out_dir)
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     results, fig_paths = [], {}
-    n_parts = len(names) + 3 * (only is None)  # the parts beyond the paper come last
+    # the paper's experiments come first, the parts beyond it after (a third of the bar)
+    paper_share = 2.0 / 3.0 if beyond_too else 1.0
     for i, name in enumerate(names):
         exp = registry.EXPERIMENTS[name]
         sc = exp.quick(cfg) if quick else exp.full(cfg)
 
         def sub(f, i=i):
             if progress is not None:
-                progress((i + min(1.0, f) * 0.9) / n_parts)
+                progress(paper_share * (i + min(1.0, f) * 0.9) / len(names))
 
         res = exp.run(sc, progress=sub)
         results.append(res)
         fig_paths[name] = make_figures(res, fig_dir)
         if progress is not None:
-            progress((i + 1) / n_parts)
-    beyond, depth, breast = (None, None, None) if only is not None else _beyond_parts(
-        cfg, quick, out, progress, len(names), n_parts)
+            progress(paper_share * (i + 1) / len(names))
+    paper_s = time.perf_counter() - t0
+    doc = _write_report(out, cfg, quick, names, results, fig_paths, paper_s, None)
+    if not beyond_too:
+        return doc
+    docs, from_cache = run_studies(
+        cfg, quick, out, None if progress is None else
+        (lambda f: progress(paper_share + (1.0 - paper_share) * f)), workers, use_cache)
+    beyond = {"rendering": beyond_context(docs["rendering"]),
+              "depth": _depth_context(docs["depth"]),
+              "breast": _breast_context(docs["breast_model"]),
+              "from_cache": [n for n in STUDIES if from_cache[n]]}
+    return _write_report(out, cfg, quick, names, results, fig_paths, paper_s, beyond,
+                         time.perf_counter() - t0)
+
+
+def _write_report(out: Path, cfg, quick: bool, names, results, fig_paths, paper_s: float,
+                  beyond: dict | None, elapsed_s: float | None = None) -> dict[str, Any]:
+    """``metrics.json``, ``report.md``, ``index.html`` and ``config.toml``: the paper's
+    experiments, with the parts beyond it when ``beyond`` holds their contexts."""
+    elapsed = paper_s if elapsed_s is None else elapsed_s
     meta = {"palpsim_version": __version__, "mode": "quick" if quick else "full",
-            "elapsed_s": time.perf_counter() - t0, "beyond": beyond, "depth": depth,
-            "breast": breast}
+            "elapsed_s": elapsed, "paper_s": paper_s,
+            "beyond": None if beyond is None else beyond["rendering"],
+            "depth": None if beyond is None else beyond["depth"],
+            "breast": None if beyond is None else beyond["breast"],
+            "from_cache": [] if beyond is None else beyond["from_cache"]}
     (out / "config.toml").write_text(dumps_config(cfg), encoding="utf-8")
+    role = roles()
     doc = {"palpsim_version": __version__, "mode": meta["mode"],
-           "beyond_the_paper": None if beyond is None else {"rendering": beyond["link"],
-                                                            "depth": depth["link"],
-                                                            "breast_model": breast["link"]},
-           "experiments": names, "elapsed_s": round(meta["elapsed_s"], 3),
-           "roles": {res.experiment: roles()[res.experiment] for res in results},
+           "beyond_the_paper": None if beyond is None else {
+               "rendering": meta["beyond"]["link"], "depth": meta["depth"]["link"],
+               "breast_model": meta["breast"]["link"], "from_cache": meta["from_cache"]},
+           "experiments": names, "elapsed_s": round(elapsed, 3),
+           "paper_elapsed_s": round(paper_s, 3),
+           "roles": {res.experiment: role[res.experiment] for res in results},
            "rows": [r.to_dict() for res in results for r in res.rows],
            "extras": {res.experiment: _jsonable(res.extras) for res in results if res.extras}}
     (out / "metrics.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
@@ -287,7 +410,10 @@ def _jsonable(x):
     return x
 
 
-def run_with_progress_bar(out_dir, quick=False, only=None, config=None) -> dict[str, Any]:
+def run_with_progress_bar(out_dir, quick=False, only=None, config=None,
+                          paper_only: bool = False, workers: int | None = None,
+                          use_cache: bool = True) -> dict[str, Any]:
     """:func:`reproduce` with a tqdm bar on stderr."""
     with percent_bar("reproduce") as progress:
-        return reproduce(out_dir, quick, only, config, progress)
+        return reproduce(out_dir, quick, only, config, progress, paper_only, workers,
+                         use_cache)

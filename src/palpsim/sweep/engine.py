@@ -28,6 +28,7 @@ import re
 import time
 import traceback
 from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, Future
 from contextlib import contextmanager
 from dataclasses import dataclass
 from itertools import islice
@@ -90,6 +91,20 @@ def safe_chunk(space: VariantSpace, evaluation, i0: int, values: np.ndarray
         tb = traceback.extract_tb(exc.__traceback__)
         where = f" (at {tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
         return "error", f"{type(exc).__name__}: {exc}{where}", time.perf_counter() - t0
+
+
+class InlineExecutor(Executor):
+    """A ``concurrent.futures`` executor that runs each call at once, in this process:
+    a study written against an executor runs the same inline and on an engine's
+    workers (:meth:`Engine.executor`)."""
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        fut: Future = Future()
+        try:
+            fut.set_result(fn(*args, **kwargs))
+        except BaseException as exc:  # noqa: BLE001 -- handed to the caller by result()
+            fut.set_exception(exc)
+        return fut
 
 
 def default_workers() -> int:
@@ -165,6 +180,16 @@ class Engine:
             return
         with self:
             yield self
+
+    def executor(self) -> Executor:
+        """A ``concurrent.futures`` executor of this engine: calls run inline, or as
+        Dask tasks on its workers (whole study parts, not variant chunks; the engine
+        must be entered)."""
+        if self.inline:
+            return InlineExecutor()
+        if self._client is None:
+            raise RuntimeError("Engine.executor: enter the engine first (with Engine(...))")
+        return self._client.get_executor(pure=False)
 
     def n_workers(self) -> int:
         if self.inline:
