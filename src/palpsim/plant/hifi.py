@@ -108,8 +108,38 @@ def _force_offset_n(cfg: DeviceConfig) -> float:
                                  pn.atmospheric_pressure_pa, c.rod_area_m2))
 
 
+def plant_key(cfg: DeviceConfig) -> tuple:
+    """What the plant's constants depend on: every section but the controller's gains
+    and the rendering (``tests/plant`` checks that the rest leaves them unchanged). Two
+    configurations with one key share their folded constants and their integrator-step
+    check (:func:`palpsim.simulate.stability.check_plant_step`)."""
+    ct = cfg.controller
+    return (cfg.n_axes, cfg.cylinder, cfg.pneumatic, cfg.valve, cfg.sensors, cfg.mechanics,
+            cfg.operator, cfg.breast_model, ct.control_period_s, ct.plant_step_s,
+            ct.plant_integrator)
+
+
+_FOLDED: dict[tuple, np.ndarray] = {}
+_FOLDED_MAX = 4096  # distinct plants kept (a few hundred bytes each)
+
+
 def plant_consts(cfg: DeviceConfig) -> np.ndarray:
-    """Fold a configuration into the plant constant vector (``PC_*`` rows)."""
+    """Fold a configuration into the plant constant vector (``PC_*`` rows); a new array.
+
+    Folded once per :func:`plant_key` and copied from there: a study's variants that
+    differ only in the controller share one plant, and a runner's set-up asks for the
+    same configuration's constants several times."""
+    key = plant_key(cfg)
+    out = _FOLDED.get(key)
+    if out is None:
+        if len(_FOLDED) >= _FOLDED_MAX:
+            _FOLDED.clear()
+        out = _FOLDED[key] = _fold_plant_consts(cfg)
+        out.flags.writeable = False
+    return out.copy()
+
+
+def _fold_plant_consts(cfg: DeviceConfig) -> np.ndarray:
     c, pn, v, me, op, s = cfg.cylinder, cfg.pneumatic, cfg.valve, cfg.mechanics, cfg.operator, \
         cfg.sensors
     b, rl = v.critical_pressure_ratio, v.laminar_pressure_ratio

@@ -29,7 +29,7 @@ import math
 import numpy as np
 
 from ..params import DeviceConfig, ParameterError
-from ..plant.hifi import chamber_dp1_dt, plant_consts
+from ..plant.hifi import chamber_dp1_dt, plant_consts, plant_key
 
 CHAMBER_MODE = "chamber in the valve's laminar band"
 
@@ -103,16 +103,36 @@ def longest_stable_step_s(lam: np.ndarray, period_s: float) -> float:
     return period_s / n
 
 
+_CHECKED: dict[tuple, str | None] = {}
+_CHECKED_MAX = 4096
+
+
 def check_plant_step(cfg: DeviceConfig) -> None:
     """ParameterError (one line) when ``controller.plant_step_s`` is outside RK4's
-    stability region for one of :func:`checked_modes`."""
+    stability region for one of :func:`checked_modes`.
+
+    The verdict depends on the plant only, so it is computed once per
+    :func:`palpsim.plant.hifi.plant_key` and kept (a refusal too): a study's variants
+    and a runner's repeated set-ups check each plant once."""
+    key = plant_key(cfg)
+    if key not in _CHECKED:
+        if len(_CHECKED) >= _CHECKED_MAX:
+            _CHECKED.clear()
+        _CHECKED[key] = _refusal(cfg)
+    if _CHECKED[key] is not None:
+        raise ParameterError(_CHECKED[key])
+
+
+def _refusal(cfg: DeviceConfig) -> str | None:
+    """:func:`check_plant_step`'s message for ``cfg``, None when the step is stable."""
     h = cfg.controller.plant_step_s
     for name, lam in checked_modes(cfg):
         if not rk4_stable(h, lam):
             fastest = float(np.max(np.abs(lam)))
             ok = longest_stable_step_s(lam, cfg.controller.control_period_s)
-            raise ParameterError(
-                f"controller.plant_step_s: {h:g} s is too long for the {name} "
-                f"(|lambda| = {fastest:.4g} 1/s, h |lambda| = {h * fastest:.3g}): RK4 is "
-                f"unstable there; use {ok:.4g} s or less"
-                + (" or controller.plant_integrator = 'etdrk4'" if name == CHAMBER_MODE else ""))
+            return (f"controller.plant_step_s: {h:g} s is too long for the {name} "
+                    f"(|lambda| = {fastest:.4g} 1/s, h |lambda| = {h * fastest:.3g}): RK4 "
+                    f"is unstable there; use {ok:.4g} s or less"
+                    + (" or controller.plant_integrator = 'etdrk4'" if name == CHAMBER_MODE
+                       else ""))
+    return None
