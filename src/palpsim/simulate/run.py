@@ -101,6 +101,30 @@ def build_inputs(cfg: DeviceConfig, operator, t: np.ndarray, force_reference: Fo
     return u[:, :, None]
 
 
+_FOLDED: dict[DeviceConfig, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+_FOLDED_MAX = 8192
+
+
+def _folded(cfg: DeviceConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plant, sensor and controller constants of ``cfg`` (read-only), its plant step
+    checked (:func:`palpsim.simulate.stability.check_plant_step`, which keeps its own
+    verdict per plant): folded once per configuration and kept, so that a runner set up
+    again for the same variants (a study's next chunk of one configuration, a
+    benchmark's repeat) folds nothing."""
+    from .stability import check_plant_step
+
+    check_plant_step(cfg)  # RK4 stable for every mode it steps (simulate.stability)
+    out = _FOLDED.get(cfg)
+    if out is None:
+        out = (plant_consts(cfg), sensor_consts(cfg), controller_consts(cfg))
+        for a in out:
+            a.flags.writeable = False
+        if len(_FOLDED) >= _FOLDED_MAX:
+            _FOLDED.clear()
+        _FOLDED[cfg] = out
+    return out
+
+
 class ClosedLoopRun:
     """One or many variants prepared for the kernel, advanced tick range by tick range.
 
@@ -139,10 +163,8 @@ class ClosedLoopRun:
                                      f" (got {base.breast_model.contact!r} and "
                                      f"{c.breast_model.contact!r})")
         from ..operator import Hold
-        from .stability import check_plant_step
 
-        for c in {id(c): c for c in cfgs}.values():
-            check_plant_step(c)  # RK4 stable for every mode it steps (simulate.stability)
+        folded = [_folded(c) for c in cfgs]  # refuses an unstable plant step first
         self.cfg = base
         self.operator = operator if operator is not None else Hold()
         self.tissue = tissue
@@ -160,9 +182,7 @@ class ClosedLoopRun:
             self.regions = np.stack([p[1] for p in packs])
         else:
             self.lumps, self.regions = _packed_tissue(tissue)
-        self.pc = np.stack([plant_consts(c) for c in cfgs], axis=1)
-        self.sc = np.stack([sensor_consts(c) for c in cfgs], axis=1)
-        self.cc = np.stack([controller_consts(c) for c in cfgs], axis=1)
+        self.pc, self.sc, self.cc = (np.stack([f[i] for f in folded], axis=1) for i in range(3))
         self.xs = _initial_states(self.pc, n, self.operator.start_position_m(n))
         self.cs = np.zeros((n, N_CONTROL_STATE, nv))
         self.rngs = [np.random.default_rng(self.seed + j) for j in range(nv)]

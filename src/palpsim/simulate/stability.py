@@ -115,12 +115,13 @@ def check_plant_step(cfg: DeviceConfig) -> None:
     :func:`palpsim.plant.hifi.plant_key` and kept (a refusal too): a study's variants
     and a runner's repeated set-ups check each plant once."""
     key = plant_key(cfg)
-    if key not in _CHECKED:
+    refusal = _CHECKED.get(key, "")
+    if refusal == "":
         if len(_CHECKED) >= _CHECKED_MAX:
             _CHECKED.clear()
-        _CHECKED[key] = _refusal(cfg)
-    if _CHECKED[key] is not None:
-        raise ParameterError(_CHECKED[key])
+        refusal = _CHECKED[key] = _refusal(cfg)
+    if refusal is not None:
+        raise ParameterError(refusal)
 
 
 def _refusal(cfg: DeviceConfig) -> str | None:
