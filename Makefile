@@ -4,24 +4,43 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.palpsim-installed
+# test workers of the parallel tier (pytest-xdist): one per core
+WORKERS ?= auto
 
-.PHONY: demo test lint bench clean browser-deps web serve
+.PHONY: demo test check install lint bench clean browser-deps web serve
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+# uv (from PyPI) installs the packages: it downloads and unpacks them side by side,
+# about 10 s where pip took about 60
+$(BIN)/uv: | $(BIN)/python
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check uv
+
+$(STAMP): pyproject.toml | $(BIN)/uv
+	$(BIN)/uv pip install --quiet --python $(BIN)/python -e '.[test]'
 	touch $@
+
+install: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/palpsim demo --out out/demo
 
-# the layer contracts (pyproject.toml [tool.importlinter]) first: an upward import fails fast
+# the layer contracts (pyproject.toml [tool.importlinter]) first: an upward import fails
+# fast; then every test that does not measure real time, in parallel on every core; then
+# the real-time ones (marker realtime: loop timing, commissioning, browser speed, abuse)
+# alone, so that no other test shares their CPU
 test: $(STAMP) browser-deps web
 	$(BIN)/lint-imports --no-cache
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(WORKERS) -m "not realtime"
+	$(BIN)/python -m pytest -p no:xdist -m realtime
+
+# the edit loop: lint, the layer contracts, the unit and property tests (not the slow,
+# browser or real-time ones), in parallel
+check: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/lint-imports --no-cache
+	$(BIN)/python -m pytest -n $(WORKERS) -m "not slow and not realtime and not browser" -q
 
 # three.js for the browser trainer comes from the npm registry (package-lock.json pins it)
 web:

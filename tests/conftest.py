@@ -19,6 +19,17 @@ import pytest
 os.environ["PALPSIM_STUDY_CACHE"] = tempfile.mkdtemp(prefix="palpsim-studies-")
 
 
+def pytest_configure(config):
+    """Compile the simulation kernels once, side by side, before any test runs: the
+    parallel tier's workers (pytest-xdist) then load them from the cache instead of each
+    compiling them again (palpsim.simulate.compile; nothing happens when cached)."""
+    if hasattr(config, "workerinput"):  # an xdist worker: its controller compiled them
+        return
+    from palpsim.simulate.compile import ensure_compiled
+
+    ensure_compiled()
+
+
 @pytest.fixture(autouse=True)
 def _scratch_cpu_latency_files(request, tmp_path_factory, monkeypatch):
     if request.node.get_closest_marker("real_cpu_latency"):

@@ -22,7 +22,7 @@ from .device.contract import Device, DeviceError
 from .device.safety import SafetyLimits, SafetySupervisor
 from .device.sim import SimDevice
 from .params import DeviceConfig, ParameterError, free_platform, preset
-from .params.rig import RigConfig
+from .params.rig import BACKENDS, RigConfig
 from .runtime.rtcheck import (
     CPU_LATENCY_US,
     PRIME_LEAD_S,
@@ -36,7 +36,6 @@ from .runtime.rtcheck import (
 __all__ = ["BACKENDS", "System", "backend_system", "build_system", "free_platform",
            "open_device", "rt_check", "run_backend", "sim_system", "STALL_TIMEOUT_S"]
 
-BACKENDS = ("sim", "serial", "nidaq")
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,11 @@ from palpsim.params.rig import load_rig
 from palpsim.plant.linearize import linearize
 
 
+SHORT_SWEEP_S = 15.0
+"""The identification chirp's sweep in the test (s): the 95 % intervals widen with less
+data, and the truth must still lie within them."""
+
+
 class VirtualRig:
     """``palpsim virtual-rig --free-platform`` in its own process, as a user runs it (in a
     thread of the test process the simulated plant would share the GIL with the loop)."""
@@ -35,12 +40,15 @@ class VirtualRig:
 
 
 @pytest.mark.parametrize("transport", ["pty", "tcp"])
+@pytest.mark.realtime  # the 1 kHz loop against a rig in real time
 def test_commission_against_the_virtual_rig(transport, tmp_path, capsys):
     cfg = preset()
     rig = VirtualRig(transport, tmp_path)
     out = tmp_path / "com"
     try:
-        rc = main(["commission", "--backend", "serial", "--port", rig.port, "--out", str(out)])
+        # a short identification (the full 30 s chirp is bench/ and palpsim commission's)
+        rc = main(["commission", "--backend", "serial", "--port", rig.port, "--out", str(out),
+                   "--sweep", str(SHORT_SWEEP_S)])
     finally:
         rig.close()
     text = capsys.readouterr().out

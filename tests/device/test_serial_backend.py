@@ -340,6 +340,7 @@ def test_host_refuses_a_replayed_measurement(rig, cfg):
     dev.close()
 
 
+@pytest.mark.realtime  # twenty real-time runs at the default timeouts
 def test_twenty_runs_over_tcp_at_the_default_settings(cfg):
     """The done-when of issue 14 in small: consecutive short loop runs against the virtual
     rig over TCP, each opening, running 0.3 s at the configured rate and closing, all succeed

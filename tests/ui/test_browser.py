@@ -74,6 +74,7 @@ def _move_finger(pg, x_mm, y_mm, press_n=None):
     return px, py
 
 
+@pytest.mark.realtime  # the view's fps and the loop's rate
 def test_page_renders_webgl_and_measures_rates(page):
     png = page.locator("canvas#view").screenshot()
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)

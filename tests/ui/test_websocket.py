@@ -73,6 +73,7 @@ def test_bad_messages_get_error_replies_and_loop_keeps_running(server):
     assert s2["tick"] > s1["tick"] >= s0["tick"]
 
 
+@pytest.mark.realtime  # the trainer loop's rate (> 150 Hz)
 def test_flood_is_rate_limited_and_loop_keeps_running(server):
     async def go():
         async with websockets.connect(server.ws_url) as ws:
@@ -336,6 +337,7 @@ def test_connections_are_capped_and_the_server_stays_live(server):
     assert _run(go())
 
 
+@pytest.mark.realtime  # the trainer loop's rate under load
 def test_abuse_across_connections_keeps_the_loop_rate_and_the_server_live(server):
     """A baseline of the loop rate, then 8 connections flooding (hostile, oversize and
     reset messages) while a quiet client pings: the loop keeps its rate (within 30 % of

@@ -124,11 +124,10 @@ def study(cfg: DeviceConfig | None = None, quick: bool = False,
     refit of the configuration's own silicone is one fit: where the grid holds the same
     configuration, its fit is the refit (each fit is seeded, so the two would be equal).
     """
-    from ..sweep import InlineExecutor
+    from ..sweep import Tasks
     from ..targets import load_targets
 
     t0 = time.perf_counter()
-    ex = InlineExecutor() if executor is None else executor
     base = (preset() if cfg is None else cfg)
     base = base.replace(breast_model=base.breast_model.replace(contact="rigid"))
     targets = load_targets()
@@ -137,19 +136,8 @@ def study(cfg: DeviceConfig | None = None, quick: bool = False,
     mods, thick = ((bm.youngs_modulus_pa,), (bm.thickness_m,)) if quick else \
         (GRID_MODULUS_PA, GRID_THICKNESS_M)
     grid_cfgs = [in_series(sil, youngs_modulus_pa=e, thickness_m=h) for e in mods for h in thick]
-    n_steps = 1 + len(grid_cfgs) + 3 + (sil not in grid_cfgs)
-    n_done = [0]
-
-    def tick(_fut) -> None:
-        n_done[0] += 1
-        if progress is not None:
-            progress(min(1.0, n_done[0] / n_steps))
-
-    def submit(fn, *args):
-        f = ex.submit(fn, *args)
-        f.add_done_callback(tick)
-        return f
-
+    tasks = Tasks(executor, 1 + len(grid_cfgs) + 3 + (sil not in grid_cfgs), progress)
+    submit = tasks.submit
     f_rows = submit(side_by_side, base, quick)
     f_grid = [submit(recalibrated, c, targets, targets.seed) for c in grid_cfgs]
     f_refit = f_grid[grid_cfgs.index(sil)] if sil in grid_cfgs else \

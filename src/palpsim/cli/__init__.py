@@ -34,21 +34,38 @@ COMMAND_MODULES = [
 
 
 # the kernels each command runs (palpsim.simulate.compile), compiled before it starts
-_ALL_KERNELS = ("demo", "reproduce", "breast-model", "calibrate", "sweep", "bench")
-_RIGID_KERNELS = ("simulate", "analyze", "rt-check", "run", "serve", "virtual-rig",
-                  "commission", "rendering-compare", "depth-press", "exam")
+# (demo and reproduce: the studies beyond the paper put the silicone in series)
+_KERNELS = {**dict.fromkeys(("demo", "reproduce", "breast-model", "calibrate", "sweep"),
+                            "CLOSED_LOOP"),
+            **dict.fromkeys(("simulate", "analyze", "rendering-compare", "depth-press",
+                             "exam"), "RIGID"),
+            **dict.fromkeys(("rt-check", "run", "serve", "virtual-rig", "commission"),
+                            "RUNTIME"),
+            "bench": "ALL"}
 
 
-def _kernels_of(argv: list[str]) -> tuple[str, ...]:
-    """The compile tasks of the command in ``argv`` (its first word that is not an
-    option): every closed-loop kernel for the studies, the rigid contact's for the
-    rest (a silicone run compiles its kernel on first use), none for ``-h``."""
-    from ..simulate.compile import ALL, RIGID
+def _compile_kernels(args: argparse.Namespace) -> None:
+    """On a cold cache, compile the kernels the command runs before it starts (the bar
+    is its first line): every closed-loop kernel for the studies, the rigid contact's
+    for the other simulating commands (the silicone's too when the configuration puts
+    it in series). A configuration the command will refuse compiles nothing: the
+    command then says why, before any work."""
+    from ..simulate import compile as kernels
 
-    words = [a for a in argv if not a.startswith("-")]
-    if not words or "-h" in argv or "--help" in argv:
-        return ()
-    return ALL if words[0] in _ALL_KERNELS else RIGID if words[0] in _RIGID_KERNELS else ()
+    if args.command not in _KERNELS:
+        return
+    tasks = getattr(kernels, _KERNELS[args.command])
+    if not kernels.missing(tasks) or kernels.jit_disabled():
+        return
+    from ._common import config_of
+
+    try:
+        cfg = config_of(args)
+    except Exception:  # noqa: BLE001 -- the command refuses it, in its own words
+        return
+    if cfg.breast_model.contact == "silicone":
+        tasks = tuple(dict.fromkeys(tasks + kernels.CLOSED_LOOP))
+    kernels.ensure_compiled(tasks)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -71,31 +88,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ..simulate import compile as kernels
-
-    argv = sys.argv[1:] if argv is None else list(argv)
-    # a cold cache: the kernels compile side by side while the commands are imported,
-    # and the bar says so at once
-    compiling = kernels.start(_kernels_of(argv))
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # -h, --version, or a bad argument (one line printed)
-        if compiling is not None:
-            compiling.cancel()
         return int(exc.code or 0)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    if compiling is not None:
-        try:
-            compiling.wait()
-        except RuntimeError as exc:  # a kernel that does not compile: a bug, said in full
-            print(f"palpsim {args.command}: error: {exc}", file=sys.stderr)
-            return 1
-        except KeyboardInterrupt:
-            print(f"palpsim {args.command}: interrupted", file=sys.stderr)
-            return 130
+    try:
+        _compile_kernels(args)
+    except RuntimeError as exc:  # a kernel that does not compile: a bug, said in full
+        print(f"palpsim {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"palpsim {args.command}: interrupted", file=sys.stderr)
+        return 130
     try:
         rc = args.func(args)
     except (ParameterError, FileNotFoundError, IsADirectoryError) as exc:

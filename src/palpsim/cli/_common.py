@@ -138,7 +138,7 @@ def add_backend_arguments(p: argparse.ArgumentParser, *, default: str = "sim",
     """``--backend``, ``--port``, ``--rig FILE`` and ``--reply-timeout S``: which device
     to drive and how to reach it (one set of options for run, serve and commission;
     ``serve`` calls the port ``--device-port``, its ``--port`` is the web server's)."""
-    from ..assemble import BACKENDS
+    from ..params.rig import BACKENDS
 
     p.add_argument("--backend", choices=backends or BACKENDS, default=default,
                    help=f"device to drive (default {default})")

@@ -56,7 +56,6 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal as _signal
 from scipy.ndimage import minimum_filter1d
 
 __all__ = [
@@ -215,6 +214,8 @@ def _edge_extension(x: np.ndarray, n_fit: int, n_pad: int) -> np.ndarray:
 
 def _band_limited(x: np.ndarray, dt_s: float, band: tuple[float, float | None]) -> np.ndarray:
     """Zero-phase Butterworth band-limiting of each column of ``x`` (n_samples, n_signals)."""
+    from scipy import signal as _signal  # here: scipy.signal takes a second to import
+
     lo, hi = band
     fs_hz = 1.0 / dt_s
     if hi is None:

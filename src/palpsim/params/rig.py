@@ -22,6 +22,10 @@ from pydantic import Field, ValidationInfo, field_validator
 
 from .schema import StrictModel, validate
 
+BACKENDS = ("sim", "serial", "nidaq")
+"""The devices a run can drive: the simulated one, a rig over the serial protocol, a rig
+on an NI-DAQmx card (built by :func:`palpsim.assemble.open_device`)."""
+
 __all__ = ["HomingSection", "NidaqSection", "RigConfig", "SerialSection", "dumps_rig", "load_rig",
            "loads_rig", "DEFAULT_REPLY_TIMEOUT_S"]
 

@@ -250,26 +250,14 @@ def compare(config: DeviceConfig | None = None, quick: bool = False,
     Each rate's measurements and its Z-width maps are four independent tasks, run on
     ``executor`` (a ``concurrent.futures`` executor, e.g. the study engine's
     :meth:`palpsim.sweep.Engine.executor`; default: one after the other here)."""
-    from ..sweep import InlineExecutor
+    from ..sweep import Tasks
 
     base = preset() if config is None else config
     st = Settings.of(quick)
-    ex = InlineExecutor() if executor is None else executor
     t0 = time.perf_counter()
-    n_done = [0]
-
-    def tick(_fut) -> None:
-        n_done[0] += 1
-        if progress is not None:
-            progress(min(1.0, n_done[0] / (2 * len(PERIODS_S))))
-
-    def submit(fn, *args):
-        f = ex.submit(fn, *args)
-        f.add_done_callback(tick)
-        return f
-
-    futures = [(submit(_rate_part, base, ts, quick), submit(_z_width_part, base, ts, quick))
-               for ts in PERIODS_S]
+    tasks = Tasks(executor, 2 * len(PERIODS_S), progress)
+    futures = [(tasks.submit(_rate_part, base, ts, quick),
+                tasks.submit(_z_width_part, base, ts, quick)) for ts in PERIODS_S]
     rows, evals, design, zw, cfgs = [], [], [], [], {}
     for ts, (f_rate, f_zw) in zip(PERIODS_S, futures):
         cfgs[ts] = designed(at_period(base, ts))

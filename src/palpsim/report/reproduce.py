@@ -336,25 +336,11 @@ def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
     cfg = preset() if config is None else config
     beyond_too = only is None and not paper_only
     out = Path(out_dir)
-    fig_dir = out / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    results, fig_paths = [], {}
     # the paper's experiments come first, the parts beyond it after (a third of the bar)
     paper_share = 2.0 / 3.0 if beyond_too else 1.0
-    for i, name in enumerate(names):
-        exp = registry.EXPERIMENTS[name]
-        sc = exp.quick(cfg) if quick else exp.full(cfg)
-
-        def sub(f, i=i):
-            if progress is not None:
-                progress(paper_share * (i + min(1.0, f) * 0.9) / len(names))
-
-        res = exp.run(sc, progress=sub)
-        results.append(res)
-        fig_paths[name] = make_figures(res, fig_dir)
-        if progress is not None:
-            progress(paper_share * (i + 1) / len(names))
+    results, fig_paths = _run_paper(names, cfg, quick, out / "figures", None if progress is None
+                                    else (lambda f: progress(paper_share * f)))
     paper_s = time.perf_counter() - t0
     doc = _write_report(out, cfg, quick, names, results, fig_paths, paper_s, None)
     if not beyond_too:
@@ -368,6 +354,26 @@ def reproduce(out_dir: str | Path, quick: bool = False, only: str | None = None,
               "from_cache": [n for n in STUDIES if from_cache[n]]}
     return _write_report(out, cfg, quick, names, results, fig_paths, paper_s, beyond,
                          time.perf_counter() - t0)
+
+
+def _run_paper(names, cfg, quick: bool, fig_dir: Path, progress):
+    """The paper's experiments ``names`` and their figures: (results, figure paths)."""
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    results, fig_paths = [], {}
+    for i, name in enumerate(names):
+        exp = registry.EXPERIMENTS[name]
+        sc = exp.quick(cfg) if quick else exp.full(cfg)
+
+        def sub(f, i=i):
+            if progress is not None:
+                progress((i + min(1.0, f) * 0.9) / len(names))
+
+        res = exp.run(sc, progress=sub)
+        results.append(res)
+        fig_paths[name] = make_figures(res, fig_dir)
+        if progress is not None:
+            progress((i + 1) / len(names))
+    return results, fig_paths
 
 
 def _write_report(out: Path, cfg, quick: bool, names, results, fig_paths, paper_s: float,

@@ -32,8 +32,12 @@ TASKS = {
     "closed_loop_batch_series": "closed loop with the silicone breast model, a batch",
 }
 ALL = tuple(TASKS)
-RIGID = ("closed_loop_small", "closed_loop_batch", "controller_step")
-"""The tasks of a run on the rigid contact (the paper's device)."""
+RIGID = ("closed_loop_small", "closed_loop_batch")
+"""The closed loop on the rigid contact (the paper's device): simulations and studies."""
+CLOSED_LOOP = tuple(t for t in TASKS if t.startswith("closed_loop_"))
+"""Every closed-loop kernel: the studies that put the silicone in series too."""
+RUNTIME = RIGID + ("controller_step",)
+"""The real-time loop: the simulated device and the controller's step."""
 
 DESCRIPTION = "compiling the simulation kernels, first run only"
 

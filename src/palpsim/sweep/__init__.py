@@ -6,10 +6,18 @@ results as a labelled, resumable Zarr dataset, :mod:`.analysis` reads them back
 (SALib indices, maps, the report). See docs/sweep.md.
 """
 
-from .engine import Chunk, Engine, InlineExecutor, chunks_of, default_workers, run_all
+from .engine import (
+    Chunk,
+    Engine,
+    InlineExecutor,
+    Tasks,
+    chunks_of,
+    default_workers,
+    run_all,
+)
 from .evaluate import ConfigSpace, ExperimentEvaluation, LimitEvaluation, Row, VariantSpace
 from .spec import SweepSpec, load_spec, parse_spec
 
 __all__ = ["Chunk", "ConfigSpace", "Engine", "ExperimentEvaluation", "InlineExecutor",
-           "LimitEvaluation", "Row", "SweepSpec", "VariantSpace", "chunks_of", "default_workers",
-           "load_spec", "parse_spec", "run_all"]
+           "LimitEvaluation", "Row", "SweepSpec", "Tasks", "VariantSpace", "chunks_of",
+           "default_workers", "load_spec", "parse_spec", "run_all"]

@@ -107,6 +107,28 @@ class InlineExecutor(Executor):
         return fut
 
 
+class Tasks:
+    """Independent tasks of one study on ``executor`` (default: :class:`InlineExecutor`),
+    ``progress(fraction)`` called as each of the ``n_tasks`` finishes."""
+
+    def __init__(self, executor: Executor | None, n_tasks: int,
+                 progress: Callable[[float], None] | None = None) -> None:
+        self.executor = InlineExecutor() if executor is None else executor
+        self.n_tasks = max(1, int(n_tasks))
+        self.progress = progress
+        self.done = 0
+
+    def _tick(self, _fut: Future) -> None:
+        self.done += 1
+        if self.progress is not None:
+            self.progress(min(1.0, self.done / self.n_tasks))
+
+    def submit(self, fn, /, *args) -> Future:
+        fut = self.executor.submit(fn, *args)
+        fut.add_done_callback(self._tick)
+        return fut
+
+
 def default_workers() -> int:
     try:
         return len(os.sched_getaffinity(0))
