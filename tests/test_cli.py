@@ -11,6 +11,8 @@ from palpsim.bench import run_benchmarks
 from palpsim.cli import main
 from palpsim.params import preset
 
+pytestmark = pytest.mark.slow  # runs the commands, some in subprocesses
+
 
 def run_cli(*args):
     return subprocess.run([sys.executable, "-m", "palpsim.cli", *args], capture_output=True,

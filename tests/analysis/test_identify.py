@@ -23,6 +23,9 @@ from palpsim.plant.linearize import linearize
 from palpsim.recording import Recording
 from palpsim.runtime.rtcheck import config_for_rate
 
+pytestmark = pytest.mark.slow  # simulates identification runs
+
+
 EQ1 = ("time_constant_s", "gain_n_per_v", "velocity_gain_n_s_per_m", "gain_rate_n_per_s_v")
 EQ2 = ("moving_mass_kg", "viscous_damping_n_s_per_m")
 

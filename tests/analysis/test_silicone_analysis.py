@@ -2,10 +2,13 @@
 the simulated device, and its rigid limit."""
 
 import numpy as np
+import pytest
 
 from palpsim.analysis.models import PlantModel
 from palpsim.analysis.validate import cross_validate
 from palpsim.params import in_series, preset
+
+pytestmark = pytest.mark.slow  # simulates stiffness limits
 
 
 def _response(plant, f_hz):

@@ -2,7 +2,11 @@
 
 import json
 
+import pytest
+
 from palpsim.cli import main
+
+pytestmark = pytest.mark.slow  # runs the breast-model study
 
 
 def test_breast_model_quick_prints_and_writes_the_computed_study(tmp_path, capsys,

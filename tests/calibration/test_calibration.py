@@ -12,6 +12,8 @@ from palpsim.params import ParameterError, preset
 from palpsim.targets import parse_targets
 from palpsim.targets.verdicts import holds, target_value
 
+pytestmark = pytest.mark.slow  # runs calibrations
+
 
 def test_shipped_targets_split_fit_and_predict():
     t = load_targets()

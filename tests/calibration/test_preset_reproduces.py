@@ -12,6 +12,8 @@ from palpsim.experiments import registry
 from palpsim.experiments.limit import simulated_stiffness_limit
 from palpsim.params import preset
 
+pytestmark = pytest.mark.slow  # runs the paper's experiments
+
 
 @pytest.fixture(scope="module")
 def results():

@@ -13,6 +13,8 @@ from palpsim.params import load_config, preset
 from palpsim.params.rig import load_rig
 from palpsim.plant.linearize import linearize
 
+pytestmark = pytest.mark.slow  # commissions the virtual rig
+
 
 SHORT_SWEEP_S = 15.0
 """The identification chirp's sweep in the test (s): the 95 % intervals widen with less

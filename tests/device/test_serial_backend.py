@@ -14,6 +14,8 @@ from palpsim.device.virtual_rig import RigServer, serve_pty, serve_tcp
 from palpsim.params import preset
 from palpsim.runtime.control_loop import ControlLoop
 
+pytestmark = pytest.mark.slow  # runs loops over the serial protocol
+
 
 @pytest.fixture
 def cfg():

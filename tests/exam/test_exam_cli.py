@@ -11,6 +11,9 @@ from palpsim.recording import load_recording
 from palpsim.tissue import Lump, Tissue, load_tissue, save_tissue
 from palpsim.tissue.geometry import Sphere
 
+pytestmark = pytest.mark.slow  # runs exams
+
+
 KEYS = {"detected", "missed", "false_positives", "localisation_error_mm", "coverage_fraction",
         "duration_s"}
 

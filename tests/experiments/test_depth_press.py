@@ -16,6 +16,8 @@ from palpsim.targets.verdicts import STIFFNESS_WEBER_FRACTION
 from palpsim.tissue import Tissue
 from palpsim.tissue.depth import breast_bed
 
+pytestmark = pytest.mark.slow  # runs the depth press
+
 
 def test_three_axis_holds_its_weight_and_x_y_carry_the_z_stage():
     cfg = three_axis()

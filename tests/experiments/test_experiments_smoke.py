@@ -8,6 +8,8 @@ from palpsim.experiments import disturbance, force_sine, force_step, lump_trace,
 from palpsim.experiments.base import VERDICTS
 from palpsim.params import ParameterError
 
+pytestmark = pytest.mark.slow  # runs every experiment
+
 
 def check(result, settings):
     assert set(result.recordings) == set(settings)

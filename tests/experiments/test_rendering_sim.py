@@ -11,6 +11,8 @@ from palpsim.experiments import lump_trace
 from palpsim.experiments import rendering as er
 from palpsim.params import preset
 
+pytestmark = pytest.mark.slow  # simulates the rendering methods
+
 
 def _pair(period_s):
     d = designed(at_period(preset(), period_s))

@@ -20,6 +20,9 @@ from palpsim.params import preset
 from palpsim.params._base import Params
 from palpsim.tissue import paper_collapse
 
+pytestmark = pytest.mark.slow  # runs every command on bad input
+
+
 BAD_VALUES = [1e308, -1e308, float("nan"), float("inf"), "x" * 200, [1.0], {"a": 1}, True]
 CONFIG_COMMANDS = [
     ["simulate", "--out", "{out}", "--duration", "0.1"],

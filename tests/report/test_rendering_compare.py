@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from palpsim.cli import main
 from palpsim.params import RENDERING_METHODS
+
+pytestmark = pytest.mark.slow  # runs the rendering comparison
+
 
 ROW_KEYS = {"method", "control_period_s", "max_stable_stiffness_n_per_mm",
             "felt_stiffness_error_pct", "trace_radius_error_mm", "free_space_force_n"}

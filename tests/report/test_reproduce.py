@@ -8,6 +8,9 @@ import pytest
 from palpsim.cli import main
 from palpsim.experiments.registry import EXPERIMENTS
 
+pytestmark = pytest.mark.slow  # runs palpsim reproduce
+
+
 KEYS = {"experiment", "setting", "axis", "metric", "value", "unit", "paper_value", "verdict"}
 
 

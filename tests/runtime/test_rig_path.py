@@ -18,6 +18,8 @@ from palpsim.params import ParameterError, preset
 from palpsim.params.rig import RigConfig, dumps_rig, load_rig, loads_rig
 from palpsim.recording import load_recording
 
+pytestmark = pytest.mark.slow  # runs the loop against a rig in subprocesses
+
 
 @pytest.fixture(scope="module")
 def tcp_rig():

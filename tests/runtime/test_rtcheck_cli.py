@@ -13,6 +13,9 @@ from palpsim.params import ParameterError, preset
 from palpsim.recording import load_recording
 from palpsim.runtime.rtcheck import config_for_rate
 
+pytestmark = pytest.mark.slow  # runs rt-check
+
+
 KEYS = ("p99_period_error_us", "p99_lateness_us", "missed_slots", "controller_step_us",
         "p50_period_error_us", "max_period_error_us", "p50_lateness_us", "max_lateness_us",
         "controller_step_us_p50", "controller_step_us_max")

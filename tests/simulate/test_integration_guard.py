@@ -15,6 +15,8 @@ from palpsim.experiments.accuracy import (
 from palpsim.experiments.base import MetricRow
 from palpsim.params import preset
 
+pytestmark = pytest.mark.slow  # runs experiments at two plant steps
+
 
 @pytest.mark.parametrize("name", ["force_step", "lump_trace"])
 def test_the_default_step_keeps_the_reported_metrics_of_the_reference(name):

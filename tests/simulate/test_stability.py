@@ -24,6 +24,8 @@ from palpsim.simulate.stability import (
 )
 from palpsim.targets import apply_values
 
+pytestmark = pytest.mark.slow  # simulates RK4 against the exponential step
+
 
 def test_rk4s_own_bounds():
     assert rk4_stable(2.78e-3, [-1000.0]) and not rk4_stable(2.79e-3, [-1000.0])

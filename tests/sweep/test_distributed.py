@@ -22,6 +22,9 @@ from palpsim.sweep.run import run_sweep
 from palpsim.sweep.spec import parse_spec
 from palpsim.sweep.store import DONE, ResultStore, open_results
 
+pytestmark = pytest.mark.slow  # starts Dask clusters
+
+
 BIN = Path(sys.executable).parent
 N_CHUNKS = 96
 SPEC = spec_text(chunk_size=1, steps=N_CHUNKS // 2)  # one variant per chunk

@@ -10,7 +10,7 @@ import pytest
 from conftest import open_trainer
 from PIL import Image
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.slow]  # starts the trainer (and often Chromium)
 
 
 @pytest.fixture()

@@ -7,6 +7,8 @@ from conftest import open_trainer, ui_lump_case
 
 from palpsim.tissue import Tissue, dumps_tissue
 
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
+
 
 @pytest.fixture
 def pg(server, browser):

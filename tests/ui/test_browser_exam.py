@@ -5,6 +5,9 @@ import pytest
 from conftest import open_trainer
 from test_exam_ws import exam_case, offline_scores
 
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
+
+
 SEED = 5
 
 

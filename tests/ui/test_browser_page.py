@@ -5,6 +5,8 @@ edit, plots have titles with units, no stale loop rate while disconnected."""
 import pytest
 from conftest import open_trainer, set_ui_lump
 
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
+
 
 @pytest.fixture
 def pg(server, browser):

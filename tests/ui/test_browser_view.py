@@ -8,6 +8,8 @@ import colorsys
 import pytest
 from conftest import open_trainer, set_ui_lump
 
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
+
 
 @pytest.fixture
 def pg(server, browser):

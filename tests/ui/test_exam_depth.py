@@ -17,6 +17,9 @@ from palpsim.exam.scoring import Area, Marker, score_exam
 from palpsim.recording import load_recording
 from palpsim.ui.exam import case_seed, levels_of
 
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
+
+
 SEED = 4
 
 

@@ -2,6 +2,9 @@
 largest force the scores give."""
 
 import numpy as np
+import pytest
+
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
 
 
 def test_the_force_profile_keeps_the_peak_and_is_short():

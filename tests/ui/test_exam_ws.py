@@ -16,6 +16,8 @@ from palpsim.exam.scoring import Area, Marker, score_exam
 from palpsim.recording import load_recording
 from palpsim.ui.exam import case_seed
 
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
+
 
 def exam_case(server, difficulty: str, number: int):
     """The case the server draws for case ``number`` (through its database's secret)."""

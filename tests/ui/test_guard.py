@@ -11,6 +11,8 @@ from palpsim.tissue import Tissue, paper_lump, save_tissue
 from palpsim.ui.guard import CAP, STABILITY, stiffness_guard
 from palpsim.ui.session import TrainerSession
 
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
+
 
 @pytest.fixture(scope="module")
 def cfg():

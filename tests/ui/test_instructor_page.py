@@ -18,6 +18,8 @@ from test_websocket import _run, _until
 
 from palpsim.exam.history import History
 
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
+
 
 def _get(url: str) -> tuple[int, bytes]:
     try:

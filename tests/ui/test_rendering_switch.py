@@ -10,6 +10,8 @@ from palpsim.tissue import Tissue, paper_lump
 from palpsim.ui.guard import stiffness_guard
 from palpsim.ui.session import TrainerSession
 
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
+
 
 def _lump(kn):
     d = paper_lump().to_dict()

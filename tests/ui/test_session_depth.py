@@ -7,6 +7,8 @@ from palpsim.tissue import Tissue
 from palpsim.tissue.depth import breast_bed
 from palpsim.ui.app import build_app
 
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
+
 
 def test_three_axis_session_defaults_and_refusals(tmp_path):
     web = build_app(config=three_axis(), cases_dir=tmp_path / "c", record_dir=tmp_path / "r")

@@ -12,6 +12,8 @@ from palpsim.tissue import Lump, Tissue
 from palpsim.tissue.geometry import Sphere
 from palpsim.ui.app import build_app
 
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
+
 
 def _run_for(s, seconds):
     t_end = time.monotonic() + seconds

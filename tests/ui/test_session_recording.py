@@ -5,12 +5,15 @@ beside the loop's channels and the case."""
 import time
 
 import numpy as np
+import pytest
 
 from palpsim.assemble import sim_system
 from palpsim.params import preset, three_axis
 from palpsim.recording import load_recording
 from palpsim.ui.app import build_app
 from palpsim.ui.session import TrainerSession
+
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
 
 
 def _record(s, path, moves):

@@ -18,6 +18,9 @@ async def _until(ws, mtype, timeout=5.0):
     return await asyncio.wait_for(get(), timeout)
 
 
+pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
+
+
 def _run(coro):
     # in a fresh thread: Playwright's sync API keeps an event loop in the main thread
     out = {}

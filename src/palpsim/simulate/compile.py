@@ -101,8 +101,12 @@ def run_task(name: str) -> str:
     else:
         raise ValueError(f"unknown compile task {name!r}")
     p = _stamp(name)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(f"{time.strftime('%Y-%m-%dT%H:%M:%S')}\n", encoding="utf-8")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(f"{time.strftime('%Y-%m-%dT%H:%M:%S')}\n", encoding="utf-8")
+    except OSError as exc:  # a cache folder that cannot be written: compiled, not kept
+        print(f"palpsim: the kernel cache {p.parent} cannot be written ({exc}); the "
+              "kernels compile again in every run", file=sys.stderr)
     return name
 
 
@@ -148,7 +152,8 @@ class Compilation:
                     text = log.read().decode(errors="replace").strip()
                     log.close()
                     if rc != 0:
-                        raise RuntimeError(f"compiling the kernels of {TASKS[name]!r} failed "
+                        what = TASKS.get(name, name)
+                        raise RuntimeError(f"compiling the kernels of {what!r} failed "
                                            f"(exit {rc}): {text[-2000:]}")
                     self._bar.update(1)
                 self._fill()
