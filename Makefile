@@ -29,18 +29,22 @@ demo: $(STAMP)
 # the layer contracts (pyproject.toml [tool.importlinter]) first: an upward import fails
 # fast; then every test that does not measure real time, in parallel on every core; then
 # the real-time ones (marker realtime: loop timing, commissioning, browser speed, abuse)
-# alone, so that no other test shares their CPU
+# alone, so that no other test shares their CPU (the two commissioning runs, marker
+# realtime_paired, beside each other: a loop and a rig each, one core each). --dist
+# loadfile keeps a module's tests on one worker (its fixtures are set up once)
 test: $(STAMP) browser-deps web
 	$(BIN)/lint-imports --no-cache
-	$(BIN)/python -m pytest -n $(WORKERS) -m "not realtime"
-	$(BIN)/python -m pytest -p no:xdist -m realtime
+	$(BIN)/python -m pytest -n $(WORKERS) --dist loadfile -m "not realtime"
+	$(BIN)/python -m pytest -p no:xdist -m "realtime and not realtime_paired"
+	$(BIN)/python -m pytest -n 2 -m realtime_paired
 
 # the edit loop: lint, the layer contracts, the unit and property tests (not the slow,
 # browser or real-time ones), in parallel
 check: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports --no-cache
-	$(BIN)/python -m pytest -n $(WORKERS) -m "not slow and not realtime and not browser" -q
+	$(BIN)/python -m pytest -n $(WORKERS) --dist loadfile -q \
+	  -m "not slow and not realtime and not browser"
 
 # three.js for the browser trainer comes from the npm registry (package-lock.json pins it)
 web:

@@ -42,7 +42,8 @@ class VirtualRig:
 
 
 @pytest.mark.parametrize("transport", ["pty", "tcp"])
-@pytest.mark.realtime  # the 1 kHz loop against a rig in real time
+@pytest.mark.realtime  # the loop against a rig in real time
+@pytest.mark.realtime_paired  # the two transports side by side: one core each
 def test_commission_against_the_virtual_rig(transport, tmp_path, capsys):
     cfg = preset()
     rig = VirtualRig(transport, tmp_path)

@@ -15,18 +15,19 @@ KEYS = {"experiment", "setting", "axis", "metric", "value", "unit", "paper_value
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory, monkeypatch_module):
-    """A quick reproduce on the study engine's two local workers, from an empty cache."""
-    out = tmp_path_factory.mktemp("rep")
-    monkeypatch_module.setenv("PALPSIM_STUDY_CACHE", str(tmp_path_factory.mktemp("studies")))
-    assert main(["reproduce", "--out", str(out), "--quick", "--workers", "2"]) == 0
-    return out
+def study_cache(tmp_path_factory):
+    """The study cache of this module's reproduce runs (empty at first)."""
+    return tmp_path_factory.mktemp("studies")
 
 
 @pytest.fixture(scope="module")
-def monkeypatch_module():
+def report(tmp_path_factory, study_cache):
+    """A quick reproduce on the study engine's two local workers, from an empty cache."""
+    out = tmp_path_factory.mktemp("rep")
     with pytest.MonkeyPatch.context() as mp:
-        yield mp
+        mp.setenv("PALPSIM_STUDY_CACHE", str(study_cache))
+        assert main(["reproduce", "--out", str(out), "--quick", "--workers", "2"]) == 0
+    return out
 
 
 def test_files_and_figures(report):
@@ -175,10 +176,13 @@ def test_paper_only_writes_the_paper_and_nothing_beyond(tmp_path, monkeypatch):
     assert "Beyond the paper" not in (tmp_path / "report.md").read_text()
 
 
-def test_a_second_run_reuses_the_studies_and_writes_the_same_report(report, tmp_path,
-                                                                     capsys):
+def test_a_second_run_reuses_the_studies_and_writes_the_same_report(report, study_cache,
+                                                                     tmp_path, capsys,
+                                                                     monkeypatch):
     """The parts beyond the paper are cached by content (configuration, mode, code): a
     second run reuses all three, says so, and writes the same study reports."""
+    monkeypatch.setenv("PALPSIM_STUDY_CACHE", str(study_cache))
+    capsys.readouterr()
     assert main(["reproduce", "--out", str(tmp_path), "--quick"]) == 0
     out = capsys.readouterr().out
     assert "reused from the cache: rendering, depth, breast_model" in out

@@ -37,7 +37,7 @@ def test_a_cold_cache_compiles_in_a_process_with_a_bar_and_a_warm_one_does_nothi
 
 def test_a_failing_compile_names_its_task(empty_cache):
     c = kernels.Compilation(["no_such_task"], 1, io.StringIO())
-    with pytest.raises(RuntimeError, match="no_such_task.*exit 1.*unknown compile task"):
+    with pytest.raises(RuntimeError, match="(?s)no_such_task.*exit 1.*unknown compile task"):
         c.wait()
 
 
