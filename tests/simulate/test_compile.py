@@ -26,7 +26,7 @@ def test_a_cold_cache_compiles_in_a_process_with_a_bar_and_a_warm_one_does_nothi
     assert kernels.missing(["controller_step"]) == ["controller_step"]
     bar = io.StringIO()
     assert kernels.ensure_compiled(["controller_step"], stream=bar) == ["controller_step"]
-    text = bar.getvalue()
+    text = bar.getvalue().lstrip("\r")
     assert text.startswith(kernels.DESCRIPTION + ": 0 of 1") and "1 of 1" in text
     assert (empty_cache / "compiled-controller_step.stamp").is_file()
     assert any(p.suffix == ".nbi" for p in empty_cache.rglob("*"))  # numba's own index
