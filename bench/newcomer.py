@@ -11,7 +11,10 @@ wheel from an earlier run), times there, one after the other:
 * ``make_demo_total``: the two together, what a first ``make demo`` costs;
 * ``demo_warm``: ``.venv/bin/palpsim demo`` again (kernels and studies from the cache);
 * ``check``: ``make check`` (the edit loop);
-* ``test``: ``make test`` (the whole suite), with its pass/fail counts.
+* ``test``: ``make test`` (the whole suite), with its pass/fail counts and the time of
+  each of its pytest runs (the parallel tier, the real-time tier, the paired runs).
+
+The logs of every step are kept in ``out/newcomer/``.
 
 Prints one JSON object (``--json``: only that). ``--write-readme`` writes the figures
 into README.md between ``<!-- newcomer -->`` and ``<!-- /newcomer -->`` (the only way a
@@ -44,12 +47,23 @@ def _timed(cmd: list[str], cwd: Path, env: dict, log: Path) -> tuple[float, int,
     return time.perf_counter() - t0, rc, log.read_text(encoding="utf-8", errors="replace")
 
 
+SUMMARY = re.compile(r"^=* ?(\d+ (?:passed|failed|errors?)\b.*) in ([\d.]+)s", re.M)
+"""A pytest summary line ("991 passed, 1 skipped in 309.83s", with or without its rules)."""
+
+
+def _pytest_tiers_s(text: str) -> list[float]:
+    """The wall time (s) of each pytest run in ``text``, in order (make test's tiers)."""
+    return [float(m.group(2)) for m in SUMMARY.finditer(text)]
+
+
 def _pytest_counts(text: str) -> dict[str, int]:
-    """Passed/failed/... of every pytest summary line in ``text`` (both tiers summed)."""
+    """Passed/failed/... of every pytest summary line in ``text`` (the tiers summed)."""
     out: dict[str, int] = {}
-    for line in re.findall(r"^=+ (.*(?:passed|failed|error).*) in [\d.]+s", text, re.M):
+    for line in (m.group(1) for m in SUMMARY.finditer(text)):
         for n, what in re.findall(r"(\d+) (passed|failed|errors?|skipped|xfailed|xpassed|"
                                   r"deselected)", line):
+            if what == "deselected":  # each tier deselects the others: not a count
+                continue
             key = "errors" if what.startswith("error") else what
             out[key] = out.get(key, 0) + int(n)
     return out
@@ -93,6 +107,12 @@ def run(skip_test: bool, say) -> dict:
         if not skip_test:
             test = step("test", ["make", "test"])
             res["test_counts"] = _pytest_counts(test)
+            res["test_tiers_s"] = _pytest_tiers_s(test)
+        keep = ROOT / "out" / "newcomer"
+        keep.mkdir(parents=True, exist_ok=True)
+        for f in logs.iterdir():  # the logs of each step, kept for a look afterwards
+            (keep / f.name).write_bytes(f.read_bytes())
+        res["logs"] = str(keep.relative_to(ROOT))
     res["targets_s"] = TARGETS_S
     res["targets_met"] = {k: (res.get(k + "_s") is not None and res[k + "_s"] <= v
                               and res.get(k + "_rc", 0) == 0)
@@ -116,8 +136,13 @@ def readme_block(res: dict) -> str:
                          f"{'-' if lim is None else f'{lim:.0f}'} |")
     if "test_counts" in res:
         c = res["test_counts"]
+        tiers = ", ".join(f"{t:.0f} s" for t in res.get("test_tiers_s", []))
         lines += ["", f"`make test`: {c.get('passed', 0)} passed, {c.get('failed', 0)} failed, "
-                      f"{c.get('skipped', 0)} skipped."]
+                      f"{c.get('skipped', 0)} skipped; its pytest runs (parallel tier, "
+                      f"real-time tier, paired real-time runs) took {tiers}."]
+    missed = [k for k, ok in res.get("targets_met", {}).items() if not ok]
+    lines += ["", "Over its limit: " + ", ".join(missed) + "." if missed else
+              "Every step within its limit."]
     return "\n".join(lines)
 
 
