@@ -94,12 +94,12 @@ def _controller_step() -> None:
 def run_task(name: str) -> str:
     """Compile the kernels of task ``name`` in this process (into the cache) and stamp
     it; returns ``name``."""
+    if name not in TASKS:
+        raise ValueError(f"unknown compile task {name!r}")
     if name.startswith("closed_loop_"):
         _tiny_run(1 if "small" in name else 4, name.endswith("_series"))
-    elif name == "controller_step":
-        _controller_step()
     else:
-        raise ValueError(f"unknown compile task {name!r}")
+        _controller_step()
     p = _stamp(name)
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
