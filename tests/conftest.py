@@ -43,3 +43,20 @@ def _scratch_cpu_latency_files(request, tmp_path_factory, monkeypatch):
     pattern = str(folder / "cpu{cpu}")
     monkeypatch.setattr(loop_mod, "CPU_RESUME_LATENCY_PATH", pattern)
     yield folder
+
+
+@pytest.fixture
+def load_bench():
+    """``load_bench("rt_wait")``: the script ``bench/rt_wait.py`` as a module (bench/ is
+    scripts, not a package), for the tests of its bookkeeping."""
+    import importlib.util
+    from pathlib import Path
+
+    def load(name: str):
+        path = Path(__file__).resolve().parents[1] / "bench" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    return load

@@ -1,11 +1,7 @@
 """bench/newcomer.py's bookkeeping on canned output (the runs themselves: bench only)."""
 
-import importlib.util
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
 
 MAKE_TEST = """\
 tests/a.py ....
@@ -16,11 +12,8 @@ tests/a.py ....
 
 
 @pytest.fixture
-def bench():
-    spec = importlib.util.spec_from_file_location("newcomer", ROOT / "bench" / "newcomer.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def bench(load_bench):
+    return load_bench("newcomer")
 
 
 def test_the_tiers_are_summed_and_timed_apart(bench):

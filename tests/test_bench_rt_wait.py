@@ -1,21 +1,14 @@
 """bench/rt_wait.py's bookkeeping on canned runs (the runs themselves are timing: bench only)."""
 
-import importlib.util
 import json
 import math
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-
 
 @pytest.fixture
-def bench():
-    spec = importlib.util.spec_from_file_location("rt_wait", ROOT / "bench" / "rt_wait.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def bench(load_bench):
+    return load_bench("rt_wait")
 
 
 def test_the_tables_and_json_from_canned_runs(bench, monkeypatch, capsys):

@@ -16,6 +16,7 @@ import sys
 
 from .. import __version__
 from ..params import ParameterError
+from ..simulate import compile as kernels
 
 COMMAND_MODULES = [
     "palpsim.cli.analyze",
@@ -36,12 +37,12 @@ COMMAND_MODULES = [
 # the kernels each command runs (palpsim.simulate.compile), compiled before it starts
 # (demo and reproduce: the studies beyond the paper put the silicone in series)
 _KERNELS = {**dict.fromkeys(("demo", "reproduce", "breast-model", "calibrate", "sweep"),
-                            "CLOSED_LOOP"),
+                            kernels.CLOSED_LOOP),
             **dict.fromkeys(("simulate", "analyze", "rendering-compare", "depth-press",
-                             "exam"), "RIGID"),
+                             "exam"), kernels.RIGID),
             **dict.fromkeys(("rt-check", "run", "serve", "virtual-rig", "commission"),
-                            "RUNTIME"),
-            "bench": "ALL"}
+                            kernels.RUNTIME),
+            "bench": kernels.ALL}
 
 
 def _compile_kernels(args: argparse.Namespace) -> None:
@@ -50,11 +51,9 @@ def _compile_kernels(args: argparse.Namespace) -> None:
     for the other simulating commands (the silicone's too when the configuration puts
     it in series). A configuration the command will refuse compiles nothing: the
     command then says why, before any work."""
-    from ..simulate import compile as kernels
-
-    if args.command not in _KERNELS:
+    tasks = _KERNELS.get(args.command)
+    if tasks is None:
         return
-    tasks = getattr(kernels, _KERNELS[args.command])
     if not kernels.missing(tasks) or kernels.jit_disabled():
         return
     from ._common import config_of

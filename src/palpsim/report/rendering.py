@@ -110,12 +110,11 @@ def _limit_fields(k_n_per_m: float, grid_top: float) -> dict:
             "max_stable_is_lower_bound": False}
 
 
-def _measure_rate(d: DeviceConfig, st: Settings, tick) -> dict:
+def _measure_rate(d: DeviceConfig, st: Settings) -> dict:
     """Every method at the designed configuration ``d``'s rate."""
     period_s = d.controller.control_period_s
     cfgs = [with_method(d, m) for m in RENDERING_METHODS]
     lim = er.stiffness_limits(cfgs, st.grid_n_per_m, st.n_refine)
-    tick()
     lin = [linear_stiffness_limit(c) for c in cfgs]
     free = er.free_space(cfgs)
     evals = []
@@ -134,7 +133,6 @@ def _measure_rate(d: DeviceConfig, st: Settings, tick) -> dict:
                 "trace_max_penetration_mm": float(tr.max_penetration_mm[j]),
                 "trace_buzz_rms_n": float(tr.buzz_rms_n[j]),
                 "trace_energy_out_j": float(tr.energy_out_j[j])})
-        tick()
     rows = []
     k_t = TARGET_STIFFNESS_N_PER_M[period_s]
     for j, m in enumerate(RENDERING_METHODS):
@@ -227,20 +225,6 @@ def target_verdicts(rows: list[dict], evaluations: list[dict]) -> list[dict]:
     return out
 
 
-def _no_tick() -> None:
-    pass
-
-
-def _rate_part(base: DeviceConfig, period_s: float, quick: bool) -> dict:
-    """The methods measured at one rate (a task of its own)."""
-    return _measure_rate(designed(at_period(base, period_s)), Settings.of(quick), _no_tick)
-
-
-def _z_width_part(base: DeviceConfig, period_s: float, quick: bool) -> list[dict]:
-    """The Z-width maps at one rate (a task of its own)."""
-    return _z_width(designed(at_period(base, period_s)), Settings.of(quick))
-
-
 def compare(config: DeviceConfig | None = None, quick: bool = False,
             progress: Callable[[float], None] | None = None,
             executor=None) -> dict[str, Any]:
@@ -256,11 +240,11 @@ def compare(config: DeviceConfig | None = None, quick: bool = False,
     st = Settings.of(quick)
     t0 = time.perf_counter()
     tasks = Tasks(executor, 2 * len(PERIODS_S), progress)
-    futures = [(tasks.submit(_rate_part, base, ts, quick),
-                tasks.submit(_z_width_part, base, ts, quick)) for ts in PERIODS_S]
-    rows, evals, design, zw, cfgs = [], [], [], [], {}
-    for ts, (f_rate, f_zw) in zip(PERIODS_S, futures):
-        cfgs[ts] = designed(at_period(base, ts))
+    cfgs = {ts: designed(at_period(base, ts)) for ts in PERIODS_S}
+    futures = [(tasks.submit(_measure_rate, cfgs[ts], st), tasks.submit(_z_width, cfgs[ts], st))
+               for ts in PERIODS_S]
+    rows, evals, design, zw = [], [], [], []
+    for f_rate, f_zw in futures:
         r = f_rate.result()
         rows += r["rows"]
         evals += r["evaluations"]

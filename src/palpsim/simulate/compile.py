@@ -43,13 +43,12 @@ DESCRIPTION = "compiling the simulation kernels, first run only"
 
 
 def cache_dir() -> Path:
-    """numba's cache folder for this code (set by ``palpsim/__init__``)."""
-    import palpsim  # noqa: F401 -- sets NUMBA_CACHE_DIR if the caller did not
-
+    """numba's cache folder for this code (``palpsim/__init__`` sets it)."""
     return Path(os.environ["NUMBA_CACHE_DIR"])
 
 
 def jit_disabled() -> bool:
+    """``NUMBA_DISABLE_JIT`` set in the environment (read here, without importing numba)."""
     return os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
 
 

@@ -8,6 +8,7 @@ the input and noise arrays, settles the device, and returns a
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -101,10 +102,6 @@ def build_inputs(cfg: DeviceConfig, operator, t: np.ndarray, force_reference: Fo
     return u[:, :, None]
 
 
-_FOLDED: dict[DeviceConfig, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-_FOLDED_MAX = 8192
-
-
 def _folded(cfg: DeviceConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The plant, sensor and controller constants of ``cfg`` (read-only), its plant step
     checked (:func:`palpsim.simulate.stability.check_plant_step`, which keeps its own
@@ -114,14 +111,14 @@ def _folded(cfg: DeviceConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     from .stability import check_plant_step
 
     check_plant_step(cfg)  # RK4 stable for every mode it steps (simulate.stability)
-    out = _FOLDED.get(cfg)
-    if out is None:
-        out = (plant_consts(cfg), sensor_consts(cfg), controller_consts(cfg))
-        for a in out:
-            a.flags.writeable = False
-        if len(_FOLDED) >= _FOLDED_MAX:
-            _FOLDED.clear()
-        _FOLDED[cfg] = out
+    return _constants(cfg)
+
+
+@functools.lru_cache(maxsize=8192)
+def _constants(cfg: DeviceConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    out = (plant_consts(cfg), sensor_consts(cfg), controller_consts(cfg))
+    for a in out:
+        a.flags.writeable = False
     return out
 
 
