@@ -31,12 +31,16 @@ demo: $(STAMP)
 # the real-time ones (marker realtime: loop timing, commissioning, browser speed, abuse)
 # alone, so that no other test shares their CPU (the two commissioning runs, marker
 # realtime_paired, beside each other: a loop and a rig each, one core each). --dist
-# loadfile keeps a module's tests on one worker (its fixtures are set up once)
+# loadfile keeps a module's tests on one worker (its fixtures are set up once). The two
+# real-time runs collect only the files that hold real-time tests (REALTIME_TESTS;
+# tests/test_tiers.py fails when a real-time test lives in a file not listed there)
+REALTIME_TESTS := tests/commission/test_commission.py tests/device/test_serial_backend.py \
+  tests/ui/test_browser.py tests/ui/test_websocket.py
 test: $(STAMP) browser-deps web
 	$(BIN)/lint-imports --no-cache
 	$(BIN)/python -m pytest -n $(WORKERS) --dist loadfile -m "not realtime"
-	$(BIN)/python -m pytest -p no:xdist -m "realtime and not realtime_paired"
-	$(BIN)/python -m pytest -n 2 -m realtime_paired
+	$(BIN)/python -m pytest -p no:xdist -m "realtime and not realtime_paired" $(REALTIME_TESTS)
+	$(BIN)/python -m pytest -n 2 -m realtime_paired $(REALTIME_TESTS)
 
 # the edit loop: lint, the layer contracts, the unit and property tests (not the slow,
 # browser or real-time ones), in parallel

@@ -30,6 +30,24 @@ def pytest_configure(config):
     ensure_compiled()
 
 
+def _module_weight(items) -> int:
+    """0 for a module of browser tests, 1 for other slow ones, 2 for the rest."""
+    marks = {m.name for it in items for m in it.iter_markers()}
+    return 0 if "browser" in marks else 1 if "slow" in marks else 2
+
+
+def pytest_collection_modifyitems(config, items):
+    """The longest modules first (browser, then slow, then the rest; each module's tests
+    in their order): the parallel tier hands out whole modules (--dist loadfile), and the
+    short ones at the end fill the workers evenly instead of one long module finishing
+    alone."""
+    modules: dict = {}
+    for it in items:
+        modules.setdefault(it.nodeid.split("::")[0], []).append(it)
+    order = sorted(modules.values(), key=_module_weight)  # stable: the file order within
+    items[:] = [it for group in order for it in group]
+
+
 @pytest.fixture(autouse=True)
 def _scratch_cpu_latency_files(request, tmp_path_factory, monkeypatch):
     if request.node.get_closest_marker("real_cpu_latency"):

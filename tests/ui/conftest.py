@@ -101,7 +101,10 @@ def _serving(tmp_path_factory, name: str, extra: tuple[str, ...] = ()):
     srv.stop()
 
 
-@pytest.fixture(scope="session")
+# The servers are module-scoped: an idle trainer keeps its 1 kHz loop running (about an
+# eighth of a core), so one kept for the whole session would slow every later test on
+# its worker; a module that uses one starts its own (about 3 s) and stops it at its end.
+@pytest.fixture(scope="module")
 def server(tmp_path_factory):
     yield from _serving(tmp_path_factory, "trainer")
 
@@ -124,7 +127,7 @@ def open_trainer(browser, url: str, view: str | None = "3d"):
     assert not errors, errors
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def server3(tmp_path_factory):
     """``palpsim serve --axes 3``: the z axis and tissue with depth (a deep carcinoma)."""
     yield from _serving(tmp_path_factory, "trainer3", ("--axes", "3"))
@@ -133,7 +136,7 @@ def server3(tmp_path_factory):
 INSTRUCTOR_KEY = "teach-3141"
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def server_exam(tmp_path_factory):
     """``palpsim serve --instructor-key``: an instructor and trainees, blind exams."""
     for srv in _serving(tmp_path_factory, "trainer_exam", ("--instructor-key", INSTRUCTOR_KEY)):
