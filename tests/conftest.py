@@ -30,14 +30,20 @@ def pytest_configure(config):
     ensure_compiled()
 
 
+SERVER_FIXTURES = {"server", "server3", "server_exam"}
+"""tests/ui/conftest.py's trainer servers: a module that uses one waits on a real server."""
+
+
 def _module_weight(items) -> int:
-    """0 for a module of browser tests, 1 for other slow ones, 2 for the rest."""
+    """0 for a module of browser tests or one on a trainer server, 1 for other slow ones,
+    2 for the rest."""
     marks = {m.name for it in items for m in it.iter_markers()}
-    return 0 if "browser" in marks else 1 if "slow" in marks else 2
+    uses = {f for it in items for f in getattr(it, "fixturenames", ())}
+    return 0 if "browser" in marks or uses & SERVER_FIXTURES else 1 if "slow" in marks else 2
 
 
 def pytest_collection_modifyitems(config, items):
-    """The longest modules first (browser, then slow, then the rest; each module's tests
+    """The longest modules first (browser or server, then slow, then the rest; each module's tests
     in their order): the parallel tier hands out whole modules (--dist loadfile), and the
     short ones at the end fill the workers evenly instead of one long module finishing
     alone."""
