@@ -62,7 +62,7 @@ def test_history_survives_reopening_and_exports(tmp_path):
     assert x["scores"]["detected"] == 1 and x["markers"][0]["hardness"] == "hard"
     assert again.trainees() == ["ann", "bob"]
     lines = again.to_csv().splitlines()
-    assert len(lines) == 2 and lines[1].startswith("1,ann,c1,easy,10.0,")
+    assert len(lines) == 2 and lines[1].startswith("1,ann,c1,easy,1970-01-01T00:00:10Z,finished,0,")
 
 
 def test_an_old_database_is_migrated_and_a_newer_one_refused(tmp_path):

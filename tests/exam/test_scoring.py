@@ -46,7 +46,7 @@ def test_scores_count_hits_misses_and_false_positives():
     s = score_exam(t, pos, np.zeros((101, 2)), markers, tissue, Area(0.02))
     assert (s["detected"], s["missed"], s["false_positives"]) == (1, 1, 1)
     assert s["localisation_error_mm"] == pytest.approx(1.0)
-    assert s["size_error_mm"] == pytest.approx(2.0)
+    assert s["diameter_error_mm"] == pytest.approx(4.0)  # radius 8 mm for 10 mm: 4 mm across
     assert s["duration_s"] == pytest.approx(10.0)
     # a finger held still covers its pad: pi r^2 of the (40 mm)^2 area
     assert s["coverage_fraction"] == pytest.approx(math.pi * FINGER_PAD_RADIUS_M ** 2 / 0.04 ** 2,

@@ -5,7 +5,7 @@ confirmation before replacing, rename, delete with a confirmation, descriptions)
 import pytest
 from conftest import open_trainer, ui_lump_case
 
-from palpsim.tissue import Tissue, dumps_tissue
+from palpsim.tissue import Tissue, dumps_tissue, load_tissue
 
 pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
 
@@ -133,15 +133,20 @@ def test_the_case_library_confirms_replacing_and_deleting(pg, server):
     assert "deleted lib-b" in pg.locator("#case-info").inner_text()
 
 
-def test_saving_with_a_draft_not_applied_is_refused_in_the_page(pg):
+def test_saving_a_draft_saves_it_and_leaves_the_device_alone(pg, server):
+    """Saving never applies: the draft goes to the file, the case in use stays."""
     init = pg.evaluate("window.__palpsim.init")
     _use(pg, ui_lump_case(init))
     pg.locator(".lump[data-index='0'] input.radius").fill("6")
-    pg.fill("#case-name", "never-saved")
+    pg.fill("#case-name", "draft-saved")
     pg.click("#save-case")
-    assert "apply the draft first" in pg.locator("#errors").inner_text()
-    pg.click("#revert-case")
-    assert "never-saved" not in _listed(pg)
+    pg.wait_for_function("document.getElementById('case-info').textContent.includes("
+                         "'saved draft-saved')", timeout=5000)
+    assert "draft-saved" in _listed(pg)
+    saved = load_tissue(server.cases_dir / "draft-saved.toml")
+    assert saved.lumps[0].shape.radius_m == pytest.approx(0.006)
+    assert pg.evaluate("window.__palpsim.case.lumps[0].radius_m") == pytest.approx(0.01)
+    assert pg.evaluate("window.__palpsim.dirty")  # still a draft, not applied
 
 
 def test_a_refused_draft_stays_to_be_corrected(pg):

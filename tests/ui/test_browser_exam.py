@@ -1,33 +1,35 @@
-"""A trainee takes a blind exam in the browser: the page never holds the lumps until the
-end, and the scores it shows equal the ones computed offline from the exam's recording."""
+"""A trainee takes an assigned blind exam in the browser: the page shows only what a
+trainee uses, never holds the lumps until the end, and the scores it shows equal the
+ones computed offline from the exam's recording."""
 
 import pytest
 from conftest import open_trainer
-from test_exam_ws import exam_case, offline_scores
+from test_exam_ws import assign, exam_truth, offline_scores
+from test_websocket import _run
 
 pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
 
 
-SEED = 5
-
-
 @pytest.fixture
 def trainee_page(server_exam, browser):
-    yield from open_trainer(browser, server_exam.url)
+    key = _run(assign(server_exam, "Pat", difficulty="easy"))
+    yield from open_trainer(browser, server_exam.url + f"?exam={key}")
 
 
 def test_a_trainee_exam_in_the_page_scores_as_offline(trainee_page, server_exam):
     pg = trainee_page
-    truth = exam_case(server_exam, "easy", SEED)
-    (lump,) = truth.lumps
-    cx, cy = (1e3 * v for v in lump.shape.center_m[:2])
-    pg.fill("#trainee", "Pat")
-    pg.select_option("#exam-difficulty", "easy")
-    pg.fill("#exam-seed", str(SEED))
+    # a trainee's page: no editor, library, rendering or recording controls
+    for sel in ("#apply-case", "#add-lump", "#save-case", "#record", "#rendering-method",
+                "#assign-exam", "#trainee"):
+        assert pg.locator(sel).is_hidden(), sel
+    assert "assigned to you" in pg.inner_text("#exam-assigned")
     pg.click("#start-exam")
     pg.wait_for_selector("#exam-live", state="visible", timeout=10000)
     pg.wait_for_function("window.__palpsim.case && window.__palpsim.case.lumps.length === 0 "
                          "&& window.__palpsim.lastState.exam.active", timeout=5000)
+    truth = exam_truth(server_exam.history, pg.evaluate("window.__palpsim.lastState.exam.id"))
+    (lump,) = truth.lumps
+    cx, cy = (1e3 * v for v in lump.shape.center_m[:2])
     # drag the finger from the start point toward the lump's lower edge, as a hand would
     x0, y0 = pg.evaluate("window.__palpsim.projectMm(0, -18)")
     pg.mouse.move(x0, y0)
@@ -46,6 +48,12 @@ def test_a_trainee_exam_in_the_page_scores_as_offline(trainee_page, server_exam)
     pg.wait_for_function("window.__palpsim.exam.markers.length === 1", timeout=5000)
     # the marker is drawn; no truth before the end
     assert pg.evaluate("window.__palpsim.overlay") == {"markers": 1, "truth": 0, "pairs": 0}
+    # a reload mid-exam resumes it, with its marker, still blind
+    pg.reload()
+    pg.wait_for_function("window.__palpsim.exam && window.__palpsim.exam.markers.length === 1",
+                         timeout=20000)
+    pg.wait_for_selector("#exam-live", state="visible", timeout=5000)
+    assert pg.evaluate("window.__palpsim.case.lumps.length") == 0
     pg.click("#finish-exam")
     pg.wait_for_selector("#exam-result", state="visible", timeout=20000)
     # then the truth is drawn beside it, a matched pair joined

@@ -8,19 +8,17 @@ import json
 
 import pytest
 import websockets
-from test_exam_ws import _collect, nested
+from test_exam_ws import _collect, exam_truth, nested
 from test_websocket import _run, _until
 
 from palpsim.exam.cases import generate_case
 from palpsim.exam.history import History
 from palpsim.exam.scoring import Area, Marker, score_exam
 from palpsim.recording import load_recording
-from palpsim.ui.exam import case_seed, levels_of
+from palpsim.tissue import dumps_tissue
+from palpsim.ui.exam import levels_of
 
 pytestmark = pytest.mark.slow  # starts the trainer (and often Chromium)
-
-
-SEED = 4
 
 
 def _inclusions_in(m) -> list:
@@ -36,7 +34,7 @@ def test_a_depth_exam_scores_each_pressing_level_as_offline(server3):
             init = await _until(tr, "init")
             reader = asyncio.create_task(_collect(tr, msgs, stop))
             await tr.send(json.dumps({"type": "start_exam", "trainee": "Dee",
-                                      "difficulty": "easy", "seed": SEED}))
+                                      "difficulty": "easy"}))
             while not any(m["type"] == "exam" and m.get("active") for m in msgs):
                 errors = [m["message"] for m in msgs if m["type"] == "error"]
                 assert not errors, errors
@@ -58,11 +56,12 @@ def test_a_depth_exam_scores_each_pressing_level_as_offline(server3):
     assert [m for m in during if _inclusions_in(m)] == []  # blind: no inclusion
     truth_incl = result["truth"]["bed"]["inclusions"]
     assert len(truth_incl) == 1  # easy: one lump, drawn with depth
-    # the server's case: this case number's draw with depth, under the 3-axis guard
-    secret = History(history).secret()
-    truth = generate_case(case_seed(secret, "easy", SEED), "easy",
-                          stiffness_limit_n_per_m=init["config"]["stiffness_limit_n_per_m"],
-                          depth=True)
+    # the server's case: the exam's secret seed's draw with depth, under the 3-axis guard
+    truth = exam_truth(history, result["id"])
+    seed = History(history).exam(result["id"])["seed"]
+    assert dumps_tissue(truth) == dumps_tissue(generate_case(
+        seed, "easy", stiffness_limit_n_per_m=init["config"]["stiffness_limit_n_per_m"],
+        depth=True))
     assert [list(i.center_m) for i in truth.bed.inclusions] == \
         [i["center_m"] for i in truth_incl]
     s = result["scores"]

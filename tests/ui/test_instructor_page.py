@@ -13,7 +13,7 @@ import urllib.request
 import pytest
 import websockets
 from conftest import INSTRUCTOR_KEY, open_trainer
-from test_exam_ws import exam_case
+from test_exam_ws import assign, exam_truth
 from test_websocket import _run, _until
 
 from palpsim.exam.history import History
@@ -29,17 +29,18 @@ def _get(url: str) -> tuple[int, bytes]:
         return e.code, b""
 
 
-def _exam(server, trainee: str, seed: int, mark: bool) -> None:
-    """A short blind exam over the WebSocket: a few moves, one marker on the lump or none."""
-    (lump,) = exam_case(server, "easy", seed).lumps
-    cx, cy = lump.shape.center_m[:2]
+def _exam(server, trainee: str, mark: bool) -> None:
+    """A short blind exam assigned to ``trainee`` over the WebSocket: a few moves, one
+    marker on the lump (where the history says it is) or none."""
 
     async def go():
-        async with websockets.connect(server.ws_url) as tr:
+        key = await assign(server, trainee, difficulty="easy")
+        async with websockets.connect(server.ws_url + f"?exam={key}") as tr:
             await _until(tr, "init")
-            await tr.send(json.dumps({"type": "start_exam", "trainee": trainee,
-                                      "difficulty": "easy", "seed": seed}))
-            await _until(tr, "exam", timeout=20)
+            await tr.send(json.dumps({"type": "start_exam"}))
+            st = await _until(tr, "exam", timeout=20)
+            (lump,) = exam_truth(server.history, st["id"]).lumps
+            cx, cy = lump.shape.center_m[:2]
             for k in range(10):
                 await tr.send(json.dumps({"type": "finger",
                                           "position_m": [cx + 0.002 * (k % 3), cy - 0.015]}))
@@ -54,8 +55,8 @@ def _exam(server, trainee: str, seed: int, mark: bool) -> None:
 
 @pytest.fixture(scope="module")
 def two_trainees(server_exam):
-    return [_exam(server_exam, "Quinn", 21, True), _exam(server_exam, "Quinn", 22, False),
-            _exam(server_exam, "Ravi", 23, True)]
+    return [_exam(server_exam, "Quinn", True), _exam(server_exam, "Quinn", False),
+            _exam(server_exam, "Ravi", True)]
 
 
 def test_the_instructor_page_lists_every_trainee_from_the_database(server_exam, two_trainees):
@@ -107,8 +108,9 @@ def test_the_instructor_trainer_page_links_to_it(server_exam, browser, two_train
 
 def test_a_trainee_gets_no_case_descriptions_and_every_page_sees_the_new_list(server_exam,
                                                                             server):
-    """A saved case may be given as an exam and its description may tell its lumps: a
-    trainee's page gets the names only. After a save every page's list follows."""
+    """A saved case may be given as an exam and its name or description may tell its
+    lumps: a trainee's page gets no saved case at all. After a save every other page's
+    list follows."""
     async def roles():
         async with websockets.connect(server_exam.ws_url) as tr, \
                 websockets.connect(server_exam.ws_url + f"?instructor={INSTRUCTOR_KEY}") as ins:
@@ -124,8 +126,8 @@ def test_a_trainee_gets_no_case_descriptions_and_every_page_sees_the_new_list(se
     assert t["role"] == "trainee" and t["case_descriptions"] == {}
     assert i["role"] == "instructor"
     assert "described" in mine["cases"] and "described" in mine["descriptions"]
-    assert "described" in theirs["cases"] and theirs["descriptions"] == {}
-    assert listed["descriptions"] == {}
+    assert theirs["cases"] == [] and theirs["descriptions"] == {}
+    assert listed["cases"] == [] and listed["descriptions"] == {}
 
     async def two_pages():  # without roles: the other page's list follows a save
         async with websockets.connect(server.ws_url) as a, \

@@ -80,7 +80,7 @@ def cmd_exam(args) -> int:
     s = doc["scores"]
     if args.json:
         keep = ("detected", "missed", "false_positives", "localisation_error_mm",
-                "size_error_mm", "coverage_fraction", "strip_adherence", "vertical_fraction",
+                "diameter_error_mm", "coverage_fraction", "strip_adherence", "vertical_fraction",
                 "strip_order", "duration_s",
                 "n_lumps", "n_markers")
         print(json.dumps({**{k: s[k] for k in keep}, "operator": doc["operator"],

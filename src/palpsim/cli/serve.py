@@ -50,6 +50,9 @@ def register(subparsers) -> None:
                         "except during an exam")
     p.add_argument("--history", default=None, metavar="FILE",
                    help="exam history database (default RECORD_DIR/exams.db)")
+    p.add_argument("--exam-resume-s", type=float, default=None, metavar="S",
+                   help="how long an exam whose pages all left waits for its trainee to "
+                        "come back before it ends as abandoned (default 120 s)")
     p.set_defaults(func=cmd_serve)
 
 
@@ -65,7 +68,8 @@ def cmd_serve(args) -> int:
         web = build_app(host=args.host, token=args.token, config=cfg, case=args.case,
                         cases_dir=args.cases_dir, record_dir=args.record_dir,
                         backend=args.backend, instructor_key=args.instructor_key,
-                        history_path=args.history, **backend_of(args))
+                        history_path=args.history, exam_resume_s=args.exam_resume_s,
+                        **backend_of(args))
     except NodeModulesMissing as exc:
         print(f"palpsim serve: error: {exc}", file=sys.stderr)
         return 2

@@ -58,11 +58,32 @@ MIGRATIONS: tuple[str, ...] = (
     """
     CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
     """,
+    # 4: exams the instructor assigns (a saved case, or a generated one with its secret
+    # seed), the key the trainee's page opens it with; per exam its generated seed, how
+    # it ended ("finished" or "abandoned: cause"), when its truth was shown to the
+    # trainee, and whether the trainee had been shown this case's truth before
+    """
+    CREATE TABLE assignments (
+        id INTEGER PRIMARY KEY,
+        trainee_id INTEGER NOT NULL REFERENCES trainees(id),
+        case_name TEXT,
+        difficulty TEXT,
+        seed INTEGER,
+        key TEXT NOT NULL UNIQUE,
+        created_s REAL NOT NULL,
+        exam_id INTEGER REFERENCES exams(id)
+    );
+    ALTER TABLE exams ADD COLUMN seed INTEGER;
+    ALTER TABLE exams ADD COLUMN outcome TEXT;
+    ALTER TABLE exams ADD COLUMN revealed_s REAL;
+    ALTER TABLE exams ADD COLUMN retake_after_reveal INTEGER NOT NULL DEFAULT 0;
+    """,
 )
 SCHEMA_VERSION = len(MIGRATIONS)
-CSV_COLUMNS = ("exam_id", "trainee", "case", "difficulty", "started_s", "duration_s",
-               "detected", "missed", "false_positives", "localisation_error_mm",
-               "size_error_mm", "coverage_fraction", "strip_adherence", "recording")
+CSV_COLUMNS = ("exam_id", "trainee", "case", "difficulty", "started_utc", "outcome",
+               "retake_after_reveal", "duration_s", "detected", "missed", "false_positives",
+               "localisation_error_mm", "diameter_error_mm", "coverage_fraction",
+               "strip_adherence", "recording")
 
 
 def _migrate(con: sqlite3.Connection) -> None:
@@ -86,6 +107,15 @@ def _migrate(con: sqlite3.Connection) -> None:
         except BaseException:
             con.execute("ROLLBACK")
             raise
+
+
+def diameter_error_mm(scores: dict) -> float | None:
+    """An exam's diameter error (mm); histories written before it kept the radius
+    error as ``size_error_mm``, its double."""
+    if "diameter_error_mm" in scores:
+        return scores["diameter_error_mm"]
+    old = scores.get("size_error_mm")
+    return 2.0 * old if old is not None else None
 
 
 class History:
@@ -127,23 +157,84 @@ class History:
                                    (name.strip(),)).fetchone()[0])
 
     def start_exam(self, trainee: str, case_name: str, case_toml: str,
-                   difficulty: str | None = None, started_s: float | None = None) -> int:
+                   difficulty: str | None = None, started_s: float | None = None, *,
+                   seed: int | None = None, assignment: str | None = None) -> int:
+        """A new exam row (unfinished); flagged ``retake_after_reveal`` when the trainee
+        was shown the truth of the same case (the same case file text) before; linked to
+        its ``assignment`` key."""
         tid = self.trainee_id(trainee)
         with self._db() as con:
+            con.execute("BEGIN IMMEDIATE")
+            seen = con.execute("SELECT 1 FROM exams WHERE trainee_id = ? AND case_toml = ? "
+                               "AND revealed_s IS NOT NULL LIMIT 1",
+                               (tid, case_toml)).fetchone() is not None
             cur = con.execute(
-                "INSERT INTO exams(trainee_id, case_name, case_toml, started_s, difficulty) "
-                "VALUES (?, ?, ?, ?, ?)",
+                "INSERT INTO exams(trainee_id, case_name, case_toml, started_s, difficulty, "
+                "seed, retake_after_reveal) VALUES (?, ?, ?, ?, ?, ?, ?)",
                 (tid, case_name, case_toml, time.time() if started_s is None else started_s,
-                 difficulty))
-            return int(cur.lastrowid)
+                 difficulty, seed, int(seen)))
+            eid = int(cur.lastrowid)
+            if assignment is not None:
+                con.execute("UPDATE assignments SET exam_id = ? WHERE key = ?",
+                            (eid, assignment))
+            con.execute("COMMIT")
+            return eid
+
+    def abandon_exam(self, exam_id: int, cause: str, finished_s: float | None = None) -> None:
+        """End an exam without scores: the history keeps it as "abandoned: cause"."""
+        with self._db() as con:
+            con.execute("UPDATE exams SET finished_s = ?, outcome = ? WHERE id = ?",
+                        (time.time() if finished_s is None else finished_s,
+                         f"abandoned: {cause}", exam_id))
+
+    def mark_revealed(self, exam_id: int) -> None:
+        """The exam's truth was shown to its trainee (a later exam on the same case by the
+        same trainee is flagged a retake)."""
+        with self._db() as con:
+            con.execute("UPDATE exams SET revealed_s = ? WHERE id = ?", (time.time(), exam_id))
+
+    # -- assigned exams ------------------------------------------------------------------
+    def assign(self, trainee: str, case_name: str | None, difficulty: str | None,
+               seed: int | None) -> str:
+        """An exam for ``trainee``: a saved case (``case_name``) or a generated one
+        (``difficulty`` and its secret ``seed``); returns the key its page opens it with."""
+        import secrets
+
+        tid = self.trainee_id(trainee)
+        key = secrets.token_urlsafe(12)
+        with self._db() as con:
+            con.execute("INSERT INTO assignments(trainee_id, case_name, difficulty, seed, key, "
+                        "created_s) VALUES (?, ?, ?, ?, ?, ?)",
+                        (tid, case_name, difficulty, seed, key, time.time()))
+        return key
+
+    def assignment(self, key: str) -> dict[str, Any] | None:
+        """The assignment of ``key`` (with ``trainee``, and ``outcome`` once its exam
+        ended), or None."""
+        with self._db() as con:
+            r = con.execute("SELECT a.*, t.name AS trainee, e.outcome AS outcome, "
+                            "e.revealed_s AS revealed_s FROM assignments a "
+                            "JOIN trainees t ON t.id = a.trainee_id "
+                            "LEFT JOIN exams e ON e.id = a.exam_id WHERE a.key = ?",
+                            (key,)).fetchone()
+        return dict(r) if r is not None else None
+
+    def assignments(self) -> list[dict[str, Any]]:
+        """Every assignment, oldest first (the instructor's list; keys included)."""
+        with self._db() as con:
+            return [dict(r) for r in con.execute(
+                "SELECT a.*, t.name AS trainee, e.outcome AS outcome FROM assignments a "
+                "JOIN trainees t ON t.id = a.trainee_id LEFT JOIN exams e ON e.id = a.exam_id "
+                "ORDER BY a.id")]
 
     def finish_exam(self, exam_id: int, markers: Sequence[dict], scores: dict,
                     recording: str | None = None, finished_s: float | None = None) -> None:
         with self._db() as con:
             con.execute("BEGIN")
-            con.execute("UPDATE exams SET finished_s = ?, scores_json = ?, recording = ? "
-                        "WHERE id = ?", (time.time() if finished_s is None else finished_s,
-                                         json.dumps(scores), recording, exam_id))
+            con.execute("UPDATE exams SET finished_s = ?, scores_json = ?, recording = ?, "
+                        "outcome = 'finished' WHERE id = ?",
+                        (time.time() if finished_s is None else finished_s,
+                         json.dumps(scores), recording, exam_id))
             con.executemany(
                 "INSERT INTO markers(exam_id, x_m, y_m, radius_m, hardness) "
                 "VALUES (?, ?, ?, ?, ?)",
@@ -167,6 +258,17 @@ class History:
                     "SELECT x_m, y_m, radius_m, hardness FROM markers WHERE exam_id = ? "
                     "ORDER BY id", (r["id"],))]
         return rows
+
+    def exam(self, exam_id: int) -> dict[str, Any] | None:
+        """One exam, finished or not (the instructor's view: its case, its seed)."""
+        with self._db() as con:
+            r = con.execute("SELECT e.*, t.name AS trainee FROM exams e JOIN trainees t ON "
+                            "t.id = e.trainee_id WHERE e.id = ?", (exam_id,)).fetchone()
+        if r is None:
+            return None
+        d = dict(r)
+        d["scores"] = json.loads(d.pop("scores_json") or "{}")
+        return d
 
     def delete_exam(self, exam_id: int) -> None:
         """Remove an exam that never started (a failed start) and its markers."""
@@ -198,10 +300,12 @@ class History:
         w.writerow(CSV_COLUMNS)
         for e in self.exams(trainee):
             s = e["scores"]
+            started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(e["started_s"]))
             w.writerow([e["id"], e["trainee"], e["case_name"], e["difficulty"] or "",
-                        e["started_s"], s.get("duration_s"), s.get("detected"),
+                        started, e["outcome"] or "finished", e["retake_after_reveal"],
+                        s.get("duration_s"), s.get("detected"),
                         s.get("missed"), s.get("false_positives"),
-                        s.get("localisation_error_mm"), s.get("size_error_mm"),
+                        s.get("localisation_error_mm"), diameter_error_mm(s),
                         s.get("coverage_fraction"), s.get("strip_adherence"),
-                        e["recording"] or ""])
+                        Path(e["recording"]).name if e["recording"] else ""])
         return buf.getvalue()

@@ -9,8 +9,10 @@ Definitions (docs/exam.md):
   pair counts only if the marker lies within the lump's radius plus
   ``MATCH_MARGIN_M`` of its centre. Lumps without a marker are missed, markers without
   a lump are false positives.
-- **Localisation / size error.** Mean centre distance (mm) and mean absolute radius
-  error (mm) over the matched pairs (size only where the marker has a radius).
+- **Localisation / size error.** Mean centre distance (mm) from the marker (where the
+  trainee aimed) to the lump's centre, and mean absolute *diameter* error (mm, the size
+  a trainee enters and a clinician reports) over the matched pairs (size only where the
+  marker has a size).
 - **Coverage.** The search area is cut into ``COVERAGE_CELL_M`` cells; a cell is
   covered when the fingertip's pad (radius ``FINGER_PAD_RADIUS_M``) passed over its
   centre. With 3 axes the coverage is also given per pressing level.
@@ -207,8 +209,8 @@ def score_exam(time_s: np.ndarray, position_m: np.ndarray, felt_force_n: np.ndar
     pairs = match(markers, truth)
     hit = {j for _, j, _ in pairs}
     used = {i for i, _, _ in pairs}
-    sizes = [abs(markers[i].radius_m - truth[j][2]) for i, j, _ in pairs
-             if markers[i].radius_m is not None]
+    diameters = [2.0 * abs(markers[i].radius_m - truth[j][2]) for i, j, _ in pairs
+                 if markers[i].radius_m is not None]
     cov = coverage_map(pos[:, :2], area)
     by_level = {}
     if levels is not None:
@@ -225,7 +227,7 @@ def score_exam(time_s: np.ndarray, position_m: np.ndarray, felt_force_n: np.ndar
         "n_markers": len(markers),
         "localisation_error_mm": (1e3 * float(np.mean([p[2] for p in pairs]))
                                   if pairs else None),
-        "size_error_mm": 1e3 * float(np.mean(sizes)) if sizes else None,
+        "diameter_error_mm": 1e3 * float(np.mean(diameters)) if diameters else None,
         "coverage_fraction": float(cov.mean()), "coverage_by_level": by_level,
         **pattern,
         "duration_s": float(t[-1] - t[0]) if len(t) > 1 else 0.0,

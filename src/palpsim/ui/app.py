@@ -25,7 +25,7 @@ def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None
               case: str | Path | None = None, cases_dir: str | Path = "cases",
               record_dir: str | Path = "out/trainer", backend: str = "sim",
               instructor_key: str | None = None, history_path: str | Path | None = None,
-              **backend_kw):
+              exam_resume_s: float | None = None, **backend_kw):
     """The session and the web app, validated; the loop starts with the server.
 
     The stiffness guard is computed here, once, for ``config`` and each rendering
@@ -74,4 +74,5 @@ def build_app(*, host: str = DEFAULT_HOST, token: str | None = None, config=None
                            "The trainer starts with no lump; add one below the limit.")
     return TrainerApp(session, token=token, cases_dir=cases_dir, recordings_dir=record_dir,
                       notices=notices, instructor_key=instructor_key,
-                      history_path=history_path)
+                      history_path=history_path,
+                      **({} if exam_resume_s is None else {"exam_resume_s": exam_resume_s}))

@@ -4,13 +4,18 @@ The server, not the page, keeps the exam blind: while an exam starts or runs, ev
 client that is not an authenticated instructor receives the case without its lumps
 (the server's ``case`` and ``init`` messages are redacted, ``get_case_toml`` is refused,
 the running exam's recording is not served), nobody can change the case, and only the
-exam's page moves the finger. A generated case is drawn from the trainee's case number
-through a secret of the history database (HMAC), so neither the number nor the exam's
-name lets anyone rebuild it; at the end the truth goes to the exam's page only and the
-device returns to the case it had before. The exam records the loop from the moment
-the finger is at its start point to the finish, with the markers and the search area
-in the file; its scores are :func:`palpsim.exam.scoring.score_exam` of that file, so
-the feedback page and an offline check of it agree by construction.
+exam's pages move the finger.
+
+With an instructor key the instructor *assigns* exams (:meth:`ExamDesk.assign`): a saved
+case, or a generated one drawn from a secret seed made for that exam (kept in the
+history, so that the instructor can draw it again); the trainee opens it with the key
+the assignment gives, and only that key starts it, once. An exam belongs to its key, not
+to a connection: a reload or a reconnect with the key resumes it with its markers. At
+the end the truth goes to the exam's pages only, once, and the device returns to the
+practice case it had before. The exam records the loop from the moment the finger is at
+its start point to the finish, with the markers and the search area in the file; its
+scores are :func:`palpsim.exam.scoring.score_exam` of that file, so the feedback page and
+an offline check of it agree by construction.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import hashlib
 import hmac
 import json
 import math
+import secrets
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,10 +45,11 @@ ARRIVE_TIMEOUT_S = 3.0
 
 @dataclass
 class Exam:
-    """The exam in progress."""
+    """The exam in progress. ``key`` is what its pages hold (an assignment's key, or the
+    one :meth:`ExamDesk.start` made): every connection with it is the exam's."""
 
     id: int
-    client: int
+    key: str
     trainee: str
     case_name: str
     difficulty: str | None
@@ -59,9 +66,16 @@ class Exam:
 
 
 def case_seed(secret: str, difficulty: str, number: int) -> int:
-    """The generator seed of case ``number`` of ``difficulty`` under ``secret``."""
+    """The generator seed of case ``number`` of ``difficulty`` under ``secret`` (the
+    practice cases ``palpsim exam`` draws by number; an exam's seed is
+    :func:`new_exam_seed`)."""
     mac = hmac.new(secret.encode(), f"{difficulty}:{int(number)}".encode(), hashlib.sha256)
     return int.from_bytes(mac.digest()[:4], "big") & 0x7FFFFFFF
+
+
+def new_exam_seed() -> int:
+    """A generated exam case's seed: secret, made for that exam (stored in the history)."""
+    return secrets.randbelow(2**31 - 1)
 
 
 FORCE_PROFILE_POINTS = 400
@@ -108,12 +122,13 @@ def levels_of(rec, tissue) -> np.ndarray | None:
 
 
 class ExamDesk:
-    """Starts, marks and finishes exams on a :class:`palpsim.ui.session.TrainerSession`.
+    """Assigns, starts, marks and finishes exams on a
+    :class:`palpsim.ui.session.TrainerSession`.
 
     Parameters
     ----------
     session : the trainer session (its tissue, recorder and finger limit)
-    history : the exam database (it also keeps the secret of generated cases)
+    history : the exam database (assignments, exams, the seeds of generated cases)
     cases_dir, recordings_dir : saved cases (assigned by name) and where exams record
     """
 
@@ -125,7 +140,7 @@ class ExamDesk:
         self.recordings_dir = Path(recordings_dir)
         self.exam: Exam | None = None
         self.download_keys: dict[str, str] = {}  # exam file -> its trainee's download key
-        self.starting: int | None = None  # the starting page's id, set by the server
+        self.starting: str | None = None  # the starting exam's key, set by the server
         # before the start's worker thread runs
         self._clock = clock
 
@@ -133,52 +148,78 @@ class ExamDesk:
     def active(self) -> bool:
         return self.exam is not None or self.starting is not None
 
-    def owner(self) -> int | None:
-        return self.exam.client if self.exam is not None else self.starting
+    def owner(self) -> str | None:
+        """The key of the exam that runs or starts (None: none)."""
+        return self.exam.key if self.exam is not None else self.starting
 
     def status(self) -> dict:
         if self.exam is not None:
             return self.exam.status(self._clock())
         return {"active": self.starting is not None, "starting": self.starting is not None}
 
-    def _case(self, f: dict) -> tuple[str, str | None, Tissue]:
-        if f.get("case"):
-            p = self.cases_dir / f"{f['case']}.toml"
-            if not p.is_file():
-                raise ParameterError(f"start_exam: no case named {f['case']!r}")
-            try:
-                return f["case"], None, load_tissue(p)
-            except ParameterError as exc:  # name the case, not the server's path
-                raise ParameterError(str(exc).replace(str(p), f"case {f['case']!r}")) from None
-        diff = f.get("difficulty") or "medium"
-        number = f.get("seed")
-        if number is None:
-            number = int(self._clock() * 1e6) % (2**31 - 1)
-        seed = case_seed(self.history.secret(), diff, number)
-        tissue = generate_case(seed, diff, self.session.workspace,
-                               stiffness_limit_n_per_m=self.session.guard.limit_n_per_m,
-                               depth=self.session.n_axes == 3)
-        return f"generated {diff} no. {number}", diff, tissue
+    def _saved_case(self, name: str, what: str) -> Tissue:
+        p = self.cases_dir / f"{name}.toml"
+        if not p.is_file():
+            raise ParameterError(f"{what}: no case named {name!r}")
+        try:
+            return load_tissue(p)
+        except ParameterError as exc:  # name the case, not the server's path
+            raise ParameterError(str(exc).replace(str(p), f"case {name!r}")) from None
 
-    def start(self, client: int, f: dict) -> dict:
-        """Start an exam for ``f['trainee']`` (see :class:`palpsim.ui.protocol.StartExam`);
-        the server has set :attr:`starting` to ``client``. On any failure nothing is left
-        behind: the previous case is back and the history has no row."""
+    def _generated(self, difficulty: str, seed: int) -> Tissue:
+        return generate_case(seed, difficulty, self.session.workspace,
+                             stiffness_limit_n_per_m=self.session.guard.limit_n_per_m,
+                             depth=self.session.n_axes == 3)
+
+    def assign(self, f: dict) -> dict:
+        """An exam for trainee ``f['trainee']``: the saved case ``f['case']`` (checked now
+        against this device) or a generated one of ``f['difficulty']`` (a new secret
+        seed). Returns the assignment with the key its page opens it with."""
+        if f.get("case"):
+            tissue = self._saved_case(f["case"], "assign_exam")
+            case, diff, seed = f["case"], None, None
+        else:
+            diff, seed = f.get("difficulty") or "medium", new_exam_seed()
+            tissue, case = self._generated(diff, seed), None
+        truth_of(tissue)  # scored lumps only (round): refused now, not at the finish
+        self.session.check_tissue(tissue)
+        key = self.history.assign(f["trainee"], case, diff, seed)
+        return {"key": key, "trainee": f["trainee"],
+                "case": case or f"generated {diff}"}
+
+    def _case(self, f: dict, assignment: dict | None
+              ) -> tuple[str, str | None, int | None, Tissue]:
+        if assignment is not None:
+            f = {"case": assignment["case_name"], "difficulty": assignment["difficulty"],
+                 "seed": assignment["seed"]}
+        if f.get("case"):
+            return f["case"], None, None, self._saved_case(f["case"], "start_exam")
+        diff = f.get("difficulty") or "medium"
+        seed = f.get("seed")
+        seed = new_exam_seed() if seed is None else int(seed)
+        return f"generated {diff}", diff, seed, self._generated(diff, seed)
+
+    def start(self, key: str, f: dict, assignment: dict | None = None) -> dict:
+        """Start an exam under ``key`` (the server has set :attr:`starting` to it): the
+        assignment's case, or (without roles) ``f``'s (see
+        :class:`palpsim.ui.protocol.StartExam`). On any failure nothing is left behind:
+        the previous case is back and the history has no row."""
         s = self.session
         previous, eid = s.tissue, None
+        trainee = assignment["trainee"] if assignment is not None else f["trainee"]
         try:
             if s.recording_path is not None:
                 raise ParameterError("start_exam: a recording is running; stop it first (the "
                                      "exam records the loop itself)")
-            name, diff, tissue = self._case(f)
+            name, diff, seed, tissue = self._case(f, assignment)
             truth_of(tissue)  # scored lumps only (round): refused now, not at the finish
-            s.set_tissue(tissue)  # validated: guard, workspace, edge gap, start point
+            s.set_tissue(tissue, holder=key)  # validated: guard, workspace, edge gap, start
             self._to_start_point()
-            eid = self.history.start_exam(f["trainee"], name, dumps_tissue(tissue), diff)
+            eid = self.history.start_exam(trainee, name, dumps_tissue(tissue), diff, seed=seed,
+                                          assignment=assignment["key"] if assignment else None)
             rec = self.recordings_dir / f"exam-{eid}.h5"
-            s.start_recording(rec, {"exam_id": eid, "trainee": f["trainee"],
-                                    "exam_case": name})
-            self.exam = Exam(eid, client, f["trainee"], name, diff, tissue, previous, rec,
+            s.start_recording(rec, {"exam_id": eid, "trainee": trainee, "exam_case": name})
+            self.exam = Exam(eid, key, trainee, name, diff, tissue, previous, rec,
                              self._clock())
             return self.exam.status(self._clock())
         except BaseException:
@@ -187,10 +228,12 @@ class ExamDesk:
             if s.recording_path is not None and self.exam is None:
                 s.stop_recording()
             if s.tissue is not previous:
-                s.set_tissue(previous)
+                s.set_tissue(previous, holder=key)
             raise
         finally:
             self.starting = None
+            if self.exam is None:
+                s.release(key)
 
     def _to_start_point(self) -> None:
         """Send the finger to the start point and wait (at most ARRIVE_TIMEOUT_S) until the
@@ -205,36 +248,45 @@ class ExamDesk:
                 return
             time.sleep(0.02)
 
-    def _mine(self, client: int, what: str) -> Exam:
+    def _mine(self, key: str | None, what: str) -> Exam:
         if self.exam is None:
             raise ParameterError(f"{what}: no exam is running")
-        if self.exam.client != client:
+        if key is None or not hmac.compare_digest(self.exam.key.encode(), key.encode()):
             raise ParameterError(f"{what}: the exam belongs to another page")
         return self.exam
 
-    def place(self, client: int, f: dict) -> list[dict]:
-        e = self._mine(client, "place_marker")
+    def place(self, key: str | None, f: dict) -> list[dict]:
+        """A marker where the trainee aims: ``f['position_m']`` (a click or tap on the
+        plate), else the finger's intended position (not the platform's, which the lump
+        pushes aside)."""
+        e = self._mine(key, "place_marker")
         if len(e.markers) >= MAX_MARKERS:
             raise ParameterError(f"place_marker: at most {MAX_MARKERS} markers")
-        x, y = f["position_m"]
+        if f.get("position_m") is not None:
+            x, y = f["position_m"]
+        else:
+            x, y = self.session.intent_position_m[:2]
         e.markers.append(Marker(float(x), float(y), f.get("radius_m"), f.get("hardness")))
-        return [m.to_dict() for m in e.markers]
+        return self.markers()
 
-    def remove(self, client: int, index: int) -> list[dict]:
-        e = self._mine(client, "remove_marker")
+    def markers(self) -> list[dict]:
+        return [m.to_dict() for m in self.exam.markers] if self.exam is not None else []
+
+    def remove(self, key: str | None, index: int) -> list[dict]:
+        e = self._mine(key, "remove_marker")
         if not 0 <= index < len(e.markers):
             raise ParameterError(f"remove_marker: no marker {index}")
         e.markers.pop(index)
-        return [m.to_dict() for m in e.markers]
+        return self.markers()
 
     def area(self) -> Area:
         return Area(self.session.finger_limit_m)
 
-    def finish(self, client: int) -> dict:
+    def finish(self, key: str | None) -> dict:
         """End the exam: close its recording (with the markers and the search area in the
-        file), score it, keep it; the result with the truth. The device returns to its
-        previous case whatever happens."""
-        e = self._mine(client, "finish_exam")
+        file), score it, keep it; the result with the truth (the history notes that its
+        trainee has seen it). The device returns to its previous case whatever happens."""
+        e = self._mine(key, "finish_exam")
         markers = [m.to_dict() for m in e.markers]
         area = self.area()
         try:
@@ -248,23 +300,30 @@ class ExamDesk:
             maps = coverage_maps(np.asarray(rec["encoder_position_m"]), area, levels)
             profile = force_profile(rec.time_s, rec["reference_force_n"])
             self.history.finish_exam(e.id, markers, scores, str(e.recording))
+            self.history.mark_revealed(e.id)
         finally:
             self.exam = None
-            self.session.set_tissue(e.previous)
-        import secrets
-
+            self.session.set_tissue(e.previous, holder=e.key)
+            self.session.release(e.key)
         key = self.download_keys[e.recording.name] = secrets.token_urlsafe(12)
         return {"id": e.id, "trainee": e.trainee, "case": e.case_name,
                 "difficulty": e.difficulty, "scores": scores, "markers": markers,
                 "recording": e.recording.name, "recording_key": key,
                 "truth": e.tissue.to_dict(), "coverage_map": maps, "force_profile": profile}
 
-    def abandon(self) -> None:
-        """Drop a running exam (its page left, or the loop restarts): its recording is
-        closed, no scores (the history keeps it unfinished), the previous case returns."""
+    def abandon(self, cause: str) -> dict | None:
+        """End a running exam unscored (its page left for good, or the loop stopped under
+        it): its recording is closed, the history keeps it as "abandoned: cause", the
+        previous case returns. Returns what every page is told (None: no exam)."""
         e = self.exam
         if e is None:
-            return
+            return None
         self.exam = None
-        self.session.stop_recording()
-        self.session.set_tissue(e.previous)
+        try:
+            self.session.stop_recording()
+            self.history.abandon_exam(e.id, cause)
+        finally:
+            self.session.set_tissue(e.previous, holder=e.key)
+            self.session.release(e.key)
+        return {"type": "exam", "active": False, "abandoned": True, "id": e.id,
+                "trainee": e.trainee, "cause": cause}

@@ -35,6 +35,8 @@ def _exam_row(e: dict) -> dict:
             "localisation_mm": _num(s.get("localisation_error_mm")),
             "coverage_pct": _num(s.get("coverage_fraction"), 100.0),
             "strip_pct": _num(s.get("strip_adherence"), 100.0),
+            "outcome": e.get("outcome") or "finished",
+            "retake": bool(e.get("retake_after_reveal")),
             "recording": Path(e["recording"]).name if e["recording"] else ""}
 
 
@@ -53,11 +55,12 @@ def _trainee_row(name: str, mine: list[dict], keep: dict) -> dict:
 def page_context(exams: list[dict], trainee: str | None, keep: dict, db_name: str) -> dict:
     """The template's values: per-trainee summary rows, one row per exam, the query
     strings that keep the instructor's key (and token) on every link."""
-    names = sorted({e["trainee"] for e in exams})
+    scored = [e for e in exams if e["scores"]]  # an abandoned exam has no scores
+    names = sorted({e["trainee"] for e in scored})
     return {"trainee": trainee, "n_exams": len(exams), "db_name": db_name,
             "query": urlencode({**keep, **({"trainee": trainee} if trainee else {})}),
             "query_all": urlencode(keep),
-            "summary": [_trainee_row(n, [e for e in exams if e["trainee"] == n], keep)
+            "summary": [_trainee_row(n, [e for e in scored if e["trainee"] == n], keep)
                         for n in names],
             "exams": [_exam_row(e) for e in exams]}
 
@@ -67,4 +70,5 @@ def progress_png(exams: list[dict]) -> bytes:
     from ..exam.report import progress_figure
 
     with tempfile.TemporaryDirectory() as d:
-        return progress_figure(exams, Path(d) / "progress.png").read_bytes()
+        return progress_figure([e for e in exams if e["scores"]],
+                               Path(d) / "progress.png").read_bytes()

@@ -78,9 +78,12 @@ class GetCaseToml(StrictModel):
 
 
 class SaveCase(StrictModel):
+    """Save ``case`` (the instructor's private draft; without it, the case in use) under
+    ``name``; saving never applies it to the device."""
     type: Literal["save_case"]
     name: CaseName
     overwrite: bool = False  # a saved case of that name is replaced only when asked
+    case: CaseSchema | None = None
 
 
 class DeleteCase(StrictModel):
@@ -121,19 +124,33 @@ TraineeName = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9 _.-]{0,39}$"
 """A trainee's name: letters, digits, spaces, '_', '-', '.', at most 40."""
 
 
+Difficulty = Literal["easy", "medium", "hard"]
+
+
 class StartExam(StrictModel):
-    """Start a blind exam: on the saved case ``case`` (assigned by the instructor) or on
-    a generated one (``difficulty``, ``seed``)."""
+    """Start a blind exam. With an instructor key: the exam assigned to this page's key
+    (no fields). Without: on the saved case ``case`` or on a generated one of
+    ``difficulty`` (its seed is the server's secret), for ``trainee``."""
     type: Literal["start_exam"]
+    trainee: TraineeName | None = None
+    case: CaseName | None = None
+    difficulty: Difficulty | None = None
+
+
+class AssignExam(StrictModel):
+    """The instructor gives ``trainee`` an exam: the saved case ``case``, or a generated
+    one of ``difficulty``; the reply carries the key (the link) the trainee opens it with."""
+    type: Literal["assign_exam"]
     trainee: TraineeName
     case: CaseName | None = None
-    difficulty: Literal["easy", "medium", "hard"] | None = None
-    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] | None = None
+    difficulty: Difficulty | None = None
 
 
 class PlaceMarker(StrictModel):
+    """A marker where the trainee aims: ``position_m`` (a click or tap on the plate), or
+    without it the finger's intended position."""
     type: Literal["place_marker"]
-    position_m: Annotated[list[Coordinate], Field(min_length=2, max_length=2)]
+    position_m: Annotated[list[Coordinate], Field(min_length=2, max_length=2)] | None = None
     radius_m: Annotated[float, Field(gt=0.0, le=0.05)] | None = None
     hardness: Literal["soft", "firm", "hard"] | None = None
 
@@ -154,12 +171,12 @@ class ClientStats(StrictModel):
 
 _MESSAGES = (Ping, Finger, SetCase, LoadCaseToml, GetCaseToml, SaveCase, DeleteCase,
              RenameCase, LoadCase, ListCases,
-             Record, Reset, SetRendering, ClientStats, StartExam, PlaceMarker, RemoveMarker,
-             FinishExam)
+             Record, Reset, SetRendering, ClientStats, StartExam, AssignExam, PlaceMarker,
+             RemoveMarker, FinishExam)
 Message = Annotated[Ping | Finger | SetCase | LoadCaseToml | GetCaseToml | SaveCase
                     | DeleteCase | RenameCase | LoadCase
                     | ListCases | Record | Reset | SetRendering | ClientStats | StartExam
-                    | PlaceMarker | RemoveMarker | FinishExam,
+                    | AssignExam | PlaceMarker | RemoveMarker | FinishExam,
                     Field(discriminator="type")]
 _ADAPTER = TypeAdapter(Message)
 MESSAGE_TYPES: tuple[str, ...] = tuple(m.model_fields["type"].annotation.__args__[0]
@@ -221,7 +238,7 @@ def parse_message(text: Any) -> tuple[str, dict[str, Any]]:
     except ParameterError as exc:
         raise ProtocolError(str(exc)) from None
     fields = {name: getattr(msg, name) for name in type(msg).model_fields if name != "type"}
-    if "position_m" in fields:
+    if fields.get("position_m") is not None:
         fields["position_m"] = tuple(fields["position_m"])
     return msg.type, fields
 

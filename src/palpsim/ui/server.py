@@ -15,8 +15,11 @@ import contextlib
 import hmac
 import json
 import math
+import os
 import re
+import secrets
 import sys
+import threading
 import time
 import tomllib
 from pathlib import Path
@@ -81,7 +84,12 @@ CASE_EDITS = ("set_case", "load_case_toml", "save_case", "load_case", "delete_ca
               "rename_case")
 """Messages that change or store the case: the instructor's (or anyone's without an
 instructor key), never during an exam."""
-EXAM_MESSAGES = ("start_exam", "place_marker", "remove_marker", "finish_exam")
+INSTRUCTOR_ONLY = (*CASE_EDITS, "get_case_toml", "set_rendering", "record", "assign_exam")
+"""What a trainee's page may not do (with an instructor key)."""
+EXAM_MESSAGES = ("start_exam", "assign_exam", "place_marker", "remove_marker",
+                 "finish_exam")
+EXAM_RESUME_S = 120.0
+"""How long an exam whose pages all left waits for its trainee to come back (s)."""
 
 
 def _finite_tree(v: Any) -> Any:
@@ -111,6 +119,8 @@ class _Client:
         self.outbox: asyncio.Queue[str] = asyncio.Queue(maxsize=1024)
         self.state: str | None = None
         self.role = "user"  # "instructor", "trainee" (an instructor key is set) or "user"
+        self.exam_key: str | None = None  # the exam this page takes (``?exam=`` or started)
+        self.assignment: dict | None = None  # the assignment its key opened, not started
         self.wake = asyncio.Event()
         self.limiter = RateLimiter()
         self.last_rate_error = -1e9
@@ -158,10 +168,17 @@ class TrainerApp:
                  cases_dir: str | Path = "cases", recordings_dir: str | Path = "out/trainer",
                  node_modules: Path | None = None, ui_rate_hz: float = 60.0,
                  notices=(), instructor_key: str | None = None,
-                 history_path: str | Path | None = None) -> None:
+                 history_path: str | Path | None = None,
+                 exam_resume_s: float = EXAM_RESUME_S) -> None:
         from ..exam.history import History
         from .exam import ExamDesk
 
+        if not (math.isfinite(exam_resume_s) and exam_resume_s >= 0):
+            raise ParameterError(f"exam resume time: expected a finite number of seconds "
+                                 f">= 0, got {exam_resume_s!r}")
+        self.exam_resume_s = float(exam_resume_s)
+        self._orphan: asyncio.Task | None = None  # the exam's wait for its pages to return
+        self._case_files = threading.Lock()  # save, delete, rename: one at a time
         self.session = session
         self.instructor_key = instructor_key or None
         self.notices = tuple(str(n) for n in notices)
@@ -211,7 +228,7 @@ class TrainerApp:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
-            await asyncio.to_thread(self.desk.abandon)
+            await asyncio.to_thread(self.desk.abandon, "the trainer server stopped")
             await asyncio.to_thread(self.session.stop)
 
     # -- auth -----------------------------------------------------------------------
@@ -306,6 +323,12 @@ class TrainerApp:
             raise HTTPException(404)
         if self.desk.exam is not None and name == self.desk.exam.recording.name:
             raise HTTPException(403)  # the running exam's file holds its case
+        if self.instructor_key is not None and not EXAM_FILE_RE.match(name):
+            # the trainer's own recordings hold the case in use: the instructor's only
+            given = request.query_params.get("instructor")
+            if given is None or not hmac.compare_digest(given.encode(),
+                                                        self.instructor_key.encode()):
+                raise HTTPException(403)
         if self.instructor_key is not None and EXAM_FILE_RE.match(name):
             # an exam's file holds its case (which may be given again): its trainee's
             # download key or the instructor's
@@ -325,7 +348,8 @@ class TrainerApp:
         return FileResponse(p, filename=name)
 
     # -- state push -----------------------------------------------------------------
-    def _state_message(self, snap: dict, now: float) -> dict:
+    def _state_message(self, snap: dict, now: float, trainee: bool = False) -> dict:
+        """The state every page gets; a trainee's (``trainee``) without the recording."""
         s = self.session
         n = s.n_axes  # x, y (and z with 3 axes)
         depth = {k: snap[k] for k in ("press_depth_m", "indentation_m", "pressure_level")
@@ -339,9 +363,20 @@ class TrainerApp:
                 "faulted": bool(snap["faulted"]) or not s.running,
                 "fault": s.fault, "running": s.running,
                 "loop_rate_hz": round(self.loop_rate_hz, 1),
-                "recording": str(s.recording_path) if s.recording_path else None,
-                "exam": self.desk.status(),
+                "recording": (s.recording_path.name if s.recording_path and not trainee
+                              else None),
+                "exam": self._exam_status(),
                 "clients": len(self.clients), "server_time_s": now}
+
+    def _exam_status(self) -> dict:
+        """The exam's status for every page; ``paused`` with the cause while the loop is
+        down under a running exam."""
+        st = self.desk.status()
+        s = self.session
+        if self.desk.exam is not None and (not s.running or s.fault is not None
+                                           or s.supervisor.faulted):
+            st["paused"] = s.fault or "the loop stopped"
+        return st
 
     async def _broadcast(self) -> None:
         period = 1.0 / self.ui_rate_hz
@@ -367,9 +402,12 @@ class TrainerApp:
             snap = s.snapshot()
             if snap is None:
                 continue
-            text = json.dumps(self._state_message(snap, now), allow_nan=False)
+            texts = {}
             for c in list(self.clients):
-                c.post_state(text)
+                t = c.role == "trainee"
+                if t not in texts:
+                    texts[t] = json.dumps(self._state_message(snap, now, t), allow_nan=False)
+                c.post_state(texts[t])
             self.sent_states += 1
 
     async def _sender(self, c: _Client) -> None:
@@ -415,9 +453,22 @@ class TrainerApp:
                 "case": self._case_for(c), "case_hidden": self._hidden(c),
                 "cases": lib["cases"], "case_descriptions": lib["descriptions"],
                 "role": c.role if c else "user",
-                "exam": self.desk.status(),
+                "exam": self._exam_status(), **self._own_exam(c),
                 "notices": list(self.notices),
                 "token_required": self.token is not None}
+
+    def _own_exam(self, c: _Client | None) -> dict:
+        """For a page with an exam key: its assignment (trainee, nothing of the case) or
+        its running exam's markers, to resume."""
+        if c is None or c.exam_key is None:
+            return {}
+        d = self.desk
+        if d.exam is not None and d.owner() == c.exam_key:
+            return {"my_exam": {"running": True, "trainee": d.exam.trainee,
+                                "markers": d.markers()}}
+        if c.assignment is not None:
+            return {"my_exam": {"running": False, "trainee": c.assignment["trainee"]}}
+        return {}
 
     def _rendering_dict(self) -> dict:
         """The rendering method in use, the methods to choose from, and its guard."""
@@ -469,34 +520,41 @@ class TrainerApp:
     def _cases_message(self, c: _Client | None = None, **extra: Any) -> dict:
         """The saved cases, with their descriptions except for a trainee (a saved case
         may be given as an exam, and its description may tell its lumps)."""
-        names = self._list_cases()
         trainee = c is not None and c.role == "trainee"
-        desc = {} if trainee else {n: self._description(n) for n in names}
+        names = [] if trainee else self._list_cases()  # a saved case may be an exam's
+        desc = {n: self._description(n) for n in names}
         return {"type": "cases", "cases": names, "descriptions": desc, **extra}
 
-    def _case_file(self, mtype: str, f: dict) -> dict:
-        """save_case (refused over an existing name unless ``overwrite``), delete_case,
-        rename_case (refused onto an existing name): the case files under --cases-dir."""
+    def _case_file(self, mtype: str, f: dict, tissue: Tissue | None = None) -> dict:
+        """save_case (``tissue``, else the case in use; refused over an existing name
+        unless ``overwrite``), delete_case, rename_case (refused onto an existing name):
+        the case files under --cases-dir, one operation at a time, and a rename is a
+        hard link then an unlink (never over another file, even from another process)."""
         name = f["name"]
         p = self.cases_dir / f"{name}.toml"
-        if mtype == "save_case":
-            if p.exists() and not f.get("overwrite", False):
-                return {"type": "case_exists", "name": name}
-            self.cases_dir.mkdir(parents=True, exist_ok=True)
-            t = self.session.tissue if self.session.tissue is not None else Tissue()
-            save_tissue(t, p)
-            return self._cases_message(None, saved=name)
-        if not p.is_file():
-            raise ParameterError(f"{mtype}: no case named {name!r}")
-        if mtype == "delete_case":
+        with self._case_files:
+            if mtype == "save_case":
+                if p.exists() and not f.get("overwrite", False):
+                    return {"type": "case_exists", "name": name}
+                self.cases_dir.mkdir(parents=True, exist_ok=True)
+                t = tissue if tissue is not None else self.session.tissue
+                save_tissue(t if t is not None else Tissue(), p)
+                return self._cases_message(None, saved=name)
+            if not p.is_file():
+                raise ParameterError(f"{mtype}: no case named {name!r}")
+            if mtype == "delete_case":
+                p.unlink()
+                return self._cases_message(None, deleted=name)
+            target = self.cases_dir / f"{f['new_name']}.toml"
+            try:
+                os.link(p, target)  # fails if the target exists: no case is overwritten
+            except FileExistsError:
+                raise ParameterError(f"rename_case: a case named {f['new_name']!r} exists; "
+                                     "delete or rename it first") from None
+            except FileNotFoundError:
+                raise ParameterError(f"rename_case: no case named {name!r}") from None
             p.unlink()
-            return self._cases_message(None, deleted=name)
-        target = self.cases_dir / f"{f['new_name']}.toml"
-        if target.exists():
-            raise ParameterError(f"rename_case: a case named {f['new_name']!r} exists; "
-                                 "delete or rename it first")
-        p.rename(target)
-        return self._cases_message(None, renamed=[name, f["new_name"]])
+            return self._cases_message(None, renamed=[name, f["new_name"]])
 
     def _broadcast_case(self, origin: _Client | None) -> None:
         for c in list(self.clients):
@@ -519,10 +577,13 @@ class TrainerApp:
         self._n_clients += 1
         c = _Client(ws, self._n_clients)
         c.role = self._role(ws)
+        notice = await self._bind_exam_key(c, ws.query_params.get("exam"))
         self.clients.add(c)
         sender = asyncio.create_task(self._sender(c))
         c.post({"type": "hello", "client": c.id})
         c.post(self._init_message(c))
+        if notice:
+            c.post({"type": "error", "message": notice})
         try:
             while True:
                 msg = await ws.receive()
@@ -552,14 +613,54 @@ class TrainerApp:
             pass
         finally:
             self.clients.discard(c)
-            if self.desk.exam is not None and self.desk.owner() == c.id:
-                # the exam's page left: the exam ends unscored, the device is free again
-                await asyncio.to_thread(self.desk.abandon)
-                self._post_all({"type": "exam", "active": False, "abandoned": True})
-                self._broadcast_case(None)
+            key = self.desk.owner()
+            if (self.desk.exam is not None and c.exam_key == key
+                    and not any(o.exam_key == key for o in self.clients)):
+                # the exam's last page left: it waits for its trainee to come back
+                self._orphan = asyncio.create_task(self._abandon_later(key))
             sender.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await sender
+
+    async def _bind_exam_key(self, c: _Client, key: str | None) -> str | None:
+        """Give the page opened with ``?exam=KEY`` its exam: the running one (it resumes,
+        with its markers) or its assignment, not started yet. Returns why not, if not."""
+        if not key:
+            return None
+        d = self.desk
+        owner = d.owner()
+        if owner is not None and hmac.compare_digest(owner.encode(), key.encode()):
+            c.exam_key = key
+            if self._orphan is not None:  # its trainee is back
+                self._orphan.cancel()
+                self._orphan = None
+            return None
+        if self.instructor_key is None or len(key) > 64:
+            return "this exam link is not valid (the exam is over or never existed)"
+        a = await asyncio.to_thread(self.desk.history.assignment, key)
+        if a is None:
+            return "this exam link is not valid: ask your instructor for a new one"
+        if a["exam_id"] is not None:
+            return (f"this exam link was used: the exam is over ({a['outcome'] or 'ended'}); "
+                    "ask your instructor for a new one")
+        c.exam_key, c.assignment = key, a
+        return None
+
+    async def _abandon_later(self, key: str) -> None:
+        """End the exam ``key`` as abandoned unless one of its pages returns in time."""
+        await asyncio.sleep(self.exam_resume_s)
+        if self.desk.owner() == key and not any(o.exam_key == key for o in self.clients):
+            self._orphan = None
+            await self._abandon(f"the trainee's page left and did not come back within "
+                                f"{self.exam_resume_s:g} s")
+
+    async def _abandon(self, cause: str) -> None:
+        """End the running exam unscored (the history keeps it as abandoned: cause) and
+        tell every page why."""
+        msg = await asyncio.to_thread(self.desk.abandon, cause)
+        if msg is not None:
+            self._post_all(msg)
+            self._broadcast_case(None)
 
     async def _handle(self, c: _Client, text: str) -> None:
         mtype = None
@@ -593,7 +694,7 @@ class TrainerApp:
         if mtype == "ping":
             return {"type": "pong"}
         if mtype == "finger":
-            if self.desk.active and self.desk.owner() not in (None, c.id):
+            if self.desk.active and self.desk.owner() != c.exam_key:
                 raise ProtocolError("finger: an exam is running; only its page moves the "
                                     "finger")
             s.set_finger(f["position_m"], f.get("press_force_n"), f.get("press_depth_m"))
@@ -602,12 +703,13 @@ class TrainerApp:
             c.fps = f["fps"]
             return None
         if mtype == "set_case":
-            self._apply_case(await asyncio.to_thread(Tissue.from_schema, f["case"]), c)
+            self._apply_case(await asyncio.to_thread(Tissue.from_schema, f["case"]), c,
+                             mtype)
             return None
         if mtype == "load_case_toml":
             data = parse_toml(f["toml"], "case")
             # validation (overlap checks) runs off the event loop: other clients stay served
-            self._apply_case(await asyncio.to_thread(Tissue.from_dict, data), c)
+            self._apply_case(await asyncio.to_thread(Tissue.from_dict, data), c, mtype)
             return None
         if mtype == "get_case_toml":
             if self._hidden(c):
@@ -615,7 +717,14 @@ class TrainerApp:
             t = s.tissue if s.tissue is not None else Tissue()
             return {"type": "case_toml", "toml": dumps_tissue(t)}
         if mtype in ("save_case", "delete_case", "rename_case"):
-            reply = await asyncio.to_thread(self._case_file, mtype, f)
+            draft = None
+            if mtype == "save_case" and f.get("case") is None and self.desk.active:
+                raise ProtocolError("save_case: an exam is running and the case in use is "
+                                    "its own; save your draft instead")
+            if f.get("case") is not None:  # the instructor's draft: checked, not applied
+                draft = await asyncio.to_thread(Tissue.from_schema, f["case"])
+                await asyncio.to_thread(s.check_tissue, draft)
+            reply = await asyncio.to_thread(self._case_file, mtype, f, draft)
             if reply["type"] == "cases":  # every page's list follows
                 for other in list(self.clients):
                     if other is not c:
@@ -629,13 +738,18 @@ class TrainerApp:
                 tissue = await asyncio.to_thread(load_tissue, p)
             except ParameterError as exc:  # name the case, not the server's path
                 raise ParameterError(str(exc).replace(str(p), f"case {f['name']!r}")) from None
-            self._apply_case(tissue, c)
+            if c.role == "instructor":  # into the instructor's private draft, not applied
+                return {"type": "draft", "name": f["name"], "case": tissue.to_dict()}
+            self._apply_case(tissue, c, mtype)
             return None
         if mtype == "list_cases":
             return self._cases_message(c)
         if mtype == "set_rendering":
-            # the guard of the new method is a linear analysis (0.1-2 s): off the event loop
-            await asyncio.to_thread(s.set_rendering, f["method"])
+            # the guard of the new method is a linear analysis (0.1-2 s): off the event loop;
+            # the switch itself after the role check again (an exam may have started)
+            await asyncio.to_thread(s.guard_for, f["method"])
+            self._allowed(c, mtype)
+            s.set_rendering(f["method"])
             msg = self._rendering_message()
             for other in list(self.clients):
                 other.post(msg)
@@ -643,10 +757,9 @@ class TrainerApp:
         if mtype == "record":
             if f["on"]:
                 p = await asyncio.to_thread(s.start_recording, self._new_recording_path(c))
-                return {"type": "recording", "on": True, "path": str(p), "name": p.name}
+                return {"type": "recording", "on": True, "name": p.name}
             p = await asyncio.to_thread(s.stop_recording)
-            return {"type": "recording", "on": False, "path": str(p) if p else None,
-                    "name": p.name if p else None}
+            return {"type": "recording", "on": False, "name": p.name if p else None}
         if mtype == "reset":
             now = time.monotonic()
             if s.running and s.fault is None and not s.supervisor.faulted:
@@ -656,45 +769,81 @@ class TrainerApp:
                 raise ProtocolError(f"reset: at most one every {RESET_MIN_INTERVAL_S:g} s")
             self._last_reset_s = now
             if self.desk.exam is not None:  # the loop stopped under it: the exam ends here
-                await asyncio.to_thread(self.desk.abandon)
-                self._post_all({"type": "exam", "active": False, "abandoned": True})
-                self._broadcast_case(None)
+                why = s.fault or ("the safety supervisor stopped the loop"
+                                  if s.supervisor.faulted else "the loop stopped")
+                await self._abandon(f"the loop faulted ({why}) and was restarted")
             await asyncio.to_thread(s.stop)
             await asyncio.to_thread(s.start)
             return {"type": "reset", "running": s.running}
         raise ProtocolError(f"unhandled message type {mtype!r}")  # pragma: no cover
 
     def _allowed(self, c: _Client, mtype: str) -> None:
-        """Refuse what ``c``'s role may not do now (ProtocolError, one line)."""
-        if mtype in CASE_EDITS or mtype in ("set_rendering", "record"):
-            if self.desk.active:
-                raise ProtocolError(f"{mtype}: an exam is running; the device's case and "
-                                    "settings stay fixed until it ends")
-        if mtype in CASE_EDITS and c.role == "trainee":
-            raise ProtocolError(f"{mtype}: only the instructor edits cases (the page opened "
+        """Refuse what ``c``'s role may not do now (ProtocolError, one line). Called when
+        a message arrives and again where it takes effect, after any worker thread."""
+        if mtype in INSTRUCTOR_ONLY and c.role == "trainee":
+            raise ProtocolError(f"{mtype}: only the instructor may do this (the page opened "
                                 "with ?instructor=...)")
+        if mtype in ("set_case", "load_case_toml", "load_case", "set_rendering", "record") \
+                and self.desk.active and not (mtype == "load_case" and c.role == "instructor"):
+            raise ProtocolError(f"{mtype}: an exam is running; the device's case and "
+                                "settings stay fixed until it ends")
 
     async def _dispatch_exam(self, c: _Client, mtype: str, f: dict) -> dict | None:
         d = self.desk
+        if mtype == "assign_exam":
+            a = await asyncio.to_thread(d.assign, f)
+            return {"type": "assigned", **a, "link": f"/?exam={a['key']}"}
         if mtype == "start_exam":
-            if d.active:
-                raise ProtocolError("start_exam: an exam is running; one exam at a time on "
-                                    "this device")
-            d.starting = c.id  # blind from here on, before the worker thread loads the case
-            try:
-                status = await asyncio.to_thread(d.start, c.id, f)
-            finally:
-                self._broadcast_case(None)
-            self._post_all({"type": "exam", **status, "client": c.id})
-            return None
+            return await self._start_exam(c, f)
         if mtype == "place_marker":
-            return {"type": "markers", "markers": d.place(c.id, f)}
+            return {"type": "markers", "markers": d.place(c.exam_key, f)}
         if mtype == "remove_marker":
-            return {"type": "markers", "markers": d.remove(c.id, f["index"])}
-        result = await asyncio.to_thread(d.finish, c.id)  # finish_exam
-        c.post({"type": "exam_result", **_finite_tree(result)})  # the truth: this page only
-        self._post_all({"type": "exam", "active": False, "client": c.id})
+            return {"type": "markers", "markers": d.remove(c.exam_key, f["index"])}
+        key = c.exam_key
+        result = await asyncio.to_thread(d.finish, key)  # finish_exam
+        msg = {"type": "exam_result", **_finite_tree(result)}
+        for o in list(self.clients):  # the truth: the exam's pages only, once
+            if o.exam_key == key:
+                o.post(msg)
+                o.exam_key = o.assignment = None
+        self._post_all({"type": "exam", "active": False, "id": result["id"]})
         self._broadcast_case(None)  # the case the device had before the exam
+        return None
+
+    async def _start_exam(self, c: _Client, f: dict) -> None:
+        """With an instructor key, a trainee's page starts the exam assigned to its key
+        (nothing else); without one, any page starts one on ``f``'s case."""
+        d = self.desk
+        if d.active:
+            raise ProtocolError("start_exam: an exam is running; one exam at a time on "
+                                "this device")
+        if self.instructor_key is not None:
+            if c.role == "instructor":
+                raise ProtocolError("start_exam: the instructor assigns an exam to a trainee "
+                                    "(assign_exam); the trainee's page starts it")
+            if c.assignment is None:
+                raise ProtocolError("start_exam: no exam is assigned to this page; open the "
+                                    "exam link your instructor gave you")
+            key, assignment = c.exam_key, c.assignment
+        else:
+            if not f.get("trainee"):
+                raise ProtocolError("start_exam: trainee: give your name")
+            key, assignment = secrets.token_urlsafe(12), None
+        self.session.hold(key)  # blind and fixed from here on, before the worker thread
+        d.starting = key
+        c.exam_key = key
+        try:
+            status = await asyncio.to_thread(d.start, key, f, assignment)
+        except BaseException:
+            if assignment is None:
+                c.exam_key = None
+            raise
+        finally:
+            self._broadcast_case(None)
+        c.assignment = None
+        for o in list(self.clients):  # the key to its own pages only (a reload resumes)
+            o.post({"type": "exam", **status,
+                    **({"key": key, "mine": True} if o.exam_key == key else {})})
         return None
 
     def _post_all(self, msg: dict) -> None:
@@ -710,8 +859,11 @@ class TrainerApp:
             if not p.exists():
                 return p
 
-    def _apply_case(self, tissue: Tissue, origin: _Client) -> None:
+    def _apply_case(self, tissue: Tissue, origin: _Client, mtype: str) -> None:
+        # the role and the exam checked again: the validation ran in a worker thread, an
+        # exam may have started meanwhile (the session also refuses while one holds it);
         # the session checks the stiffness guard (ParameterError with the limit and why:
         # sent to the client, whose case is reverted) and the workspace
+        self._allowed(origin, mtype)
         self.session.set_tissue(tissue)
         self._broadcast_case(origin)

@@ -174,6 +174,7 @@ class TrainerSession:
         self._intent = np.zeros(self.n_axes)
         self._press = np.zeros(self.n_axes)
         self._lock = threading.Lock()  # serialises viewer-side requests, never taken by the loop
+        self._holder: str | None = None  # the exam that holds the case and the rendering
         self._thread: threading.Thread | None = None
         self._loop: ControlLoop | None = None
         self.stats = None
@@ -291,21 +292,51 @@ class TrainerSession:
         bed = getattr(self.tissue, "bed", None)
         return bed.surface_z_m if bed is not None else 0.0
 
-    def set_tissue(self, tissue) -> None:
-        """Validate a case against this device (raises ParameterError) and queue it for the loop.
+    def hold(self, holder: str) -> None:
+        """Fix the case and the rendering for ``holder`` (an exam's key): until
+        :meth:`release`, :meth:`set_tissue` and :meth:`set_rendering` refuse every other
+        caller, whatever it was allowed when it asked (a slow validation that ends
+        during the exam lands nothing)."""
+        with self._lock:
+            if self._holder is not None and self._holder != holder:
+                raise ParameterError("an exam is running; one exam at a time on this device")
+            self._holder = holder
 
-        Checks: the stiffness guard :attr:`guard` (every Kn, Kt and soft-region
-        Kn; the message gives the limit and why), the workspace, and that no lump
-        can drive the loop into a fault (:func:`palpsim.exam.cases.validate_case`: a
-        round lump's edge stays clear of the stroke's soft limit, no lump covers the
-        start point a restart returns to). A refused case changes nothing: the loop
-        keeps rendering the previous one.
+    def release(self, holder: str) -> None:
+        with self._lock:
+            if self._holder == holder:
+                self._holder = None
+
+    @property
+    def held(self) -> bool:
+        return self._holder is not None
+
+    def _check_holder(self, holder: str | None, what: str) -> None:
+        if self._holder is not None and holder != self._holder:
+            raise ParameterError(f"{what}: an exam is running; the device's case and "
+                                 "settings stay fixed until it ends")
+
+    def check_tissue(self, tissue) -> None:
+        """Whether this device would take ``tissue`` (raises ParameterError with why),
+        without taking it: the stiffness guard :attr:`guard` (every Kn, Kt and soft-region
+        Kn; the message gives the limit and why), the workspace, and that no lump can
+        drive the loop into a fault (:func:`palpsim.exam.cases.validate_case`: a round
+        lump's edge stays clear of the stroke's soft limit, no lump covers the start point
+        a restart returns to)."""
+        self.guard.check(tissue)
+        tissue.validate_workspace(self.half_range_m, self.n_axes)
+        validate_case(tissue, self.workspace)
+
+    def set_tissue(self, tissue, *, holder: str | None = None) -> None:
+        """Validate a case against this device (:meth:`check_tissue`; raises
+        ParameterError) and queue it for the loop. A refused case changes nothing: the
+        loop keeps rendering the previous one. While an exam holds the device
+        (:meth:`hold`) only its ``holder`` changes the case.
         """
         with self._lock:  # not between a method switch's check and its new guard
+            self._check_holder(holder, "case")
             if tissue is not None:
-                self.guard.check(tissue)
-                tissue.validate_workspace(self.half_range_m, self.n_axes)
-                validate_case(tissue, self.workspace)
+                self.check_tissue(tissue)
             self.tissue = tissue
             self._tissue_req = tissue
         if not self.running:
@@ -324,6 +355,7 @@ class TrainerSession:
                                  "its rendering method")
         guard = self.guard_for(method)
         with self._lock:
+            self._check_holder(None, "rendering")
             cfg = with_method(self.config, method)
             if self.tissue is not None:
                 try:
@@ -468,6 +500,11 @@ class TrainerSession:
         ref[:] = 0.0
 
     # -- reading ------------------------------------------------------------------
+    @property
+    def intent_position_m(self) -> np.ndarray:
+        """Where the trainee means the finger to be (x, y; m): the last request, clamped."""
+        return np.array(self._finger[:2])
+
     def snapshot(self) -> dict[str, Any] | None:
         """A consistent copy of the latest loop state plus the session's own fields."""
         s = self.bus.read()

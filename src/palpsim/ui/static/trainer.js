@@ -12,6 +12,16 @@ const PLOT_FPS = 15;       // plots redraw slower than the 3-D view: they cost C
 
 const token = new URLSearchParams(location.search).get("token");
 const instructor = new URLSearchParams(location.search).get("instructor");
+// the exam this page takes: the link's ?exam=KEY, or the key of an exam it started (kept
+// for this tab, so that a reload resumes the exam with its markers)
+const EXAM_KEY_STORE = "palpsim-exam-key";
+function examKey() { return new URLSearchParams(location.search).get("exam") || sessionStorage.getItem(EXAM_KEY_STORE); }
+function keepExamKey(key) {
+  const u = new URL(location.href);
+  if (key) { sessionStorage.setItem(EXAM_KEY_STORE, key); u.searchParams.set("exam", key); }
+  else { sessionStorage.removeItem(EXAM_KEY_STORE); u.searchParams.delete("exam"); }
+  history.replaceState(null, "", u);
+}
 const S = window.__palpsim = {
   lastState: null, init: null, case: null, errors: [], notices: [], fps: 0, frames: 0,
   statesReceived: 0, connected: false, ws: null, send: null,
@@ -23,6 +33,7 @@ function connect() {
   const q = new URLSearchParams();
   if (token) q.set("token", token);
   if (instructor) q.set("instructor", instructor);
+  if (examKey()) q.set("exam", examKey());
   const ws = new WebSocket(`${proto}://${location.host}/ws` + (q.toString() ? `?${q}` : ""));
   S.ws = ws;
   ws.onopen = () => { S.connected = true; setStatus("connected", true); };
@@ -36,8 +47,10 @@ S.send = send;
 
 function onMessage(m) {
   switch (m.type) {
-    case "state": S.lastState = m; S.statesReceived++; onState(m); break;
-    case "init": S.init = m; setupAxes(m.config.n_axes); setCase(m.case, false, m.case_hidden); fillCaseList(m.cases, m.case_descriptions); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); showExam(m.exam); showInstructorLink(m.role); rebuildGuide(); break;
+    case "state": S.lastState = m; S.lastStateAt = performance.now(); S.statesReceived++; onState(m); break;
+    case "init": S.init = m; S.role = m.role; document.body.dataset.role = m.role; setupAxes(m.config.n_axes); setCase(m.case, false, m.case_hidden); fillCaseList(m.cases, m.case_descriptions); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); showRole(m); showExam(m.exam); showInstructorLink(m.role); rebuildGuide(); break;
+    case "assigned": showAssigned(m); break;
+    case "draft": onDraft(m); break;
     case "exam": showExam(m); break;
     case "markers": showMarkers(m.markers); break;
     case "exam_result": showResult(m); break;
@@ -450,6 +463,10 @@ function noteEcho(st) {
 let lastTrailT = -1;
 function onState(st) {
   noteEcho(st);
+  if (st.exam && (st.exam.paused || null) !== (S.examPaused || null)) {  // a fault under the exam
+    S.examPaused = st.exam.paused || null;
+    document.getElementById("exam-notice").textContent = S.examPaused ? `exam paused: ${S.examPaused}; restarting the loop ends it as abandoned` : "";
+  }
   if (st.time_s !== lastTrailT && st.position_m) { pushTrail(st.position_m[0] * MM, st.position_m[1] * MM); lastTrailT = st.time_s; }
   plotPush(st);
   const f = st.force_n || [0, 0];
@@ -473,6 +490,14 @@ function showRates() {
     `view ${S.fps.toFixed(0)} fps | loop ${st ? st.loop_rate_hz.toFixed(0) : "-"} Hz | tabs ${st ? st.clients : "-"}`;
 }
 function setStatus(text, ok) { const el = document.getElementById("status"); el.textContent = text; el.classList.toggle("ok", ok); }
+// the state stream stopped (a stalled server, a cut network): say so within a second
+S.lastStateAt = null; S.stale = false;
+setInterval(() => {
+  if (!S.connected || S.lastStateAt === null) return;
+  const quiet = (performance.now() - S.lastStateAt) / 1000;
+  if (quiet >= 0.8) { S.stale = true; setStatus(`no updates for ${quiet.toFixed(0)} s`, false); }
+  else if (S.stale) { S.stale = false; setStatus("connected", true); }
+}, 250);
 function showError(msg) {
   S.errors.push(msg);
   const el = document.getElementById("errors");
@@ -830,11 +855,16 @@ function ask(rowId, text, onYes) {
   row.querySelector(".ask-yes").onclick = () => { row.hidden = true; onYes(); };
   row.querySelector(".ask-no").onclick = () => { row.hidden = true; };
 }
+// saving keeps the draft on the server; it never applies it to the device
 document.getElementById("save-case").onclick = () => {
-  if (S.dirty) { showError("save: apply the draft first (the server saves the case in use)"); return; }
   if (!caseName()) { showError("save: give the case a name"); return; }
-  send({ type: "save_case", name: caseName() });
+  send({ type: "save_case", name: caseName(), case: S.draft });
 };
+// the instructor's load: into the private draft, not onto the device
+function onDraft(m) {
+  S.draft = copyCase(m.case); S.dirty = true; sentDraft = null; renderEditor(); renderBedEditor();
+  showDraft(`'${m.name}' loaded into your draft: not applied to the device`);
+}
 document.getElementById("load-case").onclick = () => { if (chosenCase()) send({ type: "load_case", name: chosenCase() }); };
 document.getElementById("rename-case").onclick = () => {
   if (!chosenCase() || !caseName()) { showError("rename: choose a saved case and type the new name"); return; }
@@ -846,10 +876,10 @@ document.getElementById("delete-case").onclick = () => {
 };
 function onCaseExists(m) {
   ask("overwrite-row", `a case named ${m.name} is saved already: replace it?`,
-      () => send({ type: "save_case", name: m.name, overwrite: true }));
+      () => send({ type: "save_case", name: m.name, overwrite: true, case: S.draft }));
 }
 function onCases(m) {
-  fillCaseList(m.cases, m.descriptions);
+  fillCaseList(m.cases, m.descriptions); fillAssignCases(m.cases);
   if (m.saved) note(`saved ${m.saved}`);
   if (m.deleted) note(`deleted ${m.deleted}`);
   if (m.renamed) note(`renamed ${m.renamed[0]} to ${m.renamed[1]}`);
@@ -880,10 +910,11 @@ function downloadText(name, text) {
 document.getElementById("record").onclick = () => send({ type: "record", on: !S.lastState?.recording });
 function onRecording(m) {
   const info = document.getElementById("rec-info"); info.textContent = "";
-  if (m.on) { info.textContent = `recording to ${m.path}`; return; }
+  if (m.on) { info.textContent = `recording to ${m.name}`; return; }
   if (m.name) {
     const a = document.createElement("a");
-    a.href = `/recordings/${encodeURIComponent(m.name)}` + (token ? `?token=${encodeURIComponent(token)}` : "");
+    const q = new URLSearchParams(); if (token) q.set("token", token); if (instructor) q.set("instructor", instructor);
+    a.href = `/recordings/${encodeURIComponent(m.name)}` + (q.toString() ? `?${q}` : "");
     a.textContent = `download ${m.name}`; a.style.color = "#8cf"; info.appendChild(a);
   }
 }
@@ -900,17 +931,59 @@ function showInstructorLink(role) {
   a.href = "/instructor" + (q.toString() ? `?${q}` : "");
   a.hidden = !(role === "instructor" || role === "user");
 }
+// what the exam box offers: the instructor assigns, a trainee starts what was assigned
+// (nothing else), a page without roles starts its own
+function showRole(m) {
+  const role = m.role, mine = m.my_exam;
+  document.getElementById("exam-assign").hidden = role !== "instructor";
+  document.getElementById("exam-self").hidden = role !== "user";
+  const assigned = document.getElementById("exam-assigned");
+  assigned.hidden = role !== "trainee";
+  assigned.textContent = mine ? `${mine.trainee}: an exam is assigned to you` : "practice: no exam is assigned to this page (your instructor gives you an exam link)";
+  document.getElementById("start-exam").hidden = role === "instructor" || (role === "trainee" && !mine);
+  fillAssignCases(m.cases);
+  if (mine && mine.running) { S.exam.mine = true; showMarkers(mine.markers); }
+}
+function fillAssignCases(names) {
+  const sel = document.getElementById("assign-case"), keep = sel.value; sel.textContent = "";
+  for (const d of ["easy", "medium", "hard"]) sel.add(new Option(`new ${d} case`, `generated:${d}`));
+  for (const n of names || []) sel.add(new Option(`saved: ${n}`, `case:${n}`));
+  if (keep) sel.value = keep;
+}
+document.getElementById("assign-exam").onclick = () => {
+  const who = document.getElementById("assign-trainee").value.trim(), v = document.getElementById("assign-case").value;
+  if (!who) { showError("assign exam: give the trainee's name"); return; }
+  const msg = { type: "assign_exam", trainee: who };
+  if (v.startsWith("case:")) msg.case = v.slice(5); else msg.difficulty = v.slice(10);
+  send(msg);
+};
+function showAssigned(m) {
+  const info = document.getElementById("assign-info"); info.textContent = "";
+  const a = document.createElement("a"), u = new URL(m.link, location.href);
+  if (token) u.searchParams.set("token", token);
+  a.href = u.toString(); a.id = "assign-link"; a.target = "_blank"; a.textContent = `exam link for ${m.trainee} (${m.case})`;
+  info.appendChild(a);
+}
 function showExam(e) {
   if (!e) return;
-  const mine = e.active && (e.client === undefined ? S.exam.mine : e.client === S.clientId);
+  if (e.key) keepExamKey(e.key);
+  const mine = !!e.active && (e.mine !== undefined ? !!e.mine : S.exam.mine);
   S.exam.active = !!e.active; S.exam.mine = mine;
   document.getElementById("exam-idle").hidden = !!e.active;
   document.getElementById("exam-live").hidden = !mine;
   // a new exam (of any page), or one that ended without a result here: no old overlay
-  if (e.active || e.abandoned) {
-    document.getElementById("exam-result").hidden = true; S.exam.shownResult = null; showMarkers([]);
+  if ((e.active && e.mine !== undefined) || e.abandoned) {
+    document.getElementById("exam-result").hidden = true; S.exam.shownResult = null;
+    if (!mine || e.mine) showMarkers([]);
   }
-  if (e.active && !mine) note(`exam of ${e.trainee} running: the case is fixed until it ends`);
+  const box = document.getElementById("exam-notice");
+  if (e.abandoned) {
+    box.textContent = `exam of ${e.trainee} abandoned: ${e.cause}`;
+    if (S.exam.mine || examKey()) { keepExamKey(null); }
+    S.exam.mine = false; document.getElementById("exam-live").hidden = true;
+  } else if (e.active && e.paused) box.textContent = `exam paused: ${e.paused}`;
+  else if (e.active && !mine) box.textContent = `exam of ${e.trainee} running: the case is fixed until it ends`;
+  else if (e.active) box.textContent = "";
 }
 // what the overlay shows: [{x, y, r} in mm] of markers and truth, and matched pairs
 function overlayItems() {
@@ -961,16 +1034,15 @@ function showMarkers(list) {
   });
 }
 document.getElementById("start-exam").onclick = () => {
-  const seed = document.getElementById("exam-seed").value.trim();
-  const msg = { type: "start_exam", trainee: document.getElementById("trainee").value.trim() || "trainee",
-                difficulty: document.getElementById("exam-difficulty").value };
-  if (seed !== "") msg.seed = parseInt(seed, 10);
-  send(msg);
+  if (S.role !== "user") { send({ type: "start_exam" }); return; }  // the assigned exam
+  send({ type: "start_exam", trainee: document.getElementById("trainee").value.trim() || "trainee",
+         difficulty: document.getElementById("exam-difficulty").value });
 };
+// a marker where the trainee aims: the finger's intended position (the server takes it
+// when the message has none), not where the lump pushed the platform
 document.getElementById("mark").onclick = () => {
-  const st = S.lastState; if (!st) return;
   const d = parseFloat(document.getElementById("mark-size").value), h = document.getElementById("mark-hardness").value;
-  const msg = { type: "place_marker", position_m: st.position_m.slice(0, 2) };
+  const msg = { type: "place_marker" };
   if (Number.isFinite(d) && d > 0) msg.radius_m = d / 2 / MM;
   if (h) msg.hardness = h;
   send(msg);
@@ -1019,13 +1091,14 @@ function coverageFigure(r, level, title) {
   fig.appendChild(cap); fig.appendChild(cv); return fig;
 }
 function showResult(r) {
+  keepExamKey(null); S.exam.mine = false;
   S.exam.result = r; S.exam.shownResult = r; rebuildOverlay();
   const s = r.scores, box = document.getElementById("exam-result"); box.hidden = false; box.textContent = "";
   const h = document.createElement("h3"); h.textContent = `Result: ${r.trainee}, ${r.case}`; box.appendChild(h);
   const rows = [["lumps found", `${s.detected} of ${s.n_lumps}`, "detected", s.detected], ["missed", `${s.missed}`, "missed", s.missed],
     ["false positives", `${s.false_positives}`, "false_positives", s.false_positives],
     ["localisation error", s.localisation_error_mm == null ? "-" : `${s.localisation_error_mm.toFixed(1)} mm`, "localisation_error_mm", s.localisation_error_mm],
-    ["size error", s.size_error_mm == null ? "-" : `${s.size_error_mm.toFixed(1)} mm`, "size_error_mm", s.size_error_mm],
+    ["diameter error", s.diameter_error_mm == null ? "-" : `${s.diameter_error_mm.toFixed(1)} mm`, "diameter_error_mm", s.diameter_error_mm],
     ["coverage", `${(100 * s.coverage_fraction).toFixed(0)} %`, "coverage_fraction", s.coverage_fraction],
     ...Object.entries(s.coverage_by_level || {}).map(([lv, v]) =>
       [`coverage, ${lv} pressing`, `${(100 * v).toFixed(0)} %`, `coverage_${lv}`, v]),
