@@ -163,3 +163,30 @@ def test_a_refused_draft_stays_to_be_corrected(pg):
     assert "changed meanwhile" not in pg.locator("#draft-state").inner_text()
     pg.click("#revert-case")
     assert not pg.evaluate("window.__palpsim.dirty")
+
+
+def test_a_refusal_shows_at_the_top_and_beside_its_control_and_a_success_clears_it(server,
+                                                                                  browser):
+    pg = browser.new_page(viewport={"width": 1280, "height": 800})
+    try:
+        pg.goto(server.url + "?view=2d")
+        pg.wait_for_function("window.__palpsim && window.__palpsim.lastState && "
+                             "window.__palpsim.case", timeout=20000)
+        init = pg.evaluate("window.__palpsim.init")
+        _use(pg, ui_lump_case(init))
+        lim = init["config"]["stiffness_limit_n_per_m"]
+        pg.locator(".lump[data-index='0'] input.kn").fill(f"{2.0 * lim / 1000:.2f}")
+        pg.click("#apply-case")
+        pg.wait_for_selector("#alert", state="visible", timeout=5000)
+        box = pg.locator("#alert").bounding_box()
+        assert box["y"] >= 0 and box["y"] + box["height"] <= 800  # on screen, not below
+        assert "refused" in pg.inner_text("#alert-text")
+        beside = pg.locator("#apply-case + .refusal")
+        assert beside.count() == 1 and "refused" in beside.inner_text()
+        # corrected and applied: the stale refusal goes
+        pg.locator(".lump[data-index='0'] input.kn").fill(f"{0.4 * lim / 1000:.2f}")
+        pg.click("#apply-case")
+        pg.wait_for_selector("#alert", state="hidden", timeout=5000)
+        assert pg.locator(".refusal").count() == 0
+    finally:
+        pg.close()

@@ -49,10 +49,10 @@ function onMessage(m) {
   switch (m.type) {
     case "state": S.lastState = m; S.lastStateAt = performance.now(); S.statesReceived++; onState(m); break;
     case "init": S.init = m; S.role = m.role; document.body.dataset.role = m.role; setupAxes(m.config.n_axes); setCase(m.case, false, m.case_hidden); fillCaseList(m.cases, m.case_descriptions); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); showRole(m); showExam(m.exam); showInstructorLink(m.role); rebuildGuide(); break;
-    case "assigned": showAssigned(m); break;
-    case "draft": onDraft(m); break;
-    case "exam": showExam(m); break;
-    case "markers": showMarkers(m.markers); break;
+    case "assigned": clearError(); showAssigned(m); break;
+    case "draft": clearError(); onDraft(m); break;
+    case "exam": if (m.mine) clearError(); showExam(m); break;
+    case "markers": clearError(); showMarkers(m.markers); break;
     case "exam_result": showResult(m); break;
     case "rendering": showRendering(m); break;
     case "hello": S.clientId = m.client; break;
@@ -60,7 +60,7 @@ function onMessage(m) {
     case "cases": onCases(m); break;
     case "case_exists": onCaseExists(m); break;
     case "case_toml": downloadText("case.toml", m.toml); break;
-    case "recording": onRecording(m); break;
+    case "recording": clearError(); onRecording(m); break;
     case "error": showError(m.message); break;
     default: break;
   }
@@ -158,11 +158,15 @@ function pushTrail(x, y) {
   trailGeo.attributes.color.needsUpdate = true;
 }
 
+// what the plate draws: the case in use, or on the instructor's page the draft being
+// edited (a private preview: the device renders the case in use until "apply")
+function shownCase() { return (S.role === "instructor" && S.dirty && S.draft) ? S.draft : S.case; }
 function rebuildLumps() {
   for (const ch of [...lumpGroup.children]) { lumpGroup.remove(ch); ch.geometry?.dispose(); }
   rebuildBed();
-  if (!S.case) return;
-  for (const l of S.case.lumps || []) {
+  const shown = shownCase();
+  if (!shown) return;
+  for (const l of shown.lumps || []) {
     if (l.shape === "sphere") {
       const r = l.radius_m * MM;
       const m = new THREE.Mesh(new THREE.SphereGeometry(r, 32, 16), lumpMat);
@@ -256,9 +260,9 @@ function draw2d(st) {
     c.moveTo(X(-PLATE_HALF_MM), Y(g)); c.lineTo(X(PLATE_HALF_MM), Y(g));
   }
   c.stroke();
-  if (lumpGroup.visible && S.case) {
+  if (lumpGroup.visible && shownCase()) {
     c.fillStyle = "rgba(192, 64, 80, 0.55)"; c.strokeStyle = "rgba(192, 64, 80, 0.55)";
-    for (const l of S.case.lumps || []) {
+    for (const l of shownCase().lumps || []) {
       if (l.shape === "sphere") {
         c.beginPath(); c.arc(X(l.center_m[0] * MM), Y(l.center_m[1] * MM), l.radius_m * MM * m.k, 0, 2 * Math.PI); c.fill();
       } else if (l.shape === "capsule") {
@@ -267,7 +271,7 @@ function draw2d(st) {
       }
     }
   }
-  const bed = S.case?.bed;
+  const bed = shownCase()?.bed;
   if (lumpGroup.visible && bed) {  // 3 axes: the inclusions seen from above
     c.fillStyle = "rgba(144, 32, 32, 0.5)";
     for (const inc of bed.inclusions || []) {
@@ -473,9 +477,9 @@ function onState(st) {
   document.getElementById("readout").textContent =
     `finger ${(st.position_m[0] * MM).toFixed(1)}, ${(st.position_m[1] * MM).toFixed(1)} mm  |F| ${Math.hypot(f[0] || 0, f[1] || 0).toFixed(2)} N`;
   if (S.nAxes === 3) showDepth(st);
-  const banner = document.getElementById("banner"), reset = document.getElementById("reset");
-  banner.hidden = !st.faulted; reset.hidden = !st.faulted;
-  if (st.faulted) banner.textContent = `loop stopped in the safe state: ${st.fault || "fault"} - press "restart the loop"`;
+  const banner = document.getElementById("banner");
+  banner.hidden = !st.faulted;  // the fault banner carries its own restart button
+  if (st.faulted) document.getElementById("banner-text").textContent = `loop stopped in the safe state: ${st.fault || "fault"}`;
   if (st.exam && st.exam.active) {
     const t = Math.floor(st.exam.elapsed_s);
     document.getElementById("exam-timer").textContent = `${Math.floor(t / 60)}:${String(t % 60).padStart(2, "0")}`;
@@ -491,19 +495,38 @@ function showRates() {
 }
 function setStatus(text, ok) { const el = document.getElementById("status"); el.textContent = text; el.classList.toggle("ok", ok); }
 // the state stream stopped (a stalled server, a cut network): say so within a second
-S.lastStateAt = null; S.stale = false;
+// (0.8 s without a state, checked every 0.1 s; staleShownAfterS: how long it took)
+S.lastStateAt = null; S.stale = false; S.staleShownAfterS = null;
 setInterval(() => {
   if (!S.connected || S.lastStateAt === null) return;
   const quiet = (performance.now() - S.lastStateAt) / 1000;
-  if (quiet >= 0.8) { S.stale = true; setStatus(`no updates for ${quiet.toFixed(0)} s`, false); }
-  else if (S.stale) { S.stale = false; setStatus("connected", true); }
-}, 250);
+  if (quiet >= 0.8) {
+    if (!S.stale) S.staleShownAfterS = quiet;
+    S.stale = true; setStatus(`no updates for ${quiet.toFixed(1)} s`, false);
+  } else if (S.stale) { S.stale = false; setStatus("connected", true); }
+}, 100);
+// a refusal where the eye is: in the banner at the top, and beside the control that
+// caused it (the last one used); the next success clears both
+S.lastControl = null;
+document.addEventListener("click", (ev) => { const c = ev.target.closest("button, select, input, label.button"); if (c) S.lastControl = c; }, true);
+document.addEventListener("change", (ev) => { const c = ev.target.closest("select, input"); if (c) S.lastControl = c; }, true);
 function showError(msg) {
   S.errors.push(msg);
   const el = document.getElementById("errors");
   el.textContent = msg; el.dataset.count = S.errors.length;
+  document.getElementById("alert-text").textContent = msg; document.getElementById("alert").hidden = false;
+  for (const old of document.querySelectorAll(".refusal")) old.remove();
+  const c = S.lastControl;
+  if (c && c.isConnected && !c.closest("#alert")) {
+    const note = document.createElement("span"); note.className = "refusal"; note.setAttribute("role", "status");
+    note.textContent = msg; c.insertAdjacentElement("afterend", note);
+  }
 }
-function clearError() { document.getElementById("errors").textContent = ""; }
+function clearError() {
+  document.getElementById("errors").textContent = ""; document.getElementById("alert").hidden = true;
+  for (const old of document.querySelectorAll(".refusal")) old.remove();
+}
+document.getElementById("alert-close").onclick = () => clearError();
 // a note about the case (saved, fixed by an exam) shows beside the case controls
 function note(msg) { document.getElementById("errors").textContent = ""; document.getElementById("case-info").textContent = msg; }
 
@@ -578,7 +601,7 @@ function placeCaps(yMm) {
 function rebuildBed() {
   for (const ch of [...bedGroup.children]) { bedGroup.remove(ch); ch.geometry?.dispose(); ch.material?.dispose(); }
   caps.length = 0;
-  const bed = S.case?.bed;
+  const bed = shownCase()?.bed;
   S.cut.layers = 0;
   if (!bed || S.nAxes !== 3) return;
   const cut = S.cut.enabled, top = (bed.surface_z_m || 0) * MM;
@@ -761,7 +784,7 @@ function setCase(c, mine, hidden, refused) {
     showDraft("the case in use changed meanwhile (another page, a load or an exam): 'revert' shows it");
   }
 }
-function markDirty() { S.dirty = true; showDraft(""); }
+function markDirty() { S.dirty = true; showDraft(""); if (S.role === "instructor") rebuildLumps(); }
 function showDraft(msg) {
   document.getElementById("draft-state").textContent = msg || (S.dirty ? "draft: not applied yet" : "");
   document.getElementById("apply-case").disabled = !S.dirty || S.caseHidden;
@@ -772,7 +795,7 @@ document.getElementById("apply-case").onclick = () => {
   sentDraft = JSON.stringify(S.draft); send({ type: "set_case", case: S.draft });
 };
 document.getElementById("revert-case").onclick = () => {
-  S.draft = copyCase(S.case); S.dirty = false; renderEditor(); renderBedEditor(); showDraft(""); clearError();
+  S.draft = copyCase(S.case); S.dirty = false; renderEditor(); renderBedEditor(); showDraft(""); clearError(); rebuildLumps();
 };
 
 function num(label, value, step, onChange, cls) {
@@ -863,7 +886,7 @@ document.getElementById("save-case").onclick = () => {
 // the instructor's load: into the private draft, not onto the device
 function onDraft(m) {
   S.draft = copyCase(m.case); S.dirty = true; sentDraft = null; renderEditor(); renderBedEditor();
-  showDraft(`'${m.name}' loaded into your draft: not applied to the device`);
+  showDraft(`'${m.name}' loaded into your draft (drawn here only): not applied to the device`); rebuildLumps();
 }
 document.getElementById("load-case").onclick = () => { if (chosenCase()) send({ type: "load_case", name: chosenCase() }); };
 document.getElementById("rename-case").onclick = () => {
@@ -879,6 +902,7 @@ function onCaseExists(m) {
       () => send({ type: "save_case", name: m.name, overwrite: true, case: S.draft }));
 }
 function onCases(m) {
+  if (m.saved || m.deleted || m.renamed) clearError();
   fillCaseList(m.cases, m.descriptions); fillAssignCases(m.cases);
   if (m.saved) note(`saved ${m.saved}`);
   if (m.deleted) note(`deleted ${m.deleted}`);
