@@ -202,6 +202,7 @@ class TrainerApp:
         self.app = Starlette(
             routes=[
                 Route("/", self.page),
+                Route("/favicon.ico", self.favicon),
                 Route("/recordings/{name}", self.recording_file),
                 Route("/instructor", self.instructor_page),
                 Route("/instructor/exams.csv", self.instructor_csv),
@@ -271,6 +272,10 @@ class TrainerApp:
                                 status_code=403)
         html = (STATIC_DIR / "index.html").read_text()
         return HTMLResponse(html, headers={"Cache-Control": "no-store"})
+
+    async def favicon(self, request: Request) -> Response:
+        """The trainer's icon (browsers ask for /favicon.ico on every page they load)."""
+        return FileResponse(STATIC_DIR / "favicon.svg", media_type="image/svg+xml")
 
     # -- the instructor's pages: every trainee's exams -------------------------------
     def _instructor_ok(self, request: Request) -> bool:

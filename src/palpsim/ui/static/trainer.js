@@ -75,6 +75,7 @@ scene.background = new THREE.Color(0x15181c);
 const camera = new THREE.PerspectiveCamera(40, 1, 1, 1000);
 camera.up.set(0, 0, 1);
 let camAz = -Math.PI / 2, camEl = 0.9, camDist = 105;
+S.camera = () => ({ az: camAz, el: camEl });  // for tests: the 3-D view's direction
 function placeCamera() {
   camera.position.set(camDist * Math.cos(camEl) * Math.cos(camAz),
                       camDist * Math.cos(camEl) * Math.sin(camAz), camDist * Math.sin(camEl));
@@ -554,8 +555,20 @@ function setupAxes(n) {
   plate.visible = n !== 3;
 }
 const KEY_STEP_MM = 1.0;  // one arrow key press moves the finger's intent this far
+// the keys drive the finger and the view only from the view (or with nothing focused):
+// a focused button, field or list keeps its own keys
+function keysForView(ev) {
+  const t = ev.target;
+  return t === document.body || t === document.documentElement || t.id === "view" || t.id === "view2d";
+}
+document.addEventListener("keydown", (ev) => {  // q / e turn the 3-D view, r / f tilt it
+  if (!keysForView(ev)) return;
+  const turn = { q: [0.1, 0], e: [-0.1, 0], r: [0, 0.1], f: [0, -0.1] }[ev.key];
+  if (!turn) return;
+  camAz += turn[0]; camEl = Math.max(0.15, Math.min(1.5, camEl + turn[1])); placeCamera(); ev.preventDefault();
+});
 document.addEventListener("keydown", (ev) => {
-  if (ev.target.tagName === "INPUT" || ev.target.tagName === "SELECT" || !S.lastState) return;
+  if (!keysForView(ev) || !S.lastState) return;
   const dirs = { ArrowLeft: [-1, 0], ArrowRight: [1, 0] };
   if (S.nAxes !== 3) { dirs.ArrowUp = [0, 1]; dirs.ArrowDown = [0, -1]; }
   const d = dirs[ev.key];
@@ -568,7 +581,7 @@ document.addEventListener("keydown", (ev) => {
   ev.preventDefault();
 });
 document.addEventListener("keydown", (ev) => {
-  if (S.nAxes !== 3 || ev.target.tagName === "INPUT" || ev.target.tagName === "SELECT") return;
+  if (S.nAxes !== 3 || !keysForView(ev)) return;
   if (ev.key === "ArrowDown") { setDepth(pressDepthMm() + 0.5); ev.preventDefault(); }
   if (ev.key === "ArrowUp") { setDepth(pressDepthMm() - 0.5); ev.preventDefault(); }
 });
@@ -812,6 +825,7 @@ function renderEditor() {
     const title = document.createElement("div");
     title.textContent = `#${k} ${l.name || ""} (${l.shape})`;
     const del = document.createElement("button"); del.textContent = "remove"; del.className = "remove";
+    del.setAttribute("aria-label", `remove lump #${k}`);
     del.onclick = () => { S.draft.lumps.splice(k, 1); markDirty(); renderEditor(); };
     title.appendChild(document.createTextNode(" ")); title.appendChild(del); d.appendChild(title);
     if (l.shape === "sphere") {
@@ -831,10 +845,12 @@ function renderEditor() {
       s.appendChild(num("half-angle deg", ((sr.half_angle_rad * 180) / Math.PI).toFixed(0), 5, (v) => { R().half_angle_rad = (v * Math.PI) / 180; }));
       s.appendChild(num("Kn N/mm", (sr.normal_stiffness_n_per_m / 1000).toFixed(2), 0.1, (v) => { R().normal_stiffness_n_per_m = v * 1000; }));
       const rm = document.createElement("button"); rm.textContent = "x";
+      rm.setAttribute("aria-label", `remove soft region ${j} of lump #${k}`);
       rm.onclick = () => { const c = L(); c.soft_regions.splice(j, 1); if (!c.soft_regions.length) delete c.soft_regions; markDirty(); renderEditor(); };
       s.appendChild(rm); d.appendChild(s);
     });
     const addSoft = document.createElement("button"); addSoft.textContent = "+ soft region";
+    addSoft.setAttribute("aria-label", `add a soft region to lump #${k}`);
     addSoft.onclick = () => {
       const c = L(); (c.soft_regions ||= []).push({ axis: [0, 1], half_angle_rad: Math.PI / 4, normal_stiffness_n_per_m: c.normal_stiffness_n_per_m / 2 });
       markDirty(); renderEditor();
@@ -1054,6 +1070,7 @@ function showMarkers(list) {
     const li = document.createElement("li");
     li.textContent = `${(m.x_m * MM).toFixed(1)}, ${(m.y_m * MM).toFixed(1)} mm` + (m.radius_m ? `, ${(2 * m.radius_m * MM).toFixed(0)} mm` : "") + (m.hardness ? `, ${m.hardness}` : "") + " ";
     const rm = document.createElement("button"); rm.textContent = "remove"; rm.onclick = () => send({ type: "remove_marker", index: k });
+    rm.setAttribute("aria-label", `remove marker ${k + 1}`);
     li.appendChild(rm); ol.appendChild(li);
   });
 }
