@@ -15,9 +15,13 @@ phase after the other in one run:
   against the event's ``timeStamp``; and the control loop's rate the server reports
   while the trainee drags (``loop_rate_hz_median_while_dragging``).
 
-Targets (issue 17): >= 30 fps, send <= 20 ms, drawn <= 100 ms, loop >= 195 Hz; the
-``targets`` object says for each whether it was met. Nothing else should run on the
-machine while it measures.
+The same on the 3-axis trainer (``palpsim serve --axes 3``) with the cut view on
+(``..._3axis``), and the 2-D top view's frame rate and latency on both (``..._2d``).
+
+Targets (issues 17 and 31): >= 30 fps in the 3-D view (2 and 3 axes, the cut view on)
+and in "auto", send <= 20 ms, drawn <= 100 ms in 3-D, loop >= 195 Hz; the ``targets``
+object says for each whether it was met. Nothing else should run on the machine while
+it measures.
 """
 
 from __future__ import annotations
@@ -37,8 +41,11 @@ CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
         "--disable-component-update", "--disable-sync", "--no-first-run",
         "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
-TARGETS = {"fps_auto": (">=", 30.0), "pointer_to_send_ms_median": ("<=", 20.0),
+TARGETS = {"fps_auto": (">=", 30.0), "fps_3d": (">=", 30.0), "fps_3d_3axis": (">=", 30.0),
+           "pointer_to_send_ms_median": ("<=", 20.0),
            "pointer_to_drawn_ms_median": ("<=", 100.0),
+           "pointer_to_drawn_ms_median_3d": ("<=", 100.0),
+           "pointer_to_drawn_ms_median_3d_3axis": ("<=", 100.0),
            "loop_rate_hz_median_while_dragging": (">=", 195.0)}
 
 
@@ -48,10 +55,11 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _serve(tmp: Path) -> tuple[subprocess.Popen, str]:
+def _serve(tmp: Path, axes: int = 2) -> tuple[subprocess.Popen, str]:
     port = _free_port()
     proc = subprocess.Popen([sys.executable, "-m", "palpsim.cli", "serve", "--port", str(port),
-                             "--cases-dir", str(tmp / "cases"), "--record-dir", str(tmp / "rec")],
+                             "--cases-dir", str(tmp / "cases"), "--record-dir", str(tmp / "rec"),
+                             "--axes", str(axes)],
                             stdout=open(tmp / "serve.log", "w"), stderr=subprocess.STDOUT)
     t_end = time.monotonic() + 120
     while time.monotonic() < t_end:
@@ -125,6 +133,10 @@ def main() -> None:
                 fps_3d = _fps_over(pg, args.seconds)
                 drag_3d = _drag(pg, args.seconds)
                 pg.close()
+                pg = _open(b, url, "2d")
+                fps_2d = _fps_over(pg, args.seconds)
+                drag_2d = _drag(pg, args.seconds)
+                pg.close()
                 pg = _open(b, url, "auto")
                 fps_auto = _fps_over(pg, args.seconds)
                 view_auto = pg.evaluate("window.__palpsim.view")
@@ -135,9 +147,29 @@ def main() -> None:
         finally:
             proc.terminate()
             proc.wait(10)
+    with tempfile.TemporaryDirectory() as d:  # the 3-axis trainer, its cut view on
+        proc, url = _serve(Path(d), axes=3)
+        try:
+            with sync_playwright() as pw:
+                b = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+                pg = _open(b, url, "3d")
+                pg.check("#cut-view")
+                fps_3d3 = _fps_over(pg, args.seconds)
+                drag_3d3 = _drag(pg, args.seconds)
+                pg.close()
+                pg = _open(b, url, "2d")
+                fps_2d3 = _fps_over(pg, args.seconds)
+                pg.close()
+                b.close()
+        finally:
+            proc.terminate()
+            proc.wait(10)
     res = {
         "viewport": "1280x800", "webgl": "SwiftShader (software)",
         "fps_3d": _median(fps_3d[1:]),
+        "fps_2d": _median(fps_2d[1:]),
+        "fps_3d_3axis": _median(fps_3d3[1:]),
+        "fps_2d_3axis": _median(fps_2d3[1:]),
         "view_auto": view_auto,
         "fps_auto": _median(fps_auto[-2:] + fps_auto_drag),
         "pointer_moves": drag_auto["moves"],
@@ -145,6 +177,8 @@ def main() -> None:
         "pointer_to_drawn_ms_median": _median(drag_auto["drawn_ms"]),
         "pointer_to_send_ms_median_3d": _median(drag_3d["send_ms"]),
         "pointer_to_drawn_ms_median_3d": _median(drag_3d["drawn_ms"]),
+        "pointer_to_drawn_ms_median_2d": _median(drag_2d["drawn_ms"]),
+        "pointer_to_drawn_ms_median_3d_3axis": _median(drag_3d3["drawn_ms"]),
         "loop_rate_hz_median_while_dragging": _median(drag_auto["loop_rates_hz"]
                                                       + drag_3d["loop_rates_hz"]),
     }

@@ -591,7 +591,8 @@ function bedMaterial(color, cut, opacity) {
   // cut view: flat, opaque colours, both faces drawn (a clipped box shows its inside as
   // the cut face: a diagram of the section); otherwise the tissue is a faint
   // skin-coloured volume and the inclusions show through it
-  if (cut) return new THREE.MeshBasicMaterial({ color, side: THREE.DoubleSide, clippingPlanes: [cutPlane] });
+  // (front faces only: the section caps close the cut, and software WebGL draws half)
+  if (cut) return new THREE.MeshBasicMaterial({ color, side: THREE.FrontSide, clippingPlanes: [cutPlane] });
   return new THREE.MeshStandardMaterial({ color, roughness: 0.9, side: THREE.DoubleSide,
     transparent: true, opacity, depthWrite: false });
 }
