@@ -89,3 +89,52 @@ def test_every_control_on_a_phone_is_a_44_px_target_with_its_own_name(server, br
         assert pg.locator(".hint-mouse").first.is_hidden()
     finally:
         pg.close()
+
+
+def _luminance(hex_colour: str) -> float:
+    """WCAG relative luminance of an sRGB colour."""
+    def lin(c):
+        return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
+    r, g, b = (lin(int(hex_colour[i:i + 2], 16) / 255) for i in (1, 3, 5))
+    return 0.2126 * r + 0.7152 * g + 0.0722 * b
+
+
+def _contrast(a: str, b: str) -> float:
+    la, lb = sorted((_luminance(a), _luminance(b)), reverse=True)
+    return (la + 0.05) / (lb + 0.05)
+
+
+def _mix(a: str, b: str, t: float) -> str:
+    return "#" + "".join(f"{round(int(a[i:i + 2], 16) * (1 - t) + int(b[i:i + 2], 16) * t):02x}"
+                         for i in (1, 3, 5))
+
+
+# Machado, Oliveira & Fernandes (2009), severity 1, on linear RGB
+CVD = {"deuteranopia": ((0.367322, 0.860646, -0.227968), (0.280085, 0.672501, 0.047413),
+                        (-0.011820, 0.042940, 0.968881)),
+       "protanopia": ((0.152286, 1.052583, -0.204868), (0.114503, 0.786281, 0.099216),
+                      (-0.003882, -0.048116, 1.051998))}
+
+
+def _seen(hex_colour: str, m) -> tuple:
+    def lin(c):
+        return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
+    rgb = [lin(int(hex_colour[i:i + 2], 16) / 255) for i in (1, 3, 5)]
+    return tuple(min(1.0, max(0.0, sum(m[r][k] * rgb[k] for k in range(3)))) for r in range(3))
+
+
+def test_the_graphics_keep_3_to_1_against_the_plate_and_the_force_map_survives_colour_blindness(
+        server, browser):
+    from conftest import open_trainer
+
+    for pg in open_trainer(browser, server.url):
+        pal = pg.evaluate("window.__palpsim.palette")
+    plate = pal.pop("plate")
+    low, high = pal["forceLow"], pal["forceHigh"]
+    shown = {**pal, **{f"force {t:.2f}": _mix(low, high, t) for t in (0.25, 0.5, 0.75)}}
+    low_contrast = {k: round(_contrast(v, plate), 2) for k, v in shown.items()
+                    if _contrast(v, plate) < 3.0}
+    assert low_contrast == {}
+    for name, m in CVD.items():  # the two ends stay apart for red-green colour blindness
+        a, b = _seen(low, m), _seen(high, m)
+        assert sum((x - y) ** 2 for x, y in zip(a, b)) ** 0.5 > 0.1, name

@@ -3,8 +3,6 @@ event (not from the drawing), the finger is coloured by its force, a 2-D top vie
 over when the 3-D view is slow, the page works at 390 px, a saved case is confirmed
 beside the case controls."""
 
-import colorsys
-
 import pytest
 from conftest import open_trainer, set_ui_lump
 
@@ -47,11 +45,14 @@ def _rgb(hex_colour):
     return tuple(int(hex_colour[i:i + 2], 16) for i in (1, 3, 5))
 
 
+FORCE_LOW, FORCE_HIGH = (0x0B, 0x3C, 0x8C), (0x8A, 0x3B, 0x00)
+
+
 def _expected_rgb(force_n):
-    """The page's colour law written again with colorsys: hue 0.52 (cyan) at 0 N to 0
-    (red) at 5 N and above, saturation 0.9, lightness 0.55."""
+    """The page's colour law written again: straight in sRGB from dark blue #0b3c8c at
+    0 N to dark orange #8a3b00 at 5 N and above."""
     t = min(1.0, force_n / 5.0)
-    return tuple(round(255 * c) for c in colorsys.hls_to_rgb(0.52 * (1 - t), 0.55, 0.9))
+    return tuple(round(lo + t * (hi - lo)) for lo, hi in zip(FORCE_LOW, FORCE_HIGH))
 
 
 def _colour_and_force(pg):
@@ -73,9 +74,8 @@ def test_the_finger_is_coloured_by_its_force(pg):
     pressed, f_pressed = _colour_and_force(pg)
     for colour, f in ((free, f_free), (pressed, f_pressed)):
         assert all(abs(a - b) <= 2 for a, b in zip(_rgb(colour), _expected_rgb(f))), (colour, f)
-    h_free = colorsys.rgb_to_hls(*(c / 255 for c in _rgb(free)))[0]
-    h_pressed = colorsys.rgb_to_hls(*(c / 255 for c in _rgb(pressed)))[0]
-    assert h_pressed < h_free - 0.05  # away from cyan, towards red
+    # away from the blue stop, towards the orange one
+    assert _rgb(pressed)[0] > _rgb(free)[0] + 10 and _rgb(pressed)[2] < _rgb(free)[2] - 10
     set_ui_lump(pg)
 
 

@@ -103,7 +103,21 @@ class StiffnessGuard:
         if not bad:
             return
         more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
-        raise ParameterError(f"case refused: {bad[0]} {self._reason()}{more}")
+        raise ParameterError(f"case refused: {self.plain(tissue)} Why: {bad[0]} "
+                             f"{self._reason()}{more}")
+
+    def plain(self, tissue) -> str:
+        """What to change, in plain words (the refusal's first sentence; its reason,
+        with the analysis behind it, follows after "Why:")."""
+        lim = _n_per_mm(self.limit_n_per_m)
+        if self.limit_n_per_m <= 0.0:
+            return ("this device cannot render any lump steadily with these settings; "
+                    "choose another rendering method or remove the lumps.")
+        names = [(lump.name if i < 0 else f"lump {lump.name!r}" if lump.name
+                  else f"lumps[{i}]") + f" {what}"
+                 for i, lump, _, what, k in tissue.stiffnesses() if k > self.limit_n_per_m]
+        which = names[0] if len(names) == 1 else f"{names[0]} and {len(names) - 1} more"
+        return f"too stiff for this device: lower {which} to at most {lim}."
 
     def to_dict(self) -> dict:
         """JSON-ready fields for the trainer's ``init`` message."""

@@ -99,7 +99,7 @@ const overlayGroup = new THREE.Group(); scene.add(overlayGroup);
 // the vertical-strip guide (the search pattern the exam scores): strips across the search
 // area, one pad radius apart (init.config.strip_guide_step_m), each overlapping the last
 const guideGroup = new THREE.Group(); scene.add(guideGroup);
-const guideMat = new THREE.LineDashedMaterial({ color: 0x80ffa0, dashSize: 1.5, gapSize: 1.5 });
+const guideMat = new THREE.LineDashedMaterial({ color: 0x006d2c, dashSize: 1.5, gapSize: 1.5 });
 S.guide = { strips: 0 };
 function guideStrips() {
   const c = S.init?.config;
@@ -120,19 +120,27 @@ function rebuildGuide() {
 }
 document.getElementById("strip-guide").addEventListener("change", rebuildGuide);
 const MARKER_DEFAULT_R_MM = 3.0;  // a marker placed without a size
-const markerMat = new THREE.MeshBasicMaterial({ color: 0x4080ff, side: THREE.DoubleSide });
-const truthMat = new THREE.MeshBasicMaterial({ color: 0xff4040, side: THREE.DoubleSide });
-const pairMat = new THREE.LineBasicMaterial({ color: 0xffffff });
+// the graphics drawn on the plate, each at >= 3:1 contrast against it (WCAG 1.4.11;
+// tests/ui/test_accessibility.py), and the force map: dark blue (0 N) to dark orange
+// (FORCE_COLOR_FULL_N), a blue-orange ramp that colour-blind eyes tell apart, beside
+// the force as a number in the readout
+const PALETTE = S.palette = {
+  plate: "#e8b8a0", trail: "#102a60", intent: "#00441b", marker: "#0033a0", truth: "#a00000",
+  pair: "#333333", guide: "#006d2c", arrow: "#7a2e00", forceLow: "#0b3c8c", forceHigh: "#8a3b00",
+};
+const markerMat = new THREE.MeshBasicMaterial({ color: PALETTE.marker, side: THREE.DoubleSide });
+const truthMat = new THREE.MeshBasicMaterial({ color: PALETTE.truth, side: THREE.DoubleSide });
+const pairMat = new THREE.LineBasicMaterial({ color: PALETTE.pair });
 const lumpMat = new THREE.MeshStandardMaterial({ color: 0xc04050, transparent: true, opacity: 0.55 });
 const softMat = new THREE.LineBasicMaterial({ color: 0x60c0ff });
 
 const finger = new THREE.Mesh(new THREE.SphereGeometry(2.0, 24, 16),
-  new THREE.MeshStandardMaterial({ color: 0x40d0ff, emissive: 0x103040 }));
+  new THREE.MeshBasicMaterial({ color: 0x0b3c8c }));
 finger.position.z = 2.0; scene.add(finger);
 const intentMark = new THREE.Mesh(new THREE.RingGeometry(1.6, 2.2, 32),
-  new THREE.MeshBasicMaterial({ color: 0xffff80, side: THREE.DoubleSide }));
+  new THREE.MeshBasicMaterial({ color: 0x00441b, side: THREE.DoubleSide }));
 intentMark.position.z = 0.1; scene.add(intentMark);
-const arrow = new THREE.ArrowHelper(new THREE.Vector3(1, 0, 0), new THREE.Vector3(), 1, 0xffa020, 2.5, 1.5);
+const arrow = new THREE.ArrowHelper(new THREE.Vector3(1, 0, 0), new THREE.Vector3(), 1, 0x7a2e00, 2.5, 1.5);
 arrow.position.z = 2.0; scene.add(arrow);
 
 const trailPos = new Float32Array(TRAIL_POINTS * 3);
@@ -143,7 +151,7 @@ trailGeo.setAttribute("color", new THREE.BufferAttribute(trailCol, 3));
 const trail = new THREE.Line(trailGeo, new THREE.LineBasicMaterial({ vertexColors: true }));
 scene.add(trail);
 let trailN = 0;
-const bg = new THREE.Color(0x15181c), fg = new THREE.Color(0x40d0ff);
+const bg = new THREE.Color(0xe8b8a0), fg = new THREE.Color(0x102a60);  // the trail fades into the plate
 
 function pushTrail(x, y) {
   trailPos.copyWithin(3, 0, (TRAIL_POINTS - 1) * 3);
@@ -208,9 +216,12 @@ function resize() {
 // the finger is coloured by the force it feels: cyan at 0 N to red at FORCE_COLOR_FULL_N
 const FORCE_COLOR_FULL_N = 5.0;
 const fingerColor = new THREE.Color();
-function forceColor(fm) {
+const rgbOf = (hex) => [1, 3, 5].map((i) => parseInt(hex.slice(i, i + 2), 16) / 255);
+const FORCE_LOW_RGB = rgbOf(PALETTE.forceLow), FORCE_HIGH_RGB = rgbOf(PALETTE.forceHigh);
+function forceColor(fm) {  // straight between the two stops in sRGB
   const t = Math.min(1, Math.max(0, fm / FORCE_COLOR_FULL_N));
-  return fingerColor.setHSL(0.52 * (1 - t), 0.9, 0.55, THREE.SRGBColorSpace);  // as CSS hsl()
+  const [r, g, b] = FORCE_LOW_RGB.map((lo, i) => lo + t * (FORCE_HIGH_RGB[i] - lo));
+  return fingerColor.setRGB(r, g, b, THREE.SRGBColorSpace);
 }
 
 // ---------------------------------------------------------------- 2-D top view
@@ -283,14 +294,14 @@ function draw2d(st) {
     }
   }
   if (trailN > 1) {
-    c.strokeStyle = "rgba(64, 208, 255, 0.6)"; c.lineWidth = 1.5; c.beginPath();
+    c.strokeStyle = PALETTE.trail; c.lineWidth = 1.5; c.beginPath();
     c.moveTo(X(trailPos[0]), Y(trailPos[1]));
     for (let i = 1; i < trailN; i++) c.lineTo(X(trailPos[3 * i]), Y(trailPos[3 * i + 1]));
     c.stroke();
   }
   const strips = guideStrips();
   if (strips.length) {
-    c.strokeStyle = "#80ffa0"; c.lineWidth = 1; c.setLineDash([4, 4]); c.beginPath();
+    c.strokeStyle = PALETTE.guide; c.lineWidth = 1; c.setLineDash([4, 4]); c.beginPath();
     for (const [x, y0, y1] of strips) { c.moveTo(X(x), Y(y0)); c.lineTo(X(x), Y(y1)); }
     c.stroke(); c.setLineDash([]);
   }
@@ -298,13 +309,13 @@ function draw2d(st) {
   if (!st || !st.position_m) return;
   const x = st.position_m[0] * MM, y = st.position_m[1] * MM;
   c.fillStyle = `#${fingerColor.getHexString()}`; c.beginPath(); c.arc(X(x), Y(y), FINGER_R_MM * m.k, 0, 2 * Math.PI); c.fill();
-  c.strokeStyle = "#ffff80"; c.lineWidth = 2; c.beginPath();  // the intent, over the finger
+  c.strokeStyle = PALETTE.intent; c.lineWidth = 2; c.beginPath();  // the intent, over the finger
   c.arc(X(st.intent_position_m[0] * MM), Y(st.intent_position_m[1] * MM), 2.6 * m.k, 0, 2 * Math.PI); c.stroke();
   const f = st.force_n || [0, 0], fm = Math.hypot(f[0] || 0, f[1] || 0);
   if (fm > 0.05) {
     const len = Math.max(3, fm * FORCE_ARROW_MM_PER_N), ux = f[0] / fm, uy = f[1] / fm;
     const ex = x + ux * len, ey = y + uy * len;
-    c.strokeStyle = "#ffa020"; c.lineWidth = 2; c.beginPath(); c.moveTo(X(x), Y(y)); c.lineTo(X(ex), Y(ey));
+    c.strokeStyle = PALETTE.arrow; c.lineWidth = 2; c.beginPath(); c.moveTo(X(x), Y(y)); c.lineTo(X(ex), Y(ey));
     c.lineTo(X(ex - 2.5 * ux + 1.2 * uy), Y(ey - 2.5 * uy - 1.2 * ux)); c.moveTo(X(ex), Y(ey));
     c.lineTo(X(ex - 2.5 * ux - 1.2 * uy), Y(ey - 2.5 * uy + 1.2 * ux)); c.stroke();
   }
@@ -515,12 +526,19 @@ function showError(msg) {
   S.errors.push(msg);
   const el = document.getElementById("errors");
   el.textContent = msg; el.dataset.count = S.errors.length;
-  document.getElementById("alert-text").textContent = msg; document.getElementById("alert").hidden = false;
+  // plain words first; the technical reason ("Why: ...") one click away
+  const [plainText, why] = msg.split(" Why: "), alertText = document.getElementById("alert-text");
+  alertText.textContent = plainText;
+  if (why) {
+    const d = document.createElement("details"), sm = document.createElement("summary");
+    sm.textContent = "why"; d.appendChild(sm); d.appendChild(document.createTextNode(why)); alertText.appendChild(d);
+  }
+  document.getElementById("alert").hidden = false;
   for (const old of document.querySelectorAll(".refusal")) old.remove();
   const c = S.lastControl;
   if (c && c.isConnected && !c.closest("#alert")) {
     const note = document.createElement("span"); note.className = "refusal"; note.setAttribute("role", "status");
-    note.textContent = msg; c.insertAdjacentElement("afterend", note);
+    note.textContent = plainText; c.insertAdjacentElement("afterend", note);
   }
 }
 function clearError() {
@@ -1056,11 +1074,11 @@ function rebuildOverlay() {
 function drawOverlay2d(c, X, Y, k) {
   const o = overlayItems();
   c.lineWidth = 2;
-  for (const [list, colour] of [[o.markers, "#4080ff"], [o.truth, "#ff4040"]]) {
+  for (const [list, colour] of [[o.markers, PALETTE.marker], [o.truth, PALETTE.truth]]) {
     c.strokeStyle = colour;
     for (const q of list) { c.beginPath(); c.arc(X(q.x), Y(q.y), q.r * k, 0, 2 * Math.PI); c.stroke(); }
   }
-  c.strokeStyle = "#ffffff"; c.beginPath();
+  c.strokeStyle = PALETTE.pair; c.beginPath();
   for (const [m, l] of o.pairs) { c.moveTo(X(m.x), Y(m.y)); c.lineTo(X(l.x), Y(l.y)); }
   c.stroke();
 }
