@@ -83,3 +83,19 @@ def test_an_old_database_is_migrated_and_a_newer_one_refused(tmp_path):
     con.close()
     with pytest.raises(ParameterError, match="newer"):
         History(db)
+
+
+def test_the_progress_plot_of_one_exam_has_whole_exam_ticks(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    from palpsim.exam.report import progress_figure
+
+    drawn = []
+    real = Figure.savefig
+    monkeypatch.setattr(Figure, "savefig", lambda self, *a, **k: (drawn.append(self),
+                                                                  real(self, *a, **k)))
+    progress_figure([{"trainee": "a", "scores": {"detected": 1, "n_lumps": 1,
+                                                 "coverage_fraction": 0.5}}],
+                    tmp_path / "p.png")
+    for ax in drawn[0].axes:
+        assert list(ax.get_xticks()) == [1] and ax.get_xlim() == (0.5, 1.5)

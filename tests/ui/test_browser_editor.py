@@ -190,3 +190,15 @@ def test_a_refusal_shows_at_the_top_and_beside_its_control_and_a_success_clears_
         assert pg.locator(".refusal").count() == 0
     finally:
         pg.close()
+
+
+def test_the_description_is_edited_with_the_draft_and_saved_with_it(pg, server):
+    init = pg.evaluate("window.__palpsim.init")
+    _use(pg, ui_lump_case(init))
+    pg.fill("#draft-description", "one firm lump, centre")
+    pg.fill("#case-name", "described-draft")
+    pg.click("#save-case")
+    pg.wait_for_function("document.getElementById('case-info').textContent.includes("
+                         "'saved described-draft')", timeout=5000)
+    assert load_tissue(server.cases_dir / "described-draft.toml").description == \
+        "one firm lump, centre"

@@ -423,3 +423,18 @@ def test_the_rendering_method_switches_for_every_viewer(server):
     assert back["method"] == "paper"
     assert back["stiffness_limit_n_per_m"] == r0["stiffness_limit_n_per_m"]
     assert st["running"] and not st["faulted"], st["fault"]
+
+
+def test_a_method_that_renders_no_lump_here_is_refused_with_what_to_do(server):
+    async def go():
+        async with websockets.connect(server.ws_url) as ws:
+            init = await _until(ws, "init")
+            await ws.send(json.dumps({"type": "set_rendering", "method": "passivity"}))
+            return init, await _until(ws, "error")
+
+    init, err = _run(go())
+    limits = init["rendering"]["limits_n_per_m"]
+    assert set(limits) == set(init["rendering"]["methods"])
+    assert limits["passivity"] == 0.0 and limits["paper"] > 0.0  # the preset at 5 ms
+    assert "renders no lump steadily" in err["message"] and "keep another" in err["message"]
+    assert init["rendering"]["method"] == "paper"

@@ -85,8 +85,14 @@ def progress_figure(exams: list[dict], path: Path) -> Path:
     a2.set_ylim(0, 105)
     from matplotlib.ticker import MaxNLocator
 
-    for a in (a1, a2):
-        a.xaxis.set_major_locator(MaxNLocator(integer=True))
+    most = max((sum(e["trainee"] == t for e in exams) for t in {e["trainee"] for e in exams}),
+               default=1)
+    for a in (a1, a2):  # whole exams, with room around the first and the last
+        if most <= 12:
+            a.set_xticks(range(1, most + 1))
+        else:
+            a.xaxis.set_major_locator(MaxNLocator(integer=True))
+        a.set_xlim(0.5, most + 0.5)
     a1.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

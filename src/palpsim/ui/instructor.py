@@ -29,7 +29,7 @@ def _mean(values: list) -> float | None:
 def _exam_row(e: dict) -> dict:
     s = e["scores"]
     return {"id": e["id"], "trainee": e["trainee"], "case": e["case_name"],
-            "difficulty": e["difficulty"] or "", "started": _utc(e["started_s"]),
+            "difficulty": e["difficulty"] or "saved case", "started": _utc(e["started_s"]),
             "duration": _num(s.get("duration_s")), "detected": s.get("detected", ""),
             "missed": s.get("missed", ""), "false_positives": s.get("false_positives", ""),
             "localisation_mm": _num(s.get("localisation_error_mm")),

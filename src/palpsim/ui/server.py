@@ -479,6 +479,9 @@ class TrainerApp:
         """The rendering method in use, the methods to choose from, and its guard."""
         s = self.session
         return {"method": s.config.rendering.method, "methods": list(RENDERING_METHODS),
+                # each method's stiffness limit here (computed before the loop ran): a
+                # method whose limit is 0 renders no lump steadily and is not offered
+                "limits_n_per_m": {m: s.guard_for(m).limit_n_per_m for m in RENDERING_METHODS},
                 "stiffness_limit_n_per_m": s.guard.limit_n_per_m,
                 "stiffness_guard": s.guard.to_dict(),
                 "switchable": callable(getattr(s.controller, "set_rendering", None))}
@@ -752,8 +755,13 @@ class TrainerApp:
         if mtype == "set_rendering":
             # the guard of the new method is a linear analysis (0.1-2 s): off the event loop;
             # the switch itself after the role check again (an exam may have started)
-            await asyncio.to_thread(s.guard_for, f["method"])
+            guard = await asyncio.to_thread(s.guard_for, f["method"])
             self._allowed(c, mtype)
+            if guard.limit_n_per_m <= 0.0:
+                raise ProtocolError(
+                    f"set_rendering: '{f['method']}' renders no lump steadily on this device "
+                    f"(its stiffness limit here is 0 N/mm); keep another method. Why: "
+                    f"{guard.plain(Tissue())} {guard.source}")
             s.set_rendering(f["method"])
             msg = self._rendering_message()
             for other in list(self.clients):

@@ -768,6 +768,11 @@ function showRendering(r) {
     sel.textContent = "";
     for (const name of r.methods) { const o = document.createElement("option"); o.value = o.textContent = name; sel.appendChild(o); }
   }
+  for (const o of sel.options) {  // a method that renders no lump here is not offered
+    const lim = r.limits_n_per_m?.[o.value];
+    o.disabled = lim !== undefined && lim <= 0 && o.value !== r.method;
+    o.textContent = o.disabled ? `${o.value} (renders no lump here)` : o.value;
+  }
   sel.value = r.method;
   sel.disabled = !r.switchable;
   showLimit(r);
@@ -836,7 +841,11 @@ function num(label, value, step, onChange, cls) {
   i.addEventListener("input", () => { const v = parseFloat(i.value); if (Number.isFinite(v)) { onChange(v); markDirty(); } });
   l.appendChild(i); return l;
 }
+// the draft's description, saved with it (the library shows it beside the case's name)
+const descEl = document.getElementById("draft-description");
+descEl.addEventListener("input", () => { if (S.draft) { S.draft.description = descEl.value; markDirty(); } });
 function renderEditor() {
+  if (document.activeElement !== descEl) descEl.value = S.draft?.description || "";
   const box = document.getElementById("lumps"); box.textContent = "";
   (S.draft?.lumps || []).forEach((l, k) => {
     const L = () => S.draft.lumps[k];
