@@ -72,6 +72,11 @@ def test_a_trainee_exam_in_the_page_scores_as_offline(trainee_page, server_exam)
     prof = pg.evaluate("[+document.querySelector('canvas.force-profile').dataset.points, "
                        "+document.querySelector('canvas.force-profile').dataset.max]")
     assert 10 < prof[0] <= 400 and prof[1] == pytest.approx(float(shown["max_force_n"]))
+    # one case on the plate: the truth rings, not the practice lumps beside them; the
+    # spent link offers no new start; closing the result shows the practice case again
+    assert not pg.evaluate("window.__palpsim.lumpsShown()")
+    assert pg.locator("#start-exam").is_hidden()
+    assert "exam finished" in pg.inner_text("#exam-assigned")
     name = pg.get_attribute("#exam-recording", "data-name")
     offline = offline_scores(server_exam.recordings_dir / name, truth)
     for key in ("detected", "missed", "false_positives", "coverage_fraction",
@@ -83,6 +88,9 @@ def test_a_trainee_exam_in_the_page_scores_as_offline(trainee_page, server_exam)
         assert float(shown["localisation_error_mm"]) == pytest.approx(
             offline["localisation_error_mm"])
     assert offline["n_markers"] == 1 and offline["duration_s"] > 1.0
+    pg.click("#close-result")
+    assert pg.evaluate("window.__palpsim.lumpsShown()")
+    assert pg.evaluate("window.__palpsim.overlay")["truth"] == 0
 
 
 def test_a_stalled_server_mid_exam_shows_no_updates_and_then_what_became_of_it(browser,

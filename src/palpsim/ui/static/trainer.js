@@ -202,7 +202,11 @@ function rebuildLumps() {
   }
 }
 const showLumps = document.getElementById("show-lumps");
-showLumps.addEventListener("change", () => { lumpGroup.visible = showLumps.checked; });
+// the practice case's lumps, unless hidden, or while an exam's result shows its truth
+// (one case on the plate at a time: the truth rings, not the practice lumps beside them)
+function updateLumpVisibility() { lumpGroup.visible = showLumps.checked && !(S.exam && S.exam.shownResult); }
+showLumps.addEventListener("change", updateLumpVisibility);
+S.lumpsShown = () => lumpGroup.visible;  // for tests
 
 function resize() {
   const w = canvas.clientWidth, h = canvas.clientHeight;
@@ -1041,7 +1045,7 @@ function showExam(e) {
   document.getElementById("exam-live").hidden = !mine;
   // a new exam (of any page), or one that ended without a result here: no old overlay
   if ((e.active && e.mine !== undefined) || e.abandoned) {
-    document.getElementById("exam-result").hidden = true; S.exam.shownResult = null;
+    document.getElementById("exam-result").hidden = true; S.exam.shownResult = null; updateLumpVisibility();
     if (!mine || e.mine) showMarkers([]);
   }
   const box = document.getElementById("exam-notice");
@@ -1159,11 +1163,21 @@ function coverageFigure(r, level, title) {
   }
   fig.appendChild(cap); fig.appendChild(cv); return fig;
 }
+function closeResult() {
+  S.exam.shownResult = null; rebuildOverlay(); updateLumpVisibility();
+  document.getElementById("exam-result").hidden = true;
+}
 function showResult(r) {
   keepExamKey(null); S.exam.mine = false;
-  S.exam.result = r; S.exam.shownResult = r; rebuildOverlay();
+  if (S.role === "trainee") {  // the link is spent: nothing left to start here
+    document.getElementById("exam-assigned").textContent = "exam finished: your instructor gives you the next one";
+    document.getElementById("start-exam").hidden = true;
+  }
+  S.exam.result = r; S.exam.shownResult = r; rebuildOverlay(); updateLumpVisibility();
   const s = r.scores, box = document.getElementById("exam-result"); box.hidden = false; box.textContent = "";
   const h = document.createElement("h3"); h.textContent = `Result: ${r.trainee}, ${r.case}`; box.appendChild(h);
+  const close = document.createElement("button"); close.id = "close-result"; close.textContent = "close the result (show the practice case)";
+  close.onclick = closeResult; box.appendChild(close);
   const rows = [["lumps found", `${s.detected} of ${s.n_lumps}`, "detected", s.detected], ["missed", `${s.missed}`, "missed", s.missed],
     ["false positives", `${s.false_positives}`, "false_positives", s.false_positives],
     ["localisation error", s.localisation_error_mm == null ? "-" : `${s.localisation_error_mm.toFixed(1)} mm`, "localisation_error_mm", s.localisation_error_mm],
