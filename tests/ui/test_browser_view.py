@@ -177,3 +177,22 @@ def test_the_vertical_strip_guide_spans_the_search_area(pg):
     assert n == int(2 * half / step + 1e-9) + 1 and n > 3  # from -half, one step apart
     pg.uncheck("#strip-guide")
     assert pg.evaluate("window.__palpsim.guide.strips") == 0
+
+
+def test_the_2d_plate_is_not_under_the_hud(server, browser):
+    """The whole search area of the 2-D top view lies below the HUD panel: a drag at its
+    top edge moves the finger there."""
+    for pg in open_trainer(browser, server.url, view="2d"):
+        pg.set_viewport_size({"width": 1280, "height": 800})
+        pg.wait_for_timeout(300)
+        lim_mm = 1e3 * pg.evaluate("window.__palpsim.init.config.finger_limit_m")
+        hud_bottom = pg.evaluate("document.getElementById('hud').getBoundingClientRect().bottom")
+        x, y = pg.evaluate(f"window.__palpsim.projectMm(0, {lim_mm})")
+        assert y > hud_bottom
+        x0, y0 = pg.evaluate(f"window.__palpsim.projectMm(0, {lim_mm - 3})")
+        pg.mouse.move(x0, y0)
+        pg.mouse.down()
+        pg.mouse.move(x0, y0 - 2)
+        pg.mouse.up()
+        pg.wait_for_function(f"window.__palpsim.lastState.intent_position_m[1] > "
+                             f"{(lim_mm - 4) / 1e3}", timeout=5000)

@@ -257,9 +257,14 @@ function watchSpeed() {  // once a second, with the measured fps
     setView("2d", `2-D top view: the 3-D view ran at ${S.fps.toFixed(0)} fps (below ${AUTO_2D_BELOW_FPS})`);
 }
 const PLATE_HALF_MM = 25;
-function map2d() {  // mm -> css px of the 2-D canvas, y up
-  const w = view2d.clientWidth, h = view2d.clientHeight, k = (0.92 * Math.min(w, h)) / (2 * PLATE_HALF_MM);
-  return { k, cx: w / 2, cy: h / 2, w, h };
+const hud = document.getElementById("hud");
+function map2d() {  // mm -> css px of the 2-D canvas, y up; the plate below the HUD panel
+  const w = view2d.clientWidth, h = view2d.clientHeight;
+  const vb = view2d.getBoundingClientRect(), hb = hud.getBoundingClientRect();
+  const overlaps = hb.bottom > vb.top && hb.top < vb.bottom && hb.right > vb.left && hb.left < vb.right;
+  const top = overlaps ? Math.min(h * 0.5, hb.bottom - vb.top + 6) : 0;  // (a phone: the HUD is above)
+  const k = (0.94 * Math.min(w, h - top)) / (2 * PLATE_HALF_MM);
+  return { k, cx: w / 2, cy: top + (h - top) / 2, w, h };
 }
 function draw2d(st) {
   const dpr = Math.min(1.5, window.devicePixelRatio || 1), m = map2d(), c = ctx2d;
