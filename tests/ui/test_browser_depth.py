@@ -92,7 +92,13 @@ def test_cut_view_shows_the_layers_and_the_deep_inclusion(page3):
     # the cut face shows the fat layer and the inclusion, hidden without the cut
     assert before_fat == 0 and after_fat > 200
     assert before_inc == 0 and after_inc > 50
+    # with its legend: the layers' colours and depths below the skin, the inclusion's depth
+    legend = pg.locator("#cut-legend")
+    assert legend.is_visible() and legend.get_attribute("data-layers") == "3"
+    assert legend.locator(".swatch").count() == 4 and "mm deep" in legend.inner_text()
+    assert legend.inner_text().strip().startswith("skin 0-2 mm")
     pg.uncheck("#cut-view")
+    assert legend.is_hidden()
     pg.check("#show-lumps")
 
 

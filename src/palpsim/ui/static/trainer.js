@@ -675,6 +675,30 @@ function rebuildBed() {
     }
   }
   if (cut) placeCaps(S.cut.y_mm);
+  cutLegend(bed, cut);
+}
+// the cut view's legend: each layer's colour and its depth below the skin (mm), and the
+// inclusions' depth, so the section reads as a diagram with a scale
+function cutLegend(bed, cut) {
+  const el = document.getElementById("cut-legend"); el.textContent = ""; el.hidden = !cut;
+  if (!cut) return;
+  const hex = (c) => `#${c.toString(16).padStart(6, "0")}`;
+  let depth = 0;
+  for (const l of bed.layers) {
+    const t = l.thickness_m * MM, sw = document.createElement("span");
+    sw.className = "swatch"; sw.style.background = hex(LAYER_COLORS[l.material] ?? 0xb0a090);
+    el.appendChild(sw);
+    el.appendChild(document.createTextNode(` ${l.name || l.material} ${depth.toFixed(0)}-${(depth + t).toFixed(0)} mm `));
+    depth += t;
+  }
+  const top = (bed.surface_z_m || 0) * MM;
+  for (const inc of bed.inclusions || []) {
+    const sw = document.createElement("span"); sw.className = "swatch";
+    sw.style.background = hex(INCLUSION_COLORS[inc.material] ?? 0xa03030); el.appendChild(sw);
+    const d = top - inc.center_m[2] * MM;
+    el.appendChild(document.createTextNode(` ${inc.name || inc.material} centre ${d.toFixed(0)} mm deep `));
+  }
+  el.dataset.layers = String(bed.layers.length);
 }
 showLumps.addEventListener("change", () => rebuildBed());
 function showDepth(st) {
@@ -1190,7 +1214,7 @@ function showResult(r) {
     ["coverage", `${(100 * s.coverage_fraction).toFixed(0)} %`, "coverage_fraction", s.coverage_fraction],
     ...Object.entries(s.coverage_by_level || {}).map(([lv, v]) =>
       [`coverage, ${lv} pressing`, `${(100 * v).toFixed(0)} %`, `coverage_${lv}`, v]),
-    ["vertical strips", s.strip_adherence.toFixed(2), "strip_adherence", s.strip_adherence],
+    ["vertical-strip pattern", `${(100 * s.strip_adherence).toFixed(0)} % (100 %: up-and-down strips side by side, each overlapping the last; 0 %: none)`, "strip_adherence", s.strip_adherence],
     ["time", `${s.duration_s.toFixed(1)} s`, "duration_s", s.duration_s],
     ["largest force", `${s.force.max_n.toFixed(2)} N`, "max_force_n", s.force.max_n],
     ["mean force in contact", `${s.force.mean_in_contact_n.toFixed(2)} N`, "mean_in_contact_n", s.force.mean_in_contact_n],
