@@ -159,7 +159,7 @@ def test_an_assigned_exam_from_private_authoring_to_history(server_exam):
                 await ann2.send(json.dumps({"type": "finish_exam"}))
                 result = await _until(ann2, "exam_result", timeout=20)
             async with websockets.connect(server_exam.ws_url + f"?exam={a['key']}") as late:
-                spent = await _until(late, "error")
+                spent = await _until(late, "exam_link_refused")
             # the same case again for Ann, who has seen its truth: a retake
             await ins.send(json.dumps({"type": "assign_exam", "trainee": "Ann",
                                        "case": "two-lumps"}))
@@ -188,8 +188,12 @@ def test_an_assigned_exam_from_private_authoring_to_history(server_exam):
     assert "only its page" in finger_i["message"]
     assert resumed["my_exam"]["running"] and len(resumed["my_exam"]["markers"]) == 1
     assert resumed["case_hidden"] and not _holds_authored(resumed)
-    # the plain trainee page never received the authored case, the truth or a key
+    # the plain trainee page never received the authored case, the truth or a key, and
+    # during the exam not the finger either (its path and forces map the lumps)
     assert not any(_holds_authored(m) for m in seen)
+    during = [m for m in seen if m["type"] == "state" and m["exam"].get("active")]
+    assert during and all("position_m" not in m and "force_n" not in m and m["withheld"]
+                          for m in during)
     assert not any(m["type"] in ("exam_result", "draft", "assigned") for m in seen)
     assert not any("key" in m for m in seen if m["type"] == "exam")
     # markers where the trainee aimed: at the centres, whatever the lumps did to the finger
@@ -324,6 +328,50 @@ def test_a_slow_case_change_sent_before_an_exam_never_lands_in_it(server_exam):
     assert started["active"]
     assert "exam is running" in refused["message"]
     assert [lp["shape"] for lp in result["truth"]["lumps"]] == ["sphere", "sphere"]
+
+
+def test_an_assigned_exam_that_cannot_start_leaves_its_link_and_the_case(server_exam):
+    """A start refused half-way (a recording runs) keeps nothing: the case in use, no
+    history row, and the link still starts the exam once the recording stops."""
+    ins_url = server_exam.ws_url + f"?instructor={INSTRUCTOR_KEY}"
+
+    async def go():
+        async with websockets.connect(ins_url) as ins:
+            init_i = await _until(ins, "init")
+            await ins.send(json.dumps({"type": "save_case", "name": "two-lumps",
+                                       "overwrite": True, "case": two_lumps(init_i)}))
+            await _until(ins, "cases")
+            await ins.send(json.dumps({"type": "assign_exam", "trainee": "Una",
+                                       "case": "two-lumps"}))
+            a = await _until(ins, "assigned")
+            await ins.send(json.dumps({"type": "record", "on": True}))
+            await _until(ins, "recording")
+            async with websockets.connect(server_exam.ws_url + f"?exam={a['key']}") as tr:
+                await _until(tr, "init")
+                await tr.send(json.dumps({"type": "start_exam"}))
+                got = {}
+                while len(got) < 2:  # the case is sent back, then the refusal
+                    m = json.loads(await asyncio.wait_for(tr.recv(), 10))
+                    if m["type"] in ("case", "error"):
+                        got[m["type"]] = m
+                refused, case_after = got["error"], got["case"]
+                await asyncio.sleep(0.2)
+                still = (await _until(ins, "state"))["recording"]  # the instructor's own
+                await ins.send(json.dumps({"type": "record", "on": False}))
+                stopped = await _until(ins, "recording")
+                await tr.send(json.dumps({"type": "start_exam"}))
+                started = await _until(tr, "exam", timeout=10)
+                await tr.send(json.dumps({"type": "finish_exam"}))
+                await _until(tr, "exam_result", timeout=20)
+        return init_i, refused, case_after, started, still, stopped
+
+    init_i, refused, case_after, started, still, stopped = _run(go())
+    assert "a recording is running" in refused["message"]
+    assert still is not None and stopped["name"] == still  # the refused start left it alone
+    assert case_after["case"] == init_i["case"] and not _holds_authored(case_after)
+    assert started["active"] and started["trainee"] == "Una"
+    una = [e for e in History(server_exam.history).exams() if e["trainee"] == "Una"]
+    assert len(una) == 1 and una[0]["outcome"] == "finished"
 
 
 def test_a_hundred_rename_races_lose_no_case(server_exam):

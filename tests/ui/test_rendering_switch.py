@@ -42,8 +42,9 @@ def test_switching_the_method_moves_the_guard_and_the_controller():
     with pytest.raises(ParameterError) as exc:
         s.set_rendering("paper")
     msg = str(exc.value)
-    assert msg.startswith("rendering 'paper' refused for the case in use: lump 'a' Kn = "
-                          "4 N/mm exceeds")
+    assert msg.startswith("rendering 'paper' refused for the case in use: too stiff for this "
+                          f"device: lower lump 'a' Kn to at most {_n_per_mm(paper)}.")
+    assert "Why: lump 'a' Kn = 4 N/mm exceeds" in msg
     assert _n_per_mm(paper) in msg
     assert s.config.rendering.method == "damped" and s.guard is g
     assert s.controller.config.rendering.method == "damped"

@@ -124,7 +124,11 @@ def cmd_history(args) -> int:
 
         raise ParameterError(f"--db: no history database at {p}")
     h = History(p)
-    exams = h.exams(args.trainee)
+    everything = h.exams(args.trainee)
+    for e in everything:
+        if not e["scores"]:  # abandoned: no scores
+            print(f"{e['trainee']}: exam {e['id']} ({e['case_name']}): {e['outcome']}")
+    exams = [e for e in everything if e["scores"]]  # the scored ones, as /instructor
     for e in exams:
         s = e["scores"]
         print(f"{e['trainee']}: exam {e['id']} ({e['case_name']}): {s.get('detected')} of "

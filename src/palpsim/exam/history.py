@@ -77,6 +77,8 @@ MIGRATIONS: tuple[str, ...] = (
     ALTER TABLE exams ADD COLUMN outcome TEXT;
     ALTER TABLE exams ADD COLUMN revealed_s REAL;
     ALTER TABLE exams ADD COLUMN retake_after_reveal INTEGER NOT NULL DEFAULT 0;
+    UPDATE exams SET revealed_s = finished_s, outcome = 'finished'
+        WHERE scores_json IS NOT NULL AND finished_s IS NOT NULL;
     """,
 )
 SCHEMA_VERSION = len(MIGRATIONS)
@@ -174,9 +176,12 @@ class History:
                 (tid, case_name, case_toml, time.time() if started_s is None else started_s,
                  difficulty, seed, int(seen)))
             eid = int(cur.lastrowid)
-            if assignment is not None:
-                con.execute("UPDATE assignments SET exam_id = ? WHERE key = ?",
-                            (eid, assignment))
+            if assignment is not None:  # once: a used assignment starts nothing
+                used = con.execute("UPDATE assignments SET exam_id = ? WHERE key = ? AND "
+                                   "exam_id IS NULL", (eid, assignment)).rowcount
+                if used != 1:
+                    con.execute("ROLLBACK")
+                    raise ParameterError("start_exam: this exam link was used already")
             con.execute("COMMIT")
             return eid
 
@@ -271,9 +276,11 @@ class History:
         return d
 
     def delete_exam(self, exam_id: int) -> None:
-        """Remove an exam that never started (a failed start) and its markers."""
+        """Remove an exam that never started (a failed start) and its markers; its
+        assignment may be started again."""
         with self._db() as con:
             con.execute("BEGIN")
+            con.execute("UPDATE assignments SET exam_id = NULL WHERE exam_id = ?", (exam_id,))
             con.execute("DELETE FROM markers WHERE exam_id = ?", (exam_id,))
             con.execute("DELETE FROM exams WHERE id = ?", (exam_id,))
             con.execute("COMMIT")

@@ -142,6 +142,7 @@ class ExamDesk:
         self.download_keys: dict[str, str] = {}  # exam file -> its trainee's download key
         self.starting: str | None = None  # the starting exam's key, set by the server
         # before the start's worker thread runs
+        self.ending = False  # a finish or an abandon runs (set before its worker thread)
         self._clock = clock
 
     @property
@@ -205,9 +206,12 @@ class ExamDesk:
         :class:`palpsim.ui.protocol.StartExam`). On any failure nothing is left behind:
         the previous case is back and the history has no row."""
         s = self.session
-        previous, eid = s.tissue, None
+        previous, eid, recording = s.tissue, None, False
         trainee = assignment["trainee"] if assignment is not None else f["trainee"]
         try:
+            if not s.running or s.fault is not None or s.supervisor.faulted:
+                raise ParameterError("start_exam: the loop is stopped or faulted; restart the "
+                                     "loop first")
             if s.recording_path is not None:
                 raise ParameterError("start_exam: a recording is running; stop it first (the "
                                      "exam records the loop itself)")
@@ -219,16 +223,21 @@ class ExamDesk:
                                           assignment=assignment["key"] if assignment else None)
             rec = self.recordings_dir / f"exam-{eid}.h5"
             s.start_recording(rec, {"exam_id": eid, "trainee": trainee, "exam_case": name})
+            recording = True
             self.exam = Exam(eid, key, trainee, name, diff, tissue, previous, rec,
                              self._clock())
             return self.exam.status(self._clock())
         except BaseException:
-            if eid is not None:
-                self.history.delete_exam(eid)
-            if s.recording_path is not None and self.exam is None:
-                s.stop_recording()
-            if s.tissue is not previous:
-                s.set_tissue(previous, holder=key)
+            try:  # the case first: nothing of it may stay on the device
+                if s.tissue is not previous:
+                    s.set_tissue(previous, holder=key)
+            finally:
+                try:  # the exam's own recording only (another's made the start fail)
+                    if recording and self.exam is None:
+                        s.stop_recording()
+                finally:
+                    if eid is not None:
+                        self.history.delete_exam(eid)
             raise
         finally:
             self.starting = None
@@ -248,8 +257,10 @@ class ExamDesk:
                 return
             time.sleep(0.02)
 
-    def _mine(self, key: str | None, what: str) -> Exam:
-        if self.exam is None:
+    def _mine(self, key: str | None, what: str, ending: bool = False) -> Exam:
+        """The running exam if ``key`` is its own; while it ends (:attr:`ending`) only
+        for the finish that ends it (``ending``)."""
+        if self.exam is None or (self.ending and not ending):
             raise ParameterError(f"{what}: no exam is running")
         if key is None or not hmac.compare_digest(self.exam.key.encode(), key.encode()):
             raise ParameterError(f"{what}: the exam belongs to another page")
@@ -286,7 +297,7 @@ class ExamDesk:
         """End the exam: close its recording (with the markers and the search area in the
         file), score it, keep it; the result with the truth (the history notes that its
         trainee has seen it). The device returns to its previous case whatever happens."""
-        e = self._mine(key, "finish_exam")
+        e = self._mine(key, "finish_exam", ending=True)
         markers = [m.to_dict() for m in e.markers]
         area = self.area()
         try:
@@ -301,10 +312,11 @@ class ExamDesk:
             profile = force_profile(rec.time_s, rec["reference_force_n"])
             self.history.finish_exam(e.id, markers, scores, str(e.recording))
             self.history.mark_revealed(e.id)
+        except BaseException as exc:  # kept as abandoned, not as a silent unfinished row
+            self.history.abandon_exam(e.id, f"its scoring failed ({type(exc).__name__})")
+            raise
         finally:
-            self.exam = None
-            self.session.set_tissue(e.previous, holder=e.key)
-            self.session.release(e.key)
+            self._close(e)
         key = self.download_keys[e.recording.name] = secrets.token_urlsafe(12)
         return {"id": e.id, "trainee": e.trainee, "case": e.case_name,
                 "difficulty": e.difficulty, "scores": scores, "markers": markers,
@@ -318,12 +330,20 @@ class ExamDesk:
         e = self.exam
         if e is None:
             return None
-        self.exam = None
         try:
             self.session.stop_recording()
             self.history.abandon_exam(e.id, cause)
         finally:
-            self.session.set_tissue(e.previous, holder=e.key)
-            self.session.release(e.key)
+            self._close(e)
         return {"type": "exam", "active": False, "abandoned": True, "id": e.id,
                 "trainee": e.trainee, "cause": cause}
+
+    def _close(self, e: Exam) -> None:
+        """The practice case back on the device first, then the exam stops counting (no
+        page sees the exam's case unhidden in between), then the device is free."""
+        try:
+            self.session.set_tissue(e.previous, holder=e.key)
+        finally:
+            self.exam = None
+            self.ending = False
+            self.session.release(e.key)

@@ -353,8 +353,26 @@ class TrainerApp:
         return FileResponse(p, filename=name)
 
     # -- state push -----------------------------------------------------------------
-    def _state_message(self, snap: dict, now: float, trainee: bool = False) -> dict:
-        """The state every page gets; a trainee's (``trainee``) without the recording."""
+    def _state_view(self, c: _Client) -> str:
+        """Which state ``c`` gets: "full"; "trainee" (no recording); "onlooker" (also no
+        finger, forces or pressing during another page's exam: they map its lumps)."""
+        if c.role == "instructor":
+            return "full"
+        if self.desk.active and c.exam_key != self.desk.owner():
+            return "onlooker"
+        return "trainee" if c.role == "trainee" else "full"
+
+    def _state_message(self, snap: dict, now: float, view: str = "full") -> dict:
+        """The state a page of ``view`` (:meth:`_state_view`) gets."""
+        trainee = view != "full"
+        if view == "onlooker":
+            return {"type": "state", "time_s": snap["time_s"], "tick": int(snap["tick"]),
+                    "withheld": "another page's exam is running: its finger is not shown",
+                    "faulted": bool(snap["faulted"]) or not self.session.running,
+                    "fault": self.session.fault, "running": self.session.running,
+                    "loop_rate_hz": round(self.loop_rate_hz, 1), "recording": None,
+                    "exam": self._exam_status(), "clients": len(self.clients),
+                    "server_time_s": now}
         s = self.session
         n = s.n_axes  # x, y (and z with 3 axes)
         depth = {k: snap[k] for k in ("press_depth_m", "indentation_m", "pressure_level")
@@ -409,7 +427,7 @@ class TrainerApp:
                 continue
             texts = {}
             for c in list(self.clients):
-                t = c.role == "trainee"
+                t = self._state_view(c)
                 if t not in texts:
                     texts[t] = json.dumps(self._state_message(snap, now, t), allow_nan=False)
                 c.post_state(texts[t])
@@ -590,27 +608,15 @@ class TrainerApp:
         sender = asyncio.create_task(self._sender(c))
         c.post({"type": "hello", "client": c.id})
         c.post(self._init_message(c))
-        if notice:
-            c.post({"type": "error", "message": notice})
+        if notice:  # the page forgets the link: it starts nothing
+            c.post({"type": "exam_link_refused", "message": notice})
         try:
             while True:
                 msg = await ws.receive()
                 if msg["type"] == "websocket.disconnect":
                     break
                 text = msg.get("text")
-                # the global budget binds only clients spending more than half their own
-                # burst: a quiet client stays served while others flood
-                own = c.limiter.allow()
-                if not (own and (c.limiter.tokens >= c.limiter.burst / 2
-                                 or self._global_limiter.allow())):
-                    now = time.monotonic()
-                    if now - c.last_rate_error >= 0.5:  # do not answer a flood with a flood
-                        c.last_rate_error = now
-                        which = (f"this connection's limit, {c.limiter.rate_per_s:g}/s" if not own
-                                 else f"the server's limit over all connections, "
-                                      f"{self._global_limiter.rate_per_s:g}/s")
-                        c.post({"type": "error", "message": f"rate limit: too many messages "
-                                f"({which}); dropped {c.limiter.dropped} so far"})
+                if self._over_rate(c):
                     continue
                 if text is None:
                     c.post({"type": "error", "message": "expected a text frame with a JSON "
@@ -629,6 +635,23 @@ class TrainerApp:
             sender.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await sender
+
+    def _over_rate(self, c: _Client) -> bool:
+        """Whether ``c``'s message is dropped by the rate limits (told at most twice a
+        second). The global budget binds only clients spending more than half their own
+        burst: a quiet client stays served while others flood."""
+        own = c.limiter.allow()
+        if own and (c.limiter.tokens >= c.limiter.burst / 2 or self._global_limiter.allow()):
+            return False
+        now = time.monotonic()
+        if now - c.last_rate_error >= 0.5:  # do not answer a flood with a flood
+            c.last_rate_error = now
+            which = (f"this connection's limit, {c.limiter.rate_per_s:g}/s" if not own
+                     else f"the server's limit over all connections, "
+                          f"{self._global_limiter.rate_per_s:g}/s")
+            c.post({"type": "error", "message": f"rate limit: too many messages "
+                    f"({which}); dropped {c.limiter.dropped} so far"})
+        return True
 
     async def _bind_exam_key(self, c: _Client, key: str | None) -> str | None:
         """Give the page opened with ``?exam=KEY`` its exam: the running one (it resumes,
@@ -664,11 +687,21 @@ class TrainerApp:
 
     async def _abandon(self, cause: str) -> None:
         """End the running exam unscored (the history keeps it as abandoned: cause) and
-        tell every page why."""
-        msg = await asyncio.to_thread(self.desk.abandon, cause)
+        tell every page why; its pages hold no key any more."""
+        d = self.desk
+        if d.exam is None or d.ending:  # none, or a finish or abandon already ends it
+            return
+        d.ending, key = True, d.exam.key
+        msg = await asyncio.to_thread(d.abandon, cause)
+        self._end_pages(key)
         if msg is not None:
             self._post_all(msg)
             self._broadcast_case(None)
+
+    def _end_pages(self, key: str) -> None:
+        for o in list(self.clients):
+            if o.exam_key == key:
+                o.exam_key = o.assignment = None
 
     async def _handle(self, c: _Client, text: str) -> None:
         mtype = None
@@ -780,6 +813,9 @@ class TrainerApp:
                                     "reset")
             if now - self._last_reset_s < RESET_MIN_INTERVAL_S:
                 raise ProtocolError(f"reset: at most one every {RESET_MIN_INTERVAL_S:g} s")
+            if self.desk.starting is not None or self.desk.ending:
+                raise ProtocolError("reset: an exam is starting or ending; try again in a "
+                                    "moment")
             self._last_reset_s = now
             if self.desk.exam is not None:  # the loop stopped under it: the exam ends here
                 why = s.fault or ("the safety supervisor stopped the loop"
@@ -813,12 +849,22 @@ class TrainerApp:
         if mtype == "remove_marker":
             return {"type": "markers", "markers": d.remove(c.exam_key, f["index"])}
         key = c.exam_key
-        result = await asyncio.to_thread(d.finish, key)  # finish_exam
+        exam = d._mine(key, "finish_exam")  # refused here, before any state changes
+        d.ending = True  # markers, a second finish, an abandon: refused from here on
+        try:
+            result = await asyncio.to_thread(d.finish, key)  # finish_exam
+        except BaseException:
+            self._end_pages(key)
+            self._post_all({"type": "exam", "active": False, "abandoned": True,
+                            "id": exam.id, "trainee": exam.trainee,
+                            "cause": "its scoring failed"})
+            self._broadcast_case(None)
+            raise
         msg = {"type": "exam_result", **_finite_tree(result)}
         for o in list(self.clients):  # the truth: the exam's pages only, once
             if o.exam_key == key:
                 o.post(msg)
-                o.exam_key = o.assignment = None
+        self._end_pages(key)
         self._post_all({"type": "exam", "active": False, "id": result["id"]})
         self._broadcast_case(None)  # the case the device had before the exam
         return None
@@ -853,7 +899,9 @@ class TrainerApp:
             raise
         finally:
             self._broadcast_case(None)
-        c.assignment = None
+        for o in list(self.clients):  # the assignment is used: no page starts it again
+            if o.exam_key == key:
+                o.assignment = None
         for o in list(self.clients):  # the key to its own pages only (a reload resumes)
             o.post({"type": "exam", **status,
                     **({"key": key, "mine": True} if o.exam_key == key else {})})

@@ -50,6 +50,7 @@ function onMessage(m) {
     case "state": S.lastState = m; S.lastStateAt = performance.now(); S.statesReceived++; onState(m); break;
     case "init": S.init = m; S.role = m.role; document.body.dataset.role = m.role; setupAxes(m.config.n_axes); setCase(m.case, false, m.case_hidden); fillCaseList(m.cases, m.case_descriptions); showRendering(m.rendering); showNotices(m.notices); showDevice(m.device); showRole(m); showExam(m.exam); showInstructorLink(m.role); rebuildGuide(); break;
     case "assigned": clearError(); showAssigned(m); break;
+    case "exam_link_refused": keepExamKey(null); showError(m.message); break;
     case "draft": clearError(); onDraft(m); break;
     case "exam": if (m.mine) clearError(); showExam(m); break;
     case "markers": clearError(); showMarkers(m.markers); break;
@@ -217,7 +218,7 @@ function resize() {
 }
 
 // ---------------------------------------------------------------- force by colour
-// the finger is coloured by the force it feels: cyan at 0 N to red at FORCE_COLOR_FULL_N
+// the finger is coloured by the force it feels: dark blue at 0 N to dark orange at FORCE_COLOR_FULL_N (PALETTE)
 const FORCE_COLOR_FULL_N = 5.0;
 const fingerColor = new THREE.Color();
 const rgbOf = (hex) => [1, 3, 5].map((i) => parseInt(hex.slice(i, i + 2), 16) / 255);
@@ -492,12 +493,16 @@ function onState(st) {
     S.examPaused = st.exam.paused || null;
     document.getElementById("exam-notice").textContent = S.examPaused ? `exam paused: ${S.examPaused}; restarting the loop ends it as abandoned` : "";
   }
-  if (st.time_s !== lastTrailT && st.position_m) { pushTrail(st.position_m[0] * MM, st.position_m[1] * MM); lastTrailT = st.time_s; }
-  plotPush(st);
-  const f = st.force_n || [0, 0];
-  document.getElementById("readout").textContent =
-    `finger ${(st.position_m[0] * MM).toFixed(1)}, ${(st.position_m[1] * MM).toFixed(1)} mm  |F| ${Math.hypot(f[0] || 0, f[1] || 0).toFixed(2)} N`;
-  if (S.nAxes === 3) showDepth(st);
+  if (st.withheld) {  // another page's exam: its finger is not shown here
+    document.getElementById("readout").textContent = st.withheld;
+  } else {
+    if (st.time_s !== lastTrailT && st.position_m) { pushTrail(st.position_m[0] * MM, st.position_m[1] * MM); lastTrailT = st.time_s; }
+    plotPush(st);
+    const f = st.force_n || [0, 0];
+    document.getElementById("readout").textContent =
+      `finger ${(st.position_m[0] * MM).toFixed(1)}, ${(st.position_m[1] * MM).toFixed(1)} mm  |F| ${Math.hypot(f[0] || 0, f[1] || 0).toFixed(2)} N`;
+    if (S.nAxes === 3) showDepth(st);
+  }
   const banner = document.getElementById("banner");
   banner.hidden = !st.faulted;  // the fault banner carries its own restart button
   if (st.faulted) document.getElementById("banner-text").textContent = `loop stopped in the safe state: ${st.fault || "fault"}`;
@@ -1080,7 +1085,13 @@ function showExam(e) {
   const box = document.getElementById("exam-notice");
   if (e.abandoned) {
     box.textContent = `exam of ${e.trainee} abandoned: ${e.cause}`;
-    if (S.exam.mine || examKey()) { keepExamKey(null); }
+    if (S.exam.mine) {  // this page's exam: its link is spent
+      keepExamKey(null);
+      if (S.role === "trainee") {
+        document.getElementById("exam-assigned").textContent = "exam abandoned: your instructor gives you the next one";
+        document.getElementById("start-exam").hidden = true;
+      }
+    }
     S.exam.mine = false; document.getElementById("exam-live").hidden = true;
   } else if (e.active && e.paused) box.textContent = `exam paused: ${e.paused}`;
   else if (e.active && !mine) box.textContent = `exam of ${e.trainee} running: the case is fixed until it ends`;
