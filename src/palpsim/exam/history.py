@@ -54,7 +54,7 @@ MIGRATIONS: tuple[str, ...] = (
     """
     ALTER TABLE exams ADD COLUMN difficulty TEXT;
     """,
-    # 3: the database's own values (the secret generated exam cases are drawn with)
+    # 3: the database's own values (the secret generated exam cases were once drawn with)
     """
     CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
     """,
@@ -284,17 +284,6 @@ class History:
             con.execute("DELETE FROM markers WHERE exam_id = ?", (exam_id,))
             con.execute("DELETE FROM exams WHERE id = ?", (exam_id,))
             con.execute("COMMIT")
-
-    def secret(self) -> str:
-        """This database's secret (made on first use): generated exam cases are drawn
-        from it, so a case number alone does not tell the case."""
-        import secrets
-
-        with self._db() as con:
-            con.execute("INSERT OR IGNORE INTO meta(key, value) VALUES ('case_secret', ?)",
-                        (secrets.token_hex(16),))
-            return con.execute("SELECT value FROM meta WHERE key = 'case_secret'"
-                               ).fetchone()[0]
 
     def trainees(self) -> list[str]:
         with self._db() as con:

@@ -20,7 +20,6 @@ an offline check of it agree by construction.
 
 from __future__ import annotations
 
-import hashlib
 import hmac
 import json
 import math
@@ -63,14 +62,6 @@ class Exam:
         """What every page may know of the exam (no truth, nothing to rebuild it from)."""
         return {"active": True, "id": self.id, "trainee": self.trainee,
                 "elapsed_s": now_s - self.started_s, "n_markers": len(self.markers)}
-
-
-def case_seed(secret: str, difficulty: str, number: int) -> int:
-    """The generator seed of case ``number`` of ``difficulty`` under ``secret`` (the
-    practice cases ``palpsim exam`` draws by number; an exam's seed is
-    :func:`new_exam_seed`)."""
-    mac = hmac.new(secret.encode(), f"{difficulty}:{int(number)}".encode(), hashlib.sha256)
-    return int.from_bytes(mac.digest()[:4], "big") & 0x7FFFFFFF
 
 
 def new_exam_seed() -> int:
