@@ -55,11 +55,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _serve(tmp: Path, axes: int = 2) -> tuple[subprocess.Popen, str]:
+def _serve(tmp: Path, axes: int = 2, extra: tuple[str, ...] = ()) -> tuple[subprocess.Popen, str]:
+    """``palpsim serve`` on a free port in folder ``tmp``, once it listens: (process, URL)
+    (also scripts/trainer_screenshots.py's)."""
     port = _free_port()
     proc = subprocess.Popen([sys.executable, "-m", "palpsim.cli", "serve", "--port", str(port),
                              "--cases-dir", str(tmp / "cases"), "--record-dir", str(tmp / "rec"),
-                             "--axes", str(axes)],
+                             "--axes", str(axes), *extra],
                             stdout=open(tmp / "serve.log", "w"), stderr=subprocess.STDOUT)
     t_end = time.monotonic() + 120
     while time.monotonic() < t_end:

@@ -18,43 +18,16 @@ Every picture is of the running code: re-run it after a change to the page.
 from __future__ import annotations
 
 import re
-import socket
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync", "--no-first-run",
-        "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+from trainer_page import ARGS, CHROMIUM, _serve  # noqa: E402  (bench/ is scripts)
+
 KEY = "docs-screenshots"
-OUT = Path(__file__).resolve().parents[1] / "docs" / "img"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _serve(tmp: Path) -> tuple[subprocess.Popen, str]:
-    port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "palpsim.cli", "serve", "--port", str(port),
-                             "--cases-dir", str(tmp / "cases"), "--record-dir", str(tmp / "rec"),
-                             "--instructor-key", KEY],
-                            stdout=open(tmp / "serve.log", "w"), stderr=subprocess.STDOUT)
-    t_end = time.monotonic() + 120
-    while time.monotonic() < t_end:
-        if proc.poll() is not None:
-            raise SystemExit(f"palpsim serve exited: {(tmp / 'serve.log').read_text()}")
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return proc, f"http://127.0.0.1:{port}/"
-        time.sleep(0.1)
-    proc.terminate()
-    raise SystemExit("palpsim serve did not start within 120 s")
+OUT = ROOT / "docs" / "img"
 
 
 def _page(browser, url: str):
@@ -70,7 +43,7 @@ def main() -> None:
 
     OUT.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as d:
-        proc, url = _serve(Path(d))
+        proc, url = _serve(Path(d), extra=("--instructor-key", KEY))
         try:
             with sync_playwright() as pw:
                 b = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)

@@ -111,6 +111,17 @@ async def assign(server, trainee: str, **case) -> str:
         return (await _until(ins, "assigned"))["key"]
 
 
+async def _save_two_lumps_and_assign(ins, init_i, trainee: str) -> dict:
+    """On the instructor's connection ``ins``: save :func:`two_lumps` as "two-lumps" and
+    assign it to ``trainee``; the ``assigned`` reply."""
+    await ins.send(json.dumps({"type": "save_case", "name": "two-lumps",
+                               "overwrite": True, "case": two_lumps(init_i)}))
+    await _until(ins, "cases")
+    await ins.send(json.dumps({"type": "assign_exam", "trainee": trainee,
+                               "case": "two-lumps"}))
+    return await _until(ins, "assigned")
+
+
 async def _aim_and_mark(ws, centres, radius_m=None):
     """Send the finger to each centre (the lump pushes the platform aside) and mark it."""
     for x, y in centres:
@@ -307,12 +318,7 @@ def test_a_slow_case_change_sent_before_an_exam_never_lands_in_it(server_exam):
     async def go():
         async with websockets.connect(ins_url) as ins:
             init_i = await _until(ins, "init")
-            await ins.send(json.dumps({"type": "save_case", "name": "two-lumps",
-                                       "overwrite": True, "case": two_lumps(init_i)}))
-            await _until(ins, "cases")
-            await ins.send(json.dumps({"type": "assign_exam", "trainee": "Sam",
-                                       "case": "two-lumps"}))
-            a = await _until(ins, "assigned")
+            a = await _save_two_lumps_and_assign(ins, init_i, "Sam")
             async with websockets.connect(server_exam.ws_url + f"?exam={a['key']}") as tr:
                 await _until(tr, "init")
                 await ins.send(json.dumps({"type": "set_case", "case": mesh}))
@@ -338,12 +344,7 @@ def test_an_assigned_exam_that_cannot_start_leaves_its_link_and_the_case(server_
     async def go():
         async with websockets.connect(ins_url) as ins:
             init_i = await _until(ins, "init")
-            await ins.send(json.dumps({"type": "save_case", "name": "two-lumps",
-                                       "overwrite": True, "case": two_lumps(init_i)}))
-            await _until(ins, "cases")
-            await ins.send(json.dumps({"type": "assign_exam", "trainee": "Una",
-                                       "case": "two-lumps"}))
-            a = await _until(ins, "assigned")
+            a = await _save_two_lumps_and_assign(ins, init_i, "Una")
             await ins.send(json.dumps({"type": "record", "on": True}))
             await _until(ins, "recording")
             async with websockets.connect(server_exam.ws_url + f"?exam={a['key']}") as tr:

@@ -362,34 +362,34 @@ class TrainerApp:
             return "onlooker"
         return "trainee" if c.role == "trainee" else "full"
 
+    FINGER_FIELDS = ("position_m", "intent_position_m", "press_force_n", "press_depth_m",
+                     "indentation_m", "pressure_level", "force_n", "reference_force_n")
+    """What an onlooker's state leaves out (:meth:`_state_view`)."""
+
     def _state_message(self, snap: dict, now: float, view: str = "full") -> dict:
         """The state a page of ``view`` (:meth:`_state_view`) gets."""
-        trainee = view != "full"
-        if view == "onlooker":
-            return {"type": "state", "time_s": snap["time_s"], "tick": int(snap["tick"]),
-                    "withheld": "another page's exam is running: its finger is not shown",
-                    "faulted": bool(snap["faulted"]) or not self.session.running,
-                    "fault": self.session.fault, "running": self.session.running,
-                    "loop_rate_hz": round(self.loop_rate_hz, 1), "recording": None,
-                    "exam": self._exam_status(), "clients": len(self.clients),
-                    "server_time_s": now}
         s = self.session
         n = s.n_axes  # x, y (and z with 3 axes)
         depth = {k: snap[k] for k in ("press_depth_m", "indentation_m", "pressure_level")
                  if k in snap}
-        return {"type": "state", "time_s": snap["time_s"], "tick": int(snap["tick"]),
-                "position_m": _finite(snap["position_m"][:n]),
-                "intent_position_m": _finite(snap["intent_position_m"]),
-                "press_force_n": snap["press_force_n"], **depth,
-                "force_n": _finite(snap["force_n"][:n]),
-                "reference_force_n": _finite(snap["reference_force_n"][:n]),
-                "faulted": bool(snap["faulted"]) or not s.running,
-                "fault": s.fault, "running": s.running,
-                "loop_rate_hz": round(self.loop_rate_hz, 1),
-                "recording": (s.recording_path.name if s.recording_path and not trainee
-                              else None),
-                "exam": self._exam_status(),
-                "clients": len(self.clients), "server_time_s": now}
+        msg = {"type": "state", "time_s": snap["time_s"], "tick": int(snap["tick"]),
+               "position_m": _finite(snap["position_m"][:n]),
+               "intent_position_m": _finite(snap["intent_position_m"]),
+               "press_force_n": snap["press_force_n"], **depth,
+               "force_n": _finite(snap["force_n"][:n]),
+               "reference_force_n": _finite(snap["reference_force_n"][:n]),
+               "faulted": bool(snap["faulted"]) or not s.running,
+               "fault": s.fault, "running": s.running,
+               "loop_rate_hz": round(self.loop_rate_hz, 1),
+               "recording": (s.recording_path.name if s.recording_path and view == "full"
+                             else None),
+               "exam": self._exam_status(),
+               "clients": len(self.clients), "server_time_s": now}
+        if view == "onlooker":
+            for k in self.FINGER_FIELDS:
+                msg.pop(k, None)
+            msg["withheld"] = "another page's exam is running: its finger is not shown"
+        return msg
 
     def _exam_status(self) -> dict:
         """The exam's status for every page; ``paused`` with the cause while the loop is
